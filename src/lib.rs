@@ -1,0 +1,8 @@
+//! relume: image-based relighting of light-stage captures with low-order spherical harmonics plus a few
+//! Gaussian local lights (Tunwattanapong, Ghosh, Debevec), carried to time-multiplexed performances.
+//!
+//! The crate holds the relighting core (EMs, SH, local lights, factorisation, fitting, relighting
+//! kernels), the light-stage simulator and the `relume` command-line program. The streaming runtime
+//! lives in the `relume-pipeline` crate.
+
+pub mod envmap;
