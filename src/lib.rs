@@ -6,3 +6,9 @@
 //! lives in the `relume-pipeline` crate.
 
 pub mod envmap;
+pub mod factor;
+pub mod fit;
+pub mod lights;
+pub mod method;
+pub mod relight;
+pub mod sh;

@@ -1,1 +1,155 @@
-fn main() {}
+//! The `relume` command-line program: parses arguments into plain settings, then runs one job.
+
+use anyhow::{bail, Context, Result};
+use clap::{Parser, Subcommand};
+use relume::envmap::{io, EnvMap};
+use relume::factor::Space;
+use relume::fit::{NmSettings, Solver};
+use relume::method::{procedural_em, FitReport, FitSettings, Fitter};
+use std::path::PathBuf;
+
+#[derive(Parser)]
+#[command(name = "relume", version, about = "Relight light-stage captures with SH + local lights")]
+struct Cli {
+    #[command(subcommand)]
+    cmd: Cmd,
+}
+
+#[derive(clap::Args, Clone)]
+struct FitArgs {
+    /// SH order of the global part (m = (L+1)^2 photographs).
+    #[arg(long, default_value_t = 2)]
+    sh_order: usize,
+    /// Number of local lights n (N = m + n).
+    #[arg(long, default_value_t = 11)]
+    local_lights: usize,
+    /// Angular width (standard deviation) of the Gaussian local lights, degrees.
+    #[arg(long, default_value_t = relume::method::DEFAULT_WIDTH_DEG)]
+    width_deg: f64,
+    /// Light list (TOML, see configs/lights/) instead of the hemisphere layout.
+    #[arg(long)]
+    lights: Option<PathBuf>,
+    /// exact | nelder-mead | nelder-mead-em
+    #[arg(long, default_value = "exact")]
+    solver: String,
+    /// Objective space: em | diffuse | glossy
+    #[arg(long, default_value = relume::method::DEFAULT_OBJECTIVE.name())]
+    objective: String,
+    /// Upper bound of the weights.
+    #[arg(long, default_value_t = relume::method::DEFAULT_W_MAX)]
+    w_max: f64,
+    /// Nelder–Mead iteration cap.
+    #[arg(long, default_value_t = 600)]
+    max_iter: usize,
+    /// Working resolution (width; height = width/2).
+    #[arg(long, default_value_t = relume::method::DEFAULT_WORK_WIDTH)]
+    work_width: usize,
+    /// Print one JSON object instead of a table.
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Subcommand)]
+enum Cmd {
+    /// Factorise an EM into SH + local lights and fit the combination weights.
+    Fit {
+        /// The EM (OpenEXR or Radiance .hdr, lat-long 2:1).
+        #[arg(long)]
+        env: PathBuf,
+        /// NaN/Inf pixels: reject | zero
+        #[arg(long, default_value = "reject")]
+        non_finite: String,
+        #[command(flatten)]
+        fit: FitArgs,
+    },
+    /// Run the method on the built-in default (no files needed) and print the table.
+    Demo {
+        #[command(flatten)]
+        fit: FitArgs,
+    },
+}
+
+fn settings(a: &FitArgs) -> Result<FitSettings> {
+    let solver = Solver::parse(&a.solver).with_context(|| format!("--solver {}: expected exact, nelder-mead or nelder-mead-em", a.solver))?;
+    let objective = Space::parse(&a.objective).with_context(|| format!("--objective {}: expected em, diffuse or glossy", a.objective))?;
+    if a.sh_order > 8 {
+        bail!("--sh-order {}: allowed range is 0..=8", a.sh_order);
+    }
+    if !(a.width_deg > 0.0 && a.width_deg <= 180.0) {
+        bail!("--width-deg {}: allowed range is (0, 180]", a.width_deg);
+    }
+    if !(a.w_max > 0.0 && a.w_max.is_finite()) {
+        bail!("--w-max {}: must be positive and finite", a.w_max);
+    }
+    if !(2..=4096).contains(&a.work_width) || a.work_width % 2 != 0 {
+        bail!("--work-width {}: allowed: even numbers in 2..=4096", a.work_width);
+    }
+    let lights = match &a.lights {
+        Some(p) => Some(relume::lights::load_lights(p)?),
+        None => None,
+    };
+    Ok(FitSettings {
+        sh_order: a.sh_order,
+        n_lights: a.local_lights,
+        width_deg: a.width_deg,
+        lights,
+        solver,
+        objective,
+        w_max: a.w_max,
+        nm: NmSettings { max_iter: a.max_iter, ..NmSettings::default() },
+        work_width: a.work_width,
+    })
+}
+
+fn print_table(name: &str, r: &FitReport) {
+    println!("{name}: N = {} (SH order {} + {} local lights), solver {}, objective {}, working {}x{}", r.budget, r.sh_order, r.lights.len(), r.solver, r.objective, r.working_resolution[0], r.working_resolution[1]);
+    println!("  {:<12} {:>9} {:>9} {:>9}", "method", "em", "diffuse", "glossy");
+    for (m, e) in [("sh_only", r.rms.sh_only), ("local_only", r.rms.local_only), ("unoptimized", r.rms.unoptimized), ("fitted", r.rms.fitted)] {
+        println!("  {:<12} {:>9.4} {:>9.4} {:>9.4}", m, e.em, e.diffuse, e.glossy);
+    }
+    let w: Vec<String> = r.weights.iter().map(|w| format!("{w:.3}")).collect();
+    println!("  weights (SH first): [{}]", w.join(", "));
+    println!("  objective {:.5} (exact optimum {:.5}), {} iterations, effective rank {}", r.objective_value, r.objective_optimum, r.iterations, r.effective_rank);
+    println!(
+        "  time: downsample {:.2} ms, project {:.2} ms, residual {:.2} ms, fit {:.2} ms (basis precompute {:.1} ms, once)",
+        r.time_ms.downsample, r.time_ms.project, r.time_ms.residual, r.time_ms.fit, r.time_ms.basis
+    );
+}
+
+fn run_fit(em: &EnvMap, name: &str, a: &FitArgs, extra: Option<serde_json::Value>) -> Result<()> {
+    let fitter = Fitter::new(settings(a)?);
+    let r = fitter.report(em);
+    if a.json {
+        let mut v = serde_json::to_value(&r)?;
+        if let (Some(x), Some(obj)) = (extra, v.as_object_mut()) {
+            obj.insert("input".into(), x);
+        }
+        println!("{}", serde_json::to_string(&v)?);
+    } else {
+        print_table(name, &r);
+    }
+    Ok(())
+}
+
+fn main() -> Result<()> {
+    tracing_subscriber::fmt().with_env_filter(tracing_subscriber::EnvFilter::from_default_env()).with_writer(std::io::stderr).init();
+    let cli = Cli::parse();
+    match cli.cmd {
+        Cmd::Fit { env, non_finite, fit } => {
+            let policy = match non_finite.as_str() {
+                "reject" => io::NonFinitePolicy::Reject,
+                "zero" => io::NonFinitePolicy::Zero,
+                o => bail!("--non-finite {o}: expected reject or zero"),
+            };
+            let (em, rep) = io::load(&env, &io::LoadOptions { non_finite: policy, ..Default::default() })?;
+            if rep.negatives_clamped > 0 && !fit.json {
+                eprintln!("{}: {} negative samples clamped to 0", env.display(), rep.negatives_clamped);
+            }
+            run_fit(&em, &env.display().to_string(), &fit, Some(serde_json::to_value(&rep)?))
+        }
+        Cmd::Demo { fit } => {
+            let em = procedural_em(512);
+            run_fit(&em, "built-in procedural EM (sky + sun + window)", &fit, None)
+        }
+    }
+}

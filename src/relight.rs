@@ -1,0 +1,229 @@
+//! Basis relighting: N basis photographs + weights + energies → the relit RGB image.
+//!
+//! Relighting is one weighted sum with an RGB coefficient per photograph (a triad-like, memory-bound
+//! kernel). [`RelightPlan`] turns a fit (SH coefficients, light energies, weights) and the way the
+//! basis was shown on the stage (SH patterns scaled to `[0,1]`) into those coefficients:
+//!
+//! `relit = Σ_k x₀ s_k (scale_k · S_k + offset_k · U) + Σ_i x_i (c_i / P_i) · L_i`
+//!
+//! with `S_k` the photograph under SH pattern `k`, `U` the uniform-light photograph (the `Y_00`
+//! pattern is all-on, so `U = S_0`), `L_i` the photograph under local light `i`'s peak-1 pattern and
+//! `P_i` the power that pattern delivers.
+
+use half::f16;
+use rayon::prelude::*;
+
+/// Interleaved RGB photograph storage.
+#[derive(Clone, Debug)]
+pub enum PhotoData {
+    F32(Vec<f32>),
+    F16(Vec<f16>),
+}
+
+impl PhotoData {
+    #[must_use]
+    pub fn len(&self) -> usize {
+        match self {
+            PhotoData::F32(v) => v.len(),
+            PhotoData::F16(v) => v.len(),
+        }
+    }
+    #[must_use]
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+    /// Bytes per sample.
+    #[must_use]
+    pub fn sample_bytes(&self) -> usize {
+        match self {
+            PhotoData::F32(_) => 4,
+            PhotoData::F16(_) => 2,
+        }
+    }
+}
+
+/// Errors of the relight kernel.
+#[derive(Debug, thiserror::Error, PartialEq)]
+#[non_exhaustive]
+pub enum RelightError {
+    #[error("basis photograph {index} has {got} samples, expected {expected} (width*height*3)")]
+    SizeMismatch { index: usize, got: usize, expected: usize },
+    #[error("{photos} photographs but {coefs} coefficients")]
+    CountMismatch { photos: usize, coefs: usize },
+    #[error("value {value} of photograph {index} at sample {sample} exceeds the f16 range (65504); store this basis as f32")]
+    F16Overflow { index: usize, sample: usize, value: f32 },
+}
+
+/// A set of basis photographs of one size.
+#[derive(Clone, Debug)]
+pub struct BasisPhotos {
+    pub width: usize,
+    pub height: usize,
+    pub photos: Vec<PhotoData>,
+}
+
+impl BasisPhotos {
+    /// Checks every photograph has `width*height*3` samples.
+    ///
+    /// # Errors
+    /// [`RelightError::SizeMismatch`] naming the first bad photograph.
+    pub fn validate(&self) -> Result<(), RelightError> {
+        let expected = self.width * self.height * 3;
+        for (index, p) in self.photos.iter().enumerate() {
+            if p.len() != expected {
+                return Err(RelightError::SizeMismatch { index, got: p.len(), expected });
+            }
+        }
+        Ok(())
+    }
+
+    /// Converts f32 photographs to f16. Values above the f16 range are an error (never Inf).
+    ///
+    /// # Errors
+    /// [`RelightError::F16Overflow`] with the first offending sample.
+    pub fn to_f16(&self) -> Result<BasisPhotos, RelightError> {
+        let mut photos = Vec::with_capacity(self.photos.len());
+        for (index, p) in self.photos.iter().enumerate() {
+            photos.push(match p {
+                PhotoData::F16(v) => PhotoData::F16(v.clone()),
+                PhotoData::F32(v) => {
+                    if let Some((sample, &value)) = v.iter().enumerate().find(|(_, x)| x.abs() > 65504.0 || !x.is_finite()) {
+                        return Err(RelightError::F16Overflow { index, sample, value });
+                    }
+                    PhotoData::F16(v.iter().map(|&x| f16::from_f32(x)).collect())
+                }
+            });
+        }
+        Ok(BasisPhotos { width: self.width, height: self.height, photos })
+    }
+
+    /// Bytes read by one relight.
+    #[must_use]
+    pub fn bytes(&self) -> usize {
+        self.photos.iter().map(|p| p.len() * p.sample_bytes()).sum()
+    }
+}
+
+/// Pixels per work item of the parallel kernel (fits the output chunk and one input chunk in L2).
+const CHUNK_PIXELS: usize = 4096;
+
+/// `out = Σ_k coefs[k] ⊙ photos[k]` (per channel), data-parallel over pixel chunks.
+///
+/// # Errors
+/// Size or count mismatches.
+pub fn relight(photos: &BasisPhotos, coefs: &[[f32; 3]], out: &mut [f32]) -> Result<(), RelightError> {
+    photos.validate()?;
+    if coefs.len() != photos.photos.len() {
+        return Err(RelightError::CountMismatch { photos: photos.photos.len(), coefs: coefs.len() });
+    }
+    let expected = photos.width * photos.height * 3;
+    if out.len() != expected {
+        return Err(RelightError::SizeMismatch { index: usize::MAX, got: out.len(), expected });
+    }
+    let chunk = CHUNK_PIXELS * 3;
+    out.par_chunks_mut(chunk).enumerate().for_each_init(
+        || vec![0.0f32; chunk],
+        |scratch, (ci, o)| {
+            let start = ci * chunk;
+            o.iter_mut().for_each(|v| *v = 0.0);
+            for (p, c) in photos.photos.iter().zip(coefs) {
+                if c[0] == 0.0 && c[1] == 0.0 && c[2] == 0.0 {
+                    continue;
+                }
+                match p {
+                    PhotoData::F32(v) => accumulate(o, &v[start..start + o.len()], c),
+                    PhotoData::F16(v) => {
+                        let s = &mut scratch[..o.len()];
+                        half::slice::HalfFloatSliceExt::convert_to_f32_slice(&v[start..start + o.len()], s);
+                        accumulate(o, s, c);
+                    }
+                }
+            }
+        },
+    );
+    Ok(())
+}
+
+#[inline]
+fn accumulate(o: &mut [f32], x: &[f32], c: &[f32; 3]) {
+    for (op, xp) in o.chunks_exact_mut(3).zip(x.chunks_exact(3)) {
+        op[0] += c[0] * xp[0];
+        op[1] += c[1] * xp[1];
+        op[2] += c[2] * xp[2];
+    }
+}
+
+/// Scalar f64 reference of [`relight`] (for tests).
+#[must_use]
+pub fn relight_reference(photos: &BasisPhotos, coefs: &[[f32; 3]]) -> Vec<f64> {
+    let n = photos.width * photos.height * 3;
+    let mut out = vec![0.0f64; n];
+    for (p, c) in photos.photos.iter().zip(coefs) {
+        for i in 0..n {
+            let v = match p {
+                PhotoData::F32(v) => v[i] as f64,
+                PhotoData::F16(v) => v[i].to_f64(),
+            };
+            out[i] += c[i % 3] as f64 * v;
+        }
+    }
+    out
+}
+
+/// What each basis photograph is.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case", tag = "kind", content = "index")]
+pub enum Condition {
+    /// SH basis function `k` shown as a `[0,1]` pattern (`k = 0` is the uniform light).
+    Sh(usize),
+    /// Local light `i`'s peak-1 pattern.
+    Local(usize),
+}
+
+/// Turns a fit into per-photograph RGB coefficients.
+#[derive(Clone, Debug)]
+pub struct RelightPlan {
+    pub conditions: Vec<Condition>,
+    /// Scale/offset of each SH pattern on the stage (indexed by SH index).
+    pub sh_patterns: Vec<crate::sh::StagePattern>,
+    /// Power delivered by each local light's peak-1 pattern on the stage.
+    pub light_power: Vec<f64>,
+}
+
+impl RelightPlan {
+    /// Coefficients for SH coefficients `sh` (RGB, radiance), energies `c` (RGB power) and weights
+    /// `x` (`x[0]` for SH when `has_sh`, then one per light).
+    ///
+    /// # Panics
+    /// If there is no uniform (`Sh(0)`) photograph while an SH offset is non-zero.
+    #[must_use]
+    pub fn coefficients(&self, sh: &[[f64; 3]], energies: &[[f64; 3]], x: &[f64], has_sh: bool) -> Vec<[f32; 3]> {
+        let mut out = vec![[0.0f64; 3]; self.conditions.len()];
+        let uniform = self.conditions.iter().position(|c| *c == Condition::Sh(0));
+        let off = usize::from(has_sh);
+        for (j, c) in self.conditions.iter().enumerate() {
+            match *c {
+                Condition::Sh(k) if has_sh && k < sh.len() => {
+                    let pat = self.sh_patterns[k];
+                    for ch in 0..3 {
+                        let s = x[0] * sh[k][ch];
+                        out[j][ch] += s * pat.scale;
+                        if pat.offset != 0.0 {
+                            let u = uniform.expect("SH patterns with an offset need the uniform photograph Sh(0)");
+                            out[u][ch] += s * pat.offset;
+                        }
+                    }
+                }
+                Condition::Local(i) if i < energies.len() => {
+                    let p = self.light_power[i];
+                    let g = if p > 0.0 { x[off + i] / p } else { 0.0 };
+                    for ch in 0..3 {
+                        out[j][ch] += g * energies[i][ch];
+                    }
+                }
+                _ => {}
+            }
+        }
+        out.iter().map(|v| [v[0] as f32, v[1] as f32, v[2] as f32]).collect()
+    }
+}
