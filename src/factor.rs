@@ -229,16 +229,28 @@ impl Basis {
     pub fn factorize_working(&self, em: &EnvMap, t_down: std::time::Duration) -> Factorization {
         assert_eq!((em.width(), em.height()), (self.width, self.height));
         let t0 = std::time::Instant::now();
-        let np = self.width * self.height;
-        let (sh, recon) = match &self.sh {
-            Some(g) => {
-                let c = g.project(em);
-                let r = g.reconstruct(&c, g.order);
-                (c, r)
-            }
-            None => (Vec::new(), vec![[0.0; 3]; np]),
-        };
+        let sh = self.sh.as_ref().map(|g| g.project(em)).unwrap_or_default();
         let t_proj = t0.elapsed();
+        let mut f = self.factorize_with_sh(em, sh);
+        f.timings = FactorTimings { downsample: t_down, project: t_proj, residual: f.timings.residual };
+        f
+    }
+
+    /// Factorises a working-resolution EM whose SH coefficients are already known (e.g. rotated
+    /// analytically): reconstruction, residual and the light energies.
+    ///
+    /// # Panics
+    /// If the EM is not at the working resolution.
+    #[must_use]
+    pub fn factorize_with_sh(&self, em: &EnvMap, sh: Vec<[f64; 3]>) -> Factorization {
+        assert_eq!((em.width(), em.height()), (self.width, self.height));
+        let np = self.width * self.height;
+        let t_down = std::time::Duration::ZERO;
+        let t_proj = std::time::Duration::ZERO;
+        let recon = match &self.sh {
+            Some(g) => g.reconstruct(&sh, g.order),
+            None => vec![[0.0; 3]; np],
+        };
         let t1 = std::time::Instant::now();
         let n = self.config.lights.len();
         let mut energies = vec![[0.0f64; 3]; n];

@@ -10,5 +10,7 @@ pub mod factor;
 pub mod fit;
 pub mod lights;
 pub mod method;
+pub mod motion;
+pub mod temporal;
 pub mod relight;
 pub mod sh;

@@ -221,9 +221,15 @@ impl Fitter {
 /// darker ground. Deterministic; `w`×`w/2`.
 #[must_use]
 pub fn procedural_em(w: usize) -> EnvMap {
+    EnvMap::from_fn(w, (w / 2).max(1), procedural_radiance)
+}
+
+/// The radiance of the built-in procedural EM in direction `d` (see [`procedural_em`]).
+#[must_use]
+pub fn procedural_radiance(d: glam::DVec3) -> [f32; 3] {
     let sun = glam::DVec3::new(0.45, 0.6, -0.66).normalize();
     let window_c = glam::DVec3::new(-0.85, 0.35, 0.2).normalize();
-    EnvMap::from_fn(w, (w / 2).max(1), |d| {
+    {
         let mut c = if d.y >= 0.0 {
             let t = d.y as f32;
             [0.55 + 0.25 * (1.0 - t), 0.7 + 0.15 * (1.0 - t), 1.0]
@@ -252,5 +258,5 @@ pub fn procedural_em(w: usize) -> EnvMap {
             }
         }
         c
-    })
+    }
 }

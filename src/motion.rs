@@ -1,0 +1,248 @@
+//! EMs over time: rotation keyframes interpolated by quaternion slerp (nalgebra), the rotated
+//! factorisation (SH rotated analytically, the residual re-sampled at rotated directions while the
+//! local lights — physical LEDs — stay put), and EM sequences given as timed files.
+
+use crate::envmap::EnvMap;
+use crate::factor::{Basis, Factorization, FactorTimings};
+use crate::sh::ShRotation;
+use glam::{DMat3, DVec3};
+use nalgebra::{Quaternion, Unit, UnitQuaternion, Vector3};
+use serde::{Deserialize, Serialize};
+
+/// Errors building a rotation track.
+#[derive(Debug, thiserror::Error, PartialEq)]
+#[non_exhaustive]
+pub enum MotionError {
+    #[error("rotation key {index}: quaternion {q:?} has zero (or non-finite) length; give a non-zero [w, x, y, z]")]
+    ZeroQuaternion { index: usize, q: [f64; 4] },
+    #[error("rotation key {index}: time {t} is not after the previous key's {prev}; keys must be strictly increasing")]
+    Unordered { index: usize, t: f64, prev: f64 },
+    #[error("rotation key {index}: axis {axis:?} has zero length")]
+    ZeroAxis { index: usize, axis: [f64; 3] },
+    #[error("rotation track is empty")]
+    Empty,
+}
+
+/// One orientation key as written in a run config: exactly one of the forms.
+#[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct RotationKey {
+    /// Time in seconds.
+    pub t: f64,
+    /// Yaw about +Y (turning the EM to the right in the image), degrees.
+    #[serde(default)]
+    pub yaw_deg: Option<f64>,
+    /// Euler angles in degrees, applied as yaw (Y) then pitch (X) then roll (Z): `R = Ry Rx Rz`.
+    #[serde(default)]
+    pub euler_deg: Option<[f64; 3]>,
+    /// A quaternion `[w, x, y, z]`; it need not be unit length (it is normalised).
+    #[serde(default)]
+    pub quaternion: Option<[f64; 4]>,
+    /// Axis and angle.
+    #[serde(default)]
+    pub axis: Option<[f64; 3]>,
+    #[serde(default)]
+    pub angle_deg: Option<f64>,
+}
+
+/// Keyframed orientations of the EM, interpolated by slerp along the shortest arc.
+#[derive(Clone, Debug)]
+pub struct RotationTrack {
+    keys: Vec<(f64, UnitQuaternion<f64>)>,
+}
+
+/// `R = Ry(yaw) Rx(pitch) Rz(roll)`, angles in degrees.
+#[must_use]
+pub fn euler_deg(yaw: f64, pitch: f64, roll: f64) -> UnitQuaternion<f64> {
+    let y = UnitQuaternion::from_axis_angle(&Vector3::y_axis(), yaw.to_radians());
+    let x = UnitQuaternion::from_axis_angle(&Vector3::x_axis(), pitch.to_radians());
+    let z = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), roll.to_radians());
+    y * x * z
+}
+
+/// Shortest-arc slerp that is defined for every pair, antipodal ones included (`q` and `−q` are the
+/// same rotation, so the sign is flipped first and the arc is at most 90° in quaternion space).
+#[must_use]
+pub fn slerp(a: &UnitQuaternion<f64>, b: &UnitQuaternion<f64>, s: f64) -> UnitQuaternion<f64> {
+    let mut bq = *b.quaternion();
+    if a.quaternion().dot(&bq) < 0.0 {
+        bq = -bq;
+    }
+    let b2 = Unit::new_unchecked(bq);
+    a.try_slerp(&b2, s, 1e-12).unwrap_or_else(|| {
+        // (nearly) identical: normalised lerp is exact enough
+        UnitQuaternion::new_normalize(a.quaternion().lerp(&bq, s))
+    })
+}
+
+impl RotationTrack {
+    /// A fixed orientation.
+    #[must_use]
+    pub fn fixed(q: UnitQuaternion<f64>) -> Self {
+        Self { keys: vec![(0.0, q)] }
+    }
+
+    /// From keys (times strictly increasing).
+    ///
+    /// # Errors
+    /// Empty, unordered, zero quaternions or axes.
+    pub fn new(keys: &[RotationKey]) -> Result<Self, MotionError> {
+        if keys.is_empty() {
+            return Err(MotionError::Empty);
+        }
+        let mut out: Vec<(f64, UnitQuaternion<f64>)> = Vec::with_capacity(keys.len());
+        for (index, k) in keys.iter().enumerate() {
+            if let Some(&(prev, _)) = out.last() {
+                if !(k.t > prev) {
+                    return Err(MotionError::Unordered { index, t: k.t, prev });
+                }
+            }
+            let mut q = UnitQuaternion::identity();
+            if let Some(y) = k.yaw_deg {
+                q = euler_deg(y, 0.0, 0.0) * q;
+            }
+            if let Some(e) = k.euler_deg {
+                q = euler_deg(e[0], e[1], e[2]) * q;
+            }
+            if let Some(qq) = k.quaternion {
+                let raw = Quaternion::new(qq[0], qq[1], qq[2], qq[3]);
+                let n = raw.norm();
+                if !(n > 1e-300) || !n.is_finite() {
+                    return Err(MotionError::ZeroQuaternion { index, q: qq });
+                }
+                q = UnitQuaternion::new_normalize(raw) * q;
+            }
+            if let Some(ax) = k.axis {
+                let v = Vector3::new(ax[0], ax[1], ax[2]);
+                if !(v.norm() > 1e-300) {
+                    return Err(MotionError::ZeroAxis { index, axis: ax });
+                }
+                q = UnitQuaternion::from_axis_angle(&Unit::new_normalize(v), k.angle_deg.unwrap_or(0.0).to_radians()) * q;
+            }
+            out.push((k.t, q));
+        }
+        Ok(Self { keys: out })
+    }
+
+    /// A constant-speed turn about +Y: `deg_per_s` degrees per second.
+    #[must_use]
+    pub fn spin_y(deg_per_s: f64, duration: f64) -> Self {
+        // keys every 90 degrees so slerp follows the full turn
+        let total = deg_per_s * duration;
+        let steps = ((total.abs() / 90.0).ceil() as usize).max(1);
+        let keys = (0..=steps)
+            .map(|i| {
+                let t = duration * i as f64 / steps as f64;
+                (t, euler_deg(deg_per_s * t, 0.0, 0.0))
+            })
+            .collect();
+        Self { keys }
+    }
+
+    /// The orientation at time `t` (held before the first and after the last key).
+    #[must_use]
+    pub fn at(&self, t: f64) -> UnitQuaternion<f64> {
+        let k = &self.keys;
+        if t <= k[0].0 || k.len() == 1 {
+            return k[0].1;
+        }
+        if t >= k[k.len() - 1].0 {
+            return k[k.len() - 1].1;
+        }
+        let i = k.partition_point(|(kt, _)| *kt <= t) - 1;
+        let (t0, q0) = k[i];
+        let (t1, q1) = k[i + 1];
+        slerp(&q0, &q1, (t - t0) / (t1 - t0))
+    }
+}
+
+/// A nalgebra rotation as a glam matrix.
+#[must_use]
+pub fn to_mat3(q: &UnitQuaternion<f64>) -> DMat3 {
+    let m = q.to_rotation_matrix();
+    let m = m.matrix();
+    DMat3::from_cols(DVec3::new(m[(0, 0)], m[(1, 0)], m[(2, 0)]), DVec3::new(m[(0, 1)], m[(1, 1)], m[(2, 1)]), DVec3::new(m[(0, 2)], m[(1, 2)], m[(2, 2)]))
+}
+
+/// Supersampling per axis used when re-sampling a rotated EM onto the working grid.
+pub const RESAMPLE_SS: usize = 4;
+
+/// An EM prepared for rotated factorisations: its SH coefficients (unrotated) and an area-averaged
+/// copy at `RESAMPLE_SS`× the working resolution from which the residual is re-sampled.
+pub struct RotatingEm {
+    pub sh: Vec<[f64; 3]>,
+    pub fine: EnvMap,
+}
+
+impl RotatingEm {
+    /// Prepares `em` for `basis`.
+    #[must_use]
+    pub fn new(basis: &Basis, em: &EnvMap) -> Self {
+        let fine = em.downsample(basis.width * RESAMPLE_SS, basis.height * RESAMPLE_SS);
+        let work = fine.downsample(basis.width, basis.height);
+        let sh = basis.sh.as_ref().map(|g| g.project(&work)).unwrap_or_default();
+        Self { sh, fine }
+    }
+
+    /// The EM rotated by `rot` (`out(d) = em(R⁻¹ d)`), at the working resolution: each working pixel
+    /// averages `RESAMPLE_SS²` bilinear samples of the fine copy.
+    #[must_use]
+    pub fn resample(&self, basis: &Basis, rot: &DMat3) -> EnvMap {
+        let (w, h) = (basis.width, basis.height);
+        let inv = rot.transpose();
+        let ss = RESAMPLE_SS;
+        let mut data = Vec::with_capacity(w * h);
+        for r in 0..h {
+            for c in 0..w {
+                let mut acc = [0.0f64; 3];
+                let mut wsum = 0.0;
+                for sr in 0..ss {
+                    let theta = std::f64::consts::PI * (r as f64 + (sr as f64 + 0.5) / ss as f64) / h as f64;
+                    let wt = theta.sin();
+                    for sc in 0..ss {
+                        let phi = 2.0 * std::f64::consts::PI * (c as f64 + (sc as f64 + 0.5) / ss as f64) / w as f64;
+                        let d = crate::envmap::angles_to_dir(theta, phi);
+                        let v = self.fine.lookup_bilinear(inv * d);
+                        for ch in 0..3 {
+                            acc[ch] += v[ch] as f64 * wt;
+                        }
+                        wsum += wt;
+                    }
+                }
+                data.push([(acc[0] / wsum) as f32, (acc[1] / wsum) as f32, (acc[2] / wsum) as f32]);
+            }
+        }
+        EnvMap::from_pixels(w, h, data)
+    }
+
+    /// Factorises the EM rotated by `rot`: SH rotated analytically, residual from the re-sampled map.
+    #[must_use]
+    pub fn factorize(&self, basis: &Basis, rot: &DMat3) -> Factorization {
+        let t0 = std::time::Instant::now();
+        let work = self.resample(basis, rot);
+        let t_down = t0.elapsed();
+        let sh = match &basis.sh {
+            Some(g) => ShRotation::new(rot, g.order).apply(&self.sh),
+            None => Vec::new(),
+        };
+        let mut f = basis.factorize_with_sh(&work, sh);
+        f.timings = FactorTimings { downsample: t_down, ..f.timings };
+        f
+    }
+}
+
+/// A time-varying EM given as files with timestamps: the map in force at `t` is the last one whose
+/// time is `<= t` (sample and hold; a cut stays a cut).
+#[derive(Clone, Debug)]
+pub struct EmSequence {
+    pub times: Vec<f64>,
+    pub maps: Vec<std::sync::Arc<EnvMap>>,
+}
+
+impl EmSequence {
+    /// The index of the map in force at `t`.
+    #[must_use]
+    pub fn index_at(&self, t: f64) -> usize {
+        self.times.partition_point(|&x| x <= t).saturating_sub(1)
+    }
+}
