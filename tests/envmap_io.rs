@@ -263,6 +263,21 @@ fn dispatch_is_by_magic_not_extension() {
 }
 
 #[test]
+fn hdr_round_trip_within_half_an_rgbe_step() {
+    let m = test_map(64, 32);
+    let (back, r) =
+        load_hdr_bytes(&hdr_bytes(&m), Path::new("rt.hdr"), &LoadOptions::default()).unwrap();
+    assert_eq!(r.compression.as_deref(), Some("rle"));
+    for (a, b) in back.pixels().iter().zip(m.pixels()) {
+        let mx = b.iter().cloned().fold(0.0f32, f32::max);
+        for k in 0..3 {
+            // Truncating encoder + bin-centre decoder: |error| <= half a step = mx / 256.
+            assert!((a[k] - b[k]).abs() <= mx / 256.0 * 1.001, "{a:?} {b:?}");
+        }
+    }
+}
+
+#[test]
 fn rgbe_signature_and_exposure_are_understood() {
     let m = test_map(32, 16);
     let bytes = hdr_bytes(&m);
@@ -338,6 +353,102 @@ fn channel_layouts_rgba_y_float_and_layer_prefix() {
     );
     let (m, _) = load_exr_bytes(&b, Path::new("layer.exr"), &opts).unwrap();
     assert_eq!(m.get(0, 3), [4.0, 0.0, 1.0]);
+}
+
+#[test]
+fn multi_part_file_uses_first_part_with_colour_channels() {
+    let (w, h) = (16, 8);
+    let n = w * h;
+    let depth = Layer::new(
+        (w, h),
+        LayerAttributes::named("depth"),
+        Encoding::default(),
+        AnyChannels::sort(
+            std::iter::once(AnyChannel::new("Z", FlatSamples::F32(vec![5.0; n])))
+                .chain(std::iter::once(AnyChannel::new(
+                    "X",
+                    FlatSamples::F32(vec![6.0; n]),
+                )))
+                .collect(),
+        ),
+    );
+    let beauty = Layer::new(
+        (w, h),
+        LayerAttributes::named("beauty"),
+        Encoding::default(),
+        AnyChannels::sort(
+            [("R", 1.0f32), ("G", 2.0), ("B", 3.0)]
+                .into_iter()
+                .map(|(c, v)| AnyChannel::new(c, FlatSamples::F32(vec![v; n])))
+                .collect(),
+        ),
+    );
+    let mut buf = std::io::Cursor::new(Vec::new());
+    Image::from_layers(
+        exr::prelude::ImageAttributes::with_size((w, h)),
+        vec![depth, beauty],
+    )
+    .write()
+    .non_parallel()
+    .to_buffered(&mut buf)
+    .unwrap();
+    let (m, r) = load_exr_bytes(
+        buf.get_ref(),
+        Path::new("multi.exr"),
+        &LoadOptions::default(),
+    )
+    .unwrap();
+    assert_eq!(r.channels, ["B", "G", "R"]);
+    assert!(m.pixels().iter().all(|p| *p == [1.0, 2.0, 3.0]));
+}
+
+#[test]
+fn tiled_mip_mapped_file_reads_the_largest_level() {
+    use exr::math::RoundingMode;
+    use exr::prelude::{Blocks, Levels, Vec2};
+    let full = Vec2(32usize, 16usize);
+    let levels: Vec<_> = exr::meta::mip_map_levels(RoundingMode::Up, full).collect();
+    let chan = |name: &str, v: f32| {
+        let data = levels
+            .iter()
+            .map(|(i, size)| FlatSamples::F32(vec![if *i == 0 { v } else { -9.0 }; size.area()]))
+            .collect();
+        AnyChannel::new(
+            name,
+            Levels::Mip {
+                level_data: data,
+                rounding_mode: RoundingMode::Up,
+            },
+        )
+    };
+    let layer = Layer::new(
+        full,
+        LayerAttributes::default(),
+        Encoding {
+            compression: exr::compression::Compression::ZIP16,
+            blocks: Blocks::Tiles(Vec2(8, 8)),
+            ..Encoding::default()
+        },
+        AnyChannels::sort(
+            [chan("R", 1.0), chan("G", 2.0), chan("B", 3.0)]
+                .into_iter()
+                .collect(),
+        ),
+    );
+    let mut buf = std::io::Cursor::new(Vec::new());
+    Image::from_layer(layer)
+        .write()
+        .non_parallel()
+        .to_buffered(&mut buf)
+        .unwrap();
+    let (m, r) =
+        load_exr_bytes(buf.get_ref(), Path::new("mip.exr"), &LoadOptions::default()).unwrap();
+    assert_eq!((m.width(), m.height()), (32, 16));
+    assert_eq!(
+        r.negatives_clamped, 0,
+        "the smaller levels (-9) are not read"
+    );
+    assert!(m.pixels().iter().all(|p| *p == [1.0, 2.0, 3.0]));
 }
 
 // ---------------------------------------------------------------------------------------------

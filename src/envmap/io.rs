@@ -425,6 +425,12 @@ fn load_exr_inner(
         ));
     }
     check_pixel_budget(name, w, h, bytes.len())?;
+    // Every part is decoded, so every part must fit the budget.
+    let all_pixels = meta
+        .headers
+        .iter()
+        .fold(0usize, |acc, hd| acc.saturating_add(hd.layer_size.area()));
+    check_pixel_budget(name, all_pixels, 1, bytes.len())?;
     if !opts.any_aspect && w != 2 * h {
         return Err(EnvError::AspectRatio {
             path: name.to_path_buf(),
