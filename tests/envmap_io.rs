@@ -128,7 +128,7 @@ fn all_shared_exr_probes_load() {
         let (m, r) = load_ok(&valid(&format!("{name}.exr")));
         assert_eq!((m.width(), m.height()), (1024, 512), "{name}");
         assert_eq!(r.format, "exr");
-        assert_eq!(r.compression.as_deref(), Some("zip block"), "{name}");
+        assert_eq!(r.compression.as_deref(), Some("zip"), "{name}");
         assert_eq!(r.channels, ["B", "G", "R"], "{name}: stored alphabetically");
         assert_eq!(r.non_finite_replaced, 0);
         assert!(m
@@ -566,7 +566,7 @@ fn undecodable_codec_is_unsupported() {
     let e = expect_err(&invalid_fixture("htj2k.exr"), &LoadOptions::default());
     match &e {
         EnvError::Unsupported { what, hint, .. } => {
-            assert!(what.contains("ht j2k"), "{what}");
+            assert!(what.contains("htj2k256"), "{what}");
             assert!(hint.contains("oiiotool"), "{hint}");
         }
         other => panic!("{other:?}"),
@@ -631,7 +631,7 @@ fn write_exr_round_trips_float_exactly_and_half_to_half_precision() {
     write_exr(&p, &m, false).unwrap();
     let (back, r) = load_ok(&p);
     assert_eq!(back, m);
-    assert_eq!(r.compression.as_deref(), Some("zip block"));
+    assert_eq!(r.compression.as_deref(), Some("zip"));
     assert_eq!(r.channels, ["B", "G", "R"]);
 
     let p = dir.path().join("half.exr");

@@ -96,7 +96,7 @@ pub struct LoadOptions {
 pub struct LoadReport {
     /// `"exr"` or `"hdr"`.
     pub format: String,
-    /// The codec named in the file: for EXR the `exr` crate's name (`"zip block"`, `"dwab"`, ...);
+    /// The codec named in the file: for EXR OpenEXR's name (`"zip"`, `"zips"`, `"piz"`, `"dwab"`, ...);
     /// for `.hdr` `"rle"` (new-style run-length scanlines) or `"uncompressed"` (flat or old-style RLE).
     pub compression: Option<String>,
     pub source_width: usize,
@@ -317,9 +317,23 @@ fn map_exr_error(name: &Path, err: exr::error::Error, compression: Option<&str>)
 }
 
 fn compression_name(c: exr::compression::Compression) -> String {
-    // Display gives e.g. "zip block compression"; keep the codec name.
-    let s = c.to_string();
-    s.strip_suffix(" compression").unwrap_or(&s).to_string()
+    use exr::compression::Compression as C;
+    // OpenEXR's own names (as `exrheader` and `oiiotool --compression` spell them).
+    match c {
+        C::Uncompressed => "none",
+        C::RLE => "rle",
+        C::ZIP1 => "zips",
+        C::ZIP16 => "zip",
+        C::PIZ => "piz",
+        C::PXR24 => "pxr24",
+        C::B44 => "b44",
+        C::B44A => "b44a",
+        C::DWAA(_) => "dwaa",
+        C::DWAB(_) => "dwab",
+        C::HTJ2K32 => "htj2k32",
+        C::HTJ2K256 => "htj2k256",
+    }
+    .to_string()
 }
 
 fn load_exr_inner(
@@ -387,7 +401,8 @@ fn load_exr_inner(
         return Err(unsupported(
             name,
             "a cube-face environment map",
-            "convert it to a lat-long map, e.g. `exrenvmap -l in.exr out.exr` (OpenEXR tools)",
+            "convert it to a lat-long map, e.g. `exrenvmap -l -w 1024 in.exr out.exr` (OpenEXR tools; \
+             check the orientation afterwards, OpenEXR's lat-long azimuth may differ from relume's)",
         ));
     }
     for &i in &pick.rgb {
@@ -413,7 +428,9 @@ fn load_exr_inner(
     ) {
         return Err(unsupported(
             name,
-            format!("{comp} compression (High-Throughput JPEG 2000) cannot be decoded"),
+            format!(
+                "{comp} compression (High-Throughput JPEG 2000) is not decoded by the `exr` crate"
+            ),
             REENCODE_HINT,
         ));
     }
