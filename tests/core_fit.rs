@@ -156,3 +156,20 @@ fn f16_conversion_rejects_values_above_65504() {
     let e = b.to_f16().unwrap_err().to_string();
     assert!(e.contains("70000") && e.contains("f32"), "{e}");
 }
+
+#[test]
+fn f16_simd_path_matches_portable_path() {
+    use half::f16;
+    let n = 24 * 50 + 7; // exercises the tail
+    let x: Vec<f16> = (0..n).map(|i| f16::from_f32(((i * 37) % 501) as f32 / 7.0 - 20.0)).collect();
+    let c = [0.3f32, -1.25, 2.0];
+    let mut a: Vec<f32> = (0..n).map(|i| i as f32 * 0.01).collect();
+    let mut b = a.clone();
+    let mut scratch = vec![0.0f32; n];
+    relume::relight::accumulate_f16_dispatch(&mut a, &x, &c);
+    relume::relight::accumulate_f16_portable(&mut b, &x, &c, &mut scratch);
+    for (p, q) in a.iter().zip(&b) {
+        // FMA rounds once, the portable path twice.
+        assert!((p - q).abs() <= 1e-6 * q.abs().max(1.0), "{p} vs {q}");
+    }
+}
