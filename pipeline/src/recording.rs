@@ -382,7 +382,7 @@ fn check_meta(path: &Path, m: &Manifest) -> Result<(), RecordingError> {
     }
     if let Some(t) = m.tracking_period {
         let n = m.conditions.len() as u32;
-        if t < 2 || (t - 1) % n != 0 {
+        if t < 2 || (t - 1) % n > 0 {
             return Err(RecordingError::field(
                 path,
                 "tracking_period",
