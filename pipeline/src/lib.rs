@@ -6,7 +6,10 @@
 pub mod demux;
 pub mod frame;
 pub mod image;
+pub mod metrics;
 pub mod recording;
+pub mod run;
+pub mod sink;
 pub mod source;
 mod util;
 
@@ -18,6 +21,8 @@ pub use image::{BufferPool, Frame, Image, Layout, PoolStats, Sample};
 pub use recording::{
     Manifest, Recording, RecordingError, RecordingMeta, RecordingWriter, ReplayForm,
 };
+pub use run::{run, RunConfig, RunError, RunMode, RunSummary, StepOutput, StepProcessor, StopFlag};
+pub use sink::{AttrValue, OutputFrame, Sink, SinkError};
 pub use source::{
     BoxError, Fault, FaultySource, FnSource, ReplaySource, Source, SourceError, SourceInfo,
 };

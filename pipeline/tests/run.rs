@@ -1,0 +1,424 @@
+//! Runtime tests: back-pressure without loss offline, bounded queues, drop-oldest in live mode,
+//! sink and processor failures, stop flag, step order with out-of-order workers, resume, and the
+//! accounting equations after every injected fault.
+
+mod common;
+use common::*;
+use relume_pipeline::sink::{CollectSink, ExrSequenceSink};
+use relume_pipeline::source::FnSource;
+use relume_pipeline::{
+    run, BasisSet, BoxError, DemuxConfig, DemuxMode, Fault, FaultySource, FrameMeta, GapPolicy,
+    Image, Label, OutputFrame, PhaseSource, RunConfig, RunError, RunMode, RunSummary, Sink,
+    SinkError, StepOutput, StepProcessor, StopFlag,
+};
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::Arc;
+use std::time::Duration;
+
+/// Writes the step number everywhere, condition 0's marker into pixel (0,0); optional delay.
+struct TestProcessor {
+    delay: fn(u64) -> Duration,
+    fail_at: Option<u64>,
+}
+
+impl StepProcessor for TestProcessor {
+    fn process(&self, set: &BasisSet, out: &mut Image<f32>) -> Result<StepOutput, BoxError> {
+        std::thread::sleep((self.delay)(set.step));
+        if self.fail_at == Some(set.step) {
+            return Err("synthetic relight failure".into());
+        }
+        out.fill(set.step as f32);
+        Ok(StepOutput {
+            attributes: vec![(
+                "relume.indices".into(),
+                relume_pipeline::AttrValue::FloatVec(
+                    set.indices.iter().map(|&i| i as f32).collect(),
+                ),
+            )],
+        })
+    }
+}
+
+fn processor(delay: fn(u64) -> Duration) -> Arc<dyn StepProcessor> {
+    Arc::new(TestProcessor {
+        delay,
+        fail_at: None,
+    })
+}
+
+fn no_delay(_: u64) -> Duration {
+    Duration::ZERO
+}
+
+struct SlowSink<S> {
+    inner: S,
+    delay: Duration,
+    fail_at: Option<u64>,
+    stop_after: Option<(u64, StopFlag)>,
+}
+
+impl<S: Sink> Sink for SlowSink<S> {
+    fn write(&mut self, f: &OutputFrame<'_>) -> Result<(), SinkError> {
+        std::thread::sleep(self.delay);
+        if self.fail_at == Some(f.step) {
+            return Err(SinkError::Other {
+                step: f.step,
+                message: "disk full (synthetic)".into(),
+            });
+        }
+        if let Some((n, stop)) = &self.stop_after {
+            if f.sequence + 1 >= *n {
+                stop.stop();
+            }
+        }
+        self.inner.write(f)
+    }
+    fn finish(&mut self) -> Result<(), SinkError> {
+        self.inner.finish()
+    }
+    fn completed_steps(&self) -> std::collections::BTreeSet<u64> {
+        self.inner.completed_steps()
+    }
+}
+
+fn slow<S: Sink>(inner: S, ms: u64) -> SlowSink<S> {
+    SlowSink {
+        inner,
+        delay: Duration::from_millis(ms),
+        fail_at: None,
+        stop_after: None,
+    }
+}
+
+fn steps_of(c: &CollectSink) -> Vec<u64> {
+    c.frames.lock().unwrap().iter().map(|f| f.step).collect()
+}
+
+fn ok(s: &RunSummary) {
+    s.check_accounting()
+        .unwrap_or_else(|e| panic!("{e}\n{s:#?}"));
+}
+
+#[test]
+fn offline_slow_sink_loses_nothing_and_queues_stay_bounded() {
+    let (n, t) = (3, Some(4));
+    let collect = CollectSink::new(false);
+    let cfg = RunConfig {
+        workers: 2,
+        queue_capacity: 3,
+        ..Default::default()
+    };
+    let s = run(
+        Box::new(source(n, t, 120, 0, true)),
+        DemuxConfig::new(n, t, 100.0),
+        processor(no_delay),
+        Box::new(slow(collect.clone(), 3)),
+        cfg,
+    )
+    .unwrap();
+    ok(&s);
+    assert_eq!(s.time_steps, 30);
+    assert_eq!(s.output_frames, 30);
+    assert_eq!(s.dropped_frames, 0);
+    assert_eq!(s.rejected_frames, 0);
+    assert_eq!(s.used_frames, 120);
+    assert_eq!(steps_of(&collect), (0..30).collect::<Vec<_>>());
+    for q in &s.metrics.queues {
+        assert!(
+            q.high_water <= q.capacity,
+            "queue {} high water {} > {}",
+            q.name,
+            q.high_water,
+            q.capacity
+        );
+    }
+    assert!(
+        s.metrics.queue("frames").unwrap().high_water >= 2,
+        "the slow sink backs up the source"
+    );
+    // Output buffers are recycled: allocations bounded by the in-flight window, not by steps.
+    assert!(
+        s.output_pool.allocations <= 3 + 2 + 2,
+        "{:?}",
+        s.output_pool
+    );
+    assert!(s.output_pool.reuses >= 20, "{:?}", s.output_pool);
+    println!("{s}");
+}
+
+#[test]
+fn output_is_in_step_order_when_workers_finish_out_of_order() {
+    let n = 2;
+    let collect = CollectSink::new(true);
+    fn uneven(step: u64) -> Duration {
+        Duration::from_millis([12, 1, 6, 0][step as usize % 4])
+    }
+    let s = run(
+        Box::new(source(n, None, 80, 0, true)),
+        DemuxConfig::new(n, None, 100.0),
+        processor(uneven),
+        Box::new(collect.clone()),
+        RunConfig {
+            workers: 4,
+            queue_capacity: 4,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    ok(&s);
+    let frames = collect.frames.lock().unwrap();
+    assert_eq!(frames.len(), 40);
+    for (k, f) in frames.iter().enumerate() {
+        assert_eq!(f.step, k as u64);
+        assert_eq!(f.sequence, k as u64);
+        assert_eq!(
+            f.image.as_ref().unwrap().data()[0],
+            k as f32,
+            "image belongs to its step"
+        );
+    }
+    assert!(
+        s.metrics.queue("reorder").unwrap().high_water >= 2,
+        "workers did finish out of order"
+    );
+    assert!(s.metrics.queue("reorder").unwrap().high_water <= 8);
+}
+
+#[test]
+fn failing_sink_stops_with_error_naming_the_step_and_earlier_frames_exist() {
+    let dir = tempfile::tempdir().unwrap();
+    let exr = ExrSequenceSink::new(dir.path(), "relit", 25.0).unwrap();
+    let sink = SlowSink {
+        inner: exr,
+        delay: Duration::ZERO,
+        fail_at: Some(5),
+        stop_after: None,
+    };
+    let e = run(
+        Box::new(source(2, None, 400, 0, true)),
+        DemuxConfig::new(2, None, 100.0),
+        processor(no_delay),
+        Box::new(sink),
+        RunConfig::default(),
+    )
+    .unwrap_err();
+    assert!(matches!(e, RunError::Sink { step: 5, .. }), "{e}");
+    assert!(e.to_string().contains("step 5"), "{e}");
+    for k in 0..5 {
+        assert!(
+            dir.path().join(format!("relit.{k:06}.exr")).exists(),
+            "step {k} written"
+        );
+    }
+    assert!(!dir.path().join("relit.000005.exr").exists());
+    let s = e.summary().unwrap();
+    ok(s);
+    assert!(s.stopped_early);
+    assert_eq!(s.output_frames, 5);
+    assert!(
+        s.input_frames < 400,
+        "the source stopped early ({} frames read)",
+        s.input_frames
+    );
+    // No temporary files left behind.
+    assert!(std::fs::read_dir(dir.path()).unwrap().all(|e| !e
+        .unwrap()
+        .file_name()
+        .to_string_lossy()
+        .ends_with(".tmp")));
+}
+
+#[test]
+fn processor_failure_stops_with_error_naming_the_step() {
+    let collect = CollectSink::new(false);
+    let e = run(
+        Box::new(source(2, None, 100, 0, true)),
+        DemuxConfig::new(2, None, 100.0),
+        Arc::new(TestProcessor {
+            delay: no_delay,
+            fail_at: Some(7),
+        }),
+        Box::new(collect.clone()),
+        RunConfig::default(),
+    )
+    .unwrap_err();
+    assert!(matches!(e, RunError::Process { step: 7, .. }), "{e}");
+    ok(e.summary().unwrap());
+    assert_eq!(steps_of(&collect), (0..7).collect::<Vec<_>>());
+}
+
+#[test]
+fn stop_flag_mid_run_ends_cleanly() {
+    let n = 3;
+    let stop = StopFlag::new();
+    // An endless source.
+    let mut i = 0u64;
+    let src = FnSource::new(info(n, None, 100.0, true), move || {
+        let label = Label::Condition((i % n as u64) as u32);
+        let m = FrameMeta {
+            index: i,
+            timestamp: i as f64 / 100.0,
+            label,
+        };
+        i += 1;
+        Ok(Some((m, make_frame(m.index, label, n, 1.0))))
+    });
+    let collect = CollectSink::new(false);
+    let sink = SlowSink {
+        inner: collect.clone(),
+        delay: Duration::from_millis(1),
+        fail_at: None,
+        stop_after: Some((10, stop.clone())),
+    };
+    let s = run(
+        Box::new(src),
+        DemuxConfig::new(n, None, 100.0),
+        processor(no_delay),
+        Box::new(sink),
+        RunConfig {
+            stop: stop.clone(),
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    ok(&s);
+    assert!(s.stopped_early);
+    let steps = steps_of(&collect);
+    assert!(
+        steps.len() >= 10 && steps.len() < 40,
+        "{} frames",
+        steps.len()
+    );
+    assert_eq!(
+        steps,
+        (0..steps.len() as u64).collect::<Vec<_>>(),
+        "no holes"
+    );
+}
+
+#[test]
+fn live_mode_drops_oldest_work_and_keeps_accounting() {
+    let n = 2;
+    let collect = CollectSink::new(false);
+    let s = run(
+        Box::new(source(n, None, 400, 0, true)),
+        DemuxConfig::new(n, None, 100.0),
+        processor(no_delay),
+        Box::new(slow(collect.clone(), 2)),
+        RunConfig {
+            mode: RunMode::Live,
+            workers: 1,
+            queue_capacity: 2,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    ok(&s);
+    assert!(s.dropped_frames > 0, "{s:#?}");
+    assert!(s.frame_drops.live_queue + s.frame_drops.live_work > 0);
+    let steps = steps_of(&collect);
+    assert!(steps.windows(2).all(|w| w[0] < w[1]), "still in step order");
+    assert!((steps.len() as u64) < 200);
+}
+
+#[test]
+fn accounting_holds_after_each_injected_fault() {
+    let (n, t) = (3, Some(4));
+    let faults = [
+        vec![],
+        vec![Fault::Drop(10)],
+        vec![Fault::DropHidden(21)],
+        vec![Fault::Duplicate(7), Fault::Duplicate(8)],
+        vec![Fault::SwapWithNext(13)],
+        vec![Fault::SwapWithNext(16)],
+        vec![Fault::Stall(30, Duration::from_millis(20))],
+        (40..55).map(Fault::Drop).collect(),
+    ];
+    for f in faults {
+        for labelled in [true, false] {
+            for mode in [DemuxMode::Block, DemuxMode::Sliding] {
+                for policy in [GapPolicy::SkipStep, GapPolicy::ReuseLast] {
+                    let mut cfg = DemuxConfig::new(n, t, 100.0);
+                    cfg.mode = mode;
+                    cfg.policy = policy;
+                    cfg.luminance_stride = 2;
+                    if !labelled {
+                        cfg.phase = PhaseSource::Tracking { min_ratio: 1.2 };
+                    }
+                    let src = FaultySource::new(source(n, t, 120, 1, labelled), f.clone());
+                    let s = run(
+                        Box::new(src),
+                        cfg,
+                        processor(no_delay),
+                        Box::new(CollectSink::new(false)),
+                        RunConfig::default(),
+                    )
+                    .unwrap();
+                    let ctx = format!("{f:?} labelled={labelled} {mode:?} {policy:?}");
+                    s.check_accounting()
+                        .unwrap_or_else(|e| panic!("{ctx}: {e}"));
+                    assert!(s.output_frames > 0, "{ctx}");
+                    let dup = f
+                        .iter()
+                        .filter(|x| matches!(x, Fault::Duplicate(_)))
+                        .count() as u64;
+                    assert!(s.demux.duplicates == dup, "{ctx}: {:?}", s.demux);
+                    if f.is_empty() {
+                        assert_eq!(s.dropped_frames, 0, "{ctx}");
+                    }
+                }
+            }
+        }
+    }
+}
+
+#[test]
+fn exr_sink_resume_skips_steps_already_written() {
+    let dir = tempfile::tempdir().unwrap();
+    let sink = SlowSink {
+        inner: ExrSequenceSink::new(dir.path(), "relit", 25.0).unwrap(),
+        delay: Duration::ZERO,
+        fail_at: Some(4),
+        stop_after: None,
+    };
+    let mk = || Box::new(source(2, None, 20, 0, true));
+    run(
+        mk(),
+        DemuxConfig::new(2, None, 100.0),
+        processor(no_delay),
+        Box::new(sink),
+        RunConfig::default(),
+    )
+    .unwrap_err();
+    let processed = Arc::new(AtomicUsize::new(0));
+    struct Counting(Arc<AtomicUsize>);
+    impl StepProcessor for Counting {
+        fn process(&self, set: &BasisSet, out: &mut Image<f32>) -> Result<StepOutput, BoxError> {
+            self.0.fetch_add(1, Ordering::SeqCst);
+            out.fill(set.step as f32);
+            Ok(StepOutput::default())
+        }
+    }
+    let sink = ExrSequenceSink::new(dir.path(), "relit", 25.0)
+        .unwrap()
+        .resume(true);
+    let s = run(
+        mk(),
+        DemuxConfig::new(2, None, 100.0),
+        Arc::new(Counting(processed.clone())),
+        Box::new(sink),
+        RunConfig::default(),
+    )
+    .unwrap();
+    ok(&s);
+    assert_eq!(s.step_skips.resumed, 4);
+    assert_eq!(s.output_frames, 6);
+    assert_eq!(
+        processed.load(Ordering::SeqCst),
+        6,
+        "resumed steps are not relit"
+    );
+    for k in 0..10 {
+        assert!(dir.path().join(format!("relit.{k:06}.exr")).exists());
+    }
+}
