@@ -374,33 +374,57 @@ pub fn srgb_encode(v: f32) -> f32 {
     }
 }
 
-impl Display8 {
-    /// A 256-entry-per-stop lookup would be faster; this keeps the maths plain.
+/// A [`Display8`] ready to apply: tone map, then a 65536-entry sRGB lookup table.
+#[derive(Clone)]
+pub struct Encode8 {
+    display: Display8,
+    scale: f32,
+    lut: Vec<u8>,
+}
+
+impl Encode8 {
+    /// Builds the table.
+    pub fn new(display: Display8) -> Self {
+        let lut = (0..=65535u32)
+            .map(|i| (srgb_encode(i as f32 / 65535.0) * 255.0 + 0.5) as u8)
+            .collect();
+        Self {
+            display,
+            scale: display.exposure.exp2(),
+            lut,
+        }
+    }
+
+    /// The settings.
+    pub fn display(&self) -> Display8 {
+        self.display
+    }
+
+    /// One linear sample to 8-bit sRGB (NaN and negatives to 0).
     #[inline]
-    pub fn encode(&self, v: f32, scale: f32) -> u8 {
-        let x = (v * scale).max(0.0);
-        let x = match self.tonemap {
+    pub fn encode(&self, v: f32) -> u8 {
+        let x = (v * self.scale).max(0.0);
+        let x = match self.display.tonemap {
             ToneMap::Clamp => x.min(1.0),
             ToneMap::Reinhard => x / (1.0 + x),
         };
-        (srgb_encode(x) * 255.0 + 0.5) as u8
+        self.lut[(x * 65535.0 + 0.5) as usize]
     }
 
     /// Interleaved 8-bit sRGB of an image.
     pub fn to_rgb8(&self, img: &Image<f32>, out: &mut Vec<u8>) {
-        let scale = self.exposure.exp2();
         let (w, h) = (img.width(), img.height());
         out.clear();
         out.reserve(w * h * 3);
         match img.layout() {
-            Layout::Interleaved => out.extend(img.data().iter().map(|&v| self.encode(v, scale))),
+            Layout::Interleaved => out.extend(img.data().iter().map(|&v| self.encode(v))),
             Layout::Planar => {
                 let n = w * h;
                 let d = img.data();
-                for i in 0..n {
-                    out.push(self.encode(d[i], scale));
-                    out.push(self.encode(d[n + i], scale));
-                    out.push(self.encode(d[2 * n + i], scale));
+                let (r, rest) = d.split_at(n);
+                let (g, b) = rest.split_at(n);
+                for ((&r, &g), &b) in r.iter().zip(g).zip(b) {
+                    out.extend_from_slice(&[self.encode(r), self.encode(g), self.encode(b)]);
                 }
             }
         }
@@ -411,7 +435,7 @@ impl Display8 {
 pub struct PngSequenceSink {
     dir: PathBuf,
     name: String,
-    display: Display8,
+    display: Encode8,
     buf: Vec<u8>,
 }
 
@@ -434,7 +458,7 @@ impl PngSequenceSink {
         Ok(Self {
             dir,
             name: name.into(),
-            display,
+            display: Encode8::new(display),
             buf: Vec::new(),
         })
     }
@@ -478,6 +502,7 @@ pub enum Y4mChroma {
 }
 
 /// BT.709 full-range Y'CbCr of sRGB-encoded values in [0, 1].
+#[cfg(feature = "v4l2")]
 #[inline]
 fn ycbcr(r: f32, g: f32, b: f32) -> (f32, f32, f32) {
     let y = 0.2126 * r + 0.7152 * g + 0.0722 * b;
@@ -486,14 +511,25 @@ fn ycbcr(r: f32, g: f32, b: f32) -> (f32, f32, f32) {
     (y, cb, cr)
 }
 
+/// Full-range BT.709 Y'CbCr of one 8-bit sRGB pixel, fixed point (within 1 code of the float
+/// formula).
 #[inline]
-fn q8(v: f32) -> u8 {
-    (v * 255.0 + 0.5).clamp(0.0, 255.0) as u8
+fn ycbcr8(r: u8, g: u8, b: u8) -> (u8, i32, i32) {
+    let (r, g, b) = (r as i32, g as i32, b as i32);
+    let y = (54 * r + 183 * g + 19 * b + 128) >> 8;
+    let cb = ((b - y) * 138 + 128) >> 8;
+    let cr = ((r - y) * 163 + 128) >> 8;
+    (y.clamp(0, 255) as u8, cb, cr)
+}
+
+#[inline]
+fn chroma8(c: i32) -> u8 {
+    (c + 128).clamp(0, 255) as u8
 }
 
 /// Converts one frame to Y'CbCr planes (full range, BT.709) after the display transform.
 fn to_ycbcr_planes(
-    display: &Display8,
+    display: &Encode8,
     img: &Image<f32>,
     chroma: Y4mChroma,
     rgb: &mut Vec<u8>,
@@ -502,22 +538,22 @@ fn to_ycbcr_planes(
     display.to_rgb8(img, rgb);
     let (w, h) = (img.width(), img.height());
     out.clear();
-    let px = |i: usize| {
-        let r = rgb[3 * i] as f32 / 255.0;
-        let g = rgb[3 * i + 1] as f32 / 255.0;
-        let b = rgb[3 * i + 2] as f32 / 255.0;
-        ycbcr(r, g, b)
-    };
+    let px = |i: usize| ycbcr8(rgb[3 * i], rgb[3 * i + 1], rgb[3 * i + 2]);
     match chroma {
         Y4mChroma::C444 => {
             out.resize(w * h * 3, 0);
             let (yp, rest) = out.split_at_mut(w * h);
             let (cbp, crp) = rest.split_at_mut(w * h);
-            for i in 0..w * h {
-                let (y, cb, cr) = px(i);
-                yp[i] = q8(y);
-                cbp[i] = q8(cb);
-                crp[i] = q8(cr);
+            for (i, ((y, cb), cr)) in yp
+                .iter_mut()
+                .zip(cbp.iter_mut())
+                .zip(crp.iter_mut())
+                .enumerate()
+            {
+                let (py, pb, pr) = px(i);
+                *y = py;
+                *cb = chroma8(pb);
+                *cr = chroma8(pr);
             }
         }
         Y4mChroma::C420Jpeg => {
@@ -526,18 +562,18 @@ fn to_ycbcr_planes(
             let (yp, rest) = out.split_at_mut(w * h);
             let (cbp, crp) = rest.split_at_mut(cw * ch);
             for (i, y) in yp.iter_mut().enumerate() {
-                *y = q8(px(i).0);
+                *y = px(i).0;
             }
             for cy in 0..ch {
                 for cx in 0..cw {
-                    let (mut cb, mut cr) = (0.0, 0.0);
+                    let (mut cb, mut cr) = (0, 0);
                     for (dx, dy) in [(0, 0), (1, 0), (0, 1), (1, 1)] {
                         let (_, b, r) = px((2 * cy + dy) * w + 2 * cx + dx);
                         cb += b;
                         cr += r;
                     }
-                    cbp[cy * cw + cx] = q8(cb / 4.0);
-                    crp[cy * cw + cx] = q8(cr / 4.0);
+                    cbp[cy * cw + cx] = chroma8((cb + 2) >> 2);
+                    crp[cy * cw + cx] = chroma8((cr + 2) >> 2);
                 }
             }
         }
@@ -551,7 +587,7 @@ pub struct Y4mSink {
     out: Box<dyn Write + Send>,
     fps: f64,
     chroma: Y4mChroma,
-    display: Display8,
+    display: Encode8,
     size: Option<(usize, usize)>,
     rgb: Vec<u8>,
     planes: Vec<u8>,
@@ -592,7 +628,7 @@ impl Y4mSink {
             out,
             fps,
             chroma,
-            display,
+            display: Encode8::new(display),
             size: None,
             rgb: Vec::new(),
             planes: Vec::new(),
@@ -796,7 +832,7 @@ mod v4l2_out {
         device: String,
         dev: Option<v4l::Device>,
         file: Option<std::fs::File>,
-        display: Display8,
+        display: Encode8,
         size: Option<(usize, usize)>,
         rgb: Vec<u8>,
         yuyv: Vec<u8>,
@@ -834,7 +870,7 @@ mod v4l2_out {
                 device: device.into(),
                 dev: Some(dev),
                 file: None,
-                display,
+                display: Encode8::new(display),
                 size: None,
                 rgb: Vec::new(),
                 yuyv: Vec::new(),

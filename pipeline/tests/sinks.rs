@@ -41,9 +41,15 @@ fn exr_sink_output_is_readable_with_attributes() {
             .unwrap()
             .compression(compression);
         let attrs = vec![
-            ("relume.weights".to_string(), AttrValue::FloatVec(vec![0.5, -1.25, 2.0])),
+            (
+                "relume.weights".to_string(),
+                AttrValue::FloatVec(vec![0.5, -1.25, 2.0]),
+            ),
             ("relume.emRotation".to_string(), AttrValue::Float(12.5)),
-            ("relume.env".to_string(), AttrValue::Text("grace.exr".into())),
+            (
+                "relume.env".to_string(),
+                AttrValue::Text("grace.exr".into()),
+            ),
         ];
         let img = gradient(16, 8, 3.0);
         write_frames(&mut sink, std::slice::from_ref(&img), &attrs);
@@ -54,23 +60,43 @@ fn exr_sink_output_is_readable_with_attributes() {
         let ch = h.shared_attributes.chromaticities.expect("chromaticities");
         assert!((ch.red.0 - 0.64).abs() < 1e-6 && (ch.white.1 - 0.329).abs() < 1e-6);
         let other = &h.own_attributes.other;
-        let get = |k: &str| other.get(&exr::meta::attribute::Text::from(k)).cloned().unwrap_or_else(|| panic!("{k} missing: {other:?}"));
+        let get = |k: &str| {
+            other
+                .get(&exr::meta::attribute::Text::from(k))
+                .cloned()
+                .unwrap_or_else(|| panic!("{k} missing: {other:?}"))
+        };
         match get("relume.weights") {
             exr::meta::attribute::AttributeValue::Custom { kind, bytes } => {
                 assert_eq!(kind.to_string(), "floatvector");
-                let v: Vec<f32> = bytes.chunks(4).map(|b| f32::from_le_bytes(b.try_into().unwrap())).collect();
+                let v: Vec<f32> = bytes
+                    .chunks(4)
+                    .map(|b| f32::from_le_bytes(b.try_into().unwrap()))
+                    .collect();
                 assert_eq!(v, vec![0.5, -1.25, 2.0]);
             }
             v => panic!("weights stored as {v:?}"),
         }
-        assert_eq!(get("relume.emRotation"), exr::meta::attribute::AttributeValue::F32(12.5));
-        assert_eq!(get("relume.env"), exr::meta::attribute::AttributeValue::Text("grace.exr".into()));
-        assert_eq!(h.channels.list[0].sample_type, exr::meta::attribute::SampleType::F16);
+        assert_eq!(
+            get("relume.emRotation"),
+            exr::meta::attribute::AttributeValue::F32(12.5)
+        );
+        assert_eq!(
+            get("relume.env"),
+            exr::meta::attribute::AttributeValue::Text("grace.exr".into())
+        );
+        assert_eq!(
+            h.channels.list[0].sample_type,
+            exr::meta::attribute::SampleType::F16
+        );
         let back = read_exr_frame(&path, 0, &BufferPool::new(1)).unwrap();
         for (x, y) in [(0, 0), (15, 7), (9, 3)] {
             let (a, b) = (img.get(x, y), back.get(x, y));
             for c in 0..3 {
-                assert!((a[c] - b[c]).abs() <= a[c].abs() * 1e-3, "({x},{y}) {a:?} vs {b:?}");
+                assert!(
+                    (a[c] - b[c]).abs() <= a[c].abs() * 1e-3,
+                    "({x},{y}) {a:?} vs {b:?}"
+                );
             }
         }
     }
@@ -83,9 +109,19 @@ fn png_sink_tone_maps_and_encodes_srgb() {
     img.set(0, 0, [0.0, 0.5, 1.0]);
     img.set(1, 0, [2.0, 0.001, -1.0]);
     for (name, tm, exposure) in [("c", ToneMap::Clamp, 0.0), ("r", ToneMap::Reinhard, 1.0)] {
-        let mut sink = PngSequenceSink::new(dir.path(), name, Display8 { tonemap: tm, exposure }).unwrap();
+        let mut sink = PngSequenceSink::new(
+            dir.path(),
+            name,
+            Display8 {
+                tonemap: tm,
+                exposure,
+            },
+        )
+        .unwrap();
         write_frames(&mut sink, std::slice::from_ref(&img), &[]);
-        let png = image::open(dir.path().join(format!("{name}.000000.png"))).unwrap().to_rgb8();
+        let png = image::open(dir.path().join(format!("{name}.000000.png")))
+            .unwrap()
+            .to_rgb8();
         let q = |v: f32| (srgb_encode(v) * 255.0 + 0.5) as u8;
         match tm {
             ToneMap::Clamp => {
@@ -100,7 +136,11 @@ fn png_sink_tone_maps_and_encodes_srgb() {
         }
     }
     assert_eq!(q_mid(), 188, "sRGB(0.5) = 188");
-    assert!("bogus".parse::<ToneMap>().unwrap_err().to_string().contains("reinhard"));
+    assert!("bogus"
+        .parse::<ToneMap>()
+        .unwrap_err()
+        .to_string()
+        .contains("reinhard"));
 }
 
 fn q_mid() -> u8 {
@@ -108,13 +148,21 @@ fn q_mid() -> u8 {
 }
 
 fn have(tool: &str) -> bool {
-    Command::new(tool).arg("-version").output().is_ok_and(|o| o.status.success())
+    Command::new(tool)
+        .arg("-version")
+        .output()
+        .is_ok_and(|o| o.status.success())
 }
 
 #[test]
 fn y4m_output_has_the_right_structure_and_decodes() {
-    let frames: Vec<_> = (0..7).map(|k| gradient(32, 18, 1.0 + k as f32 * 0.1)).collect();
-    for (chroma, tag, bytes) in [(Y4mChroma::C444, "C444", 32 * 18 * 3), (Y4mChroma::C420Jpeg, "C420jpeg", 32 * 18 * 3 / 2)] {
+    let frames: Vec<_> = (0..7)
+        .map(|k| gradient(32, 18, 1.0 + k as f32 * 0.1))
+        .collect();
+    for (chroma, tag, bytes) in [
+        (Y4mChroma::C444, "C444", 32 * 18 * 3),
+        (Y4mChroma::C420Jpeg, "C420jpeg", 32 * 18 * 3 / 2),
+    ] {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("out.y4m");
         let mut sink = Y4mSink::new(&path, 25.0, chroma, Display8::default()).unwrap();
@@ -122,15 +170,32 @@ fn y4m_output_has_the_right_structure_and_decodes() {
         let data = std::fs::read(&path).unwrap();
         let header_end = data.iter().position(|&b| b == b'\n').unwrap();
         let header = std::str::from_utf8(&data[..header_end]).unwrap();
-        assert_eq!(header, format!("YUV4MPEG2 W32 H18 F25:1 Ip A1:1 {tag} XCOLORRANGE=FULL"));
+        assert_eq!(
+            header,
+            format!("YUV4MPEG2 W32 H18 F25:1 Ip A1:1 {tag} XCOLORRANGE=FULL")
+        );
         assert_eq!(data.len(), header_end + 1 + 7 * (6 + bytes));
         if have("ffprobe") {
             let out = Command::new("ffprobe")
-                .args(["-v", "error", "-count_frames", "-select_streams", "v:0", "-show_entries", "stream=nb_read_frames,width,height", "-of", "csv=p=0"])
+                .args([
+                    "-v",
+                    "error",
+                    "-count_frames",
+                    "-select_streams",
+                    "v:0",
+                    "-show_entries",
+                    "stream=nb_read_frames,width,height",
+                    "-of",
+                    "csv=p=0",
+                ])
                 .arg(&path)
                 .output()
                 .unwrap();
-            assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+            assert!(
+                out.status.success(),
+                "{}",
+                String::from_utf8_lossy(&out.stderr)
+            );
             let text = String::from_utf8_lossy(&out.stdout);
             assert_eq!(text.trim(), "32,18,7", "ffprobe says {text}");
         } else {
@@ -138,9 +203,23 @@ fn y4m_output_has_the_right_structure_and_decodes() {
         }
     }
     // 4:2:0 needs even sizes.
-    let mut sink = Y4mSink::new(tempfile::tempdir().unwrap().path().join("o.y4m"), 25.0, Y4mChroma::C420Jpeg, Display8::default()).unwrap();
+    let mut sink = Y4mSink::new(
+        tempfile::tempdir().unwrap().path().join("o.y4m"),
+        25.0,
+        Y4mChroma::C420Jpeg,
+        Display8::default(),
+    )
+    .unwrap();
     let odd = gradient(5, 4, 1.0);
-    let e = sink.write(&OutputFrame { step: 0, sequence: 0, timestamp: 0.0, image: &odd, attributes: &[] }).unwrap_err();
+    let e = sink
+        .write(&OutputFrame {
+            step: 0,
+            sequence: 0,
+            timestamp: 0.0,
+            image: &odd,
+            attributes: &[],
+        })
+        .unwrap_err();
     assert!(e.to_string().contains("even"), "{e}");
 }
 
@@ -148,16 +227,30 @@ fn y4m_output_has_the_right_structure_and_decodes() {
 fn sink_specs_parse_and_reject_bad_ones() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path().display();
-    let mut s = open_sink(&format!("exr:{d}/take.%06d.exr"), 25.0, Display8::default(), false).unwrap();
+    let mut s = open_sink(
+        &format!("exr:{d}/take.%06d.exr"),
+        25.0,
+        Display8::default(),
+        false,
+    )
+    .unwrap();
     write_frames(&mut s, &[gradient(4, 4, 1.0)], &[]);
     assert!(dir.path().join("take.000000.exr").exists());
     let mut s = open_sink(&format!("png:{d}/png"), 25.0, Display8::default(), false).unwrap();
     write_frames(&mut s, &[gradient(4, 4, 1.0)], &[]);
     assert!(dir.path().join("png/frame.000000.png").exists());
     for bad in ["nope", "exr:", "mp4:x", "y4m:"] {
-        let e = open_sink(bad, 25.0, Display8::default(), false).err().expect(bad);
+        let e = open_sink(bad, 25.0, Display8::default(), false)
+            .err()
+            .expect(bad);
         assert!(e.to_string().contains("sink"), "{e}");
     }
     #[cfg(not(feature = "v4l2"))]
-    assert!(open_sink("v4l2:/dev/video9", 25.0, Display8::default(), false).err().unwrap().to_string().contains("--features v4l2"));
+    assert!(
+        open_sink("v4l2:/dev/video9", 25.0, Display8::default(), false)
+            .err()
+            .unwrap()
+            .to_string()
+            .contains("--features v4l2")
+    );
 }
