@@ -107,6 +107,18 @@ impl DemuxConfig {
         }
     }
 
+    /// Defaults for a source: its conditions, tracking period and rate; labels if it has them,
+    /// else a tracking-frame lock (`min_ratio` 1.2). `None` if the source names no conditions
+    /// (a camera): build the config by hand with the condition count and a `Signature`.
+    pub fn for_source(info: &crate::source::SourceInfo) -> Option<Self> {
+        let n = info.conditions.as_ref()?.len();
+        let mut cfg = Self::new(n, info.tracking_period, info.fps);
+        if !info.labelled {
+            cfg.phase = PhaseSource::Tracking { min_ratio: 1.2 };
+        }
+        Some(cfg)
+    }
+
     /// Frames per schedule period: T with tracking frames, else N.
     pub fn period(&self) -> usize {
         self.tracking_period.map_or(self.conditions, |t| t as usize)

@@ -132,6 +132,19 @@ pub enum RunConfigError {
         /// Value given.
         value: usize,
     },
+    /// The source names a different number of conditions than the demuxer expects.
+    #[error(
+        "run: the source has {source_conditions} conditions, the demux config {demux_conditions}"
+    )]
+    ConditionsMismatch {
+        /// From `SourceInfo::conditions`.
+        source_conditions: usize,
+        /// From `DemuxConfig::conditions`.
+        demux_conditions: usize,
+    },
+    /// The source is unlabelled but the demuxer was told to trust labels.
+    #[error("run: the source's frames are unlabelled; use PhaseSource::Tracking or ::Signature, not Labels")]
+    UnlabelledSource,
     /// The processor asked for an empty output.
     #[error("run: output size {width}x{height} from the processor; both must be >= 1")]
     OutputSize {
@@ -434,8 +447,20 @@ pub fn run(
     config: RunConfig,
 ) -> Result<RunSummary, RunError> {
     config.validate()?;
-    let mut demuxer = Demuxer::new(demux)?;
     let info = source.info();
+    if let Some(names) = &info.conditions {
+        if names.len() != demux.conditions {
+            return Err(RunConfigError::ConditionsMismatch {
+                source_conditions: names.len(),
+                demux_conditions: demux.conditions,
+            }
+            .into());
+        }
+    }
+    if !info.labelled && demux.phase == crate::demux::PhaseSource::Labels {
+        return Err(RunConfigError::UnlabelledSource.into());
+    }
+    let mut demuxer = Demuxer::new(demux)?;
     let (ow, oh) = processor.output_size(&info);
     if ow == 0 || oh == 0 {
         return Err(RunConfigError::OutputSize {
