@@ -12,3 +12,4 @@ pub mod lights;
 pub mod method;
 pub mod relight;
 pub mod sh;
+pub mod sim;

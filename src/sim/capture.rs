@@ -1,0 +1,159 @@
+//! Time-multiplexed captures: a high-speed camera whose frame `k` is lit by the schedule of
+//! [`relume_pipeline::recording::schedule_label`] (condition `k mod N`, or with tracking period `T`
+//! a uniform tracking frame every `T` frames and the conditions in between), each frame rendered at
+//! its own timestamp `t0 + k / fps`, written through the pipeline's
+//! [`relume_pipeline::RecordingWriter`] (manifest.json + EXR frames + the fast f16 form).
+//!
+//! A static scene (no `motion` effect, or no keyframes) is rendered once as an OLAT stack and every
+//! frame is formed from it; a moving scene renders every frame at its own time (skipping LEDs the
+//! frame's pattern leaves off). Camera noise uses the frame index as its stream, so a capture is
+//! reproducible from the scene's seed.
+//!
+//! Dropped frames: the recorded-stream format stores what the camera delivered, without gaps
+//! (pipeline/RECORDING.md); drops are injected at replay by the pipeline. [`CaptureSpec::drop`] lists
+//! camera frames whose *lighting* is lost in the stage (the LEDs did not fire: the frame is black but
+//! for noise), the simulator's own fault model.
+
+use crate::sim::conditions::{Condition, ConditionSet};
+use crate::sim::image::Image;
+use crate::sim::render::{photograph, OlatStack, Renderer};
+use crate::sim::scene::Scene;
+use crate::sim::stage::Stage;
+use crate::sim::SimError;
+use relume_pipeline::recording::schedule_label;
+use relume_pipeline::{FrameMeta, Label, Layout, RecordingMeta, RecordingWriter};
+use std::path::Path;
+
+/// What to capture.
+#[derive(Clone, Debug)]
+pub struct CaptureSpec {
+    /// Number of camera frames.
+    pub frames: u64,
+    /// Camera frame rate.
+    pub fps: f64,
+    /// Time of frame 0, seconds.
+    pub t0: f64,
+    /// Tracking-frame period `T` (`T − 1` must be a multiple of the number of conditions).
+    pub tracking_period: Option<u32>,
+    /// Camera frames whose LEDs do not fire (black but for noise).
+    pub drop: Vec<u64>,
+    /// Write one EXR per frame.
+    pub write_exr: bool,
+    /// Write the fast f16 form.
+    pub write_fast: bool,
+}
+
+impl Default for CaptureSpec {
+    fn default() -> Self {
+        Self {
+            frames: 24,
+            fps: 240.0,
+            t0: 0.0,
+            tracking_period: None,
+            drop: Vec::new(),
+            write_exr: true,
+            write_fast: true,
+        }
+    }
+}
+
+/// The condition (or `None` = tracking/uniform) that lights camera frame `k`.
+#[must_use]
+pub fn frame_label(k: u64, n: usize, tracking_period: Option<u32>) -> Label {
+    schedule_label(k, n, tracking_period)
+}
+
+/// A summary of a written capture.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct CaptureSummary {
+    /// Frames written.
+    pub frames: u64,
+    /// Frames rendered individually (moving scene) — 0 for a static scene.
+    pub rendered_frames: u64,
+    /// Whether an OLAT stack was rendered once and reused.
+    pub from_olat: bool,
+}
+
+/// Renders frame `k` of a capture (without writing it).
+#[must_use]
+pub fn render_frame(
+    scene: &Scene,
+    stage: &Stage,
+    set: &ConditionSet,
+    spec: &CaptureSpec,
+    k: u64,
+    olat: Option<&OlatStack>,
+) -> (FrameMeta, Image) {
+    let label = frame_label(k, set.conditions.len(), spec.tracking_period);
+    let t = spec.t0 + k as f64 / spec.fps;
+    let uniform = Condition::uniform(stage);
+    let cond = match label {
+        Label::Condition(c) => &set.conditions[c as usize],
+        _ => &uniform,
+    };
+    let (w, h) = (scene.camera.width, scene.camera.height);
+    let radiance = if spec.drop.contains(&k) {
+        Image::black(w, h)
+    } else {
+        let powers = cond.led_powers(stage);
+        match olat {
+            Some(o) => o.weighted(&powers),
+            None => Renderer::new(scene, stage, t).render_weighted(&powers),
+        }
+    };
+    (
+        FrameMeta {
+            index: k,
+            timestamp: t,
+            label,
+        },
+        photograph(scene, &radiance, k),
+    )
+}
+
+/// Renders and writes a capture to `dir` (which must not hold a recording yet).
+///
+/// # Errors
+/// The pipeline's recording errors (as text, naming the file) or an inconsistent schedule.
+pub fn write_capture(
+    scene: &Scene,
+    stage: &Stage,
+    set: &ConditionSet,
+    spec: &CaptureSpec,
+    dir: &Path,
+) -> Result<CaptureSummary, SimError> {
+    if set.conditions.is_empty() {
+        return Err(SimError::Other(format!(
+            "condition set `{}` is empty",
+            set.name
+        )));
+    }
+    let meta = RecordingMeta {
+        width: scene.camera.width as u32,
+        height: scene.camera.height as u32,
+        fps: spec.fps,
+        conditions: set.conditions.iter().map(|c| c.name.clone()).collect(),
+        tracking_period: spec.tracking_period,
+        write_exr: spec.write_exr,
+        write_fast: spec.write_fast,
+    };
+    let rec_err = |e: relume_pipeline::RecordingError| SimError::Other(e.to_string());
+    let mut writer = RecordingWriter::create(dir, meta).map_err(rec_err)?;
+    let olat = scene
+        .is_static()
+        .then(|| Renderer::new(scene, stage, spec.t0).render_olat());
+    for k in 0..spec.frames {
+        let (fm, img) = render_frame(scene, stage, set, spec, k, olat.as_ref());
+        let flat: Vec<f32> = img.data.iter().flatten().copied().collect();
+        let pimg =
+            relume_pipeline::Image::from_vec(img.width, img.height, Layout::Interleaved, flat)
+                .ok_or_else(|| SimError::Other("frame buffer size mismatch".into()))?;
+        writer.push(&fm, &pimg).map_err(rec_err)?;
+    }
+    writer.finish().map_err(rec_err)?;
+    Ok(CaptureSummary {
+        frames: spec.frames,
+        rendered_frames: if olat.is_some() { 0 } else { spec.frames },
+        from_olat: olat.is_some(),
+    })
+}

@@ -1,0 +1,475 @@
+//! The renderer: per pixel one primary ray, then per LED the BRDF × cosine × visibility, giving the
+//! pixel's **light-transport vector** (its value in every OLAT image). The OLAT stack stores these
+//! vectors; a photograph under a pattern is their pattern-weighted sum; rendering with a pattern
+//! directly skips LEDs whose weight is zero.
+//!
+//! Shading model (each term only when its effect is listed):
+//! - diffuse: `albedo/π · max(n·l, 0)`; with `subsurface` and a material `wrap = w > 0`,
+//!   `albedo/π · max(n·l + w, 0)/(1 + w)²` (energy-conserving wrap lighting: light reaches past the
+//!   terminator as in skin, and the total reflected power under uniform light is unchanged);
+//! - `specular`: GGX microfacet (Smith G, Schlick F, `alpha = roughness²`). Each LED is a small
+//!   area light, not a point: its GGX `alpha²` is widened by `Ω_j / 4π` (the lobe's solid angle in
+//!   light space is about `4π alpha²`), so a near mirror reflects each LED's cell rather than a dot;
+//! - `shadows`: a shadow ray toward every LED with a non-zero contribution. A convex shape never
+//!   shadows itself, so it is skipped in its own shadow tests, and a scene of one convex shape casts
+//!   no shadow rays at all;
+//! - `interreflection`: one diffuse bounce, `samples` cosine-weighted rays per pixel on a fixed
+//!   stratified pattern (rotated per pixel by a seeded hash, so the result is deterministic); the
+//!   bounced surface is lit diffusely by the LEDs (with shadows if listed).
+//! Pixels that see no object are black (the stage's dark background).
+
+use crate::envmap::luminance;
+use crate::sim::geometry::{Hit, Ray, World};
+use crate::sim::image::Image;
+use crate::sim::rng::{hash, Rng};
+use crate::sim::scene::Scene;
+use crate::sim::stage::Stage;
+use glam::DVec3;
+use rayon::prelude::*;
+use std::f64::consts::PI;
+
+/// Offset of secondary-ray origins along the normal (scene units; the built-in scenes are ~1 unit).
+pub const RAY_OFFSET: f64 = 1e-5;
+
+/// Which shading terms run, derived from the scene's effects and shape.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[allow(clippy::struct_excessive_bools)]
+pub struct RenderFlags {
+    /// Cast shadow rays.
+    pub shadow_rays: bool,
+    /// Evaluate specular layers.
+    pub specular: bool,
+    /// One diffuse bounce.
+    pub interreflection: bool,
+    /// Wrap lighting.
+    pub subsurface: bool,
+}
+
+impl RenderFlags {
+    /// The flags for a scene: listed effects, minus those that cannot change its image.
+    #[must_use]
+    pub fn for_scene(scene: &Scene) -> Self {
+        let e = scene.effects;
+        let single = scene.is_single_convex();
+        Self {
+            shadow_rays: e.shadows && !single,
+            specular: e.specular
+                && scene
+                    .materials
+                    .iter()
+                    .any(super::scene::Material::has_specular),
+            interreflection: e.interreflection && !single && scene.interreflection.samples > 0,
+            subsurface: e.subsurface && scene.materials.iter().any(|m| m.wrap > 0.0),
+        }
+    }
+}
+
+/// The OLAT stack: for every pixel, its value under each LED delivering unit power. Stored
+/// pixel-major (`data[pixel * leds + j]`) so pattern-weighted sums read contiguous memory.
+#[derive(Clone, Debug, PartialEq)]
+pub struct OlatStack {
+    /// Image width.
+    pub width: usize,
+    /// Image height.
+    pub height: usize,
+    /// Number of LEDs.
+    pub leds: usize,
+    /// Pixel-major transport vectors.
+    pub data: Vec<[f32; 3]>,
+}
+
+impl OlatStack {
+    /// The OLAT image of LED `j`.
+    #[must_use]
+    pub fn image(&self, j: usize) -> Image {
+        let data = self.data.chunks(self.leds).map(|px| px[j]).collect();
+        Image {
+            width: self.width,
+            height: self.height,
+            data,
+        }
+    }
+
+    /// `Σ_j w_j · OLAT_j` (per channel): the photograph under LED powers `w` (linearity of light
+    /// transport).
+    ///
+    /// # Panics
+    /// If `w.len()` differs from the number of LEDs.
+    #[must_use]
+    pub fn weighted(&self, w: &[[f32; 3]]) -> Image {
+        assert_eq!(w.len(), self.leds, "one weight per LED");
+        let data = self
+            .data
+            .par_chunks(self.leds)
+            .map(|px| weighted_sum(px, w))
+            .collect();
+        Image {
+            width: self.width,
+            height: self.height,
+            data,
+        }
+    }
+}
+
+#[inline]
+fn weighted_sum(px: &[[f32; 3]], w: &[[f32; 3]]) -> [f32; 3] {
+    let mut acc = [0.0f32; 3];
+    for (v, wj) in px.iter().zip(w) {
+        for k in 0..3 {
+            acc[k] += wj[k] * v[k];
+        }
+    }
+    acc
+}
+
+/// A renderer for one scene on one stage at one time.
+pub struct Renderer<'a> {
+    scene: &'a Scene,
+    stage: &'a Stage,
+    world: World,
+    flags: RenderFlags,
+    eye: DVec3,
+    fwd: DVec3,
+    right: DVec3,
+    up: DVec3,
+    tan_half: f64,
+    aspect: f64,
+    led_alpha2: Vec<f64>,
+    bounce: Vec<(f64, f64)>,
+}
+
+/// GGX specular × cosine for unit `n`, `v`, `l`, squared alpha `a2` and Schlick `f0`.
+#[inline]
+fn ggx(n: DVec3, v: DVec3, l: DVec3, ndl: f64, ndv: f64, a2: f64, f0: [f64; 3]) -> [f64; 3] {
+    let h = (l + v).normalize_or_zero();
+    let ndh = n.dot(h).max(0.0);
+    let vdh = v.dot(h).clamp(0.0, 1.0);
+    let dd = ndh * ndh * (a2 - 1.0) + 1.0;
+    let d = a2 / (PI * dd * dd);
+    let g1 = |x: f64| 2.0 * x / (x + (a2 + (1.0 - a2) * x * x).sqrt());
+    let g = g1(ndl) * g1(ndv);
+    let fw = (1.0 - vdh).powi(5);
+    let s = d * g / (4.0 * ndv);
+    [
+        s * (f0[0] + (1.0 - f0[0]) * fw),
+        s * (f0[1] + (1.0 - f0[1]) * fw),
+        s * (f0[2] + (1.0 - f0[2]) * fw),
+    ]
+}
+
+/// An orthonormal basis around `n`.
+#[inline]
+fn basis(n: DVec3) -> (DVec3, DVec3) {
+    let a = if n.x.abs() > 0.9 { DVec3::Y } else { DVec3::X };
+    let t = n.cross(a).normalize();
+    (t, n.cross(t))
+}
+
+impl<'a> Renderer<'a> {
+    /// A renderer for `scene` at time `t` (motion applies only with the `motion` effect).
+    #[must_use]
+    pub fn new(scene: &'a Scene, stage: &'a Stage, t: f64) -> Self {
+        Self::with_flags(scene, stage, t, RenderFlags::for_scene(scene))
+    }
+
+    /// A renderer with explicit flags (for tests and benchmarks).
+    #[must_use]
+    pub fn with_flags(scene: &'a Scene, stage: &'a Stage, t: f64, flags: RenderFlags) -> Self {
+        let c = &scene.camera;
+        let eye = DVec3::from_array(c.eye);
+        let fwd = (DVec3::from_array(c.target) - eye).normalize();
+        let right = fwd.cross(DVec3::from_array(c.up)).normalize();
+        let up = right.cross(fwd);
+        let s = scene.interreflection.samples.max(1);
+        // Stratified (jittered-grid) samples of the unit square, fixed seed.
+        let side = (s as f64).sqrt().ceil() as usize;
+        let mut rng = Rng::new(0x5EED_B0B0);
+        let bounce = (0..s)
+            .map(|i| {
+                let (a, b) = (i % side, (i / side) % side);
+                (
+                    (a as f64 + rng.uniform()) / side as f64,
+                    (b as f64 + rng.uniform()) / side as f64,
+                )
+            })
+            .collect();
+        Self {
+            scene,
+            stage,
+            world: scene.world_at(t),
+            flags,
+            eye,
+            fwd,
+            right,
+            up,
+            tan_half: (c.fov_deg.to_radians() * 0.5).tan(),
+            aspect: c.width as f64 / c.height as f64,
+            led_alpha2: stage.solid_angles.iter().map(|o| o / (4.0 * PI)).collect(),
+            bounce,
+        }
+    }
+
+    /// The flags in use.
+    #[must_use]
+    pub fn flags(&self) -> RenderFlags {
+        self.flags
+    }
+
+    /// The primary ray through the centre of pixel (`x`, `y`).
+    #[must_use]
+    pub fn primary_ray(&self, x: usize, y: usize) -> Ray {
+        let c = &self.scene.camera;
+        let sx = ((x as f64 + 0.5) / c.width as f64 * 2.0 - 1.0) * self.tan_half * self.aspect;
+        let sy = (1.0 - (y as f64 + 0.5) / c.height as f64 * 2.0) * self.tan_half;
+        Ray {
+            o: self.eye,
+            d: (self.fwd + self.right * sx + self.up * sy).normalize(),
+        }
+    }
+
+    /// Writes pixel (`x`, `y`)'s transport vector into `out` (one entry per LED; LEDs with
+    /// `mask[j] == false` are left at zero). Returns false if the pixel sees no object.
+    pub fn pixel_transport(
+        &self,
+        x: usize,
+        y: usize,
+        mask: Option<&[bool]>,
+        out: &mut [[f32; 3]],
+    ) -> bool {
+        out.fill([0.0; 3]);
+        let ray = self.primary_ray(x, y);
+        let Some(hit) = self.world.intersect(&ray, f64::INFINITY) else {
+            return false;
+        };
+        self.shade(
+            &hit,
+            -ray.d,
+            mask,
+            out,
+            (y * self.scene.camera.width + x) as u64,
+        );
+        true
+    }
+
+    fn skip_of(&self, hit: &Hit) -> Option<usize> {
+        self.world.instances[hit.instance]
+            .shape
+            .is_convex()
+            .then_some(hit.instance)
+    }
+
+    fn shade(&self, hit: &Hit, v: DVec3, mask: Option<&[bool]>, out: &mut [[f32; 3]], pixel: u64) {
+        let inst = &self.world.instances[hit.instance];
+        let mat = &self.scene.materials[inst.material];
+        let alb = mat.albedo_at(hit.p_obj);
+        let n = hit.n;
+        let ndv = n.dot(v).max(1e-6);
+        let wrap = if self.flags.subsurface { mat.wrap } else { 0.0 };
+        let spec = self.flags.specular && mat.has_specular();
+        let skip = self.skip_of(hit);
+        let origin = hit.p + n * RAY_OFFSET;
+        let a2 = mat.alpha * mat.alpha;
+        let on = |j: usize| mask.is_none_or(|m| m[j]);
+        for (j, l) in self.stage.dirs.iter().enumerate() {
+            if !on(j) {
+                continue;
+            }
+            let ndl = n.dot(*l);
+            let dw = if wrap > 0.0 {
+                ((ndl + wrap) / ((1.0 + wrap) * (1.0 + wrap))).max(0.0)
+            } else {
+                ndl.max(0.0)
+            };
+            let k = dw / PI;
+            let mut c = [alb[0] * k, alb[1] * k, alb[2] * k];
+            if spec && ndl > 0.0 {
+                let s = ggx(n, v, *l, ndl, ndv, a2 + self.led_alpha2[j], mat.f0);
+                for i in 0..3 {
+                    c[i] += s[i];
+                }
+            }
+            if c == [0.0; 3] {
+                continue;
+            }
+            if self.flags.shadow_rays
+                && self
+                    .world
+                    .occluded(&Ray { o: origin, d: *l }, f64::INFINITY, skip)
+            {
+                continue;
+            }
+            out[j] = [c[0] as f32, c[1] as f32, c[2] as f32];
+        }
+        if self.flags.interreflection && alb != [0.0; 3] {
+            self.bounce(hit, alb, mask, out, pixel);
+        }
+    }
+
+    fn bounce(
+        &self,
+        hit: &Hit,
+        alb: [f64; 3],
+        mask: Option<&[bool]>,
+        out: &mut [[f32; 3]],
+        pixel: u64,
+    ) {
+        let n = hit.n;
+        let (t, b) = basis(n);
+        let origin = hit.p + n * RAY_OFFSET;
+        let skip = self.skip_of(hit);
+        let mut rng = Rng::new(hash(&[0xB0_0CE, pixel]));
+        let (du, dv) = (rng.uniform(), rng.uniform());
+        let inv_s = 1.0 / self.bounce.len() as f64;
+        for &(u0, v0) in &self.bounce {
+            let u = (u0 + du).fract();
+            let vv = (v0 + dv).fract();
+            let r = u.sqrt();
+            let phi = 2.0 * PI * vv;
+            let d = (t * (r * phi.cos()) + b * (r * phi.sin()) + n * (1.0 - u).max(0.0).sqrt())
+                .normalize();
+            let ray = Ray { o: origin, d };
+            let Some(h2) = self.world.intersect(&ray, f64::INFINITY) else {
+                continue;
+            };
+            if Some(h2.instance) == skip {
+                continue;
+            }
+            let inst2 = &self.world.instances[h2.instance];
+            let alb2 = self.scene.materials[inst2.material].albedo_at(h2.p_obj);
+            if alb2 == [0.0; 3] {
+                continue;
+            }
+            let n2 = h2.n;
+            let o2 = h2.p + n2 * RAY_OFFSET;
+            let skip2 = self.skip_of(&h2);
+            for (j, l) in self.stage.dirs.iter().enumerate() {
+                if mask.is_some_and(|m| !m[j]) {
+                    continue;
+                }
+                let ndl = n2.dot(*l);
+                if ndl <= 0.0 {
+                    continue;
+                }
+                if self.flags.shadow_rays
+                    && self
+                        .world
+                        .occluded(&Ray { o: o2, d: *l }, f64::INFINITY, skip2)
+                {
+                    continue;
+                }
+                let k = ndl / PI * inv_s;
+                for i in 0..3 {
+                    out[j][i] += (alb[i] * alb2[i] * k) as f32;
+                }
+            }
+        }
+    }
+
+    /// Renders the OLAT stack (every LED at unit power), rows in parallel.
+    #[must_use]
+    pub fn render_olat(&self) -> OlatStack {
+        let (w, h) = (self.scene.camera.width, self.scene.camera.height);
+        let n = self.stage.len();
+        let mut data = vec![[0.0f32; 3]; w * h * n];
+        data.par_chunks_mut(w * n).enumerate().for_each(|(y, row)| {
+            for x in 0..w {
+                self.pixel_transport(x, y, None, &mut row[x * n..(x + 1) * n]);
+            }
+        });
+        OlatStack {
+            width: w,
+            height: h,
+            leds: n,
+            data,
+        }
+    }
+
+    /// Renders the image under LED powers `w` directly (LEDs of zero weight are not evaluated).
+    ///
+    /// # Panics
+    /// If `w.len()` differs from the number of LEDs.
+    #[must_use]
+    pub fn render_weighted(&self, w: &[[f32; 3]]) -> Image {
+        let n = self.stage.len();
+        assert_eq!(w.len(), n, "one weight per LED");
+        let mask: Vec<bool> = w.iter().map(|x| *x != [0.0; 3]).collect();
+        let (width, height) = (self.scene.camera.width, self.scene.camera.height);
+        let mut data = vec![[0.0f32; 3]; width * height];
+        data.par_chunks_mut(width).enumerate().for_each_init(
+            || vec![[0.0f32; 3]; n],
+            |buf, (y, row)| {
+                for (x, px) in row.iter_mut().enumerate() {
+                    if self.pixel_transport(x, y, Some(&mask), buf) {
+                        *px = weighted_sum(buf, w);
+                    }
+                }
+            },
+        );
+        Image {
+            width,
+            height,
+            data,
+        }
+    }
+}
+
+/// The camera's response on a photograph (only the listed effects): exposure scale `2^ev`, then
+/// seeded shot + read noise (`frame_key` selects the noise stream), then saturation clipping.
+#[must_use]
+pub fn photograph(scene: &Scene, img: &Image, frame_key: u64) -> Image {
+    let e = scene.effects;
+    if !e.exposure && !e.noise {
+        return img.clone();
+    }
+    let scale = if e.exposure {
+        2f64.powf(scene.exposure.ev) as f32
+    } else {
+        1.0
+    };
+    let sat = if e.exposure {
+        scene.exposure.saturation.map(|s| s as f32)
+    } else {
+        None
+    };
+    let np = &scene.noise;
+    let width = img.width;
+    let mut data = img.data.clone();
+    data.par_chunks_mut(width).enumerate().for_each(|(y, row)| {
+        for (x, p) in row.iter_mut().enumerate() {
+            let mut rng = e
+                .noise
+                .then(|| Rng::new(hash(&[np.seed, frame_key, (y * width + x) as u64])));
+            for v in p.iter_mut() {
+                let mut s = *v * scale;
+                if let Some(r) = rng.as_mut() {
+                    let el = f64::from(s) * np.gain;
+                    let noisy = el + el.max(0.0).sqrt() * r.normal() + np.read_sigma * r.normal();
+                    s = (noisy / np.gain) as f32;
+                }
+                if let Some(m) = sat {
+                    s = s.min(m);
+                }
+                *v = s;
+            }
+        }
+    });
+    Image {
+        width: img.width,
+        height: img.height,
+        data,
+    }
+}
+
+/// Mean luminance of the OLAT stack per LED (a cheap summary for the JSON index).
+#[must_use]
+pub fn olat_mean_luminance(stack: &OlatStack) -> Vec<f64> {
+    let mut acc = vec![0.0f64; stack.leds];
+    for px in stack.data.chunks(stack.leds) {
+        for (a, v) in acc.iter_mut().zip(px) {
+            *a += f64::from(luminance(*v));
+        }
+    }
+    let np = (stack.width * stack.height).max(1) as f64;
+    acc.iter_mut().for_each(|a| *a /= np);
+    acc
+}
