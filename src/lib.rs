@@ -14,3 +14,4 @@ pub mod motion;
 pub mod temporal;
 pub mod relight;
 pub mod sh;
+pub mod sim;
