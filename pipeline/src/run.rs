@@ -596,7 +596,29 @@ pub fn run(
                             },
                             DemuxEvent::Step(set) => {
                                 // A dispatch token: blocks while `window` steps are in flight.
-                                tok_rx.recv().map_err(|_| ())?;
+                                // Live: rather than wait, drop the oldest queued step and take
+                                // over its token (waits only if every step is being relit).
+                                if tok_rx.try_recv().is_err() {
+                                    match if live { work_rx.try_recv().ok() } else { None } {
+                                        Some(old) => {
+                                            warn!(
+                                                step = old.step,
+                                                "live: falling behind, oldest queued step dropped"
+                                            );
+                                            res_tx
+                                                .send((
+                                                    Outcome::Skip {
+                                                        step: old.step,
+                                                        fresh: old.fresh,
+                                                        kind: SkipKind::LiveDrop,
+                                                    },
+                                                    false,
+                                                ))
+                                                .map_err(|_| ())?;
+                                        }
+                                        None => tok_rx.recv().map_err(|_| ())?,
+                                    }
+                                }
                                 match send_or_drop_oldest(&work_tx, &work_rx, set, live)? {
                                     Some(old) => {
                                         // The dropped step never reaches a worker: its token

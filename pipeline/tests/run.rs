@@ -9,7 +9,7 @@ use relume_pipeline::source::FnSource;
 use relume_pipeline::{
     run, BasisSet, BoxError, DemuxConfig, DemuxMode, Fault, FaultySource, FrameMeta, GapPolicy,
     Image, Label, OutputFrame, PhaseSource, RunConfig, RunError, RunMode, RunSummary, Sink,
-    SinkError, StepOutput, StepProcessor, StopFlag,
+    SinkError, Source, StepOutput, StepProcessor, StopFlag,
 };
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Arc;
@@ -300,11 +300,17 @@ fn stop_flag_mid_run_ends_cleanly() {
 fn live_mode_drops_oldest_work_and_keeps_accounting() {
     let n = 2;
     let collect = CollectSink::new(false);
+    // A camera-like source at ~1000 frames/s (500 steps/s) into a sink that takes 5 ms a frame.
+    let mut inner = source(n, None, 400, 0, true);
+    let paced = FnSource::new(info(n, None, 1000.0, true), move || {
+        std::thread::sleep(Duration::from_millis(1));
+        inner.next_frame()
+    });
     let s = run(
-        Box::new(source(n, None, 400, 0, true)),
+        Box::new(paced),
         DemuxConfig::new(n, None, 100.0),
         processor(no_delay),
-        Box::new(slow(collect.clone(), 2)),
+        Box::new(slow(collect.clone(), 5)),
         RunConfig {
             mode: RunMode::Live,
             workers: 1,
@@ -315,10 +321,23 @@ fn live_mode_drops_oldest_work_and_keeps_accounting() {
     .unwrap();
     ok(&s);
     assert!(s.dropped_frames > 0, "{s:#?}");
-    assert!(s.frame_drops.live_queue + s.frame_drops.live_work > 0);
+    assert!(
+        s.frame_drops.live_work > 0,
+        "whole steps dropped, oldest first: {s:#?}"
+    );
+    assert!(s.step_skips.live_dropped > 0);
     let steps = steps_of(&collect);
     assert!(steps.windows(2).all(|w| w[0] < w[1]), "still in step order");
     assert!((steps.len() as u64) < 200);
+    for q in &s.metrics.queues {
+        assert!(
+            q.high_water <= q.capacity,
+            "{}: {} > {}",
+            q.name,
+            q.high_water,
+            q.capacity
+        );
+    }
 }
 
 #[test]
@@ -421,4 +440,128 @@ fn exr_sink_resume_skips_steps_already_written() {
     for k in 0..10 {
         assert!(dir.path().join(format!("relit.{k:06}.exr")).exists());
     }
+}
+
+fn write_recording(dir: &std::path::Path, n: usize, t: Option<u32>, count: u64) {
+    use relume_pipeline::{RecordingMeta, RecordingWriter};
+    let mut w = RecordingWriter::create(
+        dir,
+        RecordingMeta {
+            width: W as u32,
+            height: H as u32,
+            fps: 100.0,
+            conditions: (0..n).map(|c| format!("c{c}")).collect(),
+            tracking_period: t,
+            write_exr: true,
+            write_fast: true,
+        },
+    )
+    .unwrap();
+    for (m, f) in stream(n, t, count, 0, 100.0, true) {
+        w.push(&m, &f).unwrap();
+    }
+    w.finish().unwrap();
+}
+
+#[test]
+fn replay_through_a_run_recycles_frame_buffers_in_both_forms() {
+    use relume_pipeline::{BufferPool, Recording, ReplayForm, ReplaySource, Source};
+    let (n, t) = (3, Some(4));
+    let dir = tempfile::tempdir().unwrap();
+    write_recording(dir.path(), n, t, 120);
+    let rec = Arc::new(Recording::open(dir.path()).unwrap());
+    let mut outputs = Vec::new();
+    for form in [ReplayForm::Fast, ReplayForm::Exr] {
+        let pool = BufferPool::new(64);
+        let src = ReplaySource::new(rec.clone(), form, pool.clone());
+        let demux = DemuxConfig::for_source(&src.info()).unwrap();
+        let collect = CollectSink::new(false);
+        let cfg = RunConfig {
+            workers: 2,
+            queue_capacity: 3,
+            ..Default::default()
+        };
+        let s = run(
+            Box::new(src),
+            demux,
+            processor(no_delay),
+            Box::new(slow(collect.clone(), 1)),
+            cfg,
+        )
+        .unwrap();
+        ok(&s);
+        assert_eq!(s.output_frames, 30);
+        let p = pool.stats();
+        // Alive at most: frame queue + frame being read + the demuxer's open and previous cycle +
+        // every in-flight step's N frames.
+        let bound = (3 + 1) + 2 * n as u64 + n as u64 * (3 + 2);
+        assert!(p.allocations <= bound, "{form:?}: {p:?} (bound {bound})");
+        assert_eq!(p.outstanding, 0, "every frame buffer returned");
+        outputs.push(
+            collect
+                .frames
+                .lock()
+                .unwrap()
+                .iter()
+                .map(|f| f.attributes.clone())
+                .collect::<Vec<_>>(),
+        );
+    }
+    assert_eq!(
+        outputs[0], outputs[1],
+        "EXR and fast replay give the same steps"
+    );
+}
+
+#[test]
+fn realtime_replay_is_paced_by_timestamps() {
+    use relume_pipeline::{BufferPool, Recording, ReplayForm, ReplaySource, Source};
+    let dir = tempfile::tempdir().unwrap();
+    write_recording(dir.path(), 2, None, 11);
+    let rec = Arc::new(Recording::open(dir.path()).unwrap());
+    let mut src = ReplaySource::new(rec, ReplayForm::Fast, BufferPool::new(2)).realtime(true);
+    let t = std::time::Instant::now();
+    while src.next_frame().unwrap().is_some() {}
+    assert!(
+        t.elapsed() >= Duration::from_millis(95),
+        "11 frames at 100 fps span 0.1 s: {:?}",
+        t.elapsed()
+    );
+}
+
+#[test]
+fn mismatched_source_and_demux_are_config_errors() {
+    let e = run(
+        Box::new(source(3, None, 10, 0, true)),
+        DemuxConfig::new(4, None, 100.0),
+        processor(no_delay),
+        Box::new(CollectSink::new(false)),
+        RunConfig::default(),
+    )
+    .unwrap_err();
+    assert!(e.to_string().contains("3 conditions"), "{e}");
+    let e = run(
+        Box::new(source(3, None, 10, 0, false)),
+        DemuxConfig::new(3, None, 100.0),
+        processor(no_delay),
+        Box::new(CollectSink::new(false)),
+        RunConfig::default(),
+    )
+    .unwrap_err();
+    assert!(e.to_string().contains("unlabelled"), "{e}");
+    let e = run(
+        Box::new(source(3, None, 10, 0, true)),
+        DemuxConfig::new(3, None, 100.0),
+        processor(no_delay),
+        Box::new(CollectSink::new(false)),
+        RunConfig {
+            workers: 0,
+            ..Default::default()
+        },
+    )
+    .unwrap_err();
+    assert!(
+        e.to_string().contains("`workers` = 0, allowed 1..=256"),
+        "{e}"
+    );
 }
