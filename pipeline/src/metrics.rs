@@ -79,7 +79,7 @@ pub struct Metrics {
     pub work_queue: QueueMetrics,
     /// workers → reorder queue.
     pub result_queue: QueueMetrics,
-    /// Entries waiting in the reorder buffer.
+    /// Relit images waiting in the reorder buffer (bounded by the dispatch window).
     pub reorder: QueueMetrics,
 }
 

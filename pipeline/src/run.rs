@@ -783,11 +783,20 @@ pub fn run(
                     }
                 }
             };
+        // Results with an image waiting in the buffer (skip notices are not counted: they
+        // hold no image, and only live mode can queue many of them).
+        let mut images_waiting = 0usize;
         for (o, token) in res_rx.iter() {
             let step = o.step();
+            if matches!(o, Outcome::Done { .. }) {
+                images_waiting += 1;
+                metrics.reorder.observe(images_waiting);
+            }
             pending.insert(step, (o, token));
-            metrics.reorder.observe(pending.len());
             while let Some((o, token)) = pending.remove(&next) {
+                if matches!(o, Outcome::Done { .. }) {
+                    images_waiting -= 1;
+                }
                 handle(o, &mut failure);
                 if token {
                     let _ = tok_tx.send(());

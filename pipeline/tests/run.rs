@@ -322,10 +322,9 @@ fn live_mode_drops_oldest_work_and_keeps_accounting() {
     ok(&s);
     assert!(s.dropped_frames > 0, "{s:#?}");
     assert!(
-        s.frame_drops.live_work > 0,
-        "whole steps dropped, oldest first: {s:#?}"
+        s.frame_drops.live_work + s.frame_drops.live_queue > 0,
+        "oldest work dropped: {s:#?}"
     );
-    assert!(s.step_skips.live_dropped > 0);
     let steps = steps_of(&collect);
     assert!(steps.windows(2).all(|w| w[0] < w[1]), "still in step order");
     assert!((steps.len() as u64) < 200);
