@@ -11,6 +11,7 @@ pub mod fit;
 pub mod lights;
 pub mod method;
 pub mod motion;
+pub mod process;
 pub mod temporal;
 pub mod relight;
 pub mod sh;

@@ -62,6 +62,75 @@ enum Cmd {
         #[command(flatten)]
         fit: FitArgs,
     },
+    /// Relight a recorded capture against an EM over time and stream it to a sink (the main job).
+    Process {
+        /// The run file (configs/runs/*.toml).
+        run: PathBuf,
+        /// Override [output].sink: exr:DIR, exr-piz:DIR, png:DIR, y4m:FILE|-, y4m420:FILE|-, v4l2:DEV
+        #[arg(long)]
+        sink: Option<String>,
+        /// Pace the replay at the capture rate.
+        #[arg(long)]
+        realtime: bool,
+        /// Override [output].mode: offline | live
+        #[arg(long)]
+        mode: Option<String>,
+        /// Override [fit].lambda.
+        #[arg(long)]
+        lambda: Option<f64>,
+        /// Override [fit].temporal: none | causal | smoother
+        #[arg(long)]
+        temporal: Option<String>,
+        /// Print the run summary as JSON on stdout (not with a y4m:- sink).
+        #[arg(long)]
+        json: bool,
+    },
+    /// Simulate a subject on a light stage: OLAT stack, condition photographs, ground truth.
+    Simulate {
+        #[arg(long, default_value = "head")]
+        scene: String,
+        #[arg(long, default_value = "ls253")]
+        stage: String,
+        #[arg(long, default_value = "9+11")]
+        conditions: String,
+        #[arg(long)]
+        out: PathBuf,
+        /// Scene time, seconds.
+        #[arg(long, default_value_t = 0.0)]
+        time: f64,
+        /// Also write every OLAT image.
+        #[arg(long)]
+        olat: bool,
+        /// Also write the ground truth under this EM.
+        #[arg(long)]
+        env: Option<PathBuf>,
+    },
+    /// Record a simulated time-multiplexed capture (frame k lit by condition k mod N).
+    Capture {
+        #[arg(long, default_value = "head")]
+        scene: String,
+        #[arg(long, default_value = "ls253")]
+        stage: String,
+        #[arg(long, default_value = "9+11")]
+        conditions: String,
+        #[arg(long)]
+        out: PathBuf,
+        /// Camera frames.
+        #[arg(long, default_value_t = 120)]
+        frames: u64,
+        /// Camera frame rate.
+        #[arg(long, default_value_t = 240.0)]
+        fps: f64,
+        /// A tracking (all-on) frame every T frames (T-1 a multiple of N).
+        #[arg(long)]
+        tracking_period: Option<u32>,
+        /// Frames whose LEDs do not fire (comma-separated indices).
+        #[arg(long, value_delimiter = ',')]
+        drop: Vec<u64>,
+        /// Skip the per-frame EXRs (fast form only).
+        #[arg(long)]
+        no_exr: bool,
+    },
     /// Run the method on the built-in default (no files needed) and print the table.
     Demo {
         #[command(flatten)]
@@ -146,6 +215,27 @@ fn main() -> Result<()> {
                 eprintln!("{}: {} negative samples clamped to 0", env.display(), rep.negatives_clamped);
             }
             run_fit(&em, &env.display().to_string(), &fit, Some(serde_json::to_value(&rep)?))
+        }
+        Cmd::Process { run, sink, realtime, mode, lambda, temporal, json } => {
+            let file = relume::process::RunFile::load(&run)?;
+            let stop = relume_pipeline::run::StopFlag::new();
+            stop.install_signal_handlers().context("installing SIGINT/SIGTERM handlers")?;
+            let ov = relume::process::Overrides { sink, realtime, mode, lambda, temporal };
+            let out = relume::process::build_and_run(file, &run, &ov, stop)?;
+            out.summary.check_accounting().context("run accounting")?;
+            if json {
+                println!("{}", serde_json::to_string(&out.summary)?);
+            } else {
+                eprintln!("{}", out.summary);
+            }
+            Ok(())
+        }
+        Cmd::Simulate { scene, stage, conditions, out, time, olat, env } => {
+            relume::sim::cli::run_simulate(&relume::sim::cli::SimulateArgs { scene, stage, conditions, out, time, write_olat: olat, env })
+        }
+        Cmd::Capture { scene, stage, conditions, out, frames, fps, tracking_period, drop, no_exr } => {
+            let spec = relume::sim::capture::CaptureSpec { frames, fps, tracking_period, drop, write_exr: !no_exr, ..Default::default() };
+            relume::sim::cli::run_capture(&relume::sim::cli::CaptureArgs { scene, stage, conditions, out, spec })
         }
         Cmd::Demo { fit } => {
             let em = procedural_em(512);

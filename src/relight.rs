@@ -140,6 +140,44 @@ pub fn relight(photos: &BasisPhotos, coefs: &[[f32; 3]], out: &mut [f32]) -> Res
     Ok(())
 }
 
+/// `out = Σ_k coefs[k] ⊙ inputs[k]` for **planar** f16 images (`RRR…GGG…BBB…`, each plane
+/// `plane` samples) — the layout of the streaming pipeline's frames. Data-parallel over chunks of
+/// each plane; the per-plane coefficient is a scalar, so it uses the same fused F16C kernel.
+///
+/// # Errors
+/// Count or size mismatches.
+pub fn relight_planar_f16(inputs: &[&[f16]], coefs: &[[f32; 3]], plane: usize, out: &mut [f32]) -> Result<(), RelightError> {
+    if coefs.len() != inputs.len() {
+        return Err(RelightError::CountMismatch { photos: inputs.len(), coefs: coefs.len() });
+    }
+    for (index, x) in inputs.iter().enumerate() {
+        if x.len() != plane * 3 {
+            return Err(RelightError::SizeMismatch { index, got: x.len(), expected: plane * 3 });
+        }
+    }
+    if out.len() != plane * 3 {
+        return Err(RelightError::SizeMismatch { index: usize::MAX, got: out.len(), expected: plane * 3 });
+    }
+    let chunk = CHUNK_PIXELS * 3;
+    for ch in 0..3 {
+        let o_plane = &mut out[ch * plane..(ch + 1) * plane];
+        o_plane.par_chunks_mut(chunk).enumerate().for_each_init(
+            || vec![0.0f32; chunk],
+            |scratch, (ci, o)| {
+                let start = ch * plane + ci * chunk;
+                o.iter_mut().for_each(|v| *v = 0.0);
+                for (x, c) in inputs.iter().zip(coefs) {
+                    let k = c[ch];
+                    if k != 0.0 {
+                        accumulate_f16(o, &x[start..start + o.len()], &[k, k, k], scratch);
+                    }
+                }
+            },
+        );
+    }
+    Ok(())
+}
+
 #[inline]
 fn accumulate(o: &mut [f32], x: &[f32], c: &[f32; 3]) {
     // The RGB coefficient repeated to 24 lanes (LCM of 3 channels and 8 AVX lanes), so the inner
