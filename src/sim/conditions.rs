@@ -208,7 +208,7 @@ impl SetSpec {
     /// # Errors
     /// Schema errors with line and key; out-of-range values name the key.
     pub fn from_toml(text: &str, path: &Path) -> Result<Self, SimError> {
-        let f: SetFile = toml::from_str(text).map_err(|e| SimError::toml(path, e))?;
+        let f: SetFile = toml::from_str(text).map_err(|e| SimError::toml(path, text, e))?;
         let _ = f.description;
         if let Some(o) = f.sh_order {
             if o > MAX_SH_ORDER {

@@ -85,11 +85,13 @@ impl SimError {
             source,
         }
     }
-    pub(crate) fn toml(path: &Path, e: toml::de::Error) -> Self {
-        Self::Toml {
-            path: path.to_path_buf(),
-            message: e.to_string().trim_end().to_string(),
+    /// A TOML error; `text` is the document, used to name the table the error sits in.
+    pub(crate) fn toml(path: &Path, text: &str, e: toml::de::Error) -> Self {
+        let mut message = e.to_string().trim_end().to_string();
+        if let Some(table) = e.span().and_then(|s| table_at(text, s.start)) {
+            message.push_str(&format!(" (in table {table})"));
         }
+        Self::Toml { path: path.to_path_buf(), message }
     }
     pub(crate) fn invalid(path: &Path, key: &str, message: &str) -> Self {
         Self::Invalid {
@@ -98,4 +100,26 @@ impl SimError {
             message: message.to_string(),
         }
     }
+}
+
+/// The header (`[camera]`, `[[objects]]` #n) of the TOML table holding byte `offset` of `text`.
+fn table_at(text: &str, offset: usize) -> Option<String> {
+    let mut header: Option<String> = None;
+    let mut counts: std::collections::HashMap<String, usize> = std::collections::HashMap::new();
+    let mut pos = 0;
+    for line in text.split_inclusive('\n') {
+        if pos > offset {
+            break;
+        }
+        let t = line.trim();
+        if let Some(name) = t.strip_prefix("[[").and_then(|r| r.split("]]").next()) {
+            let c = counts.entry(name.trim().to_string()).or_insert(0);
+            header = Some(format!("[[{}]] #{}", name.trim(), *c));
+            *c += 1;
+        } else if let Some(name) = t.strip_prefix('[').and_then(|r| r.split(']').next()) {
+            header = Some(format!("[{}]", name.trim()));
+        }
+        pos += line.len();
+    }
+    header
 }

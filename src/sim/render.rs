@@ -8,8 +8,9 @@
 //!   `albedo/π · max(n·l + w, 0)/(1 + w)²` (energy-conserving wrap lighting: light reaches past the
 //!   terminator as in skin, and the total reflected power under uniform light is unchanged);
 //! - `specular`: GGX microfacet (Smith G, Schlick F, `alpha = roughness²`). Each LED is a small
-//!   area light, not a point: its GGX `alpha²` is widened by `Ω_j / 4π` (the lobe's solid angle in
-//!   light space is about `4π alpha²`), so a near mirror reflects each LED's cell rather than a dot;
+//!   area light, not a point (a diffused LED filling its cell): its GGX `alpha²` is widened by
+//!   `Ω_j / π`, about the cell's angular radius squared, so a near mirror reflects a continuous
+//!   stage (each LED's cell) rather than an array of dots;
 //! - `shadows`: a shadow ray toward every LED with a non-zero contribution. A convex shape never
 //!   shadows itself, so it is skipped in its own shadow tests, and a scene of one convex shape casts
 //!   no shadow rays at all;
@@ -204,7 +205,7 @@ impl<'a> Renderer<'a> {
             up,
             tan_half: (c.fov_deg.to_radians() * 0.5).tan(),
             aspect: c.width as f64 / c.height as f64,
-            led_alpha2: stage.solid_angles.iter().map(|o| o / (4.0 * PI)).collect(),
+            led_alpha2: stage.solid_angles.iter().map(|o| o / PI).collect(),
             bounce,
         }
     }

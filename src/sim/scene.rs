@@ -560,7 +560,7 @@ impl Scene {
     /// # Errors
     /// See [`Scene::load`].
     pub fn from_toml(text: &str, path: &Path, base_dir: Option<&Path>) -> Result<Self, SimError> {
-        let f: SceneFile = toml::from_str(text).map_err(|e| SimError::toml(path, e))?;
+        let f: SceneFile = toml::from_str(text).map_err(|e| SimError::toml(path, text, e))?;
         let effects = Effects::parse(&f.effects, path)?;
         let c = &f.camera;
         if c.width == 0 || c.height == 0 {

@@ -232,7 +232,7 @@ impl Stage {
     /// # Errors
     /// See [`Stage::load`].
     pub fn from_toml(text: &str, path: &Path) -> Result<Self, SimError> {
-        let f: StageFile = toml::from_str(text).map_err(|e| SimError::toml(path, e))?;
+        let f: StageFile = toml::from_str(text).map_err(|e| SimError::toml(path, text, e))?;
         let _ = f.description;
         let y_min = f.min_elevation_deg.map_or(-1.0, |e| e.to_radians().sin());
         let dirs = match f.layout {
