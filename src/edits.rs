@@ -590,7 +590,7 @@ impl ShContext {
     fn dark(&self, idx: usize, thr: f64) -> bool {
         let ch = idx % 3;
         let u = self.u[idx];
-        !(u > (thr as f32) * self.umax[ch]) || self.umax[ch] <= 0.0
+        u.is_nan() || u <= (thr as f32) * self.umax[ch] || self.umax[ch] <= 0.0
     }
 
     fn widen(
