@@ -15,3 +15,4 @@ pub mod motion;
 pub mod temporal;
 pub mod relight;
 pub mod sh;
+pub mod sim;
