@@ -13,11 +13,15 @@ fn median(mut v: Vec<f64>) -> f64 {
 
 fn time<F: FnMut()>(reps: usize, mut f: F) -> f64 {
     f();
-    median((0..reps).map(|_| {
-        let t = Instant::now();
-        f();
-        t.elapsed().as_secs_f64()
-    }).collect())
+    median(
+        (0..reps)
+            .map(|_| {
+                let t = Instant::now();
+                f();
+                t.elapsed().as_secs_f64()
+            })
+            .collect(),
+    )
 }
 
 fn main() {
@@ -31,22 +35,39 @@ fn main() {
     let mut a = vec![0.0f32; len];
     let chunk = 1 << 16;
     let t_triad = time(reps, || {
-        a.par_chunks_mut(chunk).zip(b.par_chunks(chunk)).zip(c.par_chunks(chunk)).for_each(|((a, b), c)| {
-            for i in 0..a.len() {
-                a[i] = b[i] + 1.5 * c[i];
-            }
-        })
+        a.par_chunks_mut(chunk)
+            .zip(b.par_chunks(chunk))
+            .zip(c.par_chunks(chunk))
+            .for_each(|((a, b), c)| {
+                for i in 0..a.len() {
+                    a[i] = b[i] + 1.5 * c[i];
+                }
+            })
     });
     let triad_bw = (3 * len * 4) as f64 / t_triad;
     let photos32 = BasisPhotos {
         width: w,
         height: h,
-        photos: (0..n).map(|k| PhotoData::F32((0..samples).map(|i| ((i * 7 + k * 13) % 1000) as f32 / 1000.0).collect())).collect(),
+        photos: (0..n)
+            .map(|k| {
+                PhotoData::F32(
+                    (0..samples)
+                        .map(|i| ((i * 7 + k * 13) % 1000) as f32 / 1000.0)
+                        .collect(),
+                )
+            })
+            .collect(),
     };
     let photos16 = photos32.to_f16().expect("in range");
-    let coefs: Vec<[f32; 3]> = (0..n).map(|k| [0.05 * k as f32, 0.5, 1.0 / (k + 1) as f32]).collect();
+    let coefs: Vec<[f32; 3]> = (0..n)
+        .map(|k| [0.05 * k as f32, 0.5, 1.0 / (k + 1) as f32])
+        .collect();
     let mut out = vec![0.0f32; samples];
-    println!("machine: {} threads (rayon), {}", rayon::current_num_threads(), std::env::consts::ARCH);
+    println!(
+        "machine: {} threads (rayon), {}",
+        rayon::current_num_threads(),
+        std::env::consts::ARCH
+    );
     println!("triad: {:.2} GB/s (median of {reps})", triad_bw / 1e9);
     let mut t32 = 0.0;
     for (name, p) in [("f32", &photos32), ("f16", &photos16)] {

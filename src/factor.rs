@@ -71,7 +71,10 @@ impl Prefilter {
             match space {
                 Space::Em => unreachable!("the EM space has no prefilter"),
                 Space::Diffuse => c.max(0.0) / std::f64::consts::PI,
-                Space::Glossy => (GLOSSY_EXPONENT + 1.0) / (2.0 * std::f64::consts::PI) * c.max(0.0).powf(GLOSSY_EXPONENT),
+                Space::Glossy => {
+                    (GLOSSY_EXPONENT + 1.0) / (2.0 * std::f64::consts::PI)
+                        * c.max(0.0).powf(GLOSSY_EXPONENT)
+                }
             }
         };
         let p = dirs.len();
@@ -81,7 +84,11 @@ impl Prefilter {
                 m[(j, q)] = kernel(t.dot(*d)) * omega[q];
             }
         }
-        Self { space, dirs: targets, matrix: m }
+        Self {
+            space,
+            dirs: targets,
+            matrix: m,
+        }
     }
 }
 
@@ -135,13 +142,21 @@ pub struct FilteredBasis {
 }
 
 /// Prefilters are shared between bases of the same working resolution.
-fn shared_prefilter(space: Space, w: usize, h: usize, dirs: &[DVec3], omega: &[f64]) -> Arc<Prefilter> {
+fn shared_prefilter(
+    space: Space,
+    w: usize,
+    h: usize,
+    dirs: &[DVec3],
+    omega: &[f64],
+) -> Arc<Prefilter> {
     use std::collections::HashMap;
     use std::sync::{Mutex, OnceLock};
     static CACHE: OnceLock<Mutex<HashMap<(Space, usize, usize), Arc<Prefilter>>>> = OnceLock::new();
     let cache = CACHE.get_or_init(|| Mutex::new(HashMap::new()));
     let mut g = cache.lock().unwrap_or_else(|e| e.into_inner());
-    g.entry((space, w, h)).or_insert_with(|| Arc::new(Prefilter::new(space, dirs, omega, PREFILTER_DIRECTIONS))).clone()
+    g.entry((space, w, h))
+        .or_insert_with(|| Arc::new(Prefilter::new(space, dirs, omega, PREFILTER_DIRECTIONS)))
+        .clone()
 }
 
 impl Basis {
@@ -151,7 +166,10 @@ impl Basis {
     /// If the basis is empty (no SH and no lights) or a dimension is zero.
     #[must_use]
     pub fn new(config: BasisConfig, w: usize, h: usize) -> Self {
-        assert!(config.num_weights() > 0, "a basis needs SH or at least one light");
+        assert!(
+            config.num_weights() > 0,
+            "a basis needs SH or at least one light"
+        );
         assert!(w > 0 && h > 0);
         let mut dirs = Vec::with_capacity(w * h);
         let mut omega = Vec::with_capacity(w * h);
@@ -163,7 +181,11 @@ impl Basis {
             }
         }
         let sh = config.sh_order.map(|o| ShGrid::new(w, h, o));
-        let profiles: Vec<Vec<f64>> = config.lights.iter().map(|l| grid_profile(l, &dirs, &omega)).collect();
+        let profiles: Vec<Vec<f64>> = config
+            .lights
+            .iter()
+            .map(|l| grid_profile(l, &dirs, &omega))
+            .collect();
         let n = config.lights.len();
         let mut assign = vec![0.0; w * h * n];
         if n > 0 {
@@ -177,7 +199,10 @@ impl Basis {
                 } else {
                     // Only point lights, none exactly here: nearest light.
                     let best = (0..n)
-                        .max_by(|&a, &b| d.dot(config.lights[a].dir).total_cmp(&d.dot(config.lights[b].dir)))
+                        .max_by(|&a, &b| {
+                            d.dot(config.lights[a].dir)
+                                .total_cmp(&d.dot(config.lights[b].dir))
+                        })
                         .unwrap_or(0);
                     assign[p * n + best] = 1.0;
                 }
@@ -197,9 +222,23 @@ impl Basis {
             };
             let prof = DMatrix::from_fn(w * h, n, |p, i| profiles[i][p]);
             let lights = &filter.matrix * prof;
-            filtered.push(FilteredBasis { filter, sh: shm, lights });
+            filtered.push(FilteredBasis {
+                filter,
+                sh: shm,
+                lights,
+            });
         }
-        Self { config, width: w, height: h, dirs, omega, sh, profiles, assign, filtered }
+        Self {
+            config,
+            width: w,
+            height: h,
+            dirs,
+            omega,
+            sh,
+            profiles,
+            assign,
+            filtered,
+        }
     }
 
     /// Number of weights `K`.
@@ -232,7 +271,11 @@ impl Basis {
         let sh = self.sh.as_ref().map(|g| g.project(em)).unwrap_or_default();
         let t_proj = t0.elapsed();
         let mut f = self.factorize_with_sh(em, sh);
-        f.timings = FactorTimings { downsample: t_down, project: t_proj, residual: f.timings.residual };
+        f.timings = FactorTimings {
+            downsample: t_down,
+            project: t_proj,
+            residual: f.timings.residual,
+        };
         f
     }
 
@@ -276,7 +319,17 @@ impl Basis {
             }
         }
         let t_res = t1.elapsed();
-        Factorization { sh, recon, energies, em_lum: em.luminance(), timings: FactorTimings { downsample: t_down, project: t_proj, residual: t_res } }
+        Factorization {
+            sh,
+            recon,
+            energies,
+            em_lum: em.luminance(),
+            timings: FactorTimings {
+                downsample: t_down,
+                project: t_proj,
+                residual: t_res,
+            },
+        }
     }
 
     /// The least-squares problem of the weight fit in `space` for this factorisation.
@@ -300,7 +353,11 @@ impl Basis {
                         a[(p, col + i)] = lum_e[i] * self.profiles[i][p];
                     }
                 }
-                LsProblem { a, y: DVector::from_vec(f.em_lum.clone()), w: DVector::from_vec(self.omega.clone()) }
+                LsProblem {
+                    a,
+                    y: DVector::from_vec(f.em_lum.clone()),
+                    w: DVector::from_vec(self.omega.clone()),
+                }
             }
             Space::Diffuse | Space::Glossy => {
                 let fb = &self.filtered[if space == Space::Diffuse { 0 } else { 1 }];
@@ -318,7 +375,11 @@ impl Basis {
                     a.set_column(col + i, &v);
                 }
                 let y = &fb.filter.matrix * DVector::from_vec(f.em_lum.clone());
-                LsProblem { a, y, w: DVector::from_element(m, 1.0 / m as f64) }
+                LsProblem {
+                    a,
+                    y,
+                    w: DVector::from_element(m, 1.0 / m as f64),
+                }
             }
         }
     }
@@ -413,7 +474,12 @@ impl LsProblem {
         }
         let g = self.a.transpose() * &aw;
         let b = aw.transpose() * &self.y;
-        let yy = self.y.iter().zip(self.w.iter()).map(|(y, w)| y * y * w).sum();
+        let yy = self
+            .y
+            .iter()
+            .zip(self.w.iter())
+            .map(|(y, w)| y * y * w)
+            .sum();
         crate::fit::Quadratic { g, b, yy }
     }
 }

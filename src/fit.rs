@@ -60,7 +60,9 @@ impl Solver {
 
     #[must_use]
     pub fn parse(s: &str) -> Option<Self> {
-        [Solver::Exact, Solver::NelderMead, Solver::NelderMeadEm].into_iter().find(|v| v.name() == s)
+        [Solver::Exact, Solver::NelderMead, Solver::NelderMeadEm]
+            .into_iter()
+            .find(|v| v.name() == s)
     }
 }
 
@@ -104,7 +106,10 @@ pub fn effective_rank(q: &Quadratic) -> usize {
     let (gs, _, _) = jacobi_scale(q);
     let eig = nalgebra::SymmetricEigen::new(gs);
     let lmax = eig.eigenvalues.iter().fold(0.0f64, |a, &v| a.max(v.abs()));
-    eig.eigenvalues.iter().filter(|&&v| v > lmax * 1e-10).count()
+    eig.eigenvalues
+        .iter()
+        .filter(|&&v| v > lmax * 1e-10)
+        .count()
 }
 
 fn jacobi_scale(q: &Quadratic) -> (DMatrix<f64>, DVector<f64>, Vec<f64>) {
@@ -132,11 +137,23 @@ pub fn solve_exact(q: &Quadratic, lo: f64, hi: f64) -> FitResult {
     let k = q.g.nrows();
     let rank = effective_rank(q);
     if k == 0 {
-        return FitResult { x: vec![], iterations: 0, evaluations: 0, effective_rank: 0, history: vec![] };
+        return FitResult {
+            x: vec![],
+            iterations: 0,
+            evaluations: 0,
+            effective_rank: 0,
+            history: vec![],
+        };
     }
     let finite = q.g.iter().all(|v| v.is_finite()) && q.b.iter().all(|v| v.is_finite());
     if !finite {
-        return FitResult { x: vec![1.0f64.clamp(lo, hi); k], iterations: 0, evaluations: 0, effective_rank: rank, history: vec![] };
+        return FitResult {
+            x: vec![1.0f64.clamp(lo, hi); k],
+            iterations: 0,
+            evaluations: 0,
+            effective_rank: rank,
+            history: vec![],
+        };
     }
     let (gs, bs, d) = jacobi_scale(q);
     let los: Vec<f64> = d.iter().map(|di| lo * di).collect();
@@ -218,7 +235,13 @@ pub fn solve_exact(q: &Quadratic, lo: f64, hi: f64) -> FitResult {
         }
     }
     let x: Vec<f64> = (0..k).map(|i| (xs[i] / d[i]).clamp(lo, hi)).collect();
-    FitResult { x, iterations: iters, evaluations: 0, effective_rank: rank, history: vec![] }
+    FitResult {
+        x,
+        iterations: iters,
+        evaluations: 0,
+        effective_rank: rank,
+        history: vec![],
+    }
 }
 
 /// Largest violation of the KKT conditions of the box QP at `x`, relative to `max|b|`: free
@@ -274,9 +297,13 @@ impl PcaObjective {
         let u = svd.u.expect("svd u");
         let vt = svd.v_t.expect("svd vt");
         let smax = svd.singular_values.iter().fold(0.0f64, |a, &b| a.max(b));
-        let keep: Vec<usize> = (0..svd.singular_values.len()).filter(|&i| svd.singular_values[i] > smax * 1e-12).collect();
+        let keep: Vec<usize> = (0..svd.singular_values.len())
+            .filter(|&i| svd.singular_values[i] > smax * 1e-12)
+            .collect();
         let k = p.a.ncols();
-        let svt = DMatrix::from_fn(keep.len(), k, |r, c| svd.singular_values[keep[r]] * vt[(keep[r], c)]);
+        let svt = DMatrix::from_fn(keep.len(), k, |r, c| {
+            svd.singular_values[keep[r]] * vt[(keep[r], c)]
+        });
         let yp = DVector::from_fn(keep.len(), |r, _| u.column(keep[r]).dot(&wy));
         let norm = yp.norm().max(1e-300);
         Self { svt, yp, norm }
@@ -317,7 +344,11 @@ pub struct NmSettings {
 
 impl Default for NmSettings {
     fn default() -> Self {
-        Self { max_iter: 600, tol_x: 1e-4, tol_f: 1e-4 }
+        Self {
+            max_iter: 600,
+            tol_x: 1e-4,
+            tol_f: 1e-4,
+        }
     }
 }
 
@@ -326,9 +357,17 @@ impl Default for NmSettings {
 /// the box by construction; the best value never rises from one iteration to the next.
 #[must_use]
 pub fn nelder_mead(obj: &dyn Objective, k: usize, lo: f64, hi: f64, s: NmSettings) -> FitResult {
-    let to_x = |z: &[f64]| -> Vec<f64> { z.iter().map(|zi| (lo + (hi - lo) * (zi.sin() + 1.0) / 2.0).clamp(lo, hi)).collect() };
+    let to_x = |z: &[f64]| -> Vec<f64> {
+        z.iter()
+            .map(|zi| (lo + (hi - lo) * (zi.sin() + 1.0) / 2.0).clamp(lo, hi))
+            .collect()
+    };
     let x0 = 1.0f64.clamp(lo, hi);
-    let z0v = if hi > lo { (2.0 * (x0 - lo) / (hi - lo) - 1.0).clamp(-1.0, 1.0).asin() } else { 0.0 };
+    let z0v = if hi > lo {
+        (2.0 * (x0 - lo) / (hi - lo) - 1.0).clamp(-1.0, 1.0).asin()
+    } else {
+        0.0
+    };
     let mut evals = 0usize;
     let mut f = |z: &[f64]| -> f64 {
         evals += 1;
@@ -360,7 +399,10 @@ pub fn nelder_mead(obj: &dyn Objective, k: usize, lo: f64, hi: f64, s: NmSetting
     sort(&mut simplex, &mut fv);
     while it < s.max_iter && n > 0 {
         let fspread = fv.iter().map(|v| (v - fv[0]).abs()).fold(0.0, f64::max);
-        let xspread = simplex[1..].iter().flat_map(|z| z.iter().zip(&simplex[0]).map(|(a, b)| (a - b).abs())).fold(0.0, f64::max);
+        let xspread = simplex[1..]
+            .iter()
+            .flat_map(|z| z.iter().zip(&simplex[0]).map(|(a, b)| (a - b).abs()))
+            .fold(0.0, f64::max);
         if fspread <= s.tol_f && xspread <= s.tol_x {
             break;
         }
@@ -372,7 +414,8 @@ pub fn nelder_mead(obj: &dyn Objective, k: usize, lo: f64, hi: f64, s: NmSetting
             }
         }
         let worst = simplex[n].clone();
-        let lin = |a: f64, b: f64| -> Vec<f64> { (0..n).map(|j| a * xbar[j] + b * worst[j]).collect() };
+        let lin =
+            |a: f64, b: f64| -> Vec<f64> { (0..n).map(|j| a * xbar[j] + b * worst[j]).collect() };
         let xr = lin(1.0 + rho, -rho);
         let fr = f(&xr);
         if fr < fv[0] {
@@ -412,7 +455,9 @@ pub fn nelder_mead(obj: &dyn Objective, k: usize, lo: f64, hi: f64, s: NmSetting
             if shrink {
                 let best = simplex[0].clone();
                 for i in 1..=n {
-                    let z: Vec<f64> = (0..n).map(|j| best[j] + sigma * (simplex[i][j] - best[j])).collect();
+                    let z: Vec<f64> = (0..n)
+                        .map(|j| best[j] + sigma * (simplex[i][j] - best[j]))
+                        .collect();
                     fv[i] = f(&z);
                     simplex[i] = z;
                 }
@@ -422,7 +467,13 @@ pub fn nelder_mead(obj: &dyn Objective, k: usize, lo: f64, hi: f64, s: NmSetting
         history.push(fv[0]);
     }
     let x = to_x(&simplex[0]);
-    FitResult { x, iterations: it, evaluations: evals, effective_rank: 0, history }
+    FitResult {
+        x,
+        iterations: it,
+        evaluations: evals,
+        effective_rank: 0,
+        history,
+    }
 }
 
 /// Fits weights to a problem with the named solver.

@@ -13,7 +13,7 @@ pub mod lights;
 pub mod method;
 pub mod motion;
 pub mod process;
-pub mod temporal;
 pub mod relight;
 pub mod sh;
 pub mod sim;
+pub mod temporal;

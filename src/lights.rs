@@ -39,12 +39,20 @@ pub const MIN_WIDTH_DEG: f64 = 1e-4;
 impl LocalLight {
     #[must_use]
     pub fn gaussian(dir: DVec3, width_deg: f64) -> Self {
-        Self { dir: dir.normalize_or(DVec3::Y), shape: Shape::Gaussian { width_deg }, name: None }
+        Self {
+            dir: dir.normalize_or(DVec3::Y),
+            shape: Shape::Gaussian { width_deg },
+            name: None,
+        }
     }
 
     #[must_use]
     pub fn point(dir: DVec3) -> Self {
-        Self { dir: dir.normalize_or(DVec3::Y), shape: Shape::Point, name: None }
+        Self {
+            dir: dir.normalize_or(DVec3::Y),
+            shape: Shape::Point,
+            name: None,
+        }
     }
 
     /// Concentration `κ = 1/σ²` (infinite for a point light).
@@ -193,11 +201,18 @@ pub struct LightEntry {
 #[non_exhaustive]
 pub enum LightsError {
     #[error("{path}: cannot read: {source}")]
-    Io { path: PathBuf, source: std::io::Error },
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
     #[error("{path}: {message}")]
     Parse { path: PathBuf, message: String },
     #[error("{path}: light {index}: {message}")]
-    Invalid { path: PathBuf, index: usize, message: String },
+    Invalid {
+        path: PathBuf,
+        index: usize,
+        message: String,
+    },
 }
 
 /// Reads a TOML light list.
@@ -205,7 +220,10 @@ pub enum LightsError {
 /// # Errors
 /// I/O, TOML syntax or unknown keys (with location), a light without a usable direction or width.
 pub fn load_lights(path: &Path) -> Result<Vec<LocalLight>, LightsError> {
-    let text = std::fs::read_to_string(path).map_err(|source| LightsError::Io { path: path.into(), source })?;
+    let text = std::fs::read_to_string(path).map_err(|source| LightsError::Io {
+        path: path.into(),
+        source,
+    })?;
     parse_lights(&text, path)
 }
 
@@ -214,10 +232,17 @@ pub fn load_lights(path: &Path) -> Result<Vec<LocalLight>, LightsError> {
 /// # Errors
 /// As [`load_lights`].
 pub fn parse_lights(text: &str, path: &Path) -> Result<Vec<LocalLight>, LightsError> {
-    let f: LightsFile = toml::from_str(text).map_err(|e| LightsError::Parse { path: path.into(), message: e.to_string() })?;
+    let f: LightsFile = toml::from_str(text).map_err(|e| LightsError::Parse {
+        path: path.into(),
+        message: e.to_string(),
+    })?;
     let mut out = Vec::with_capacity(f.lights.len());
     for (i, e) in f.lights.iter().enumerate() {
-        let inv = |m: &str| LightsError::Invalid { path: path.into(), index: i, message: m.to_string() };
+        let inv = |m: &str| LightsError::Invalid {
+            path: path.into(),
+            index: i,
+            message: m.to_string(),
+        };
         let dir = match (e.dir, e.azimuth_deg, e.elevation_deg) {
             (Some(d), None, None) => DVec3::from_array(d),
             (None, Some(az), Some(el)) => {
@@ -226,7 +251,11 @@ pub fn parse_lights(text: &str, path: &Path) -> Result<Vec<LocalLight>, LightsEr
                 let phi = PI + az.to_radians();
                 crate::envmap::angles_to_dir(theta, phi)
             }
-            _ => return Err(inv("give either `dir = [x, y, z]` or both `azimuth_deg` and `elevation_deg`")),
+            _ => {
+                return Err(inv(
+                    "give either `dir = [x, y, z]` or both `azimuth_deg` and `elevation_deg`",
+                ))
+            }
         };
         if !dir.is_finite() || dir.length() < 1e-9 {
             return Err(inv("direction must be finite and non-zero"));
@@ -234,7 +263,10 @@ pub fn parse_lights(text: &str, path: &Path) -> Result<Vec<LocalLight>, LightsEr
         let mut l = if e.point {
             LocalLight::point(dir)
         } else {
-            let w = e.width_deg.or(f.width_deg).ok_or_else(|| inv("no `width_deg` (set it per light or at the top)"))?;
+            let w = e
+                .width_deg
+                .or(f.width_deg)
+                .ok_or_else(|| inv("no `width_deg` (set it per light or at the top)"))?;
             if !(w > 0.0 && w <= 180.0) {
                 return Err(inv(&format!("width_deg = {w} is outside (0, 180]")));
             }
@@ -303,7 +335,9 @@ mod tests {
         assert!(l[0].dir.x > 0.999, "{:?}", l[0].dir);
         assert_eq!(l[1].shape, Shape::Point);
         let bad = "[[light]]\ndir=[0,1,0]\nwidht_deg=3\n";
-        let e = parse_lights(bad, Path::new("x.toml")).unwrap_err().to_string();
+        let e = parse_lights(bad, Path::new("x.toml"))
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("x.toml") && e.contains("widht_deg"), "{e}");
     }
 }

@@ -9,7 +9,11 @@ use relume::method::{procedural_em, FitReport, FitSettings, Fitter};
 use std::path::PathBuf;
 
 #[derive(Parser)]
-#[command(name = "relume", version, about = "Relight light-stage captures with SH + local lights")]
+#[command(
+    name = "relume",
+    version,
+    about = "Relight light-stage captures with SH + local lights"
+)]
 struct Cli {
     #[command(subcommand)]
     cmd: Cmd,
@@ -84,6 +88,10 @@ enum Cmd {
         /// Print the run summary as JSON on stdout (not with a y4m:- sink).
         #[arg(long)]
         json: bool,
+        /// A lighting edit, e.g. `light=L3:scale=0.5`, `light=dir:0,1,0:widen=0.4`, `sh:scale=1.2`
+        /// (repeatable; see README "Lighting edits").
+        #[arg(long = "edit")]
+        edits: Vec<String>,
     },
     /// Simulate a subject on a light stage: OLAT stack, condition photographs, ground truth.
     Simulate {
@@ -139,8 +147,18 @@ enum Cmd {
 }
 
 fn settings(a: &FitArgs) -> Result<FitSettings> {
-    let solver = Solver::parse(&a.solver).with_context(|| format!("--solver {}: expected exact, nelder-mead or nelder-mead-em", a.solver))?;
-    let objective = Space::parse(&a.objective).with_context(|| format!("--objective {}: expected em, diffuse or glossy", a.objective))?;
+    let solver = Solver::parse(&a.solver).with_context(|| {
+        format!(
+            "--solver {}: expected exact, nelder-mead or nelder-mead-em",
+            a.solver
+        )
+    })?;
+    let objective = Space::parse(&a.objective).with_context(|| {
+        format!(
+            "--objective {}: expected em, diffuse or glossy",
+            a.objective
+        )
+    })?;
     if a.sh_order > 8 {
         bail!("--sh-order {}: allowed range is 0..=8", a.sh_order);
     }
@@ -151,7 +169,10 @@ fn settings(a: &FitArgs) -> Result<FitSettings> {
         bail!("--w-max {}: must be positive and finite", a.w_max);
     }
     if !(2..=4096).contains(&a.work_width) || a.work_width % 2 != 0 {
-        bail!("--work-width {}: allowed: even numbers in 2..=4096", a.work_width);
+        bail!(
+            "--work-width {}: allowed: even numbers in 2..=4096",
+            a.work_width
+        );
     }
     let lights = match &a.lights {
         Some(p) => Some(relume::lights::load_lights(p)?),
@@ -165,20 +186,46 @@ fn settings(a: &FitArgs) -> Result<FitSettings> {
         solver,
         objective,
         w_max: a.w_max,
-        nm: NmSettings { max_iter: a.max_iter, ..NmSettings::default() },
+        nm: NmSettings {
+            max_iter: a.max_iter,
+            ..NmSettings::default()
+        },
         work_width: a.work_width,
     })
 }
 
 fn print_table(name: &str, r: &FitReport) {
-    println!("{name}: N = {} (SH order {} + {} local lights), solver {}, objective {}, working {}x{}", r.budget, r.sh_order, r.lights.len(), r.solver, r.objective, r.working_resolution[0], r.working_resolution[1]);
-    println!("  {:<12} {:>9} {:>9} {:>9}", "method", "em", "diffuse", "glossy");
-    for (m, e) in [("sh_only", r.rms.sh_only), ("local_only", r.rms.local_only), ("unoptimized", r.rms.unoptimized), ("fitted", r.rms.fitted)] {
-        println!("  {:<12} {:>9.4} {:>9.4} {:>9.4}", m, e.em, e.diffuse, e.glossy);
+    println!(
+        "{name}: N = {} (SH order {} + {} local lights), solver {}, objective {}, working {}x{}",
+        r.budget,
+        r.sh_order,
+        r.lights.len(),
+        r.solver,
+        r.objective,
+        r.working_resolution[0],
+        r.working_resolution[1]
+    );
+    println!(
+        "  {:<12} {:>9} {:>9} {:>9}",
+        "method", "em", "diffuse", "glossy"
+    );
+    for (m, e) in [
+        ("sh_only", r.rms.sh_only),
+        ("local_only", r.rms.local_only),
+        ("unoptimized", r.rms.unoptimized),
+        ("fitted", r.rms.fitted),
+    ] {
+        println!(
+            "  {:<12} {:>9.4} {:>9.4} {:>9.4}",
+            m, e.em, e.diffuse, e.glossy
+        );
     }
     let w: Vec<String> = r.weights.iter().map(|w| format!("{w:.3}")).collect();
     println!("  weights (SH first): [{}]", w.join(", "));
-    println!("  objective {:.5} (exact optimum {:.5}), {} iterations, effective rank {}", r.objective_value, r.objective_optimum, r.iterations, r.effective_rank);
+    println!(
+        "  objective {:.5} (exact optimum {:.5}), {} iterations, effective rank {}",
+        r.objective_value, r.objective_optimum, r.iterations, r.effective_rank
+    );
     println!(
         "  time: downsample {:.2} ms, project {:.2} ms, residual {:.2} ms, fit {:.2} ms (basis precompute {:.1} ms, once)",
         r.time_ms.downsample, r.time_ms.project, r.time_ms.residual, r.time_ms.fit, r.time_ms.basis
@@ -201,26 +248,66 @@ fn run_fit(em: &EnvMap, name: &str, a: &FitArgs, extra: Option<serde_json::Value
 }
 
 fn main() -> Result<()> {
-    tracing_subscriber::fmt().with_env_filter(tracing_subscriber::EnvFilter::from_default_env()).with_writer(std::io::stderr).init();
+    tracing_subscriber::fmt()
+        .with_env_filter(tracing_subscriber::EnvFilter::from_default_env())
+        .with_writer(std::io::stderr)
+        .init();
     let cli = Cli::parse();
     match cli.cmd {
-        Cmd::Fit { env, non_finite, fit } => {
+        Cmd::Fit {
+            env,
+            non_finite,
+            fit,
+        } => {
             let policy = match non_finite.as_str() {
                 "reject" => io::NonFinitePolicy::Reject,
                 "zero" => io::NonFinitePolicy::Zero,
                 o => bail!("--non-finite {o}: expected reject or zero"),
             };
-            let (em, rep) = io::load(&env, &io::LoadOptions { non_finite: policy, ..Default::default() })?;
+            let (em, rep) = io::load(
+                &env,
+                &io::LoadOptions {
+                    non_finite: policy,
+                    ..Default::default()
+                },
+            )?;
             if rep.negatives_clamped > 0 && !fit.json {
-                eprintln!("{}: {} negative samples clamped to 0", env.display(), rep.negatives_clamped);
+                eprintln!(
+                    "{}: {} negative samples clamped to 0",
+                    env.display(),
+                    rep.negatives_clamped
+                );
             }
-            run_fit(&em, &env.display().to_string(), &fit, Some(serde_json::to_value(&rep)?))
+            run_fit(
+                &em,
+                &env.display().to_string(),
+                &fit,
+                Some(serde_json::to_value(&rep)?),
+            )
         }
-        Cmd::Process { run, sink, realtime, mode, lambda, temporal, json } => {
+        Cmd::Process {
+            run,
+            sink,
+            realtime,
+            mode,
+            lambda,
+            temporal,
+            json,
+            edits,
+        } => {
             let file = relume::process::RunFile::load(&run)?;
             let stop = relume_pipeline::run::StopFlag::new();
-            stop.install_signal_handlers().context("installing SIGINT/SIGTERM handlers")?;
-            let ov = relume::process::Overrides { sink, realtime, mode, lambda, temporal };
+            stop.install_signal_handlers()
+                .context("installing SIGINT/SIGTERM handlers")?;
+            let ov = relume::process::Overrides {
+                sink,
+                realtime,
+                mode,
+                lambda,
+                temporal,
+                edits,
+                controls: None,
+            };
             let out = relume::process::build_and_run(file, &run, &ov, stop)?;
             out.summary.check_accounting().context("run accounting")?;
             if json {
@@ -230,16 +317,58 @@ fn main() -> Result<()> {
             }
             Ok(())
         }
-        Cmd::Simulate { scene, stage, conditions, out, time, olat, env } => {
-            relume::sim::cli::run_simulate(&relume::sim::cli::SimulateArgs { scene, stage, conditions, out, time, write_olat: olat, env })
-        }
-        Cmd::Capture { scene, stage, conditions, out, frames, fps, tracking_period, drop, no_exr } => {
-            let spec = relume::sim::capture::CaptureSpec { frames, fps, tracking_period, drop, write_exr: !no_exr, ..Default::default() };
-            relume::sim::cli::run_capture(&relume::sim::cli::CaptureArgs { scene, stage, conditions, out, spec })
+        Cmd::Simulate {
+            scene,
+            stage,
+            conditions,
+            out,
+            time,
+            olat,
+            env,
+        } => relume::sim::cli::run_simulate(&relume::sim::cli::SimulateArgs {
+            scene,
+            stage,
+            conditions,
+            out,
+            time,
+            write_olat: olat,
+            env,
+        }),
+        Cmd::Capture {
+            scene,
+            stage,
+            conditions,
+            out,
+            frames,
+            fps,
+            tracking_period,
+            drop,
+            no_exr,
+        } => {
+            let spec = relume::sim::capture::CaptureSpec {
+                frames,
+                fps,
+                tracking_period,
+                drop,
+                write_exr: !no_exr,
+                ..Default::default()
+            };
+            relume::sim::cli::run_capture(&relume::sim::cli::CaptureArgs {
+                scene,
+                stage,
+                conditions,
+                out,
+                spec,
+            })
         }
         Cmd::Demo { fit } => {
             let em = procedural_em(512);
-            run_fit(&em, "built-in procedural EM (sky + sun + window)", &fit, None)
+            run_fit(
+                &em,
+                "built-in procedural EM (sky + sun + window)",
+                &fit,
+                None,
+            )
         }
     }
 }

@@ -58,7 +58,13 @@ impl FitSettings {
 
     #[must_use]
     pub fn basis_config(&self) -> BasisConfig {
-        BasisConfig { sh_order: Some(self.sh_order), lights: self.lights.clone().unwrap_or_else(|| default_lights(self.n_lights, self.width_deg)) }
+        BasisConfig {
+            sh_order: Some(self.sh_order),
+            lights: self
+                .lights
+                .clone()
+                .unwrap_or_else(|| default_lights(self.n_lights, self.width_deg)),
+        }
     }
 }
 
@@ -155,9 +161,29 @@ impl Fitter {
         let basis = Basis::new(settings.basis_config(), w, h);
         let n = settings.budget();
         let sh_order = largest_order_within(n).expect("budget > 0");
-        let sh_only = Basis::new(BasisConfig { sh_order: Some(sh_order), lights: vec![] }, w, h);
-        let local_only = Basis::new(BasisConfig { sh_order: None, lights: default_lights(n, settings.width_deg) }, w, h);
-        Self { settings, basis, basis_ms: ms(t.elapsed()), sh_only, local_only }
+        let sh_only = Basis::new(
+            BasisConfig {
+                sh_order: Some(sh_order),
+                lights: vec![],
+            },
+            w,
+            h,
+        );
+        let local_only = Basis::new(
+            BasisConfig {
+                sh_order: None,
+                lights: default_lights(n, settings.width_deg),
+            },
+            w,
+            h,
+        );
+        Self {
+            settings,
+            basis,
+            basis_ms: ms(t.elapsed()),
+            sh_only,
+            local_only,
+        }
     }
 
     /// Factorises and fits only the method itself (the hot path of a time step).
@@ -165,7 +191,12 @@ impl Fitter {
     pub fn fit_only(&self, em: &EnvMap) -> (Factorization, FitResult) {
         let f = self.basis.factorize(em);
         let p = self.basis.problem(&f, self.settings.objective);
-        let r = fit(&p, self.settings.solver, self.settings.w_max, self.settings.nm);
+        let r = fit(
+            &p,
+            self.settings.solver,
+            self.settings.w_max,
+            self.settings.nm,
+        );
         (f, r)
     }
 
@@ -178,7 +209,11 @@ impl Fitter {
         let p = self.basis.problem(&f, s.objective);
         let r = fit(&p, s.solver, s.w_max, s.nm);
         let t_fit = t.elapsed();
-        let opt = if s.solver == Solver::Exact { r.x.clone() } else { fit(&p, Solver::Exact, s.w_max, s.nm).x };
+        let opt = if s.solver == Solver::Exact {
+            r.x.clone()
+        } else {
+            fit(&p, Solver::Exact, s.w_max, s.nm).x
+        };
         let k = self.basis.k();
         let fitted = errors(&self.basis, &f, &r.x);
         let unoptimized = errors(&self.basis, &f, &vec![1.0; k]);
@@ -195,7 +230,12 @@ impl Fitter {
             .iter()
             .zip(&f.energies)
             .enumerate()
-            .map(|(i, (l, e))| LightOut { name: l.name.clone().unwrap_or_else(|| format!("L{i}")), dir: l.dir.to_array(), width_deg: l.width_deg(), energy: *e })
+            .map(|(i, (l, e))| LightOut {
+                name: l.name.clone().unwrap_or_else(|| format!("L{i}")),
+                dir: l.dir.to_array(),
+                width_deg: l.width_deg(),
+                energy: *e,
+            })
             .collect();
         FitReport {
             budget: s.budget(),
@@ -206,13 +246,24 @@ impl Fitter {
             weights: r.x.clone(),
             lights,
             sh: f.sh.clone(),
-            rms: MethodErrors { sh_only, local_only, unoptimized, fitted },
+            rms: MethodErrors {
+                sh_only,
+                local_only,
+                unoptimized,
+                fitted,
+            },
             objective_value: p.relative_error(&r.x),
             objective_optimum: p.relative_error(&opt),
             iterations: r.iterations,
             evaluations: r.evaluations,
             effective_rank: r.effective_rank,
-            time_ms: TimeMs { downsample: ms(f.timings.downsample), project: ms(f.timings.project), residual: ms(f.timings.residual), fit: ms(t_fit), basis: self.basis_ms },
+            time_ms: TimeMs {
+                downsample: ms(f.timings.downsample),
+                project: ms(f.timings.project),
+                residual: ms(f.timings.residual),
+                fit: ms(t_fit),
+                basis: self.basis_ms,
+            },
         }
     }
 }

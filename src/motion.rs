@@ -3,7 +3,7 @@
 //! local lights — physical LEDs — stay put), and EM sequences given as timed files.
 
 use crate::envmap::EnvMap;
-use crate::factor::{Basis, Factorization, FactorTimings};
+use crate::factor::{Basis, FactorTimings, Factorization};
 use crate::sh::ShRotation;
 use glam::{DMat3, DVec3};
 use nalgebra::{Quaternion, Unit, UnitQuaternion, Vector3};
@@ -79,7 +79,9 @@ impl RotationTrack {
     /// A fixed orientation.
     #[must_use]
     pub fn fixed(q: UnitQuaternion<f64>) -> Self {
-        Self { keys: vec![(0.0, q)] }
+        Self {
+            keys: vec![(0.0, q)],
+        }
     }
 
     /// From keys (times strictly increasing).
@@ -94,7 +96,11 @@ impl RotationTrack {
         for (index, k) in keys.iter().enumerate() {
             if let Some(&(prev, _)) = out.last() {
                 if !(k.t > prev) {
-                    return Err(MotionError::Unordered { index, t: k.t, prev });
+                    return Err(MotionError::Unordered {
+                        index,
+                        t: k.t,
+                        prev,
+                    });
                 }
             }
             let mut q = UnitQuaternion::identity();
@@ -117,7 +123,10 @@ impl RotationTrack {
                 if !(v.norm() > 1e-300) {
                     return Err(MotionError::ZeroAxis { index, axis: ax });
                 }
-                q = UnitQuaternion::from_axis_angle(&Unit::new_normalize(v), k.angle_deg.unwrap_or(0.0).to_radians()) * q;
+                q = UnitQuaternion::from_axis_angle(
+                    &Unit::new_normalize(v),
+                    k.angle_deg.unwrap_or(0.0).to_radians(),
+                ) * q;
             }
             out.push((k.t, q));
         }
@@ -161,7 +170,11 @@ impl RotationTrack {
 pub fn to_mat3(q: &UnitQuaternion<f64>) -> DMat3 {
     let m = q.to_rotation_matrix();
     let m = m.matrix();
-    DMat3::from_cols(DVec3::new(m[(0, 0)], m[(1, 0)], m[(2, 0)]), DVec3::new(m[(0, 1)], m[(1, 1)], m[(2, 1)]), DVec3::new(m[(0, 2)], m[(1, 2)], m[(2, 2)]))
+    DMat3::from_cols(
+        DVec3::new(m[(0, 0)], m[(1, 0)], m[(2, 0)]),
+        DVec3::new(m[(0, 1)], m[(1, 1)], m[(2, 1)]),
+        DVec3::new(m[(0, 2)], m[(1, 2)], m[(2, 2)]),
+    )
 }
 
 /// Supersampling per axis used when re-sampling a rotated EM onto the working grid.
@@ -180,7 +193,11 @@ impl RotatingEm {
     pub fn new(basis: &Basis, em: &EnvMap) -> Self {
         let fine = em.downsample(basis.width * RESAMPLE_SS, basis.height * RESAMPLE_SS);
         let work = fine.downsample(basis.width, basis.height);
-        let sh = basis.sh.as_ref().map(|g| g.project(&work)).unwrap_or_default();
+        let sh = basis
+            .sh
+            .as_ref()
+            .map(|g| g.project(&work))
+            .unwrap_or_default();
         Self { sh, fine }
     }
 
@@ -197,10 +214,13 @@ impl RotatingEm {
                 let mut acc = [0.0f64; 3];
                 let mut wsum = 0.0;
                 for sr in 0..ss {
-                    let theta = std::f64::consts::PI * (r as f64 + (sr as f64 + 0.5) / ss as f64) / h as f64;
+                    let theta = std::f64::consts::PI * (r as f64 + (sr as f64 + 0.5) / ss as f64)
+                        / h as f64;
                     let wt = theta.sin();
                     for sc in 0..ss {
-                        let phi = 2.0 * std::f64::consts::PI * (c as f64 + (sc as f64 + 0.5) / ss as f64) / w as f64;
+                        let phi =
+                            2.0 * std::f64::consts::PI * (c as f64 + (sc as f64 + 0.5) / ss as f64)
+                                / w as f64;
                         let d = crate::envmap::angles_to_dir(theta, phi);
                         let v = self.fine.lookup_bilinear(inv * d);
                         for ch in 0..3 {
@@ -209,7 +229,11 @@ impl RotatingEm {
                         wsum += wt;
                     }
                 }
-                data.push([(acc[0] / wsum) as f32, (acc[1] / wsum) as f32, (acc[2] / wsum) as f32]);
+                data.push([
+                    (acc[0] / wsum) as f32,
+                    (acc[1] / wsum) as f32,
+                    (acc[2] / wsum) as f32,
+                ]);
             }
         }
         EnvMap::from_pixels(w, h, data)
@@ -226,7 +250,10 @@ impl RotatingEm {
             None => Vec::new(),
         };
         let mut f = basis.factorize_with_sh(&work, sh);
-        f.timings = FactorTimings { downsample: t_down, ..f.timings };
+        f.timings = FactorTimings {
+            downsample: t_down,
+            ..f.timings
+        };
         f
     }
 }

@@ -21,7 +21,9 @@ use nalgebra::UnitQuaternion;
 use relume_pipeline::demux::{BasisSet, DemuxConfig, DemuxMode, GapPolicy, PhaseSource};
 use relume_pipeline::image::{BufferPool, Image, Layout};
 use relume_pipeline::recording::{Recording, ReplayForm};
-use relume_pipeline::run::{run, RunConfig, RunMode, RunSummary, StepOutput, StepProcessor, StopFlag};
+use relume_pipeline::run::{
+    run, RunConfig, RunMode, RunSummary, StepOutput, StepProcessor, StopFlag,
+};
 use relume_pipeline::sink::{open_sink, AttrValue, Display8, ToneMap};
 use relume_pipeline::source::{BoxError, ReplaySource, Source};
 use serde::Deserialize;
@@ -42,6 +44,12 @@ pub struct RunFile {
     pub fit: FitCfg,
     #[serde(default)]
     pub output: OutputCfg,
+    /// Lighting edits, optionally keyframed (`t = seconds`), see `relume::edits`.
+    #[serde(default)]
+    pub edits: Vec<crate::edits::EditToml>,
+    /// A saved edit file whose `[[edits]]` are added to these.
+    #[serde(default)]
+    pub edit_file: Option<PathBuf>,
 }
 
 /// Where frames come from: a recording (the simulator writes them with `relume capture`).
@@ -93,7 +101,12 @@ fn one() -> u32 {
 
 impl Default for DemuxCfg {
     fn default() -> Self {
-        Self { mode: default_mode(), policy: default_policy(), phase: default_phase(), max_reuse_cycles: 1 }
+        Self {
+            mode: default_mode(),
+            policy: default_policy(),
+            phase: default_phase(),
+            max_reuse_cycles: 1,
+        }
     }
 }
 
@@ -172,7 +185,13 @@ fn default_lambda() -> f64 {
 
 impl Default for FitCfg {
     fn default() -> Self {
-        Self { objective: default_objective(), w_max: default_wmax(), work_width: default_work(), temporal: default_temporal(), lambda: default_lambda() }
+        Self {
+            objective: default_objective(),
+            w_max: default_wmax(),
+            work_width: default_work(),
+            temporal: default_temporal(),
+            lambda: default_lambda(),
+        }
     }
 }
 
@@ -216,7 +235,15 @@ fn four() -> usize {
 
 impl Default for OutputCfg {
     fn default() -> Self {
-        Self { sink: default_sink(), mode: default_run_mode(), workers: 2, queue: 4, tone_map: None, exposure: 0.0, resume: false }
+        Self {
+            sink: default_sink(),
+            mode: default_run_mode(),
+            workers: 2,
+            queue: 4,
+            tone_map: None,
+            exposure: 0.0,
+            resume: false,
+        }
     }
 }
 
@@ -227,7 +254,12 @@ pub enum RunFileError {
     #[error("{path}: {message}")]
     Parse { path: PathBuf, message: String },
     #[error("{path}: `{field}` = {value:?}; allowed: {allowed}")]
-    Value { path: PathBuf, field: &'static str, value: String, allowed: &'static str },
+    Value {
+        path: PathBuf,
+        field: &'static str,
+        value: String,
+        allowed: &'static str,
+    },
 }
 
 impl RunFile {
@@ -236,8 +268,12 @@ impl RunFile {
     /// # Errors
     /// I/O, TOML syntax, unknown keys (with location) or out-of-range values.
     pub fn load(path: &Path) -> Result<Self> {
-        let text = std::fs::read_to_string(path).with_context(|| format!("{}: cannot read the run file", path.display()))?;
-        let mut r: RunFile = toml::from_str(&text).map_err(|e| RunFileError::Parse { path: path.into(), message: e.to_string() })?;
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("{}: cannot read the run file", path.display()))?;
+        let mut r: RunFile = toml::from_str(&text).map_err(|e| RunFileError::Parse {
+            path: path.into(),
+            message: e.to_string(),
+        })?;
         let base = path.parent().unwrap_or(Path::new("."));
         let fix = |p: &mut PathBuf| {
             if p.is_relative() {
@@ -248,6 +284,9 @@ impl RunFile {
             fix(p);
         }
         if let Some(p) = &mut r.env.file {
+            fix(p);
+        }
+        if let Some(p) = &mut r.edit_file {
             fix(p);
         }
         for e in &mut r.env.sequence {
@@ -266,48 +305,101 @@ impl RunFile {
     }
 
     fn validate(&self, path: &Path) -> Result<(), RunFileError> {
-        let bad = |field: &'static str, value: String, allowed: &'static str| RunFileError::Value { path: path.into(), field, value, allowed };
+        let bad = |field: &'static str, value: String, allowed: &'static str| RunFileError::Value {
+            path: path.into(),
+            field,
+            value,
+            allowed,
+        };
         if !["block", "sliding"].contains(&self.demux.mode.as_str()) {
             return Err(bad("demux.mode", self.demux.mode.clone(), "block, sliding"));
         }
         if !["skip", "reuse"].contains(&self.demux.policy.as_str()) {
-            return Err(bad("demux.policy", self.demux.policy.clone(), "skip, reuse"));
+            return Err(bad(
+                "demux.policy",
+                self.demux.policy.clone(),
+                "skip, reuse",
+            ));
         }
         if !["labels", "tracking", "signature"].contains(&self.demux.phase.as_str()) {
-            return Err(bad("demux.phase", self.demux.phase.clone(), "labels, tracking, signature"));
+            return Err(bad(
+                "demux.phase",
+                self.demux.phase.clone(),
+                "labels, tracking, signature",
+            ));
         }
         if Space::parse(&self.fit.objective).is_none() {
-            return Err(bad("fit.objective", self.fit.objective.clone(), "em, diffuse, glossy"));
+            return Err(bad(
+                "fit.objective",
+                self.fit.objective.clone(),
+                "em, diffuse, glossy",
+            ));
         }
         if !["none", "causal", "smoother"].contains(&self.fit.temporal.as_str()) {
-            return Err(bad("fit.temporal", self.fit.temporal.clone(), "none, causal, smoother"));
+            return Err(bad(
+                "fit.temporal",
+                self.fit.temporal.clone(),
+                "none, causal, smoother",
+            ));
         }
         if !(self.fit.lambda >= 0.0 && self.fit.lambda.is_finite()) {
-            return Err(bad("fit.lambda", self.fit.lambda.to_string(), "finite, >= 0"));
+            return Err(bad(
+                "fit.lambda",
+                self.fit.lambda.to_string(),
+                "finite, >= 0",
+            ));
         }
         if !(self.fit.w_max > 0.0 && self.fit.w_max.is_finite()) {
             return Err(bad("fit.w_max", self.fit.w_max.to_string(), "finite, > 0"));
         }
         if !(2..=4096).contains(&self.fit.work_width) || self.fit.work_width % 2 != 0 {
-            return Err(bad("fit.work_width", self.fit.work_width.to_string(), "even, 2..=4096"));
+            return Err(bad(
+                "fit.work_width",
+                self.fit.work_width.to_string(),
+                "even, 2..=4096",
+            ));
         }
         if !["offline", "live"].contains(&self.output.mode.as_str()) {
-            return Err(bad("output.mode", self.output.mode.clone(), "offline, live"));
+            return Err(bad(
+                "output.mode",
+                self.output.mode.clone(),
+                "offline, live",
+            ));
         }
         if !(1..=256).contains(&self.output.workers) {
-            return Err(bad("output.workers", self.output.workers.to_string(), "1..=256"));
+            return Err(bad(
+                "output.workers",
+                self.output.workers.to_string(),
+                "1..=256",
+            ));
         }
         if !(1..=4096).contains(&self.output.queue) {
-            return Err(bad("output.queue", self.output.queue.to_string(), "1..=4096"));
+            return Err(bad(
+                "output.queue",
+                self.output.queue.to_string(),
+                "1..=4096",
+            ));
         }
         if self.source.recording.is_none() {
-            return Err(bad("source.recording", "(missing)".into(), "a recorded capture directory"));
+            return Err(bad(
+                "source.recording",
+                "(missing)".into(),
+                "a recorded capture directory",
+            ));
         }
         if self.fit.temporal == "smoother" && self.output.mode == "live" {
-            return Err(bad("fit.temporal", "smoother".into(), "none or causal in a live run (the smoother needs the whole sequence)"));
+            return Err(bad(
+                "fit.temporal",
+                "smoother".into(),
+                "none or causal in a live run (the smoother needs the whole sequence)",
+            ));
         }
         if !self.env.sequence.is_empty() && self.env.file.is_some() {
-            return Err(bad("env.file", "(with env.sequence)".into(), "either env.file or env.sequence"));
+            return Err(bad(
+                "env.file",
+                "(with env.sequence)".into(),
+                "either env.file or env.sequence",
+            ));
         }
         if let Some(f) = &self.source.form {
             if !["auto", "fast", "exr"].contains(&f.as_str()) {
@@ -335,7 +427,13 @@ impl CaptureBasis {
     pub fn new(stage: &Stage, set: ConditionSet) -> Result<Self> {
         let mut conditions = Vec::with_capacity(set.conditions.len());
         let nsh = set.sh_order.map_or(0, crate::sh::num_coeffs);
-        let mut sh_patterns = vec![StagePattern { scale: 0.0, offset: 0.0 }; nsh];
+        let mut sh_patterns = vec![
+            StagePattern {
+                scale: 0.0,
+                offset: 0.0
+            };
+            nsh
+        ];
         let mut light_power = Vec::new();
         let mut uniform_only = None;
         for (j, c) in set.conditions.iter().enumerate() {
@@ -359,18 +457,39 @@ impl CaptureBasis {
             }
         }
         if nsh > 0 && !conditions.contains(&Condition::Sh(0)) {
-            bail!("condition set `{}` has SH conditions but no Y_00 (uniform) pattern", set.name);
+            bail!(
+                "condition set `{}` has SH conditions but no Y_00 (uniform) pattern",
+                set.name
+            );
         }
         let _ = uniform_only;
-        let fit_basis = BasisConfig { sh_order: set.sh_order, lights: set.lights.clone() };
-        Ok(Self { plan: RelightPlan { conditions, sh_patterns, light_power }, set, fit_basis })
+        let fit_basis = BasisConfig {
+            sh_order: set.sh_order,
+            lights: set.lights.clone(),
+        };
+        Ok(Self {
+            plan: RelightPlan {
+                conditions,
+                sh_patterns,
+                light_power,
+            },
+            set,
+            fit_basis,
+        })
     }
 }
 
 /// The EM over time, prepared for factorisation at the working resolution.
 enum EmTrack {
-    Rotating { em: RotatingEm, track: RotationTrack },
-    Sequence { maps: Vec<RotatingEm>, seq: EmSequence, track: RotationTrack },
+    Rotating {
+        em: RotatingEm,
+        track: RotationTrack,
+    },
+    Sequence {
+        maps: Vec<RotatingEm>,
+        seq: EmSequence,
+        track: RotationTrack,
+    },
 }
 
 /// One grid point of the weight track.
@@ -378,7 +497,8 @@ enum EmTrack {
 pub struct TrackPoint {
     pub t: f64,
     pub weights: Vec<f64>,
-    pub coefs: Vec<[f32; 3]>,
+    pub sh: Vec<[f64; 3]>,
+    pub energies: Vec<[f64; 3]>,
     pub rotation: [f64; 4],
     pub em_index: usize,
 }
@@ -391,7 +511,6 @@ pub struct WeightTrack {
     space: Space,
     w_max: f64,
     em: EmTrack,
-    plan: RelightPlan,
     causal: Mutex<(CausalFit, Vec<TrackPoint>)>,
     precomputed: Option<Vec<TrackPoint>>,
 }
@@ -411,10 +530,23 @@ impl WeightTrack {
         }
     }
 
-    fn point(&self, t: f64, x: Vec<f64>, f: &crate::factor::Factorization, q: UnitQuaternion<f64>, em_index: usize) -> TrackPoint {
-        let coefs = self.plan.coefficients(&f.sh, &f.energies, &x, self.basis.config.sh_order.is_some());
+    fn point(
+        &self,
+        t: f64,
+        x: Vec<f64>,
+        f: &crate::factor::Factorization,
+        q: UnitQuaternion<f64>,
+        em_index: usize,
+    ) -> TrackPoint {
         let c = q.quaternion().coords;
-        TrackPoint { t, weights: x, coefs, rotation: [c.w, c.x, c.y, c.z], em_index }
+        TrackPoint {
+            t,
+            weights: x,
+            sh: f.sh.clone(),
+            energies: f.energies.clone(),
+            rotation: [c.w, c.x, c.y, c.z],
+            em_index,
+        }
     }
 
     /// The grid point for time `t` (extending the causal chain in time order when needed).
@@ -440,7 +572,13 @@ impl WeightTrack {
 ///
 /// # Errors
 /// Loading EM files, bad rotation keys.
-pub fn weight_track(run: &RunFile, cb: &CaptureBasis, dt: f64, t0: f64, duration: Option<f64>) -> Result<WeightTrack> {
+pub fn weight_track(
+    run: &RunFile,
+    cb: &CaptureBasis,
+    dt: f64,
+    t0: f64,
+    duration: Option<f64>,
+) -> Result<WeightTrack> {
     let w = run.fit.work_width;
     let basis = Basis::new(cb.fit_basis.clone(), w, w / 2);
     let base = euler_deg(run.env.yaw_deg, 0.0, 0.0);
@@ -456,7 +594,13 @@ pub fn weight_track(run: &RunFile, cb: &CaptureBasis, dt: f64, t0: f64, duration
         RotationTrack::fixed(base)
     };
     let load = |p: &Path| -> Result<EnvMap> {
-        let (m, rep) = emio::load(p, &emio::LoadOptions { non_finite: run.env.non_finite, ..Default::default() })?;
+        let (m, rep) = emio::load(
+            p,
+            &emio::LoadOptions {
+                non_finite: run.env.non_finite,
+                ..Default::default()
+            },
+        )?;
         if rep.negatives_clamped > 0 {
             tracing::info!(file = %p.display(), clamped = rep.negatives_clamped, "negative EM samples clamped to 0");
         }
@@ -467,24 +611,39 @@ pub fn weight_track(run: &RunFile, cb: &CaptureBasis, dt: f64, t0: f64, duration
             Some(p) => load(p)?,
             None => crate::method::procedural_em(512),
         };
-        EmTrack::Rotating { em: RotatingEm::new(&basis, &m), track }
+        EmTrack::Rotating {
+            em: RotatingEm::new(&basis, &m),
+            track,
+        }
     } else {
         let mut maps = Vec::new();
         let mut times = Vec::new();
         let mut arcs = Vec::new();
         for (i, e) in run.env.sequence.iter().enumerate() {
             if i > 0 && !(e.t > times[i - 1]) {
-                bail!("env.sequence[{i}]: t = {} is not after the previous entry's {}", e.t, times[i - 1]);
+                bail!(
+                    "env.sequence[{i}]: t = {} is not after the previous entry's {}",
+                    e.t,
+                    times[i - 1]
+                );
             }
             let m = load(&e.file)?;
             maps.push(RotatingEm::new(&basis, &m));
             times.push(e.t);
             arcs.push(Arc::new(EnvMap::black(1, 1)));
         }
-        EmTrack::Sequence { maps, seq: EmSequence { times, maps: arcs }, track }
+        EmTrack::Sequence {
+            maps,
+            seq: EmSequence { times, maps: arcs },
+            track,
+        }
     };
     let space = Space::parse(&run.fit.objective).unwrap_or(crate::method::DEFAULT_OBJECTIVE);
-    let lambda = if run.fit.temporal == "none" { 0.0 } else { run.fit.lambda };
+    let lambda = if run.fit.temporal == "none" {
+        0.0
+    } else {
+        run.fit.lambda
+    };
     let mut wt = WeightTrack {
         dt,
         t0,
@@ -492,12 +651,12 @@ pub fn weight_track(run: &RunFile, cb: &CaptureBasis, dt: f64, t0: f64, duration
         space,
         w_max: run.fit.w_max,
         em,
-        plan: cb.plan.clone(),
         causal: Mutex::new((CausalFit::new(lambda, run.fit.w_max), Vec::new())),
         precomputed: None,
     };
     if run.fit.temporal == "smoother" {
-        let dur = duration.context("fit.temporal = smoother needs a source of known length (a recording)")?;
+        let dur = duration
+            .context("fit.temporal = smoother needs a source of known length (a recording)")?;
         let n = ((dur / dt).ceil() as usize + 1).max(1);
         let mut fs = Vec::with_capacity(n);
         let mut qs = Vec::with_capacity(n);
@@ -507,46 +666,210 @@ pub fn weight_track(run: &RunFile, cb: &CaptureBasis, dt: f64, t0: f64, duration
             qs.push(wt.basis.problem(&f, space).normal());
             fs.push((t, f, q, i));
         }
-        let sm = smooth_sequence(&qs, SmootherSettings { lambda, w_max: wt.w_max, ..Default::default() });
+        let sm = smooth_sequence(
+            &qs,
+            SmootherSettings {
+                lambda,
+                w_max: wt.w_max,
+                ..Default::default()
+            },
+        );
         if !sm.converged {
-            tracing::warn!(iterations = sm.iterations, "temporal smoother stopped at its iteration cap");
+            tracing::warn!(
+                iterations = sm.iterations,
+                "temporal smoother stopped at its iteration cap"
+            );
         }
-        let pts = fs.into_iter().zip(sm.x).map(|((t, f, q, i), x)| wt.point(t, x, &f, q, i)).collect();
+        let pts = fs
+            .into_iter()
+            .zip(sm.x)
+            .map(|((t, f, q, i), x)| wt.point(t, x, &f, q, i))
+            .collect();
         wt.precomputed = Some(pts);
     }
     let _ = (solve_exact, NmSettings::default(), Solver::Exact);
     Ok(wt)
 }
 
-/// The relight stage: per step, the track's coefficients applied to the basis set's frames.
+/// Controls shared with a live control server (or a test): the edits in force, a pause switch,
+/// and the last step's fit for status reports. The processor reads them once per step, so a change
+/// takes effect from the next step on.
+#[derive(Default, Debug)]
+pub struct LiveControls {
+    /// Replaces the run file's edit track when set.
+    pub edits: std::sync::RwLock<Option<crate::edits::EditTrack>>,
+    /// While set, workers hold the current step (the source is back-pressured in offline runs).
+    pub paused: std::sync::atomic::AtomicBool,
+    /// The most recent step's time, weights and edited energies.
+    pub last: Mutex<Option<StepReport>>,
+}
+
+/// What the processor reports about a step.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct StepReport {
+    pub step: u64,
+    pub t: f64,
+    pub weights: Vec<f64>,
+    pub energies: Vec<[f64; 3]>,
+    pub rotation: [f64; 4],
+}
+
+/// The relight stage: per step, the track's fit, edited, turned into coefficients and applied to
+/// the basis set's frames.
 pub struct RelumeProcessor {
     pub track: WeightTrack,
     pub conditions: usize,
+    pub plan: RelightPlan,
+    pub lights: Vec<crate::lights::LocalLight>,
+    pub edits: crate::edits::EditTrack,
+    pub width_options: crate::edits::WidthOptions,
+    pub controls: Arc<LiveControls>,
+}
+
+impl RelumeProcessor {
+    /// The edits in force at `t` (live controls first, then the run's track).
+    fn edits_at(&self, t: f64) -> crate::edits::EditSet {
+        let live = self
+            .controls
+            .edits
+            .read()
+            .unwrap_or_else(|e| e.into_inner());
+        match &*live {
+            Some(tr) => tr.at(t),
+            None => self.edits.at(t),
+        }
+    }
+}
+
+fn planar_to_interleaved(f: &[half::f16], plane: usize) -> Vec<half::f16> {
+    let mut v = Vec::with_capacity(plane * 3);
+    for i in 0..plane {
+        v.push(f[i]);
+        v.push(f[plane + i]);
+        v.push(f[2 * plane + i]);
+    }
+    v
+}
+
+fn interleaved_to_planar(p: &crate::relight::PhotoData, plane: usize) -> Vec<half::f16> {
+    let mut v = vec![half::f16::ZERO; plane * 3];
+    for i in 0..plane {
+        for ch in 0..3 {
+            let x = match p {
+                crate::relight::PhotoData::F32(d) => {
+                    half::f16::from_f32(d[3 * i + ch].min(65504.0))
+                }
+                crate::relight::PhotoData::F16(d) => d[3 * i + ch],
+            };
+            v[ch * plane + i] = x;
+        }
+    }
+    v
 }
 
 impl StepProcessor for RelumeProcessor {
     fn process(&self, set: &BasisSet, out: &mut Image<f32>) -> Result<StepOutput, BoxError> {
+        while self
+            .controls
+            .paused
+            .load(std::sync::atomic::Ordering::Relaxed)
+        {
+            std::thread::sleep(std::time::Duration::from_millis(5));
+        }
         let p = self.track.at(set.timestamp);
         if set.frames.len() != self.conditions {
-            return Err(format!("step {}: {} frames, expected {}", set.step, set.frames.len(), self.conditions).into());
+            return Err(format!(
+                "step {}: {} frames, expected {}",
+                set.step,
+                set.frames.len(),
+                self.conditions
+            )
+            .into());
         }
+        let has_sh = self.track.basis.config.sh_order.is_some();
+        let mut x = p.weights.clone();
+        let mut energies = p.energies.clone();
+        let edits = self.edits_at(set.timestamp);
+        edits
+            .apply_to_fit(&self.lights, &mut x, &mut energies, has_sh)
+            .map_err(|e| format!("step {}: {e}", set.step))?;
+        let coefs = self.plan.coefficients(&p.sh, &energies, &x, has_sh);
         let plane = out.width() * out.height();
-        let mut inputs = Vec::with_capacity(set.frames.len());
-        let mut coefs = Vec::with_capacity(set.frames.len());
-        for (f, c) in set.frames.iter().zip(&p.coefs) {
+        for f in &set.frames {
             if f.layout() != Layout::Planar || out.layout() != Layout::Planar {
                 return Err(format!("step {}: relume relights planar frames", set.step).into());
             }
-            inputs.push(f.data());
-            coefs.push(*c);
         }
-        relight_planar_f16(&inputs, &coefs, plane, out.data_mut()).map_err(|e| format!("step {}: {e}", set.step))?;
+        // Width edits replace the edited lights' photographs (per-pixel work only then).
+        let mut replaced: Vec<(usize, Vec<half::f16>)> = Vec::new();
+        if !edits
+            .width_edits(&self.lights)
+            .map_err(|e| format!("step {}: {e}", set.step))?
+            .is_empty()
+        {
+            let photos = crate::relight::BasisPhotos {
+                width: out.width(),
+                height: out.height(),
+                photos: set
+                    .frames
+                    .iter()
+                    .map(|f| crate::relight::PhotoData::F16(planar_to_interleaved(f.data(), plane)))
+                    .collect(),
+            };
+            let r = edits
+                .apply_width(&photos, &self.plan, &self.lights, &self.width_options)
+                .map_err(|e| format!("step {}: {e}", set.step))?;
+            for (j, img) in &r.images {
+                replaced.push((*j, interleaved_to_planar(img, plane)));
+            }
+        }
+        let inputs: Vec<&[half::f16]> = set
+            .frames
+            .iter()
+            .enumerate()
+            .map(|(j, f)| {
+                replaced
+                    .iter()
+                    .find(|(k, _)| *k == j)
+                    .map_or(f.data(), |(_, v)| v.as_slice())
+            })
+            .collect();
+        relight_planar_f16(&inputs, &coefs, plane, out.data_mut())
+            .map_err(|e| format!("step {}: {e}", set.step))?;
+        if let Ok(mut l) = self.controls.last.lock() {
+            if l.as_ref().is_none_or(|r| r.step <= set.step) {
+                *l = Some(StepReport {
+                    step: set.step,
+                    t: p.t,
+                    weights: x.clone(),
+                    energies: energies.clone(),
+                    rotation: p.rotation,
+                });
+            }
+        }
         Ok(StepOutput {
             attributes: vec![
-                ("relume.weights".into(), AttrValue::FloatVec(p.weights.iter().map(|&v| v as f32).collect())),
-                ("relume.emRotation".into(), AttrValue::FloatVec(p.rotation.iter().map(|&v| v as f32).collect())),
+                (
+                    "relume.weights".into(),
+                    AttrValue::FloatVec(x.iter().map(|&v| v as f32).collect()),
+                ),
+                (
+                    "relume.emRotation".into(),
+                    AttrValue::FloatVec(p.rotation.iter().map(|&v| v as f32).collect()),
+                ),
                 ("relume.emIndex".into(), AttrValue::Float(p.em_index as f32)),
                 ("relume.fitTime".into(), AttrValue::Float(p.t as f32)),
+                (
+                    "relume.edits".into(),
+                    AttrValue::Text(
+                        edits
+                            .edits
+                            .iter()
+                            .map(|e| e.to_string())
+                            .collect::<Vec<_>>()
+                            .join(";"),
+                    ),
+                ),
             ],
         })
     }
@@ -560,6 +883,10 @@ pub struct Overrides {
     pub mode: Option<String>,
     pub lambda: Option<f64>,
     pub temporal: Option<String>,
+    /// `--edit SPEC` (static edits added after the run file's).
+    pub edits: Vec<String>,
+    /// Live controls shared with a control server.
+    pub controls: Option<Arc<LiveControls>>,
 }
 
 /// What a run reports.
@@ -572,7 +899,12 @@ pub struct RunOutcome {
 ///
 /// # Errors
 /// Bad inputs, a mismatch between the recording and the named condition set, or a run error.
-pub fn build_and_run(mut run: RunFile, path: &Path, ov: &Overrides, stop: StopFlag) -> Result<RunOutcome> {
+pub fn build_and_run(
+    mut run: RunFile,
+    path: &Path,
+    ov: &Overrides,
+    stop: StopFlag,
+) -> Result<RunOutcome> {
     if let Some(s) = &ov.sink {
         run.output.sink = s.clone();
     }
@@ -609,10 +941,18 @@ pub fn build_and_run(mut run: RunFile, path: &Path, ov: &Overrides, stop: StopFl
     }
     let fps = m.fps;
     let n = names.len();
-    let mode = if run.demux.mode == "sliding" { DemuxMode::Sliding } else { DemuxMode::Block };
+    let mode = if run.demux.mode == "sliding" {
+        DemuxMode::Sliding
+    } else {
+        DemuxMode::Block
+    };
     let mut demux = DemuxConfig::new(n, m.tracking_period, fps);
     demux.mode = mode;
-    demux.policy = if run.demux.policy == "reuse" { GapPolicy::ReuseLast } else { GapPolicy::SkipStep };
+    demux.policy = if run.demux.policy == "reuse" {
+        GapPolicy::ReuseLast
+    } else {
+        GapPolicy::SkipStep
+    };
     demux.phase = match run.demux.phase.as_str() {
         // The tracking frame has every LED on; the brightest condition frame is a local light or
         // SH pattern, well below that: 1.2x is a safe margin.
@@ -620,7 +960,13 @@ pub fn build_and_run(mut run: RunFile, path: &Path, ov: &Overrides, stop: StopFl
         "signature" => {
             // Expected brightness per slot: the power each pattern delivers (a proxy for the mean
             // luminance of a roughly diffuse subject); slot 0 is the tracking frame when present.
-            let power = |c: &crate::sim::conditions::Condition| -> f32 { c.pattern.iter().zip(&stage.solid_angles).map(|(p, o)| p * o).sum::<f64>() as f32 };
+            let power = |c: &crate::sim::conditions::Condition| -> f32 {
+                c.pattern
+                    .iter()
+                    .zip(&stage.solid_angles)
+                    .map(|(p, o)| p * o)
+                    .sum::<f64>() as f32
+            };
             let mut b: Vec<f32> = Vec::new();
             if m.tracking_period.is_some() {
                 b.push(stage.solid_angles.iter().sum::<f64>() as f32);
@@ -633,26 +979,71 @@ pub fn build_and_run(mut run: RunFile, path: &Path, ov: &Overrides, stop: StopFl
                 let k = (b.len() - 1) % cb.set.conditions.len();
                 b.push(cond[1 + k]);
             }
-            PhaseSource::Signature { brightness: b, min_correlation: 0.9 }
+            PhaseSource::Signature {
+                brightness: b,
+                min_correlation: 0.9,
+            }
         }
         _ => PhaseSource::Labels,
     };
     demux.max_reuse_cycles = run.demux.max_reuse_cycles;
     let period = demux.period() as f64;
-    let dt = if mode == DemuxMode::Block { period / fps } else { 1.0 / fps };
+    let dt = if mode == DemuxMode::Block {
+        period / fps
+    } else {
+        1.0 / fps
+    };
     let first_t = m.frames.first().map_or(0.0, |f| f.timestamp);
     let last_t = m.frames.last().map_or(0.0, |f| f.timestamp);
     // A block step's timestamp is the centre of its frames; a sliding step's the centre of the
     // newest cycle. Grid points sit at those centres.
     let t0 = first_t + (period - 1.0) / (2.0 * fps);
     let track = weight_track(&run, &cb, dt, t0, Some(last_t - first_t + dt))?;
-    let processor = Arc::new(RelumeProcessor { track, conditions: n });
+    let mut keyed: Vec<(f64, crate::edits::Edit)> = Vec::new();
+    if let Some(f) = &run.edit_file {
+        let ef = crate::edits::EditFile::load(f)?;
+        keyed.extend(ef.edits.into_iter().map(|k| (k.t.unwrap_or(0.0), k.edit)));
+    }
+    for (i, e) in run.edits.iter().enumerate() {
+        let edit = e
+            .to_edit()
+            .map_err(|m| anyhow::anyhow!("{}: edits[{i}]: {m}", path.display()))?;
+        keyed.push((e.t.unwrap_or(0.0), edit));
+    }
+    for s in &ov.edits {
+        keyed.push((
+            0.0,
+            crate::edits::parse_edit_spec(s).with_context(|| format!("--edit {s}"))?,
+        ));
+    }
+    let lights = cb.set.lights.clone();
+    // Check every edit resolves (a light name that does not exist fails before the run starts).
+    for (_, e) in &keyed {
+        let mut x = vec![1.0; cb.fit_basis.num_weights()];
+        let mut en = vec![[1.0; 3]; lights.len()];
+        crate::edits::EditSet::new(vec![e.clone()])
+            .apply_to_fit(&lights, &mut x, &mut en, cb.fit_basis.sh_order.is_some())
+            .with_context(|| format!("{}: edit `{e}`", path.display()))?;
+    }
+    let processor = Arc::new(RelumeProcessor {
+        track,
+        conditions: n,
+        plan: cb.plan.clone(),
+        lights,
+        edits: crate::edits::EditTrack::new(keyed),
+        width_options: crate::edits::WidthOptions::default(),
+        controls: ov.controls.clone().unwrap_or_default(),
+    });
     let form = match run.source.form.as_deref() {
         Some("fast") => ReplayForm::Fast,
         Some("exr") => ReplayForm::Exr,
         _ => ReplayForm::Auto,
     };
-    let source: Box<dyn Source> = Box::new(ReplaySource::new(rec.clone(), form, BufferPool::new(4 * n + 8)).realtime(run.source.realtime).strip_labels(run.source.strip_labels));
+    let source: Box<dyn Source> = Box::new(
+        ReplaySource::new(rec.clone(), form, BufferPool::new(4 * n + 8))
+            .realtime(run.source.realtime)
+            .strip_labels(run.source.strip_labels),
+    );
     let display = Display8 {
         tonemap: match run.output.tone_map.as_deref() {
             Some("reinhard") => ToneMap::Reinhard,
@@ -660,17 +1051,38 @@ pub fn build_and_run(mut run: RunFile, path: &Path, ov: &Overrides, stop: StopFl
         },
         exposure: run.output.exposure,
     };
-    let sink = open_sink(&run.output.sink, if mode == DemuxMode::Block { fps / period } else { fps }, display, run.output.resume)?;
+    let sink = open_sink(
+        &run.output.sink,
+        if mode == DemuxMode::Block {
+            fps / period
+        } else {
+            fps
+        },
+        display,
+        run.output.resume,
+    )?;
     let config = RunConfig {
-        mode: if run.output.mode == "live" { RunMode::Live } else { RunMode::Offline },
+        mode: if run.output.mode == "live" {
+            RunMode::Live
+        } else {
+            RunMode::Offline
+        },
         workers: run.output.workers,
         queue_capacity: run.output.queue,
         output_layout: Layout::Planar,
         stop,
     };
     let summary = run_pipeline(source, demux, processor.clone(), sink, config)?;
-    let steps_in_track = processor.track.causal.lock().map(|g| g.1.len()).unwrap_or(0);
-    Ok(RunOutcome { summary, steps_in_track })
+    let steps_in_track = processor
+        .track
+        .causal
+        .lock()
+        .map(|g| g.1.len())
+        .unwrap_or(0);
+    Ok(RunOutcome {
+        summary,
+        steps_in_track,
+    })
 }
 
 fn run_pipeline(
@@ -706,6 +1118,9 @@ pub fn summary_table(s: &RunSummary) -> String {
         s.skipped_steps,
         if s.stopped_early { " (stopped early)" } else { "" }
     ));
-    o.push_str(&format!("{}\n", serde_json::to_string(&s.metrics).unwrap_or_default()));
+    o.push_str(&format!(
+        "{}\n",
+        serde_json::to_string(&s.metrics).unwrap_or_default()
+    ));
     o
 }

@@ -47,11 +47,19 @@ impl PhotoData {
 #[non_exhaustive]
 pub enum RelightError {
     #[error("basis photograph {index} has {got} samples, expected {expected} (width*height*3)")]
-    SizeMismatch { index: usize, got: usize, expected: usize },
+    SizeMismatch {
+        index: usize,
+        got: usize,
+        expected: usize,
+    },
     #[error("{photos} photographs but {coefs} coefficients")]
     CountMismatch { photos: usize, coefs: usize },
     #[error("value {value} of photograph {index} at sample {sample} exceeds the f16 range (65504); store this basis as f32")]
-    F16Overflow { index: usize, sample: usize, value: f32 },
+    F16Overflow {
+        index: usize,
+        sample: usize,
+        value: f32,
+    },
 }
 
 /// A set of basis photographs of one size.
@@ -71,7 +79,11 @@ impl BasisPhotos {
         let expected = self.width * self.height * 3;
         for (index, p) in self.photos.iter().enumerate() {
             if p.len() != expected {
-                return Err(RelightError::SizeMismatch { index, got: p.len(), expected });
+                return Err(RelightError::SizeMismatch {
+                    index,
+                    got: p.len(),
+                    expected,
+                });
             }
         }
         Ok(())
@@ -87,14 +99,26 @@ impl BasisPhotos {
             photos.push(match p {
                 PhotoData::F16(v) => PhotoData::F16(v.clone()),
                 PhotoData::F32(v) => {
-                    if let Some((sample, &value)) = v.iter().enumerate().find(|(_, x)| x.abs() > 65504.0 || !x.is_finite()) {
-                        return Err(RelightError::F16Overflow { index, sample, value });
+                    if let Some((sample, &value)) = v
+                        .iter()
+                        .enumerate()
+                        .find(|(_, x)| x.abs() > 65504.0 || !x.is_finite())
+                    {
+                        return Err(RelightError::F16Overflow {
+                            index,
+                            sample,
+                            value,
+                        });
                     }
                     PhotoData::F16(v.iter().map(|&x| f16::from_f32(x)).collect())
                 }
             });
         }
-        Ok(BasisPhotos { width: self.width, height: self.height, photos })
+        Ok(BasisPhotos {
+            width: self.width,
+            height: self.height,
+            photos,
+        })
     }
 
     /// Bytes read by one relight.
@@ -111,14 +135,25 @@ const CHUNK_PIXELS: usize = 4096;
 ///
 /// # Errors
 /// Size or count mismatches.
-pub fn relight(photos: &BasisPhotos, coefs: &[[f32; 3]], out: &mut [f32]) -> Result<(), RelightError> {
+pub fn relight(
+    photos: &BasisPhotos,
+    coefs: &[[f32; 3]],
+    out: &mut [f32],
+) -> Result<(), RelightError> {
     photos.validate()?;
     if coefs.len() != photos.photos.len() {
-        return Err(RelightError::CountMismatch { photos: photos.photos.len(), coefs: coefs.len() });
+        return Err(RelightError::CountMismatch {
+            photos: photos.photos.len(),
+            coefs: coefs.len(),
+        });
     }
     let expected = photos.width * photos.height * 3;
     if out.len() != expected {
-        return Err(RelightError::SizeMismatch { index: usize::MAX, got: out.len(), expected });
+        return Err(RelightError::SizeMismatch {
+            index: usize::MAX,
+            got: out.len(),
+            expected,
+        });
     }
     let chunk = CHUNK_PIXELS * 3;
     out.par_chunks_mut(chunk).enumerate().for_each_init(
@@ -146,17 +181,33 @@ pub fn relight(photos: &BasisPhotos, coefs: &[[f32; 3]], out: &mut [f32]) -> Res
 ///
 /// # Errors
 /// Count or size mismatches.
-pub fn relight_planar_f16(inputs: &[&[f16]], coefs: &[[f32; 3]], plane: usize, out: &mut [f32]) -> Result<(), RelightError> {
+pub fn relight_planar_f16(
+    inputs: &[&[f16]],
+    coefs: &[[f32; 3]],
+    plane: usize,
+    out: &mut [f32],
+) -> Result<(), RelightError> {
     if coefs.len() != inputs.len() {
-        return Err(RelightError::CountMismatch { photos: inputs.len(), coefs: coefs.len() });
+        return Err(RelightError::CountMismatch {
+            photos: inputs.len(),
+            coefs: coefs.len(),
+        });
     }
     for (index, x) in inputs.iter().enumerate() {
         if x.len() != plane * 3 {
-            return Err(RelightError::SizeMismatch { index, got: x.len(), expected: plane * 3 });
+            return Err(RelightError::SizeMismatch {
+                index,
+                got: x.len(),
+                expected: plane * 3,
+            });
         }
     }
     if out.len() != plane * 3 {
-        return Err(RelightError::SizeMismatch { index: usize::MAX, got: out.len(), expected: plane * 3 });
+        return Err(RelightError::SizeMismatch {
+            index: usize::MAX,
+            got: out.len(),
+            expected: plane * 3,
+        });
     }
     let chunk = CHUNK_PIXELS * 3;
     for ch in 0..3 {
@@ -194,7 +245,12 @@ fn accumulate(o: &mut [f32], x: &[f32], c: &[f32; 3]) {
             ob[k] += pat[k] * xb[k];
         }
     }
-    for (k, (op, xp)) in oc.into_remainder().iter_mut().zip(xc.remainder()).enumerate() {
+    for (k, (op, xp)) in oc
+        .into_remainder()
+        .iter_mut()
+        .zip(xc.remainder())
+        .enumerate()
+    {
         *op += pat[k % 3] * xp;
     }
 }
@@ -234,7 +290,9 @@ mod simd {
     use std::arch::x86_64::*;
 
     pub fn available() -> bool {
-        is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma") && is_x86_feature_detected!("f16c")
+        is_x86_feature_detected!("avx2")
+            && is_x86_feature_detected!("fma")
+            && is_x86_feature_detected!("f16c")
     }
 
     /// # Safety
@@ -256,9 +314,18 @@ mod simd {
             let x0 = _mm256_cvtph_ps(_mm_loadu_si128(xp.add(i).cast()));
             let x1 = _mm256_cvtph_ps(_mm_loadu_si128(xp.add(i + 8).cast()));
             let x2 = _mm256_cvtph_ps(_mm_loadu_si128(xp.add(i + 16).cast()));
-            _mm256_storeu_ps(op.add(i), _mm256_fmadd_ps(p0, x0, _mm256_loadu_ps(op.add(i))));
-            _mm256_storeu_ps(op.add(i + 8), _mm256_fmadd_ps(p1, x1, _mm256_loadu_ps(op.add(i + 8))));
-            _mm256_storeu_ps(op.add(i + 16), _mm256_fmadd_ps(p2, x2, _mm256_loadu_ps(op.add(i + 16))));
+            _mm256_storeu_ps(
+                op.add(i),
+                _mm256_fmadd_ps(p0, x0, _mm256_loadu_ps(op.add(i))),
+            );
+            _mm256_storeu_ps(
+                op.add(i + 8),
+                _mm256_fmadd_ps(p1, x1, _mm256_loadu_ps(op.add(i + 8))),
+            );
+            _mm256_storeu_ps(
+                op.add(i + 16),
+                _mm256_fmadd_ps(p2, x2, _mm256_loadu_ps(op.add(i + 16))),
+            );
             i += 24;
         }
         while i < n {
@@ -312,7 +379,13 @@ impl RelightPlan {
     /// # Panics
     /// If there is no uniform (`Sh(0)`) photograph while an SH offset is non-zero.
     #[must_use]
-    pub fn coefficients(&self, sh: &[[f64; 3]], energies: &[[f64; 3]], x: &[f64], has_sh: bool) -> Vec<[f32; 3]> {
+    pub fn coefficients(
+        &self,
+        sh: &[[f64; 3]],
+        energies: &[[f64; 3]],
+        x: &[f64],
+        has_sh: bool,
+    ) -> Vec<[f32; 3]> {
         let mut out = vec![[0.0f64; 3]; self.conditions.len()];
         let uniform = self.conditions.iter().position(|c| *c == Condition::Sh(0));
         let off = usize::from(has_sh);
@@ -324,7 +397,9 @@ impl RelightPlan {
                         let s = x[0] * sh[k][ch];
                         out[j][ch] += s * pat.scale;
                         if pat.offset != 0.0 {
-                            let u = uniform.expect("SH patterns with an offset need the uniform photograph Sh(0)");
+                            let u = uniform.expect(
+                                "SH patterns with an offset need the uniform photograph Sh(0)",
+                            );
                             out[u][ch] += s * pat.offset;
                         }
                     }
@@ -339,6 +414,8 @@ impl RelightPlan {
                 _ => {}
             }
         }
-        out.iter().map(|v| [v[0] as f32, v[1] as f32, v[2] as f32]).collect()
+        out.iter()
+            .map(|v| [v[0] as f32, v[1] as f32, v[2] as f32])
+            .collect()
     }
 }

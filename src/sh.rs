@@ -69,7 +69,10 @@ pub struct ShEval {
 impl ShEval {
     #[must_use]
     pub fn new(order: usize) -> Self {
-        Self { order, norm: norm_table(order) }
+        Self {
+            order,
+            norm: norm_table(order),
+        }
     }
 
     #[must_use]
@@ -176,11 +179,20 @@ impl ShGrid {
             let sa = crate::envmap::pixel_solid_angle(width, height, r);
             for c in 0..width {
                 let p = r * width + c;
-                e.eval(crate::envmap::pixel_dir(width, height, r, c), &mut basis[p * nc..(p + 1) * nc]);
+                e.eval(
+                    crate::envmap::pixel_dir(width, height, r, c),
+                    &mut basis[p * nc..(p + 1) * nc],
+                );
                 omega.push(sa);
             }
         }
-        Self { width, height, order, basis, omega }
+        Self {
+            width,
+            height,
+            order,
+            basis,
+            omega,
+        }
     }
 
     #[must_use]
@@ -194,7 +206,11 @@ impl ShGrid {
     /// If the map's size differs from the grid's.
     #[must_use]
     pub fn project(&self, map: &EnvMap) -> Vec<[f64; 3]> {
-        assert_eq!((map.width(), map.height()), (self.width, self.height), "ShGrid size mismatch");
+        assert_eq!(
+            (map.width(), map.height()),
+            (self.width, self.height),
+            "ShGrid size mismatch"
+        );
         let nc = self.nc();
         let mut c = vec![[0.0f64; 3]; nc];
         for (p, px) in map.pixels().iter().enumerate() {
@@ -267,7 +283,11 @@ pub fn eval_rgb(coeffs: &[[f64; 3]], order: usize, d: DVec3) -> [f64; 3] {
 /// World → SH-frame permutation matrix: `v_sh = P * v_world`.
 fn world_to_sh() -> DMat3 {
     // rows: xs = z, ys = x, zs = y
-    DMat3::from_cols(DVec3::new(0.0, 1.0, 0.0), DVec3::new(0.0, 0.0, 1.0), DVec3::new(1.0, 0.0, 0.0))
+    DMat3::from_cols(
+        DVec3::new(0.0, 1.0, 0.0),
+        DVec3::new(0.0, 0.0, 1.0),
+        DVec3::new(1.0, 0.0, 0.0),
+    )
 }
 
 /// Band-wise rotation matrices for SH coefficients (Ivanic & Ruedenberg 1996, with the 1998
@@ -388,10 +408,16 @@ fn ir_band(l: usize, r1: &[f64], prev: &[f64]) -> Vec<f64> {
     for m in -li..=li {
         for nn in -li..=li {
             let d: f64 = if m == 0 { 1.0 } else { 0.0 };
-            let denom = if nn.abs() < li { ((li + nn) * (li - nn)) as f64 } else { ((2 * li) * (2 * li - 1)) as f64 };
+            let denom = if nn.abs() < li {
+                ((li + nn) * (li - nn)) as f64
+            } else {
+                ((2 * li) * (2 * li - 1)) as f64
+            };
             let am = m.abs();
             let u = (((li + m) * (li - m)) as f64 / denom).sqrt();
-            let v = 0.5 * ((1.0 + d) * ((li + am - 1) * (li + am)) as f64 / denom).sqrt() * (1.0 - 2.0 * d);
+            let v = 0.5
+                * ((1.0 + d) * ((li + am - 1) * (li + am)) as f64 / denom).sqrt()
+                * (1.0 - 2.0 * d);
             let w = -0.5 * (((li - am - 1) * (li - am)) as f64 / denom).max(0.0).sqrt() * (1.0 - d);
             let mut val = 0.0;
             if u != 0.0 {
@@ -410,7 +436,11 @@ fn ir_band(l: usize, r1: &[f64], prev: &[f64]) -> Vec<f64> {
                 val += v * vv;
             }
             if w != 0.0 {
-                let ww = if m > 0 { p(1, m + 1, nn) + p(-1, -m - 1, nn) } else { p(1, m - 1, nn) - p(-1, -m + 1, nn) };
+                let ww = if m > 0 {
+                    p(1, m + 1, nn) + p(-1, -m - 1, nn)
+                } else {
+                    p(1, m - 1, nn) - p(-1, -m + 1, nn)
+                };
                 val += w * ww;
             }
             out[((m + li) * n as i64 + (nn + li)) as usize] = val;
@@ -456,10 +486,25 @@ pub fn stage_pattern(order: usize, index: usize, dirs: &[DVec3]) -> (Vec<f64>, S
     let range = hi - lo;
     if !(range > 1e-12 * hi.abs().max(lo.abs()).max(1e-300)) {
         // Constant over the stage: show it as all-on.
-        return (vec![1.0; dirs.len()], StagePattern { scale: hi, offset: 0.0 });
+        return (
+            vec![1.0; dirs.len()],
+            StagePattern {
+                scale: hi,
+                offset: 0.0,
+            },
+        );
     }
-    let pat = vals.iter().map(|v| ((v - lo) / range).clamp(0.0, 1.0)).collect();
-    (pat, StagePattern { scale: range, offset: lo })
+    let pat = vals
+        .iter()
+        .map(|v| ((v - lo) / range).clamp(0.0, 1.0))
+        .collect();
+    (
+        pat,
+        StagePattern {
+            scale: range,
+            offset: lo,
+        },
+    )
 }
 
 /// Zonal convolution weights (Funk–Hecke) of the clamped cosine `max(0, cos)`: the factor `A_l`

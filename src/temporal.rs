@@ -47,7 +47,11 @@ pub struct CausalFit {
 impl CausalFit {
     #[must_use]
     pub fn new(lambda: f64, w_max: f64) -> Self {
-        Self { lambda: lambda.max(0.0), w_max, prev: None }
+        Self {
+            lambda: lambda.max(0.0),
+            w_max,
+            prev: None,
+        }
     }
 
     /// Forgets the previous weights (after a cut the user asked to honour).
@@ -63,7 +67,13 @@ impl CausalFit {
                 if mu.is_finite() {
                     solve_exact(&with_prox(q, mu, p), 0.0, self.w_max)
                 } else {
-                    FitResult { x: p.clone(), iterations: 0, evaluations: 0, effective_rank: 0, history: vec![] }
+                    FitResult {
+                        x: p.clone(),
+                        iterations: 0,
+                        evaluations: 0,
+                        effective_rank: 0,
+                        history: vec![],
+                    }
                 }
             }
             _ => solve_exact(q, 0.0, self.w_max),
@@ -85,7 +95,12 @@ pub struct SmootherSettings {
 
 impl Default for SmootherSettings {
     fn default() -> Self {
-        Self { lambda: 1.0, w_max: 4.0, max_iter: 5000, tol: 1e-7 }
+        Self {
+            lambda: 1.0,
+            w_max: 4.0,
+            max_iter: 5000,
+            tol: 1e-7,
+        }
     }
 }
 
@@ -102,10 +117,18 @@ pub struct SmoothResult {
 pub fn smooth_sequence(qs: &[Quadratic], s: SmootherSettings) -> SmoothResult {
     let t_n = qs.len();
     if t_n == 0 {
-        return SmoothResult { x: vec![], iterations: 0, converged: true };
+        return SmoothResult {
+            x: vec![],
+            iterations: 0,
+            converged: true,
+        };
     }
     if !(s.lambda > 0.0) || t_n == 1 {
-        return SmoothResult { x: qs.iter().map(|q| solve_exact(q, 0.0, s.w_max).x).collect(), iterations: 0, converged: true };
+        return SmoothResult {
+            x: qs.iter().map(|q| solve_exact(q, 0.0, s.w_max).x).collect(),
+            iterations: 0,
+            converged: true,
+        };
     }
     let k = qs[0].g.nrows();
     let scale = qs.iter().map(scale_of).sum::<f64>() / t_n as f64;
@@ -126,7 +149,10 @@ pub fn smooth_sequence(qs: &[Quadratic], s: SmootherSettings) -> SmoothResult {
         if t > 0 {
             d -= &dinv[t - 1] * (alpha * alpha);
         }
-        let inv = d.clone().try_inverse().unwrap_or_else(|| d.pseudo_inverse(1e-14).unwrap_or_else(|_| DMatrix::identity(k, k)));
+        let inv = d.clone().try_inverse().unwrap_or_else(|| {
+            d.pseudo_inverse(1e-14)
+                .unwrap_or_else(|_| DMatrix::identity(k, k))
+        });
         dinv.push(inv);
     }
     let solve = |rhs: &[DVector<f64>]| -> Vec<DVector<f64>> {
@@ -147,14 +173,19 @@ pub fn smooth_sequence(qs: &[Quadratic], s: SmootherSettings) -> SmoothResult {
     };
     let clamp = |v: &DVector<f64>| v.map(|a| a.clamp(0.0, s.w_max));
     // Warm start: independent fits.
-    let mut z: Vec<DVector<f64>> = qs.iter().map(|q| DVector::from_vec(solve_exact(q, 0.0, s.w_max).x)).collect();
+    let mut z: Vec<DVector<f64>> = qs
+        .iter()
+        .map(|q| DVector::from_vec(solve_exact(q, 0.0, s.w_max).x))
+        .collect();
     let mut u: Vec<DVector<f64>> = vec![DVector::zeros(k); t_n];
     let mut it = 0;
     let mut converged = false;
     let tol = s.tol * s.w_max.max(1.0);
     while it < s.max_iter {
         it += 1;
-        let rhs: Vec<DVector<f64>> = (0..t_n).map(|t| &bs[t] * 2.0 + (&z[t] - &u[t]) * rho).collect();
+        let rhs: Vec<DVector<f64>> = (0..t_n)
+            .map(|t| &bs[t] * 2.0 + (&z[t] - &u[t]) * rho)
+            .collect();
         let x = solve(&rhs);
         let mut rp = 0.0f64;
         let mut rd = 0.0f64;
@@ -170,7 +201,11 @@ pub fn smooth_sequence(qs: &[Quadratic], s: SmootherSettings) -> SmoothResult {
             break;
         }
     }
-    SmoothResult { x: z.into_iter().map(|v| v.iter().copied().collect()).collect(), iterations: it, converged }
+    SmoothResult {
+        x: z.into_iter().map(|v| v.iter().copied().collect()).collect(),
+        iterations: it,
+        converged,
+    }
 }
 
 /// The smoother's objective (for tests and reports): `Σ ‖·‖² + λ s Σ ‖Δx‖²`.
@@ -179,7 +214,13 @@ pub fn sequence_objective(qs: &[Quadratic], x: &[Vec<f64>], lambda: f64) -> f64 
     let scale = qs.iter().map(scale_of).sum::<f64>() / qs.len().max(1) as f64;
     let mut v: f64 = qs.iter().zip(x).map(|(q, xi)| q.value(xi)).sum();
     for t in 1..x.len() {
-        v += lambda * scale * x[t].iter().zip(&x[t - 1]).map(|(a, b)| (a - b) * (a - b)).sum::<f64>();
+        v += lambda
+            * scale
+            * x[t]
+                .iter()
+                .zip(&x[t - 1])
+                .map(|(a, b)| (a - b) * (a - b))
+                .sum::<f64>();
     }
     v
 }
@@ -190,6 +231,15 @@ pub fn weight_flicker(x: &[Vec<f64>]) -> f64 {
     if x.len() < 2 {
         return 0.0;
     }
-    let s: f64 = x.windows(2).map(|w| w[1].iter().zip(&w[0]).map(|(a, b)| (a - b) * (a - b)).sum::<f64>().sqrt()).sum();
+    let s: f64 = x
+        .windows(2)
+        .map(|w| {
+            w[1].iter()
+                .zip(&w[0])
+                .map(|(a, b)| (a - b) * (a - b))
+                .sum::<f64>()
+                .sqrt()
+        })
+        .sum();
     s / (x.len() - 1) as f64
 }

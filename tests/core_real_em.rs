@@ -18,16 +18,48 @@ fn paper_claim_on_real_maps_measured_in_three_spaces() {
     let mut wins = 0;
     let mut cases = 0;
     for name in MAPS {
-        let (em, _) = load(&dir.join(format!("{name}.exr")), &LoadOptions::default()).expect("shared EM loads");
+        let (em, _) = load(&dir.join(format!("{name}.exr")), &LoadOptions::default())
+            .expect("shared EM loads");
         for objective in Space::ALL {
-            let exact = Fitter::new(FitSettings { objective, ..Default::default() }).report(&em);
+            let exact = Fitter::new(FitSettings {
+                objective,
+                ..Default::default()
+            })
+            .report(&em);
             for solver in [Solver::Exact, Solver::NelderMead] {
-                let r = if solver == Solver::Exact { exact.clone() } else { Fitter::new(FitSettings { objective, solver, ..Default::default() }).report(&em) };
+                let r = if solver == Solver::Exact {
+                    exact.clone()
+                } else {
+                    Fitter::new(FitSettings {
+                        objective,
+                        solver,
+                        ..Default::default()
+                    })
+                    .report(&em)
+                };
                 let m = &r.rms;
                 for (space, s, l, u, f) in [
-                    ("em", m.sh_only.em, m.local_only.em, m.unoptimized.em, m.fitted.em),
-                    ("diffuse", m.sh_only.diffuse, m.local_only.diffuse, m.unoptimized.diffuse, m.fitted.diffuse),
-                    ("glossy", m.sh_only.glossy, m.local_only.glossy, m.unoptimized.glossy, m.fitted.glossy),
+                    (
+                        "em",
+                        m.sh_only.em,
+                        m.local_only.em,
+                        m.unoptimized.em,
+                        m.fitted.em,
+                    ),
+                    (
+                        "diffuse",
+                        m.sh_only.diffuse,
+                        m.local_only.diffuse,
+                        m.unoptimized.diffuse,
+                        m.fitted.diffuse,
+                    ),
+                    (
+                        "glossy",
+                        m.sh_only.glossy,
+                        m.local_only.glossy,
+                        m.unoptimized.glossy,
+                        m.fitted.glossy,
+                    ),
                 ] {
                     for v in [s, l, u, f] {
                         assert!(v.is_finite() && (0.0..2.0).contains(&v), "{name}: {v}");
@@ -35,14 +67,27 @@ fn paper_claim_on_real_maps_measured_in_three_spaces() {
                     let best = f < s && f < l;
                     cases += 1;
                     wins += usize::from(best);
-                    table.push_str(&format!("| {name} | {} | {} | {space} | {s:.4} | {l:.4} | {u:.4} | {f:.4} | {} |\n", objective.name(), solver.name(), if best { "yes" } else { "no" }));
+                    table.push_str(&format!(
+                        "| {name} | {} | {} | {space} | {s:.4} | {l:.4} | {u:.4} | {f:.4} | {} |\n",
+                        objective.name(),
+                        solver.name(),
+                        if best { "yes" } else { "no" }
+                    ));
                     if space == objective.name() && solver == Solver::Exact {
                         // In its own objective space the exact fit is never above the unoptimised combination.
-                        assert!(f <= u + 1e-12, "{name} {space}: fitted {f} above unoptimized {u}");
+                        assert!(
+                            f <= u + 1e-12,
+                            "{name} {space}: fitted {f} above unoptimized {u}"
+                        );
                     }
                 }
                 // Nelder–Mead never reaches below the exact optimum of the same objective.
-                assert!(r.objective_value >= exact.objective_value - 1e-9, "{name}: NM {} < exact {}", r.objective_value, exact.objective_value);
+                assert!(
+                    r.objective_value >= exact.objective_value - 1e-9,
+                    "{name}: NM {} < exact {}",
+                    r.objective_value,
+                    exact.objective_value
+                );
             }
         }
     }

@@ -50,7 +50,10 @@ fn quadrature(order: usize) -> Vec<(DVec3, f64)> {
         let st = (1.0 - ct * ct).sqrt();
         for j in 0..np {
             let phi = 2.0 * PI * j as f64 / np as f64;
-            q.push((DVec3::new(st * phi.cos(), ct, st * phi.sin()), w[i] * 2.0 * PI / np as f64));
+            q.push((
+                DVec3::new(st * phi.cos(), ct, st * phi.sin()),
+                w[i] * 2.0 * PI / np as f64,
+            ));
         }
     }
     q
@@ -74,7 +77,11 @@ fn orthonormal_by_quadrature_up_to_order_8() {
     for a in 0..nc {
         for b in 0..nc {
             let want = if a == b { 1.0 } else { 0.0 };
-            assert!((gram[a * nc + b] - want).abs() < 1e-11, "<Y{a},Y{b}> = {}", gram[a * nc + b]);
+            assert!(
+                (gram[a * nc + b] - want).abs() < 1e-11,
+                "<Y{a},Y{b}> = {}",
+                gram[a * nc + b]
+            );
         }
     }
 }
@@ -99,13 +106,26 @@ fn low_bands_match_closed_forms() {
         0.25 * (15.0 / PI).sqrt() * (z * z - x * x),
     ];
     for k in 0..9 {
-        assert!((y[k] - want[k]).abs() < 1e-12, "Y{k}: {} vs {}", y[k], want[k]);
+        assert!(
+            (y[k] - want[k]).abs() < 1e-12,
+            "Y{k}: {} vs {}",
+            y[k],
+            want[k]
+        );
     }
 }
 
 fn band_limited_em(order: usize, w: usize) -> (Vec<[f64; 3]>, EnvMap) {
     let nc = num_coeffs(order);
-    let coeffs: Vec<[f64; 3]> = (0..nc).map(|k| [((k * 7 + 3) % 11) as f64 / 11.0 - 0.4, ((k * 5 + 1) % 13) as f64 / 13.0 - 0.5, (k as f64 * 0.37).sin()]).collect();
+    let coeffs: Vec<[f64; 3]> = (0..nc)
+        .map(|k| {
+            [
+                ((k * 7 + 3) % 11) as f64 / 11.0 - 0.4,
+                ((k * 5 + 1) % 13) as f64 / 13.0 - 0.5,
+                (k as f64 * 0.37).sin(),
+            ]
+        })
+        .collect();
     let em = EnvMap::from_fn(w, w / 2, |d| {
         let v = sh::eval_rgb(&coeffs, order, d);
         [v[0] as f32, v[1] as f32, v[2] as f32]
@@ -122,7 +142,11 @@ fn projection_recovers_band_limited_coefficients() {
         for ch in 0..3 {
             let want = if k < coeffs.len() { coeffs[k][ch] } else { 0.0 };
             // midpoint quadrature on a 512x256 grid + f32 pixels
-            assert!((got[k][ch] - want).abs() < 2e-3, "c{k}[{ch}] {} vs {want}", got[k][ch]);
+            assert!(
+                (got[k][ch] - want).abs() < 2e-3,
+                "c{k}[{ch}] {} vs {want}",
+                got[k][ch]
+            );
         }
     }
 }
@@ -135,14 +159,22 @@ fn rot(axis: DVec3, deg: f64) -> DMat3 {
 fn rotating_coefficients_equals_projecting_the_rotated_em() {
     let order = 6;
     let (coeffs, _) = band_limited_em(order, 8);
-    for r in [rot(DVec3::Y, 37.0), rot(DVec3::X, 90.0), rot(DVec3::new(1.0, 2.0, -0.5), 123.0), rot(DVec3::Z, 180.0)] {
+    for r in [
+        rot(DVec3::Y, 37.0),
+        rot(DVec3::X, 90.0),
+        rot(DVec3::new(1.0, 2.0, -0.5), 123.0),
+        rot(DVec3::Z, 180.0),
+    ] {
         let rc = ShRotation::new(&r, order).apply(&coeffs);
         // f'(d) = f(R^-1 d), evaluated exactly at random directions.
         for d in relume::lights::sphere_layout(200) {
             let want = sh::eval_rgb(&coeffs, order, r.transpose() * d);
             let got = sh::eval_rgb(&rc, order, d);
             for ch in 0..3 {
-                assert!((want[ch] - got[ch]).abs() < 1e-10, "{r:?} {d:?}: {want:?} vs {got:?}");
+                assert!(
+                    (want[ch] - got[ch]).abs() < 1e-10,
+                    "{r:?} {d:?}: {want:?} vs {got:?}"
+                );
             }
         }
         // and against projecting a resampled rotated EM (quadrature accuracy)
@@ -152,7 +184,12 @@ fn rotating_coefficients_equals_projecting_the_rotated_em() {
         });
         let proj = sh::project(&em, order);
         for k in 0..coeffs.len() {
-            assert!((proj[k][0] - rc[k][0]).abs() < 5e-3, "k={k} {} vs {}", proj[k][0], rc[k][0]);
+            assert!(
+                (proj[k][0] - rc[k][0]).abs() < 5e-3,
+                "k={k} {} vs {}",
+                proj[k][0],
+                rc[k][0]
+            );
         }
     }
 }
@@ -165,7 +202,8 @@ fn rotations_compose_and_invert_and_preserve_band_energy() {
     let b = rot(DVec3::new(-1.0, 0.1, 0.4), -33.0);
     let ab = ShRotation::new(&(a * b), order).apply(&coeffs);
     let a_b = ShRotation::new(&a, order).apply(&ShRotation::new(&b, order).apply(&coeffs));
-    let back = ShRotation::new(&a.transpose(), order).apply(&ShRotation::new(&a, order).apply(&coeffs));
+    let back =
+        ShRotation::new(&a.transpose(), order).apply(&ShRotation::new(&a, order).apply(&coeffs));
     for k in 0..coeffs.len() {
         for ch in 0..3 {
             assert!((ab[k][ch] - a_b[k][ch]).abs() < 1e-10);
@@ -173,8 +211,12 @@ fn rotations_compose_and_invert_and_preserve_band_energy() {
         }
     }
     for l in 0..=order {
-        let e = |c: &[[f64; 3]]| -> f64 { (l * l..(l + 1) * (l + 1)).map(|k| c[k][0] * c[k][0]).sum() };
-        assert!((e(&coeffs) - e(&ab)).abs() < 1e-10 * e(&coeffs).max(1.0), "band {l}");
+        let e =
+            |c: &[[f64; 3]]| -> f64 { (l * l..(l + 1) * (l + 1)).map(|k| c[k][0] * c[k][0]).sum() };
+        assert!(
+            (e(&coeffs) - e(&ab)).abs() < 1e-10 * e(&coeffs).max(1.0),
+            "band {l}"
+        );
     }
 }
 

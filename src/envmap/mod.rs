@@ -84,9 +84,20 @@ impl EnvMap {
     /// If `data.len() != width * height` or a dimension is zero.
     #[must_use]
     pub fn from_pixels(width: usize, height: usize, data: Vec<[f32; 3]>) -> Self {
-        assert!(width > 0 && height > 0, "EnvMap dimensions must be non-zero");
-        assert_eq!(data.len(), width * height, "EnvMap pixel count must be width*height");
-        Self { width, height, data }
+        assert!(
+            width > 0 && height > 0,
+            "EnvMap dimensions must be non-zero"
+        );
+        assert_eq!(
+            data.len(),
+            width * height,
+            "EnvMap pixel count must be width*height"
+        );
+        Self {
+            width,
+            height,
+            data,
+        }
     }
 
     /// A black map.
@@ -361,7 +372,9 @@ mod tests {
 
     #[test]
     fn downsample_conserves_power_even_for_non_divisible_sizes() {
-        let m = EnvMap::from_fn(100, 50, |d| [(d.y.max(0.0) * 3.0) as f32, 1.0, (d.x * d.x) as f32]);
+        let m = EnvMap::from_fn(100, 50, |d| {
+            [(d.y.max(0.0) * 3.0) as f32, 1.0, (d.x * d.x) as f32]
+        });
         for (w, h, tol) in [(50, 25, 0.02), (32, 16, 0.02), (7, 3, 0.08)] {
             let s = m.downsample(w, h);
             let a = m.integral();
@@ -369,7 +382,10 @@ mod tests {
             for k in 0..3 {
                 // The solid angle of a coarse pixel is the design's formula at its centre, not the
                 // exact band area, so allow the quadrature difference.
-                assert!((a[k] - b[k]).abs() / a[k].abs().max(1e-9) < tol, "{w}x{h} {a:?} {b:?}");
+                assert!(
+                    (a[k] - b[k]).abs() / a[k].abs().max(1e-9) < tol,
+                    "{w}x{h} {a:?} {b:?}"
+                );
             }
         }
     }

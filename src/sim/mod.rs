@@ -91,7 +91,10 @@ impl SimError {
         if let Some(table) = e.span().and_then(|s| table_at(text, s.start)) {
             message.push_str(&format!(" (in table {table})"));
         }
-        Self::Toml { path: path.to_path_buf(), message }
+        Self::Toml {
+            path: path.to_path_buf(),
+            message,
+        }
     }
     pub(crate) fn invalid(path: &Path, key: &str, message: &str) -> Self {
         Self::Invalid {
