@@ -29,7 +29,10 @@ fn a_recorded_capture_of_the_moving_head_replays_into_the_same_frames() {
     let dir = tempfile::tempdir().unwrap();
     let rec_dir = dir.path().join("rec");
     let summary = write_capture(&scene, &stage, &set, &spec, &rec_dir).unwrap();
-    assert!(!summary.from_olat && summary.rendered_frames == 30, "moving: every frame rendered");
+    assert!(
+        !summary.from_olat && summary.rendered_frames == 30,
+        "moving: every frame rendered"
+    );
 
     let rec = Recording::open(&rec_dir).unwrap();
     assert_eq!(rec.len(), 30);
@@ -44,12 +47,20 @@ fn a_recorded_capture_of_the_moving_head_replays_into_the_same_frames() {
             let np = frame.pixels();
             for (i, p) in want.data.iter().enumerate() {
                 for c in 0..3 {
-                    assert_eq!(frame.data()[c * np + i], f16::from_f32(p[c]), "frame {k} px {i} ch {c}");
+                    assert_eq!(
+                        frame.data()[c * np + i],
+                        f16::from_f32(p[c]),
+                        "frame {k} px {i} ch {c}"
+                    );
                 }
             }
         }
         // Schedule: tracking frame every N+1 frames, then conditions 0..N-1.
-        let expect = if k % (n + 1) == 0 { Label::Tracking } else { Label::Condition((k % (n + 1) - 1) as u32) };
+        let expect = if k % (n + 1) == 0 {
+            Label::Tracking
+        } else {
+            Label::Condition((k % (n + 1) - 1) as u32)
+        };
         assert_eq!(want_meta.label, expect);
         assert!((want_meta.timestamp - k as f64 / 60.0).abs() < 1e-12);
         if want_meta.label == Label::Tracking {
@@ -69,7 +80,10 @@ fn a_recorded_capture_of_the_moving_head_replays_into_the_same_frames() {
     // Deterministic: the same capture again gives byte-identical fast files.
     let rec2 = dir.path().join("rec2");
     write_capture(&scene, &stage, &set, &spec, &rec2).unwrap();
-    assert_eq!(std::fs::read(rec_dir.join("frames.rlf")).unwrap(), std::fs::read(rec2.join("frames.rlf")).unwrap());
+    assert_eq!(
+        std::fs::read(rec_dir.join("frames.rlf")).unwrap(),
+        std::fs::read(rec2.join("frames.rlf")).unwrap()
+    );
 }
 
 fn want_mean(
@@ -79,7 +93,9 @@ fn want_mean(
     spec: &CaptureSpec,
     k: u64,
 ) -> f64 {
-    render_frame(scene, stage, set, spec, k, None).1.mean_luminance()
+    render_frame(scene, stage, set, spec, k, None)
+        .1
+        .mean_luminance()
 }
 
 #[test]
@@ -89,7 +105,11 @@ fn a_static_capture_is_formed_from_one_olat_stack() {
     scene.camera.height = 24;
     let stage = load_stage("ls156").unwrap();
     let set = SetSpec::load("4+6").unwrap().build(&stage);
-    let spec = CaptureSpec { frames: 12, fps: 120.0, ..CaptureSpec::default() };
+    let spec = CaptureSpec {
+        frames: 12,
+        fps: 120.0,
+        ..CaptureSpec::default()
+    };
     let dir = tempfile::tempdir().unwrap();
     let s = write_capture(&scene, &stage, &set, &spec, &dir.path().join("r")).unwrap();
     assert!(s.from_olat && s.rendered_frames == 0);

@@ -31,7 +31,10 @@ fn shadows_and_bounces_on_a_single_convex_sphere_are_skipped_and_bit_identical()
     let base = small("sphere", 48);
     assert!(base.effects.shadows, "the built-in sphere lists shadows");
     let r = Renderer::new(&base, &stage, 0.0);
-    assert!(!r.flags().shadow_rays && !r.flags().interreflection, "no shadow or bounce rays");
+    assert!(
+        !r.flags().shadow_rays && !r.flags().interreflection,
+        "no shadow or bounce rays"
+    );
     let with = r.render_olat();
     let mut none = base.clone();
     none.effects = Effects::default();
@@ -54,7 +57,10 @@ fn shadows_change_the_plant() {
     let e = relative_rmse(&a, &b);
     println!("plant: shadows off vs on, relative RMSE {e:.3}");
     assert!(e > 0.1, "shadows matter on the plant: {e}");
-    assert!(a.mean_luminance() < 0.9 * b.mean_luminance(), "shadows darken");
+    assert!(
+        a.mean_luminance() < 0.9 * b.mean_luminance(),
+        "shadows darken"
+    );
 }
 
 #[test]
@@ -64,17 +70,35 @@ fn specular_changes_the_helmet_and_subsurface_changes_the_head() {
     let mut off = on.clone();
     off.effects.specular = false;
     let (a, b) = (uniform(&on, &stage), uniform(&off, &stage));
-    println!("helmet uniform mean luminance: specular {:.4}, none {:.4}", a.mean_luminance(), b.mean_luminance());
+    println!(
+        "helmet uniform mean luminance: specular {:.4}, none {:.4}",
+        a.mean_luminance(),
+        b.mean_luminance()
+    );
     assert!(a.mean_luminance() > 5.0 * b.mean_luminance());
 
     let head = small("head", 48);
     let mut flat = head.clone();
     flat.effects.subsurface = false;
     // Side light: wrap lighting brightens the region past the terminator.
-    let side = stage.dirs.iter().enumerate().max_by(|a, b| a.1.x.total_cmp(&b.1.x)).unwrap().0;
-    let (sa, sb) = (olat(&head, &stage).image(side), olat(&flat, &stage).image(side));
+    let side = stage
+        .dirs
+        .iter()
+        .enumerate()
+        .max_by(|a, b| a.1.x.total_cmp(&b.1.x))
+        .unwrap()
+        .0;
+    let (sa, sb) = (
+        olat(&head, &stage).image(side),
+        olat(&flat, &stage).image(side),
+    );
     let dark = |img: &Image| img.data.iter().filter(|p| p[0] > 0.0).count();
-    assert!(dark(&sa) > dark(&sb) + 20, "wrap lights more pixels: {} vs {}", dark(&sa), dark(&sb));
+    assert!(
+        dark(&sa) > dark(&sb) + 20,
+        "wrap lights more pixels: {} vs {}",
+        dark(&sa),
+        dark(&sb)
+    );
 }
 
 #[test]
@@ -84,7 +108,12 @@ fn interreflection_adds_light_to_the_plant() {
     let mut on = off.clone();
     on.effects.interreflection = true;
     let (a, b) = (uniform(&on, &stage), uniform(&off, &stage));
-    assert!(a.mean_luminance() > 1.01 * b.mean_luminance(), "{} vs {}", a.mean_luminance(), b.mean_luminance());
+    assert!(
+        a.mean_luminance() > 1.01 * b.mean_luminance(),
+        "{} vs {}",
+        a.mean_luminance(),
+        b.mean_luminance()
+    );
     // Deterministic: the bounce pattern is seeded.
     assert_eq!(uniform(&on, &stage), a);
 }
@@ -94,16 +123,32 @@ fn noise_is_seeded_deterministic_and_has_the_stated_statistics() {
     let stage = load_stage("ls156").unwrap();
     let mut scene = small("sphere", 64);
     let clean = uniform(&scene, &stage);
-    assert_eq!(photograph(&scene, &clean, 3), clean, "no noise unless listed");
+    assert_eq!(
+        photograph(&scene, &clean, 3),
+        clean,
+        "no noise unless listed"
+    );
     scene.effects.noise = true;
     scene.noise.seed = 7;
     scene.noise.gain = 1000.0;
     scene.noise.read_sigma = 2.0;
     let a = photograph(&scene, &clean, 3);
-    assert_eq!(photograph(&scene, &clean, 3), a, "same seed and frame, same noise");
-    assert_ne!(photograph(&scene, &clean, 4), a, "another frame, another stream");
+    assert_eq!(
+        photograph(&scene, &clean, 3),
+        a,
+        "same seed and frame, same noise"
+    );
+    assert_ne!(
+        photograph(&scene, &clean, 4),
+        a,
+        "another frame, another stream"
+    );
     scene.noise.seed = 8;
-    assert_ne!(photograph(&scene, &clean, 3), a, "another seed, another stream");
+    assert_ne!(
+        photograph(&scene, &clean, 3),
+        a,
+        "another seed, another stream"
+    );
     // Variance of (noisy - clean) * gain ≈ signal * gain + read² on the lit pixels.
     let (mut z, mut n) = (0.0f64, 0usize);
     for (p, q) in a.data.iter().zip(&clean.data) {
@@ -115,7 +160,10 @@ fn noise_is_seeded_deterministic_and_has_the_stated_statistics() {
         }
     }
     let ratio = z / n as f64;
-    assert!(n > 1000 && (ratio - 1.0).abs() < 0.1, "normalised variance {ratio} over {n} pixels");
+    assert!(
+        n > 1000 && (ratio - 1.0).abs() < 0.1,
+        "normalised variance {ratio} over {n} pixels"
+    );
 }
 
 #[test]
@@ -130,7 +178,11 @@ fn exposure_scales_and_saturates() {
         assert_eq!(p[0], q[0] * 2.0);
     }
     scene.exposure.saturation = Some(0.5);
-    assert!(photograph(&scene, &clean, 0).data.iter().flatten().all(|v| *v <= 0.5));
+    assert!(photograph(&scene, &clean, 0)
+        .data
+        .iter()
+        .flatten()
+        .all(|v| *v <= 0.5));
 }
 
 #[test]
@@ -155,7 +207,10 @@ fn olat_of_the_default_scene_is_fast() {
     let t = Instant::now();
     let o = Renderer::new(&scene, &stage, 0.0).render_olat();
     let dt = t.elapsed().as_secs_f64();
-    println!("head {}x{} x {} LEDs OLAT: {dt:.2} s", o.width, o.height, o.leds);
+    println!(
+        "head {}x{} x {} LEDs OLAT: {dt:.2} s",
+        o.width, o.height, o.leds
+    );
     // Generous (2 shared cores, optimised test profile); the benchmark has the precise figure.
     assert!(dt < 20.0, "{dt}");
 }

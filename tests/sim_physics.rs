@@ -77,7 +77,10 @@ fn photograph_under_pattern_equals_pattern_weighted_olat_sum() {
         assert!(peak > 0.01, "pattern lights the head");
         for ((a, b), m) in direct.data.iter().zip(&summed.data).zip(&manual) {
             for k in 0..3 {
-                assert!((a[k] - b[k]).abs() <= 1e-5 * peak, "direct {a:?} vs sum {b:?}");
+                assert!(
+                    (a[k] - b[k]).abs() <= 1e-5 * peak,
+                    "direct {a:?} vs sum {b:?}"
+                );
                 assert!((f64::from(b[k]) - m[k]).abs() <= 1e-5 * f64::from(peak));
             }
         }
@@ -92,7 +95,11 @@ fn white_lambert_sphere_under_uniform_radiance_has_radiance_l() {
     let r = Renderer::new(&scene, &stage, 0.0);
     let olat = r.render_olat();
     let l = 2.5f32;
-    let w: Vec<[f32; 3]> = stage.solid_angles.iter().map(|o| [l * *o as f32; 3]).collect();
+    let w: Vec<[f32; 3]> = stage
+        .solid_angles
+        .iter()
+        .map(|o| [l * *o as f32; 3])
+        .collect();
     let img = olat.weighted(&w);
     let normals = sphere_normals(&r, res);
     let (mut max_err, mut sum_err, mut n) = (0.0f64, 0.0f64, 0);
@@ -175,7 +182,11 @@ fn lambert_sphere_under_order2_sh_em_matches_ramamoorthi_hanrahan() {
 
 fn envmap_paths() -> Vec<PathBuf> {
     let here = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
-    for dir in [here.join("tests/data/envmaps"), here.join("../shared/envmaps"), PathBuf::from("/work/shared/envmaps")] {
+    for dir in [
+        here.join("tests/data/envmaps"),
+        here.join("../shared/envmaps"),
+        PathBuf::from("/work/shared/envmaps"),
+    ] {
         let mut v: Vec<PathBuf> = std::fs::read_dir(&dir)
             .map(|it| {
                 it.filter_map(|e| e.ok().map(|e| e.path()))
@@ -200,12 +211,25 @@ fn sh_only_error(scene: &Scene, env: &EnvMap) -> f64 {
     let c = project(env, 2);
     assert_eq!(c.len(), num_coeffs(2));
     let mut relit = Image::black(olat.width, olat.height);
-    for (k, cond) in set.conditions.iter().filter(|c| c.stage_pattern().is_some()).enumerate() {
+    for (k, cond) in set
+        .conditions
+        .iter()
+        .filter(|c| c.stage_pattern().is_some())
+        .enumerate()
+    {
         let sp = cond.stage_pattern().unwrap();
         let photo = olat.weighted(&cond.led_powers(&stage));
         // photo(Y_k) = scale * photo(pattern) + offset * photo(uniform)
-        let s = [(c[k][0] * sp.scale) as f32, (c[k][1] * sp.scale) as f32, (c[k][2] * sp.scale) as f32];
-        let o = [(c[k][0] * sp.offset) as f32, (c[k][1] * sp.offset) as f32, (c[k][2] * sp.offset) as f32];
+        let s = [
+            (c[k][0] * sp.scale) as f32,
+            (c[k][1] * sp.scale) as f32,
+            (c[k][2] * sp.scale) as f32,
+        ];
+        let o = [
+            (c[k][0] * sp.offset) as f32,
+            (c[k][1] * sp.offset) as f32,
+            (c[k][2] * sp.offset) as f32,
+        ];
         relit.add_scaled(&photo, s);
         relit.add_scaled(&uni, o);
     }
@@ -241,6 +265,9 @@ fn order2_sh_relights_a_diffuse_sphere_within_a_few_percent_but_not_a_mirror() {
         let eh = sh_only_error(&helmet, &env);
         println!("{name}: SH order 2 relative RMSE: diffuse sphere {es:.4}, helmet {eh:.4}");
         assert!(es < bound(&name), "{name}: diffuse sphere {es}");
-        assert!(eh > 0.5 && eh > 2.5 * es, "{name}: near mirror {eh} vs diffuse {es}");
+        assert!(
+            eh > 0.5 && eh > 2.5 * es,
+            "{name}: near mirror {eh} vs diffuse {es}"
+        );
     }
 }

@@ -262,3 +262,63 @@ pub fn run_capture(args: &CaptureArgs) -> anyhow::Result<()> {
     );
     Ok(())
 }
+
+/// Arguments of `relume eval`.
+#[derive(Clone, Debug)]
+pub struct EvalArgs {
+    /// Scene file or built-in name.
+    pub scene: String,
+    /// Stage file or built-in name (the ground truth's LEDs).
+    pub stage: String,
+    /// Environment map (EXR or HDR).
+    pub env: PathBuf,
+    /// Budget N and method settings.
+    pub settings: crate::sim::eval::EvalSettings,
+    /// Print the report as JSON instead of text.
+    pub json: bool,
+    /// Where to write the side-by-side PNG (SH only | local only | fitted | ground truth).
+    pub png: Option<PathBuf>,
+}
+
+/// `relume eval`: prints relative RMSE and PSNR of SH-only, local-only and fitted relighting against
+/// the ground truth (`relit.sh_only|local_only|fitted.{rmse,psnr}` in JSON) and writes the PNG.
+///
+/// # Errors
+/// Loading inputs, an impossible budget, or writing the PNG.
+pub fn run_eval(args: &EvalArgs) -> anyhow::Result<()> {
+    let scene = Scene::load(&args.scene)?;
+    let stage = load_stage(&args.stage)?;
+    let env = load_env(&args.env)?;
+    let olat = Renderer::new(&scene, &stage, 0.0).render_olat();
+    let (report, imgs) = crate::sim::eval::evaluate(&scene, &stage, &olat, &env, &args.settings)?;
+    if let Some(png) = &args.png {
+        let m = imgs.ground_truth.mean_luminance().max(1e-12) as f32;
+        Image::write_png_row(
+            &[
+                &imgs.sh_only,
+                &imgs.local_only,
+                &imgs.fitted,
+                &imgs.ground_truth,
+            ],
+            0.25 / m,
+            png,
+        )?;
+    }
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+    } else {
+        let r = &report.relit;
+        println!(
+            "{} on {} ({} LEDs), budget {}:",
+            report.scene, report.stage, report.leds, report.budget
+        );
+        for (name, s) in [
+            ("sh_only", &r.sh_only),
+            ("local_only", &r.local_only),
+            ("fitted", &r.fitted),
+        ] {
+            println!("  {name:<10} rmse {:.4}  psnr {:6.2} dB", s.rmse, s.psnr);
+        }
+    }
+    Ok(())
+}

@@ -15,6 +15,7 @@
 pub mod capture;
 pub mod cli;
 pub mod conditions;
+pub mod eval;
 pub mod geometry;
 pub mod image;
 pub mod obj;
@@ -91,7 +92,10 @@ impl SimError {
         if let Some(table) = e.span().and_then(|s| table_at(text, s.start)) {
             message.push_str(&format!(" (in table {table})"));
         }
-        Self::Toml { path: path.to_path_buf(), message }
+        Self::Toml {
+            path: path.to_path_buf(),
+            message,
+        }
     }
     pub(crate) fn invalid(path: &Path, key: &str, message: &str) -> Self {
         Self::Invalid {

@@ -1,0 +1,88 @@
+//! `relume eval`: SH-only, local-only and fitted relighting of simulated subjects at one budget
+//! against the dense-stage ground truth, with the core's factor/fit/relight.
+
+use relume::sim::cli::{load_env, load_stage, run_eval, EvalArgs};
+use relume::sim::eval::{evaluate, EvalSettings};
+use relume::sim::render::Renderer;
+use relume::sim::scene::Scene;
+use std::path::PathBuf;
+
+fn env_path(name: &str) -> PathBuf {
+    let here = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
+    [
+        here.join("tests/data/envmaps"),
+        here.join("../shared/envmaps"),
+        PathBuf::from("/work/shared/envmaps"),
+    ]
+    .into_iter()
+    .map(|d| d.join(format!("{name}.exr")))
+    .find(|p| p.exists())
+    .expect("shared EM")
+}
+
+#[test]
+fn fitted_combination_beats_sh_only_and_local_only_on_the_head() {
+    let stage = load_stage("ls156").unwrap();
+    let mut head = Scene::load("head").unwrap();
+    head.camera.width = 64;
+    head.camera.height = 64;
+    let olat = Renderer::new(&head, &stage, 0.0).render_olat();
+    let (mut f_sum, mut s_sum, mut l_sum) = (0.0, 0.0, 0.0);
+    for em in ["city", "forest", "interior", "studio", "sunrise"] {
+        let env = load_env(&env_path(em)).unwrap();
+        let (r, imgs) = evaluate(&head, &stage, &olat, &env, &EvalSettings::default()).unwrap();
+        let v = serde_json::to_value(&r).unwrap();
+        for m in ["sh_only", "local_only", "fitted"] {
+            assert!(v["relit"][m]["rmse"].is_f64() && v["relit"][m]["psnr"].is_f64());
+        }
+        let x = &r.relit;
+        println!(
+            "head/{em}: rmse sh_only {:.4} local_only {:.4} fitted {:.4} | psnr {:.1} {:.1} {:.1}",
+            x.sh_only.rmse,
+            x.local_only.rmse,
+            x.fitted.rmse,
+            x.sh_only.psnr,
+            x.local_only.psnr,
+            x.fitted.psnr
+        );
+        assert_eq!(x.fitted.sh_order, Some(2));
+        assert_eq!(x.fitted.local_lights, 11);
+        assert_eq!(x.sh_only.sh_order, Some(3));
+        assert_eq!(imgs.ground_truth.width, 64);
+        f_sum += x.fitted.rmse;
+        s_sum += x.sh_only.rmse;
+        l_sum += x.local_only.rmse;
+    }
+    assert!(
+        f_sum < s_sum && f_sum < l_sum,
+        "mean over EMs: fitted {f_sum} sh {s_sum} local {l_sum}"
+    );
+}
+
+#[test]
+fn run_eval_writes_the_four_panel_png() {
+    let dir = tempfile::tempdir().unwrap();
+    let png = dir.path().join("eval.png");
+    let scene_file = dir.path().join("small.toml");
+    let text = std::fs::read_to_string(
+        PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("configs/scenes/sphere.toml"),
+    )
+    .unwrap()
+    .replace("width = 256", "width = 32")
+    .replace("height = 256", "height = 24");
+    std::fs::write(&scene_file, text).unwrap();
+    let args = EvalArgs {
+        scene: scene_file.to_string_lossy().into(),
+        stage: "ls156".into(),
+        env: env_path("forest"),
+        settings: EvalSettings {
+            budget: 10,
+            ..EvalSettings::default()
+        },
+        json: true,
+        png: Some(png.clone()),
+    };
+    run_eval(&args).unwrap();
+    let img = image::open(&png).unwrap();
+    assert_eq!((img.width(), img.height()), (4 * 32, 24));
+}
