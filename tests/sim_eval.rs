@@ -86,3 +86,59 @@ fn run_eval_writes_the_four_panel_png() {
     let img = image::open(&png).unwrap();
     assert_eq!((img.width(), img.height()), (4 * 32, 24));
 }
+
+#[test]
+fn run_simulate_writes_photos_olat_ground_truth_and_an_index() {
+    use relume::sim::cli::{run_simulate, SimulateArgs};
+    use relume::sim::image::Image;
+    let dir = tempfile::tempdir().unwrap();
+    let scene_file = dir.path().join("small.toml");
+    let text = std::fs::read_to_string(
+        PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("configs/scenes/head.toml"),
+    )
+    .unwrap()
+    .replace("width = 256", "width = 24")
+    .replace("height = 256", "height = 20");
+    std::fs::write(&scene_file, text).unwrap();
+    let out = dir.path().join("out");
+    let args = SimulateArgs {
+        scene: scene_file.to_string_lossy().into(),
+        stage: "ls156".into(),
+        conditions: "4+6".into(),
+        out: out.clone(),
+        time: 0.0,
+        write_olat: true,
+        env: Some(env_path("studio")),
+    };
+    run_simulate(&args).unwrap();
+    let index: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("index.json")).unwrap()).unwrap();
+    assert_eq!(index["stage"]["leds"], 156);
+    assert_eq!(index["photos"].as_array().unwrap().len(), 11);
+    assert_eq!(index["olat_files"].as_array().unwrap().len(), 156);
+    assert_eq!(index["photos"][0]["kind"], "sh");
+    assert!(index["photos"][0]["scale"].is_f64());
+    // The uniform photograph equals the sum of OLAT images times the cell solid angles.
+    let uni = Image::read_exr(&out.join("photos/uniform.exr")).unwrap();
+    let mut sum = Image::black(24, 20);
+    for (j, sa) in index["stage"]["solid_angles"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .enumerate()
+    {
+        let s = sa.as_f64().unwrap() as f32;
+        sum.add_scaled(
+            &Image::read_exr(&out.join(format!("olat/olat_{j:03}.exr"))).unwrap(),
+            [s; 3],
+        );
+    }
+    let peak = uni.data.iter().flatten().fold(0.0f32, |a, &b| a.max(b));
+    assert!(peak > 0.0);
+    for (a, b) in uni.data.iter().zip(&sum.data) {
+        for k in 0..3 {
+            assert!((a[k] - b[k]).abs() <= 1e-4 * peak);
+        }
+    }
+    assert!(out.join("ground_truth.exr").exists());
+}
