@@ -46,10 +46,10 @@ fn a_recorded_capture_of_the_moving_head_replays_into_the_same_frames() {
             assert_eq!(meta, want_meta);
             let np = frame.pixels();
             for (i, p) in want.data.iter().enumerate() {
-                for c in 0..3 {
+                for (c, v) in p.iter().enumerate() {
                     assert_eq!(
                         frame.data()[c * np + i],
-                        f16::from_f32(p[c]),
+                        f16::from_f32(*v),
                         "frame {k} px {i} ch {c}"
                     );
                 }

@@ -238,7 +238,7 @@ impl SetSpec {
                     "must be a non-zero vector",
                 ));
             }
-            if !(l.width_deg > 0.0) {
+            if l.width_deg.is_nan() || l.width_deg <= 0.0 {
                 return Err(SimError::invalid(
                     path,
                     &format!("lobes[{i}].width_deg"),

@@ -7,6 +7,7 @@
 //! - `fitted`: the method: SH of the largest order with `(order+1)² ≤ N/2` (N = 20 → 9 + 11,
 //!   N = 10 → 4 + 6) plus the remaining local lights, factorised and fitted by the core
 //!   ([`crate::factor::Basis`], [`crate::fit::fit`]).
+//!
 //! Photographs are the simulator's (pattern-weighted sums of the OLAT stack, with the scene's camera
 //! effects), relit by the core's kernel ([`crate::relight::relight`]) with coefficients from
 //! [`crate::relight::RelightPlan`]; the ground truth integrates the EM into the stage's LED cells.

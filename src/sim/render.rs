@@ -17,6 +17,7 @@
 //! - `interreflection`: one diffuse bounce, `samples` cosine-weighted rays per pixel on a fixed
 //!   stratified pattern (rotated per pixel by a seeded hash, so the result is deterministic); the
 //!   bounced surface is lit diffusely by the LEDs (with shadows if listed).
+//!
 //! Pixels that see no object are black (the stage's dark background).
 
 use crate::envmap::luminance;
