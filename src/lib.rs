@@ -5,11 +5,15 @@
 //! kernels), the light-stage simulator and the `relume` command-line program. The streaming runtime
 //! lives in the `relume-pipeline` crate.
 
+pub mod edits;
 pub mod envmap;
 pub mod factor;
 pub mod fit;
 pub mod lights;
 pub mod method;
+pub mod motion;
+pub mod process;
+pub mod temporal;
 pub mod relight;
 pub mod sh;
 pub mod sim;

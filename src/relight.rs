@@ -132,11 +132,7 @@ pub fn relight(photos: &BasisPhotos, coefs: &[[f32; 3]], out: &mut [f32]) -> Res
                 }
                 match p {
                     PhotoData::F32(v) => accumulate(o, &v[start..start + o.len()], c),
-                    PhotoData::F16(v) => {
-                        let s = &mut scratch[..o.len()];
-                        half::slice::HalfFloatSliceExt::convert_to_f32_slice(&v[start..start + o.len()], s);
-                        accumulate(o, s, c);
-                    }
+                    PhotoData::F16(v) => accumulate_f16(o, &v[start..start + o.len()], c, scratch),
                 }
             }
         },
@@ -144,12 +140,131 @@ pub fn relight(photos: &BasisPhotos, coefs: &[[f32; 3]], out: &mut [f32]) -> Res
     Ok(())
 }
 
+/// `out = Σ_k coefs[k] ⊙ inputs[k]` for **planar** f16 images (`RRR…GGG…BBB…`, each plane
+/// `plane` samples) — the layout of the streaming pipeline's frames. Data-parallel over chunks of
+/// each plane; the per-plane coefficient is a scalar, so it uses the same fused F16C kernel.
+///
+/// # Errors
+/// Count or size mismatches.
+pub fn relight_planar_f16(inputs: &[&[f16]], coefs: &[[f32; 3]], plane: usize, out: &mut [f32]) -> Result<(), RelightError> {
+    if coefs.len() != inputs.len() {
+        return Err(RelightError::CountMismatch { photos: inputs.len(), coefs: coefs.len() });
+    }
+    for (index, x) in inputs.iter().enumerate() {
+        if x.len() != plane * 3 {
+            return Err(RelightError::SizeMismatch { index, got: x.len(), expected: plane * 3 });
+        }
+    }
+    if out.len() != plane * 3 {
+        return Err(RelightError::SizeMismatch { index: usize::MAX, got: out.len(), expected: plane * 3 });
+    }
+    let chunk = CHUNK_PIXELS * 3;
+    for ch in 0..3 {
+        let o_plane = &mut out[ch * plane..(ch + 1) * plane];
+        o_plane.par_chunks_mut(chunk).enumerate().for_each_init(
+            || vec![0.0f32; chunk],
+            |scratch, (ci, o)| {
+                let start = ch * plane + ci * chunk;
+                o.iter_mut().for_each(|v| *v = 0.0);
+                for (x, c) in inputs.iter().zip(coefs) {
+                    let k = c[ch];
+                    if k != 0.0 {
+                        accumulate_f16(o, &x[start..start + o.len()], &[k, k, k], scratch);
+                    }
+                }
+            },
+        );
+    }
+    Ok(())
+}
+
 #[inline]
 fn accumulate(o: &mut [f32], x: &[f32], c: &[f32; 3]) {
-    for (op, xp) in o.chunks_exact_mut(3).zip(x.chunks_exact(3)) {
-        op[0] += c[0] * xp[0];
-        op[1] += c[1] * xp[1];
-        op[2] += c[2] * xp[2];
+    // The RGB coefficient repeated to 24 lanes (LCM of 3 channels and 8 AVX lanes), so the inner
+    // loop is a plain vectorisable multiply-add over flat slices.
+    const L: usize = 24;
+    let mut pat = [0.0f32; L];
+    for (k, p) in pat.iter_mut().enumerate() {
+        *p = c[k % 3];
+    }
+    let mut oc = o.chunks_exact_mut(L);
+    let mut xc = x.chunks_exact(L);
+    for (ob, xb) in (&mut oc).zip(&mut xc) {
+        for k in 0..L {
+            ob[k] += pat[k] * xb[k];
+        }
+    }
+    for (k, (op, xp)) in oc.into_remainder().iter_mut().zip(xc.remainder()).enumerate() {
+        *op += pat[k % 3] * xp;
+    }
+}
+
+/// `o += c ⊙ x` for f16 `x`: fused F16C conversion + FMA where the CPU has them (detected at run
+/// time), else convert to f32 through `scratch` and use [`accumulate`]. Both paths are checked
+/// against the f64 reference in the tests.
+#[inline]
+fn accumulate_f16(o: &mut [f32], x: &[f16], c: &[f32; 3], scratch: &mut [f32]) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if simd::available() {
+            // SAFETY: the CPU supports AVX2, FMA and F16C (checked at run time just above).
+            unsafe { simd::accumulate_f16_avx2(o, x, c) };
+            return;
+        }
+    }
+    accumulate_f16_portable(o, x, c, scratch);
+}
+
+/// The portable f16 path (also the reference for the SIMD path in tests).
+pub fn accumulate_f16_portable(o: &mut [f32], x: &[f16], c: &[f32; 3], scratch: &mut [f32]) {
+    let s = &mut scratch[..o.len()];
+    half::slice::HalfFloatSliceExt::convert_to_f32_slice(x, s);
+    accumulate(o, s, c);
+}
+
+/// Public entry of the f16 accumulate (whichever path the CPU takes), for tests and benchmarks.
+pub fn accumulate_f16_dispatch(o: &mut [f32], x: &[f16], c: &[f32; 3]) {
+    let mut scratch = vec![0.0f32; o.len()];
+    accumulate_f16(o, x, c, &mut scratch);
+}
+
+#[cfg(target_arch = "x86_64")]
+mod simd {
+    use half::f16;
+    use std::arch::x86_64::*;
+
+    pub fn available() -> bool {
+        is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma") && is_x86_feature_detected!("f16c")
+    }
+
+    /// # Safety
+    /// The CPU must support AVX2, FMA and F16C.
+    #[target_feature(enable = "avx2,fma,f16c")]
+    pub unsafe fn accumulate_f16_avx2(o: &mut [f32], x: &[f16], c: &[f32; 3]) {
+        let n = o.len().min(x.len());
+        let mut pat = [0.0f32; 24];
+        for (k, p) in pat.iter_mut().enumerate() {
+            *p = c[k % 3];
+        }
+        let p0 = _mm256_loadu_ps(pat.as_ptr());
+        let p1 = _mm256_loadu_ps(pat.as_ptr().add(8));
+        let p2 = _mm256_loadu_ps(pat.as_ptr().add(16));
+        let op = o.as_mut_ptr();
+        let xp = x.as_ptr().cast::<u16>();
+        let mut i = 0;
+        while i + 24 <= n {
+            let x0 = _mm256_cvtph_ps(_mm_loadu_si128(xp.add(i).cast()));
+            let x1 = _mm256_cvtph_ps(_mm_loadu_si128(xp.add(i + 8).cast()));
+            let x2 = _mm256_cvtph_ps(_mm_loadu_si128(xp.add(i + 16).cast()));
+            _mm256_storeu_ps(op.add(i), _mm256_fmadd_ps(p0, x0, _mm256_loadu_ps(op.add(i))));
+            _mm256_storeu_ps(op.add(i + 8), _mm256_fmadd_ps(p1, x1, _mm256_loadu_ps(op.add(i + 8))));
+            _mm256_storeu_ps(op.add(i + 16), _mm256_fmadd_ps(p2, x2, _mm256_loadu_ps(op.add(i + 16))));
+            i += 24;
+        }
+        while i < n {
+            *op.add(i) += pat[i % 24] * f16::to_f32(x[i]);
+            i += 1;
+        }
     }
 }
 

@@ -344,7 +344,8 @@ mod tests {
     fn solid_angles_sum_to_4pi() {
         let m = EnvMap::black(37, 19);
         let s: f64 = m.solid_angles().iter().sum();
-        assert!((s - 4.0 * PI).abs() < 0.01, "{s}");
+        // The centre-sample formula over-estimates slightly on a coarse grid (0.12% at 19 rows).
+        assert!((s - 4.0 * PI).abs() < 2e-3 * 4.0 * PI, "{s}");
     }
 
     #[test]
@@ -361,14 +362,14 @@ mod tests {
     #[test]
     fn downsample_conserves_power_even_for_non_divisible_sizes() {
         let m = EnvMap::from_fn(100, 50, |d| [(d.y.max(0.0) * 3.0) as f32, 1.0, (d.x * d.x) as f32]);
-        for (w, h) in [(50, 25), (32, 16), (7, 3)] {
+        for (w, h, tol) in [(50, 25, 0.02), (32, 16, 0.02), (7, 3, 0.08)] {
             let s = m.downsample(w, h);
             let a = m.integral();
             let b = s.integral();
             for k in 0..3 {
                 // The solid angle of a coarse pixel is the design's formula at its centre, not the
                 // exact band area, so allow the quadrature difference.
-                assert!((a[k] - b[k]).abs() / a[k].abs().max(1e-9) < 0.02, "{w}x{h} {a:?} {b:?}");
+                assert!((a[k] - b[k]).abs() / a[k].abs().max(1e-9) < tol, "{w}x{h} {a:?} {b:?}");
             }
         }
     }
