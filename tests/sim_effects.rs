@@ -214,3 +214,54 @@ fn olat_of_the_default_scene_is_fast() {
     // Generous (2 shared cores, optimised test profile); the benchmark has the precise figure.
     assert!(dt < 20.0, "{dt}");
 }
+
+#[test]
+fn rays_cast_follow_the_listed_effects() {
+    let stage = load_stage("ls156").unwrap();
+    let px = 32 * 32;
+    let sphere = small("sphere", 32);
+    let r = Renderer::new(&sphere, &stage, 0.0);
+    let _ = r.render_olat();
+    let c = r.ray_counts();
+    assert_eq!(
+        (c.primary, c.shadow, c.bounce),
+        (px, 0, 0),
+        "convex sphere: camera rays only"
+    );
+
+    let head = small("head", 32);
+    let r = Renderer::new(&head, &stage, 0.0);
+    let _ = r.render_olat();
+    let with = r.ray_counts();
+    assert!(with.shadow > px && with.bounce == 0, "{with:?}");
+    let mut flat = head.clone();
+    flat.effects.shadows = false;
+    let r = Renderer::new(&flat, &stage, 0.0);
+    let _ = r.render_olat();
+    assert_eq!(r.ray_counts().shadow, 0);
+
+    // A one-LED pattern evaluates one LED: at most one shadow ray per pixel.
+    let r = Renderer::new(&head, &stage, 0.0);
+    let mut w = vec![[0.0f32; 3]; stage.len()];
+    w[3] = [1.0; 3];
+    let _ = r.render_weighted(&w);
+    assert!(r.ray_counts().shadow <= px, "{:?}", r.ray_counts());
+
+    let mut plant = small("plant", 32);
+    plant.effects.interreflection = true;
+    plant.interreflection.samples = 8;
+    let r = Renderer::new(&plant, &stage, 0.0);
+    let img = r.render_olat();
+    let hit = (0..px as usize)
+        .filter(|&p| {
+            img.data[p * img.leds..(p + 1) * img.leds]
+                .iter()
+                .any(|v| *v != [0.0; 3])
+        })
+        .count();
+    let c = r.ray_counts();
+    assert!(
+        c.bounce >= 8 * hit as u64 && c.bounce <= 8 * px,
+        "{c:?} hit {hit}"
+    );
+}

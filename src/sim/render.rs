@@ -29,6 +29,7 @@ use crate::sim::stage::Stage;
 use glam::DVec3;
 use rayon::prelude::*;
 use std::f64::consts::PI;
+use std::sync::atomic::{AtomicU64, Ordering};
 
 /// Offset of secondary-ray origins along the normal (scene units; the built-in scenes are ~1 unit).
 pub const RAY_OFFSET: f64 = 1e-5;
@@ -124,8 +125,35 @@ fn weighted_sum(px: &[[f32; 3]], w: &[[f32; 3]]) -> [f32; 3] {
     acc
 }
 
+/// Rays cast by a renderer (cumulative): the work an effect costs.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct RayCounts {
+    /// Camera rays.
+    pub primary: u64,
+    /// Shadow rays toward LEDs (from primary and bounce hits).
+    pub shadow: u64,
+    /// Bounce rays (interreflection).
+    pub bounce: u64,
+}
+
+#[derive(Default)]
+struct AtomicCounts {
+    primary: AtomicU64,
+    shadow: AtomicU64,
+    bounce: AtomicU64,
+}
+
+impl AtomicCounts {
+    fn add(&self, c: &RayCounts) {
+        self.primary.fetch_add(c.primary, Ordering::Relaxed);
+        self.shadow.fetch_add(c.shadow, Ordering::Relaxed);
+        self.bounce.fetch_add(c.bounce, Ordering::Relaxed);
+    }
+}
+
 /// A renderer for one scene on one stage at one time.
 pub struct Renderer<'a> {
+    counts: AtomicCounts,
     scene: &'a Scene,
     stage: &'a Stage,
     world: World,
@@ -196,6 +224,7 @@ impl<'a> Renderer<'a> {
             })
             .collect();
         Self {
+            counts: AtomicCounts::default(),
             scene,
             stage,
             world: scene.world_at(t),
@@ -208,6 +237,16 @@ impl<'a> Renderer<'a> {
             aspect: c.width as f64 / c.height as f64,
             led_alpha2: stage.solid_angles.iter().map(|o| o / PI).collect(),
             bounce,
+        }
+    }
+
+    /// Rays cast so far by this renderer.
+    #[must_use]
+    pub fn ray_counts(&self) -> RayCounts {
+        RayCounts {
+            primary: self.counts.primary.load(Ordering::Relaxed),
+            shadow: self.counts.shadow.load(Ordering::Relaxed),
+            bounce: self.counts.bounce.load(Ordering::Relaxed),
         }
     }
 
@@ -238,7 +277,22 @@ impl<'a> Renderer<'a> {
         mask: Option<&[bool]>,
         out: &mut [[f32; 3]],
     ) -> bool {
+        let mut c = RayCounts::default();
+        let r = self.transport_counted(x, y, mask, out, &mut c);
+        self.counts.add(&c);
+        r
+    }
+
+    fn transport_counted(
+        &self,
+        x: usize,
+        y: usize,
+        mask: Option<&[bool]>,
+        out: &mut [[f32; 3]],
+        counts: &mut RayCounts,
+    ) -> bool {
         out.fill([0.0; 3]);
+        counts.primary += 1;
         let ray = self.primary_ray(x, y);
         let Some(hit) = self.world.intersect(&ray, f64::INFINITY) else {
             return false;
@@ -249,6 +303,7 @@ impl<'a> Renderer<'a> {
             mask,
             out,
             (y * self.scene.camera.width + x) as u64,
+            counts,
         );
         true
     }
@@ -260,7 +315,15 @@ impl<'a> Renderer<'a> {
             .then_some(hit.instance)
     }
 
-    fn shade(&self, hit: &Hit, v: DVec3, mask: Option<&[bool]>, out: &mut [[f32; 3]], pixel: u64) {
+    fn shade(
+        &self,
+        hit: &Hit,
+        v: DVec3,
+        mask: Option<&[bool]>,
+        out: &mut [[f32; 3]],
+        pixel: u64,
+        counts: &mut RayCounts,
+    ) {
         let inst = &self.world.instances[hit.instance];
         let mat = &self.scene.materials[inst.material];
         let alb = mat.albedo_at(hit.p_obj);
@@ -293,17 +356,17 @@ impl<'a> Renderer<'a> {
             if c == [0.0; 3] {
                 continue;
             }
-            if self.flags.shadow_rays
-                && self
-                    .world
+            if self.flags.shadow_rays && {
+                counts.shadow += 1;
+                self.world
                     .occluded(&Ray { o: origin, d: *l }, f64::INFINITY, skip)
-            {
+            } {
                 continue;
             }
             out[j] = [c[0] as f32, c[1] as f32, c[2] as f32];
         }
         if self.flags.interreflection && alb != [0.0; 3] {
-            self.bounce(hit, alb, mask, out, pixel);
+            self.bounce(hit, alb, mask, out, pixel, counts);
         }
     }
 
@@ -314,6 +377,7 @@ impl<'a> Renderer<'a> {
         mask: Option<&[bool]>,
         out: &mut [[f32; 3]],
         pixel: u64,
+        counts: &mut RayCounts,
     ) {
         let n = hit.n;
         let (t, b) = basis(n);
@@ -330,6 +394,7 @@ impl<'a> Renderer<'a> {
             let d = (t * (r * phi.cos()) + b * (r * phi.sin()) + n * (1.0 - u).max(0.0).sqrt())
                 .normalize();
             let ray = Ray { o: origin, d };
+            counts.bounce += 1;
             let Some(h2) = self.world.intersect(&ray, f64::INFINITY) else {
                 continue;
             };
@@ -352,11 +417,11 @@ impl<'a> Renderer<'a> {
                 if ndl <= 0.0 {
                     continue;
                 }
-                if self.flags.shadow_rays
-                    && self
-                        .world
+                if self.flags.shadow_rays && {
+                    counts.shadow += 1;
+                    self.world
                         .occluded(&Ray { o: o2, d: *l }, f64::INFINITY, skip2)
-                {
+                } {
                     continue;
                 }
                 let k = ndl / PI * inv_s;
@@ -374,9 +439,11 @@ impl<'a> Renderer<'a> {
         let n = self.stage.len();
         let mut data = vec![[0.0f32; 3]; w * h * n];
         data.par_chunks_mut(w * n).enumerate().for_each(|(y, row)| {
+            let mut c = RayCounts::default();
             for x in 0..w {
-                self.pixel_transport(x, y, None, &mut row[x * n..(x + 1) * n]);
+                self.transport_counted(x, y, None, &mut row[x * n..(x + 1) * n], &mut c);
             }
+            self.counts.add(&c);
         });
         OlatStack {
             width: w,
@@ -400,11 +467,13 @@ impl<'a> Renderer<'a> {
         data.par_chunks_mut(width).enumerate().for_each_init(
             || vec![[0.0f32; 3]; n],
             |buf, (y, row)| {
+                let mut c = RayCounts::default();
                 for (x, px) in row.iter_mut().enumerate() {
-                    if self.pixel_transport(x, y, Some(&mask), buf) {
+                    if self.transport_counted(x, y, Some(&mask), buf, &mut c) {
                         *px = weighted_sum(buf, w);
                     }
                 }
+                self.counts.add(&c);
             },
         );
         Image {
