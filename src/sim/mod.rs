@@ -15,6 +15,7 @@
 pub mod capture;
 pub mod cli;
 pub mod conditions;
+pub mod eval;
 pub mod geometry;
 pub mod image;
 pub mod obj;
