@@ -139,8 +139,43 @@ enum Cmd {
         #[arg(long)]
         no_exr: bool,
     },
-    /// Run the method on the built-in default (no files needed) and print the table.
+    /// Relight a simulated subject with SH-only, local-only and the fitted combination at one
+    /// budget, compare each with the ground truth, and write the four images side by side.
+    Eval {
+        #[arg(long, default_value = "head")]
+        scene: String,
+        #[arg(long, default_value = "ls253")]
+        stage: String,
+        #[arg(long)]
+        env: PathBuf,
+        /// Budget N.
+        #[arg(long, default_value_t = 20)]
+        budget: usize,
+        /// SH order of the combination (default: largest with (L+1)^2 <= N/2).
+        #[arg(long)]
+        sh_order: Option<usize>,
+        #[arg(long, default_value_t = relume::method::DEFAULT_WIDTH_DEG)]
+        width_deg: f64,
+        #[arg(long, default_value = relume::method::DEFAULT_OBJECTIVE.name())]
+        objective: String,
+        #[arg(long, default_value_t = relume::method::DEFAULT_WORK_WIDTH)]
+        work_width: usize,
+        /// Where to write the side-by-side PNG.
+        #[arg(long)]
+        png: Option<PathBuf>,
+        #[arg(long)]
+        json: bool,
+    },
+    /// The main job on built-in defaults (no files needed): fit the built-in EM and print the
+    /// table; relight the default simulated subject against it (comparison PNG); record a short
+    /// simulated performance and stream it through the relighting pipeline.
     Demo {
+        /// Output directory.
+        #[arg(long, default_value = "demo_out")]
+        out: PathBuf,
+        /// Camera frames of the recorded performance.
+        #[arg(long, default_value_t = 63)]
+        frames: u64,
         #[command(flatten)]
         fit: FitArgs,
     },
@@ -244,6 +279,58 @@ fn run_fit(em: &EnvMap, name: &str, a: &FitArgs, extra: Option<serde_json::Value
     } else {
         print_table(name, &r);
     }
+    Ok(())
+}
+
+/// `relume demo`: every stage of the product on built-in inputs.
+fn demo(out: &std::path::Path, frames: u64, fit: &FitArgs) -> Result<()> {
+    use relume::sim::{capture, cli as simcli, conditions::SetSpec, scene::Scene};
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    // 1. The fit table on the built-in EM.
+    let em = procedural_em(512);
+    println!("== 1. factorise + fit (relume fit)");
+    run_fit(&em, "built-in procedural EM (sky + sun + window)", fit, None)?;
+    let em_path = out.join("builtin_em.exr");
+    io::write_exr(&em_path, &em, false)?;
+    // 2. The simulated subject relit three ways against the ground truth (paper Fig. 1).
+    println!("\n== 2. relit subject vs ground truth (relume eval)");
+    let png = out.join("comparison.png");
+    simcli::run_eval(&simcli::EvalArgs {
+        scene: "head".into(),
+        stage: "ls253".into(),
+        env: em_path.clone(),
+        settings: relume::sim::eval::EvalSettings::default(),
+        json: false,
+        png: Some(png.clone()),
+    })?;
+    println!("  wrote {} (SH only | local only | fitted | ground truth)", png.display());
+    // 3. A recorded time-multiplexed performance, relit by the streaming pipeline.
+    println!("\n== 3. record a moving performance and relight it (relume capture + relume process)");
+    let rec = out.join("capture");
+    if rec.exists() {
+        std::fs::remove_dir_all(&rec).with_context(|| format!("clearing {}", rec.display()))?;
+    }
+    let mut scene = Scene::load("head")?;
+    scene.camera.width = 128;
+    scene.camera.height = 128;
+    let stage = simcli::load_stage("ls253")?;
+    let set = SetSpec::load("9+11")?.build(&stage);
+    let spec = capture::CaptureSpec { frames, fps: 240.0, write_exr: false, write_fast: true, ..Default::default() };
+    capture::write_capture(&scene, &stage, &set, &spec, &rec)?;
+    let relit = out.join("relit");
+    let run = relume::process::RunFile {
+        source: relume::process::SourceCfg { recording: Some(rec.clone()), ..Default::default() },
+        demux: relume::process::DemuxCfg { mode: "sliding".into(), ..Default::default() },
+        basis: relume::process::BasisCfg { stage: "ls253".into(), conditions: "9+11".into() },
+        env: relume::process::EnvCfg { file: Some(em_path), spin_deg_per_s: Some(120.0), ..Default::default() },
+        fit: relume::process::FitCfg::default(),
+        output: relume::process::OutputCfg { sink: format!("png:{}", relit.display()), ..Default::default() },
+        ..Default::default()
+    };
+    let o = relume::process::build_and_run(run, std::path::Path::new("(built-in demo run)"), &Default::default(), relume_pipeline::run::StopFlag::new())?;
+    o.summary.check_accounting().context("run accounting")?;
+    println!("{}", o.summary);
+    println!("  wrote {} relit frames to {} (EM turning at 120 deg/s, causal temporal fit)", o.summary.output_frames, relit.display());
     Ok(())
 }
 
@@ -361,14 +448,11 @@ fn main() -> Result<()> {
                 spec,
             })
         }
-        Cmd::Demo { fit } => {
-            let em = procedural_em(512);
-            run_fit(
-                &em,
-                "built-in procedural EM (sky + sun + window)",
-                &fit,
-                None,
-            )
+        Cmd::Eval { scene, stage, env, budget, sh_order, width_deg, objective, work_width, png, json } => {
+            let objective = Space::parse(&objective).with_context(|| format!("--objective {objective}: expected em, diffuse or glossy"))?;
+            let settings = relume::sim::eval::EvalSettings { budget, sh_order, width_deg, work_width, objective };
+            relume::sim::cli::run_eval(&relume::sim::cli::EvalArgs { scene, stage, env, settings, json, png })
         }
+        Cmd::Demo { out, frames, fit } => demo(&out, frames, &fit),
     }
 }
