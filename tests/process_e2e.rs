@@ -163,3 +163,17 @@ fn the_binary_replays_with_tracking_frames_and_prints_a_balanced_summary() {
     assert_eq!(g("output_frames"), g("time_steps") - g("skipped_steps"));
     assert_eq!(g("time_steps"), 3);
 }
+
+#[test]
+fn shipped_run_files_parse_and_validate() {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/runs");
+    let mut n = 0;
+    for e in std::fs::read_dir(&dir).unwrap() {
+        let p = e.unwrap().path();
+        if p.extension().is_some_and(|x| x == "toml") {
+            RunFile::load(&p).unwrap_or_else(|e| panic!("{}: {e:#}", p.display()));
+            n += 1;
+        }
+    }
+    assert!(n >= 4, "one example per use");
+}
