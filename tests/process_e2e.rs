@@ -151,14 +151,14 @@ fn run_file_errors_name_the_field_and_mismatched_captures_are_refused() {
 fn the_binary_replays_with_tracking_frames_and_prints_a_balanced_summary() {
     let d = tempfile::tempdir().unwrap();
     let rec = d.path().join("rec");
-    let n = capture(&rec, 3, Some(12));
-    assert_eq!(n, 11);
+    let n = capture(&rec, 3, Some(11));
+    assert_eq!(n, 10);
     let rf = run_file(d.path(), &rec, &format!("[output]\nsink = \"exr:{}\"\n[fit]\ntemporal = \"smoother\"\nlambda = 2.0\n", d.path().join("o").display()));
     let o = Command::new(env!("CARGO_BIN_EXE_relume")).arg("process").arg(&rf).arg("--json").output().unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     let g = |k: &str| v[k].as_u64().unwrap();
-    assert_eq!(g("input_frames"), 36);
+    assert_eq!(g("input_frames"), 33);
     assert_eq!(g("input_frames"), g("used_frames") + g("dropped_frames") + g("rejected_frames"));
     assert_eq!(g("output_frames"), g("time_steps") - g("skipped_steps"));
     assert_eq!(g("time_steps"), 3);

@@ -115,5 +115,6 @@ fn a_static_capture_is_formed_from_one_olat_stack() {
     assert!(s.from_olat && s.rendered_frames == 0);
     let rec = Recording::open(dir.path().join("r")).unwrap();
     assert_eq!(rec.frame_meta(3).unwrap().label, Label::Condition(3));
-    assert_eq!(rec.frame_meta(11).unwrap().label, Label::Condition(0));
+    let n = set.conditions.len() as u32;
+    assert_eq!(rec.frame_meta(11).unwrap().label, Label::Condition(11 % n));
 }
