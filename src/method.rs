@@ -15,9 +15,12 @@ pub const DEFAULT_WORK_WIDTH: usize = 64;
 pub const DEFAULT_WIDTH_DEG: f64 = 12.0;
 /// Default upper bound of the weights.
 pub const DEFAULT_W_MAX: f64 = 4.0;
-/// Default objective space. Chosen by the relit-image error of the built-in scenes under the shared
-/// EMs (see the README's accuracy section): the glossy prefilter.
-pub const DEFAULT_OBJECTIVE: Space = Space::Glossy;
+/// Default objective space, chosen by relit-image error: over the four built-in scenes under the five
+/// shared EMs (N = 20, 9 + 11, exact solver, 253-LED ground truth), the fitted combination's relative
+/// RMSE has a geometric mean of 0.312 with the `diffuse` objective, 0.369 with `glossy` and 0.380
+/// with `em` (glossy wins narrowly on the near-mirror helmet and the head, diffuse wins clearly on
+/// the diffuse sphere and the plant). The sweep is in the README's accuracy section.
+pub const DEFAULT_OBJECTIVE: Space = Space::Diffuse;
 
 /// Settings of a fit.
 #[derive(Clone, Debug)]
