@@ -12,6 +12,7 @@ pub mod fit;
 pub mod lights;
 pub mod method;
 pub mod motion;
+pub mod photos;
 pub mod process;
 pub mod relight;
 pub mod sh;

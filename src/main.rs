@@ -139,6 +139,36 @@ enum Cmd {
         #[arg(long)]
         no_exr: bool,
     },
+    /// Relight basis photographs (a `relume simulate` directory) against an EM, with edits.
+    Relight {
+        /// Directory with index.json and one EXR per basis photograph.
+        #[arg(long)]
+        photos: PathBuf,
+        /// The EM.
+        #[arg(long)]
+        env: PathBuf,
+        /// A lighting edit (repeatable), e.g. light=L3:scale=0.5, light=L1:widen=0.4, sh:scale=1.2
+        #[arg(long = "edit")]
+        edits: Vec<String>,
+        /// A saved edit file ([[edits]] tables).
+        #[arg(long)]
+        edit_file: Option<PathBuf>,
+        #[arg(long, default_value = relume::method::DEFAULT_OBJECTIVE.name())]
+        objective: String,
+        #[arg(long, default_value_t = relume::method::DEFAULT_W_MAX)]
+        w_max: f64,
+        #[arg(long, default_value_t = relume::method::DEFAULT_WORK_WIDTH)]
+        work_width: usize,
+        /// Output EXR (linear).
+        #[arg(long)]
+        out: PathBuf,
+        /// Also a tone-mapped PNG.
+        #[arg(long)]
+        png: Option<PathBuf>,
+        /// PNG exposure in stops.
+        #[arg(long, default_value_t = 0.0)]
+        exposure: f32,
+    },
     /// Relight a simulated subject with SH-only, local-only and the fitted combination at one
     /// budget, compare each with the ground truth, and write the four images side by side.
     Eval {
@@ -447,6 +477,26 @@ fn main() -> Result<()> {
                 out,
                 spec,
             })
+        }
+        Cmd::Relight { photos, env, edits, edit_file, objective, w_max, work_width, out, png, exposure } => {
+            let objective = Space::parse(&objective).with_context(|| format!("--objective {objective}: expected em, diffuse or glossy"))?;
+            let (em, _) = io::load(&env, &Default::default())?;
+            let mut list = Vec::new();
+            if let Some(f) = &edit_file {
+                list.extend(relume::edits::EditFile::load(f)?.edit_set().edits);
+            }
+            for e in &edits {
+                list.push(relume::edits::parse_edit_spec(e).with_context(|| format!("--edit {e}"))?);
+            }
+            let args = relume::photos::RelightArgs { photos, env: em, objective, w_max, work_width, edits: relume::edits::EditSet::new(list) };
+            let (img, x) = relume::photos::relight_dir(&args)?;
+            img.write_exr(&out)?;
+            if let Some(p) = &png {
+                relume::sim::image::Image::write_png_row(&[&img], exposure, p)?;
+            }
+            let w: Vec<String> = x.iter().map(|v| format!("{v:.3}")).collect();
+            eprintln!("wrote {} (weights after edits: [{}])", out.display(), w.join(", "));
+            Ok(())
         }
         Cmd::Eval { scene, stage, env, budget, sh_order, width_deg, objective, work_width, png, json } => {
             let objective = Space::parse(&objective).with_context(|| format!("--objective {objective}: expected em, diffuse or glossy"))?;
