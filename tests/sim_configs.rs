@@ -91,11 +91,8 @@ fn paper_budgets_have_the_stated_conditions_and_sh_scale_offset_undo_the_pattern
         let spec = SetSpec::load(name).unwrap();
         assert_eq!(spec.budget(), sh + local, "{name}");
         let set = spec.build(&stage);
-        assert_eq!(
-            set.conditions.len(),
-            sh + local + 1,
-            "{name}: SH + local + uniform"
-        );
+        // N photographs: the Y_00 pattern is the uniform light, no separate all-on frame.
+        assert_eq!(set.conditions.len(), sh + local, "{name}: SH + local");
         let n_sh = set
             .conditions
             .iter()
@@ -107,7 +104,8 @@ fn paper_budgets_have_the_stated_conditions_and_sh_scale_offset_undo_the_pattern
             .filter(|c| matches!(c.kind, ConditionKind::Local { .. }))
             .count();
         assert_eq!((n_sh, n_local), (sh, local));
-        assert!(set.uniform_index().is_some());
+        assert!(set.uniform_index().is_none());
+        assert!(set.conditions[0].pattern.iter().all(|&p| p == 1.0), "{name}: Y_00 is all-on");
         let order = spec.sh_order.unwrap();
         for c in &set.conditions {
             assert!(
@@ -141,7 +139,8 @@ fn paper_budgets_have_the_stated_conditions_and_sh_scale_offset_undo_the_pattern
     assert_eq!(olat.conditions.len(), 253);
     assert_eq!(
         SetSpec::load("sh4").unwrap().build(&stage).conditions.len(),
-        26
+        25,
+        "order 4: 25 patterns, Y_00 among them"
     );
 }
 
