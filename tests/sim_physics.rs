@@ -207,7 +207,8 @@ fn sh_only_error(scene: &Scene, env: &EnvMap) -> f64 {
     let stage = load_stage("ls253").unwrap();
     let olat = Renderer::new(scene, &stage, 0.0).render_olat();
     let set = SetSpec::load("sh2").unwrap().build(&stage);
-    let uni = olat.weighted(&set.conditions[set.uniform_index().unwrap()].led_powers(&stage));
+    // The Y_00 pattern (condition 0) is all-on: the uniform-light photograph.
+    let uni = olat.weighted(&set.conditions[0].led_powers(&stage));
     let c = project(env, 2);
     assert_eq!(c.len(), num_coeffs(2));
     let mut relit = Image::black(olat.width, olat.height);
