@@ -15,5 +15,6 @@ pub mod motion;
 pub mod process;
 pub mod temporal;
 pub mod relight;
+pub mod report;
 pub mod sh;
 pub mod sim;

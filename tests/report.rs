@@ -1,0 +1,189 @@
+//! `relume report --quick` into a temporary directory: the report and its plots exist, every section
+//! and table is there with the expected rows and columns, and the numbers are consistent (knees are
+//! rows, errors finite and non-negative, the exact solver never loses to Nelder–Mead, f32 photographs
+//! are at least as accurate as f16). Timings are never asserted.
+//!
+//! The full report runs with `cargo test --release --test report -- --ignored full_report`
+//! (writes `target/report-full/`).
+
+use relume::report::{run_report, ReportArgs, ReportSummary, Section, Table};
+use std::path::Path;
+use std::sync::OnceLock;
+
+fn quick() -> &'static (tempfile::TempDir, ReportSummary) {
+    static R: OnceLock<(tempfile::TempDir, ReportSummary)> = OnceLock::new();
+    R.get_or_init(|| {
+        let dir = tempfile::tempdir().unwrap();
+        let s = run_report(&ReportArgs { out: dir.path().join("rep"), quick: true }).unwrap();
+        (dir, s)
+    })
+}
+
+fn section<'a>(s: &'a ReportSummary, prefix: &str) -> &'a Section {
+    s.sections.iter().find(|x| x.heading.starts_with(prefix)).unwrap_or_else(|| panic!("no section {prefix}"))
+}
+
+fn finite_nonneg(t: &Table, col: &str) -> Vec<f64> {
+    let v = t.column(col);
+    assert!(!v.is_empty(), "column {col} missing in {}", t.title);
+    for x in &v {
+        assert!(x.is_finite() && *x >= 0.0, "{col} in `{}`: {x}", t.title);
+    }
+    v
+}
+
+#[test]
+fn report_has_every_section_table_and_plot() {
+    let (_d, s) = quick();
+    let md = std::fs::read_to_string(&s.report).unwrap();
+    let headings = ["1. Budget", "2. Solver", "3. EM working resolution", "4. Local-light width", "5. Precision", "6. Temporal", "7. Throughput"];
+    assert_eq!(s.sections.len(), headings.len());
+    for h in headings {
+        assert!(md.contains(&format!("## {h}")), "missing heading {h}");
+        section(s, h);
+    }
+    assert!(md.contains("Machine:") && md.contains("median of"));
+    let dir = s.report.parent().unwrap();
+    for sec in &s.sections {
+        for p in &sec.plots {
+            let text = std::fs::read_to_string(dir.join(p)).unwrap();
+            assert!(text.starts_with("<?xml version=\"1.0\""), "{p}");
+            assert!(text.contains("<svg xmlns=\"http://www.w3.org/2000/svg\""), "{p}");
+            assert!(text.trim_end().ends_with("</svg>"), "{p}");
+            assert!(md.contains(&format!("]({p})")), "{p} not linked");
+            assert!(!text.contains("NaN"));
+        }
+        for t in &sec.tables {
+            assert!(!t.rows.is_empty(), "empty table {}", t.title);
+            for r in &t.rows {
+                assert_eq!(r.len(), t.columns.len(), "{}", t.title);
+            }
+            // Every table says what machine and how many repeats.
+            assert!(t.title.contains("CPUs") && t.title.contains("repeat"), "{}", t.title);
+            assert!(md.contains(&format!("| {} |", t.columns.join(" | "))));
+            for (c, label) in &t.knees {
+                assert!(t.columns.contains(c));
+                assert!(t.rows.iter().any(|r| &r[0] == label), "knee {label} of {c} is not a row of {}", t.title);
+                assert!(md.contains(&format!("Knee of `{c}`: **{label}**")));
+            }
+        }
+    }
+    assert!(section(s, "1.").plots.len() >= 2 && section(s, "2.").plots.len() >= 2);
+    let _ = Path::new("");
+}
+
+#[test]
+fn budget_and_split_tables() {
+    let (_d, s) = quick();
+    let sec = section(s, "1.");
+    let budget = &sec.tables[0];
+    assert_eq!(budget.columns, ["N", "split", "em", "diffuse", "glossy", "relit", "fit ms"]);
+    assert_eq!(budget.column("N"), [10.0, 15.0, 20.0, 25.0]);
+    for c in ["em", "diffuse", "glossy", "relit", "fit ms"] {
+        finite_nonneg(budget, c);
+    }
+    assert!(!budget.knees.is_empty());
+    let split = &sec.tables[1];
+    let splits: Vec<&str> = split.rows.iter().map(|r| r[1].as_str()).collect();
+    assert_eq!(splits, ["1+19", "4+16", "9+11", "16+4", "sh-only 16", "local-only 20"]);
+    for c in ["em", "diffuse", "glossy", "relit"] {
+        finite_nonneg(split, c);
+    }
+}
+
+#[test]
+fn exact_solver_never_loses_to_nelder_mead() {
+    let (_d, s) = quick();
+    let t = &section(s, "2.").tables[0];
+    assert_eq!(t.column("max iterations"), [1.0, 10.0, 100.0, 600.0]);
+    let ex = finite_nonneg(t, "exact err");
+    for c in ["NM-PCA err", "NM-EM err"] {
+        let nm = finite_nonneg(t, c);
+        for (e, n) in ex.iter().zip(&nm) {
+            // Cells carry 4 significant digits.
+            assert!(*e <= n * (1.0 + 1e-3) + 1e-9, "{c}: exact {e} > NM {n}");
+        }
+    }
+    for c in ["NM-PCA iters", "NM-EM iters"] {
+        let caps = t.column("max iterations");
+        for (i, k) in t.column(c).iter().zip(&caps) {
+            assert!(i <= k);
+        }
+    }
+    let per_em = &section(s, "2.").tables[1];
+    assert_eq!(per_em.rows.len(), 2);
+    let ex = finite_nonneg(per_em, "exact err");
+    for c in ["NM-PCA err", "NM-EM err"] {
+        for (e, n) in ex.iter().zip(&finite_nonneg(per_em, c)) {
+            assert!(*e <= n * (1.0 + 1e-3) + 1e-9);
+        }
+    }
+}
+
+#[test]
+fn resolution_lights_precision_temporal_throughput_tables() {
+    let (_d, s) = quick();
+    let res = &section(s, "3.").tables[0];
+    let labels: Vec<&str> = res.rows.iter().map(|r| r[0].as_str()).collect();
+    assert_eq!(labels, ["16x8", "32x16", "64x32", "128x64"]);
+    let d = finite_nonneg(res, "relit vs finest");
+    assert!(d.last().unwrap().abs() < 1e-12, "the finest against itself");
+    finite_nonneg(res, "relit vs GT");
+    finite_nonneg(res, "factorise ms");
+
+    let l = section(s, "4.");
+    assert_eq!(l.tables[0].column("width deg"), [6.0, 12.0, 24.0]);
+    for c in ["em", "diffuse", "glossy", "relit"] {
+        finite_nonneg(&l.tables[0], c);
+    }
+    assert_eq!(l.tables[1].column("shift deg"), [0.0, 5.0]);
+    let ch = finite_nonneg(&l.tables[1], "relit change");
+    assert_eq!(ch[0], 0.0);
+    finite_nonneg(&l.tables[1], "relit vs GT");
+
+    let p = &section(s, "5.").tables[0];
+    let names: Vec<&str> = p.rows.iter().map(|r| r[0].as_str()).collect();
+    assert_eq!(names, ["u16+scale", "f16", "f32"]);
+    let e = finite_nonneg(p, "err vs f64");
+    assert!(e[2] <= e[1], "f32 {} > f16 {}", e[2], e[1]);
+    assert!(e[2] < 1e-5);
+    finite_nonneg(p, "relit vs GT");
+    let mb = finite_nonneg(p, "basis MB");
+    assert!((mb[2] - 2.0 * mb[1]).abs() < 1e-2 * mb[2]);
+
+    let t = section(s, "6.");
+    assert_eq!(t.tables.len(), 2, "rotating and cut");
+    for tab in &t.tables {
+        assert_eq!(tab.column("λ"), [10.0, 1.0, 0.0]);
+        for c in ["causal w flicker", "causal img change", "causal glossy err", "smoother w flicker", "smoother img change", "smoother glossy err"] {
+            finite_nonneg(tab, c);
+        }
+        // More smoothing never makes the weights flicker more than the independent fits.
+        let wf = tab.column("causal w flicker");
+        assert!(wf[0] <= wf[2] + 1e-9);
+        // λ = 0: causal and smoother are both the independent exact fits.
+        let (c, sm) = (tab.column("causal glossy err"), tab.column("smoother glossy err"));
+        assert!((c[2] - sm[2]).abs() <= 1e-3 * c[2].max(1e-12));
+    }
+
+    let th = section(s, "7.");
+    let k = &th.tables[0];
+    let names: Vec<&str> = k.rows.iter().map(|r| r[0].as_str()).collect();
+    assert_eq!(names, ["triad", "relight f32", "relight f16"]);
+    finite_nonneg(k, "GB/s");
+    assert_eq!(th.tables[1].rows.len(), 6, "simulator effects");
+    let pipe = th.tables.get(2).expect("pipeline table");
+    let sinks: Vec<&str> = pipe.rows.iter().map(|r| r[0].as_str()).collect();
+    assert_eq!(sinks, ["exr", "png", "y4m"]);
+    for w in pipe.column("written") {
+        assert!(w >= 1.0);
+    }
+}
+
+#[test]
+#[ignore = "the full report takes minutes; run explicitly"]
+fn full_report() {
+    let out = Path::new(env!("CARGO_MANIFEST_DIR")).join("target/report-full");
+    let s = run_report(&ReportArgs { out, quick: false }).unwrap();
+    eprintln!("full report: {:.1} s -> {}", s.seconds, s.report.display());
+}
