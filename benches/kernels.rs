@@ -17,25 +17,60 @@ fn bench(c: &mut Criterion) {
     let work = em.downsample(w, h);
     let basis = Basis::new(FitSettings::default().basis_config(), w, h);
     let mut g = c.benchmark_group("kernels");
-    g.warm_up_time(Duration::from_millis(300)).measurement_time(Duration::from_secs(1)).sample_size(20);
+    g.warm_up_time(Duration::from_millis(300))
+        .measurement_time(Duration::from_secs(1))
+        .sample_size(20);
 
     let grid = ShGrid::new(w, h, 2);
-    g.bench_function("sh_project_64x32_order2", |b| b.iter(|| black_box(grid.project(black_box(&work)))));
+    g.bench_function("sh_project_64x32_order2", |b| {
+        b.iter(|| black_box(grid.project(black_box(&work))))
+    });
     let sh = grid.project(&work);
-    g.bench_function("residual_9+11_64x32", |b| b.iter(|| black_box(basis.factorize_with_sh(black_box(&work), sh.clone()))));
-    g.bench_function("factorize_9+11_from_512x256", |b| b.iter(|| black_box(basis.factorize(black_box(&em)))));
+    g.bench_function("residual_9+11_64x32", |b| {
+        b.iter(|| black_box(basis.factorize_with_sh(black_box(&work), sh.clone())))
+    });
+    g.bench_function("factorize_9+11_from_512x256", |b| {
+        b.iter(|| black_box(basis.factorize(black_box(&em))))
+    });
     let f = basis.factorize(&work);
     let p = basis.problem(&f, Space::Glossy);
-    g.bench_function("fit_exact_9+11_glossy", |b| b.iter(|| black_box(fit(black_box(&p), Solver::Exact, DEFAULT_W_MAX, NmSettings::default()))));
+    g.bench_function("fit_exact_9+11_glossy", |b| {
+        b.iter(|| {
+            black_box(fit(
+                black_box(&p),
+                Solver::Exact,
+                DEFAULT_W_MAX,
+                NmSettings::default(),
+            ))
+        })
+    });
 
     let (pw, ph, n) = (640usize, 480usize, 20usize);
     let samples = pw * ph * 3;
-    let photos = BasisPhotos { width: pw, height: ph, photos: (0..n).map(|k| PhotoData::F32((0..samples).map(|i| ((i * 7 + k * 13) % 1000) as f32 / 1000.0).collect())).collect() };
+    let photos = BasisPhotos {
+        width: pw,
+        height: ph,
+        photos: (0..n)
+            .map(|k| {
+                PhotoData::F32(
+                    (0..samples)
+                        .map(|i| ((i * 7 + k * 13) % 1000) as f32 / 1000.0)
+                        .collect(),
+                )
+            })
+            .collect(),
+    };
     let p16 = photos.to_f16().expect("in range");
-    let coefs: Vec<[f32; 3]> = (0..n).map(|k| [0.05 * k as f32, 0.5, 1.0 / (k + 1) as f32]).collect();
+    let coefs: Vec<[f32; 3]> = (0..n)
+        .map(|k| [0.05 * k as f32, 0.5, 1.0 / (k + 1) as f32])
+        .collect();
     let mut out = vec![0.0f32; samples];
-    g.bench_function("relight_f32_640x480_n20", |b| b.iter(|| relight(black_box(&photos), &coefs, &mut out).expect("relight")));
-    g.bench_function("relight_f16_640x480_n20", |b| b.iter(|| relight(black_box(&p16), &coefs, &mut out).expect("relight")));
+    g.bench_function("relight_f32_640x480_n20", |b| {
+        b.iter(|| relight(black_box(&photos), &coefs, &mut out).expect("relight"))
+    });
+    g.bench_function("relight_f16_640x480_n20", |b| {
+        b.iter(|| relight(black_box(&p16), &coefs, &mut out).expect("relight"))
+    });
     g.finish();
 }
 

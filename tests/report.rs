@@ -14,13 +14,20 @@ fn quick() -> &'static (tempfile::TempDir, ReportSummary) {
     static R: OnceLock<(tempfile::TempDir, ReportSummary)> = OnceLock::new();
     R.get_or_init(|| {
         let dir = tempfile::tempdir().unwrap();
-        let s = run_report(&ReportArgs { out: dir.path().join("rep"), quick: true }).unwrap();
+        let s = run_report(&ReportArgs {
+            out: dir.path().join("rep"),
+            quick: true,
+        })
+        .unwrap();
         (dir, s)
     })
 }
 
 fn section<'a>(s: &'a ReportSummary, prefix: &str) -> &'a Section {
-    s.sections.iter().find(|x| x.heading.starts_with(prefix)).unwrap_or_else(|| panic!("no section {prefix}"))
+    s.sections
+        .iter()
+        .find(|x| x.heading.starts_with(prefix))
+        .unwrap_or_else(|| panic!("no section {prefix}"))
 }
 
 fn finite_nonneg(t: &Table, col: &str) -> Vec<f64> {
@@ -36,7 +43,15 @@ fn finite_nonneg(t: &Table, col: &str) -> Vec<f64> {
 fn report_has_every_section_table_and_plot() {
     let (_d, s) = quick();
     let md = std::fs::read_to_string(&s.report).unwrap();
-    let headings = ["1. Budget", "2. Solver", "3. EM working resolution", "4. Local-light width", "5. Precision", "6. Temporal", "7. Throughput"];
+    let headings = [
+        "1. Budget",
+        "2. Solver",
+        "3. EM working resolution",
+        "4. Local-light width",
+        "5. Precision",
+        "6. Temporal",
+        "7. Throughput",
+    ];
     assert_eq!(s.sections.len(), headings.len());
     for h in headings {
         assert!(md.contains(&format!("## {h}")), "missing heading {h}");
@@ -48,7 +63,10 @@ fn report_has_every_section_table_and_plot() {
         for p in &sec.plots {
             let text = std::fs::read_to_string(dir.join(p)).unwrap();
             assert!(text.starts_with("<?xml version=\"1.0\""), "{p}");
-            assert!(text.contains("<svg xmlns=\"http://www.w3.org/2000/svg\""), "{p}");
+            assert!(
+                text.contains("<svg xmlns=\"http://www.w3.org/2000/svg\""),
+                "{p}"
+            );
             assert!(text.trim_end().ends_with("</svg>"), "{p}");
             assert!(md.contains(&format!("]({p})")), "{p} not linked");
             assert!(!text.contains("NaN"));
@@ -59,11 +77,19 @@ fn report_has_every_section_table_and_plot() {
                 assert_eq!(r.len(), t.columns.len(), "{}", t.title);
             }
             // Every table says what machine and how many repeats.
-            assert!(t.title.contains("CPUs") && t.title.contains("repeat"), "{}", t.title);
+            assert!(
+                t.title.contains("CPUs") && t.title.contains("repeat"),
+                "{}",
+                t.title
+            );
             assert!(md.contains(&format!("| {} |", t.columns.join(" | "))));
             for (c, label) in &t.knees {
                 assert!(t.columns.contains(c));
-                assert!(t.rows.iter().any(|r| &r[0] == label), "knee {label} of {c} is not a row of {}", t.title);
+                assert!(
+                    t.rows.iter().any(|r| &r[0] == label),
+                    "knee {label} of {c} is not a row of {}",
+                    t.title
+                );
                 assert!(md.contains(&format!("Knee of `{c}`: **{label}**")));
             }
         }
@@ -77,7 +103,10 @@ fn budget_and_split_tables() {
     let (_d, s) = quick();
     let sec = section(s, "1.");
     let budget = &sec.tables[0];
-    assert_eq!(budget.columns, ["N", "split", "em", "diffuse", "glossy", "relit", "fit ms"]);
+    assert_eq!(
+        budget.columns,
+        ["N", "split", "em", "diffuse", "glossy", "relit", "fit ms"]
+    );
     assert_eq!(budget.column("N"), [10.0, 15.0, 20.0, 25.0]);
     for c in ["em", "diffuse", "glossy", "relit", "fit ms"] {
         finite_nonneg(budget, c);
@@ -85,7 +114,17 @@ fn budget_and_split_tables() {
     assert!(!budget.knees.is_empty());
     let split = &sec.tables[1];
     let splits: Vec<&str> = split.rows.iter().map(|r| r[1].as_str()).collect();
-    assert_eq!(splits, ["1+19", "4+16", "9+11", "16+4", "sh-only 16", "local-only 20"]);
+    assert_eq!(
+        splits,
+        [
+            "1+19",
+            "4+16",
+            "9+11",
+            "16+4",
+            "sh-only 16",
+            "local-only 20"
+        ]
+    );
     for c in ["em", "diffuse", "glossy", "relit"] {
         finite_nonneg(split, c);
     }
@@ -155,14 +194,24 @@ fn resolution_lights_precision_temporal_throughput_tables() {
     assert_eq!(t.tables.len(), 2, "rotating and cut");
     for tab in &t.tables {
         assert_eq!(tab.column("λ"), [10.0, 1.0, 0.0]);
-        for c in ["causal w flicker", "causal img change", "causal glossy err", "smoother w flicker", "smoother img change", "smoother glossy err"] {
+        for c in [
+            "causal w flicker",
+            "causal img change",
+            "causal glossy err",
+            "smoother w flicker",
+            "smoother img change",
+            "smoother glossy err",
+        ] {
             finite_nonneg(tab, c);
         }
         // More smoothing never makes the weights flicker more than the independent fits.
         let wf = tab.column("causal w flicker");
         assert!(wf[0] <= wf[2] + 1e-9);
         // λ = 0: causal and smoother are both the independent exact fits.
-        let (c, sm) = (tab.column("causal glossy err"), tab.column("smoother glossy err"));
+        let (c, sm) = (
+            tab.column("causal glossy err"),
+            tab.column("smoother glossy err"),
+        );
         assert!((c[2] - sm[2]).abs() <= 1e-3 * c[2].max(1e-12));
     }
 

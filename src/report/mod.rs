@@ -52,7 +52,12 @@ pub struct Table {
 
 impl Table {
     fn new(title: &str, columns: &[&str]) -> Self {
-        Self { title: title.into(), columns: columns.iter().map(|s| (*s).to_string()).collect(), rows: vec![], knees: vec![] }
+        Self {
+            title: title.into(),
+            columns: columns.iter().map(|s| (*s).to_string()).collect(),
+            rows: vec![],
+            knees: vec![],
+        }
     }
 
     fn push(&mut self, row: Vec<String>) {
@@ -63,8 +68,13 @@ impl Table {
     /// The values of a column parsed as numbers (NaN where a cell is not a number).
     #[must_use]
     pub fn column(&self, name: &str) -> Vec<f64> {
-        let Some(i) = self.columns.iter().position(|c| c == name) else { return vec![] };
-        self.rows.iter().map(|r| r[i].trim().parse::<f64>().unwrap_or(f64::NAN)).collect()
+        let Some(i) = self.columns.iter().position(|c| c == name) else {
+            return vec![];
+        };
+        self.rows
+            .iter()
+            .map(|r| r[i].trim().parse::<f64>().unwrap_or(f64::NAN))
+            .collect()
     }
 
     /// Names the knee of `column` (rows in cost order), see [`knee`].
@@ -76,12 +86,25 @@ impl Table {
     }
 
     fn markdown(&self) -> String {
-        let mut s = format!("**{}**\n\n| {} |\n|{}|\n", self.title, self.columns.join(" | "), self.columns.iter().map(|_| " --- ").collect::<Vec<_>>().join("|"));
+        let mut s = format!(
+            "**{}**\n\n| {} |\n|{}|\n",
+            self.title,
+            self.columns.join(" | "),
+            self.columns
+                .iter()
+                .map(|_| " --- ")
+                .collect::<Vec<_>>()
+                .join("|")
+        );
         for r in &self.rows {
             let _ = writeln!(s, "| {} |", r.join(" | "));
         }
         for (c, l) in &self.knees {
-            let _ = writeln!(s, "\nKnee of `{c}`: **{l}** (first row within {:.0}% of the best).", KNEE_TOLERANCE * 100.0);
+            let _ = writeln!(
+                s,
+                "\nKnee of `{c}`: **{l}** (first row within {:.0}% of the best).",
+                KNEE_TOLERANCE * 100.0
+            );
         }
         s.push('\n');
         s
@@ -91,11 +114,17 @@ impl Table {
 /// Index of the first entry within [`KNEE_TOLERANCE`] of the smallest finite entry.
 #[must_use]
 pub fn knee(errors: &[f64]) -> Option<usize> {
-    let best = errors.iter().copied().filter(|e| e.is_finite()).fold(f64::INFINITY, f64::min);
+    let best = errors
+        .iter()
+        .copied()
+        .filter(|e| e.is_finite())
+        .fold(f64::INFINITY, f64::min);
     if !best.is_finite() {
         return None;
     }
-    errors.iter().position(|&e| e.is_finite() && e <= best * (1.0 + KNEE_TOLERANCE) + 1e-15)
+    errors
+        .iter()
+        .position(|&e| e.is_finite() && e <= best * (1.0 + KNEE_TOLERANCE) + 1e-15)
 }
 
 /// One section of the report.
@@ -114,7 +143,13 @@ pub struct Section {
 
 impl Section {
     fn new(heading: &str, text: &str) -> Self {
-        Self { heading: heading.into(), text: text.into(), tables: vec![], plots: vec![], notes: vec![] }
+        Self {
+            heading: heading.into(),
+            text: text.into(),
+            tables: vec![],
+            plots: vec![],
+            notes: vec![],
+        }
     }
 }
 
@@ -141,14 +176,26 @@ impl Machine {
     fn detect() -> Self {
         let cpu = std::fs::read_to_string("/proc/cpuinfo")
             .ok()
-            .and_then(|t| t.lines().find(|l| l.starts_with("model name")).and_then(|l| l.split(':').nth(1)).map(|s| s.trim().to_string()))
+            .and_then(|t| {
+                t.lines()
+                    .find(|l| l.starts_with("model name"))
+                    .and_then(|l| l.split(':').nth(1))
+                    .map(|s| s.trim().to_string())
+            })
             .unwrap_or_else(|| std::env::consts::ARCH.to_string());
         let nproc = std::thread::available_parallelism().map_or(1, std::num::NonZero::get);
-        Self { nproc, cpu, rayon_threads: rayon::current_num_threads() }
+        Self {
+            nproc,
+            cpu,
+            rayon_threads: rayon::current_num_threads(),
+        }
     }
 
     fn line(&self, repeats: usize) -> String {
-        format!("{} ({} CPUs, {} rayon threads); timings: median of {} repeat(s)", self.cpu, self.nproc, self.rayon_threads, repeats)
+        format!(
+            "{} ({} CPUs, {} rayon threads); timings: median of {} repeat(s)",
+            self.cpu, self.nproc, self.rayon_threads, repeats
+        )
     }
 }
 
@@ -183,7 +230,11 @@ impl Ctx {
     pub fn ground_truth(&self, em: &EnvMap) -> Image {
         let mut s = self.scene.clone();
         s.effects.noise = false;
-        photograph(&s, &crate::sim::cli::ground_truth(&self.stage, &self.olat, em), u64::MAX)
+        photograph(
+            &s,
+            &crate::sim::cli::ground_truth(&self.stage, &self.olat, em),
+            u64::MAX,
+        )
     }
 
     /// Writes a plot, returns its file name.
@@ -255,13 +306,21 @@ fn em_dir() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/envmaps/valid")
 }
 
-fn load_ems(quick: bool) -> anyhow::Result<(Vec<(String, EnvMap)>, Vec<PathBuf>)> {
-    let names: &[&str] = if quick { &["studio", "sunrise"] } else { &["city", "forest", "interior", "studio", "sunrise"] };
+/// Named EMs and their files.
+type Ems = (Vec<(String, EnvMap)>, Vec<PathBuf>);
+
+fn load_ems(quick: bool) -> anyhow::Result<Ems> {
+    let names: &[&str] = if quick {
+        &["studio", "sunrise"]
+    } else {
+        &["city", "forest", "interior", "studio", "sunrise"]
+    };
     let mut out = Vec::new();
     let mut paths = Vec::new();
     for n in names {
         let p = em_dir().join(format!("{n}.exr"));
-        let (m, _) = crate::envmap::io::load(&p, &crate::envmap::io::LoadOptions::default()).with_context(|| format!("loading the shared EM {}", p.display()))?;
+        let (m, _) = crate::envmap::io::load(&p, &crate::envmap::io::LoadOptions::default())
+            .with_context(|| format!("loading the shared EM {}", p.display()))?;
         // Quick mode works from a small copy; the full report keeps the maps' own resolution.
         let m = if quick { m.downsample(128, 64) } else { m };
         out.push(((*n).to_string(), m));
@@ -276,7 +335,8 @@ fn load_ems(quick: bool) -> anyhow::Result<(Vec<(String, EnvMap)>, Vec<PathBuf>)
 /// Loading the shared EMs or the built-in scene, or writing the output.
 pub fn run_report(args: &ReportArgs) -> anyhow::Result<ReportSummary> {
     let t0 = Instant::now();
-    std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("creating {}", args.out.display()))?;
     let quick = args.quick;
     let machine = Machine::detect();
     let (ems, em_paths) = load_ems(quick)?;
@@ -288,7 +348,18 @@ pub fn run_report(args: &ReportArgs) -> anyhow::Result<ReportSummary> {
     let stage_name = if quick { "ls156" } else { "ls253" }.to_string();
     let stage = crate::sim::cli::load_stage(&stage_name)?;
     let olat = Renderer::new(&scene, &stage, 0.0).render_olat();
-    let ctx = Ctx { quick, reps: if quick { 1 } else { 5 }, out: args.out.clone(), machine, ems, em_paths, scene, stage, stage_name, olat };
+    let ctx = Ctx {
+        quick,
+        reps: if quick { 1 } else { 5 },
+        out: args.out.clone(),
+        machine,
+        ems,
+        em_paths,
+        scene,
+        stage,
+        stage_name,
+        olat,
+    };
     let mut sections = Vec::new();
     type SectionFn = fn(&Ctx) -> anyhow::Result<Section>;
     let all: [(&str, SectionFn); 7] = [
@@ -303,13 +374,22 @@ pub fn run_report(args: &ReportArgs) -> anyhow::Result<ReportSummary> {
     for (name, f) in all {
         let t = Instant::now();
         let mut s = f(&ctx).with_context(|| format!("report section `{name}`"))?;
-        s.notes.push(format!("Section time: {:.1} s.", t.elapsed().as_secs_f64()));
-        tracing::info!(section = name, seconds = t.elapsed().as_secs_f64(), "report section done");
+        s.notes
+            .push(format!("Section time: {:.1} s.", t.elapsed().as_secs_f64()));
+        tracing::info!(
+            section = name,
+            seconds = t.elapsed().as_secs_f64(),
+            "report section done"
+        );
         sections.push(s);
     }
     let seconds = t0.elapsed().as_secs_f64();
     let mut md = String::new();
-    let _ = writeln!(md, "# relume report{}\n", if quick { " (quick)" } else { "" });
+    let _ = writeln!(
+        md,
+        "# relume report{}\n",
+        if quick { " (quick)" } else { "" }
+    );
     let _ = writeln!(md, "Machine: {}.\n", ctx.caption());
     let _ = writeln!(
         md,
@@ -339,7 +419,12 @@ pub fn run_report(args: &ReportArgs) -> anyhow::Result<ReportSummary> {
     }
     let report = args.out.join("report.md");
     std::fs::write(&report, md).with_context(|| format!("writing {}", report.display()))?;
-    Ok(ReportSummary { report, sections, seconds, machine: ctx.machine })
+    Ok(ReportSummary {
+        report,
+        sections,
+        seconds,
+        machine: ctx.machine,
+    })
 }
 
 #[cfg(test)]

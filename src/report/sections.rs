@@ -42,27 +42,58 @@ impl RelitBasis {
     ///
     /// # Errors
     /// A basis the relighting plan cannot express.
-    pub fn new(ctx: &Ctx, sh_order: Option<usize>, lights: Vec<LocalLight>, work: usize) -> anyhow::Result<Self> {
-        let set = SetSpec { name: "report".into(), sh_order, lights: lights.clone(), uniform: false, olat: false }.build(&ctx.stage);
+    pub fn new(
+        ctx: &Ctx,
+        sh_order: Option<usize>,
+        lights: Vec<LocalLight>,
+        work: usize,
+    ) -> anyhow::Result<Self> {
+        let set = SetSpec {
+            name: "report".into(),
+            sh_order,
+            lights: lights.clone(),
+            uniform: false,
+            olat: false,
+        }
+        .build(&ctx.stage);
         let cb = CaptureBasis::new(&ctx.stage, set)?;
         let imgs = photographs(&ctx.scene, &ctx.stage, &cb.set, &ctx.olat);
-        let photos = BasisPhotos { width: ctx.olat.width, height: ctx.olat.height, photos: imgs.iter().map(|i| PhotoData::F32(i.data.iter().flatten().copied().collect())).collect() };
+        let photos = BasisPhotos {
+            width: ctx.olat.width,
+            height: ctx.olat.height,
+            photos: imgs
+                .iter()
+                .map(|i| PhotoData::F32(i.data.iter().flatten().copied().collect()))
+                .collect(),
+        };
         let basis = Basis::new(BasisConfig { sh_order, lights }, work, (work / 2).max(1));
-        Ok(Self { sh_order, plan: cb.plan, photos, basis })
+        Ok(Self {
+            sh_order,
+            plan: cb.plan,
+            photos,
+            basis,
+        })
     }
 
     /// Exact fit of `em` in `space` with this basis (or `basis`, another resolution of it).
     #[must_use]
     pub fn fit_with(basis: &Basis, em: &EnvMap, space: Space) -> (Factorization, Vec<f64>) {
         let f = basis.factorize(em);
-        let x = fit(&basis.problem(&f, space), Solver::Exact, DEFAULT_W_MAX, NmSettings::default()).x;
+        let x = fit(
+            &basis.problem(&f, space),
+            Solver::Exact,
+            DEFAULT_W_MAX,
+            NmSettings::default(),
+        )
+        .x;
         (f, x)
     }
 
     /// Per-photograph coefficients of a fit.
     #[must_use]
     pub fn coefs(&self, f: &Factorization, x: &[f64]) -> Vec<[f32; 3]> {
-        self.plan.coefficients(&f.sh, &f.energies, x, self.sh_order.is_some())
+        self.plan
+            .coefficients(&f.sh, &f.energies, x, self.sh_order.is_some())
     }
 
     /// The relit image for coefficients `c`, with photographs `photos` (default: this basis's f32).
@@ -86,7 +117,11 @@ impl RelitBasis {
 }
 
 fn to_image(width: usize, height: usize, v: &[f32]) -> Image {
-    Image { width, height, data: v.chunks_exact(3).map(|p| [p[0], p[1], p[2]]).collect() }
+    Image {
+        width,
+        height,
+        data: v.chunks_exact(3).map(|p| [p[0], p[1], p[2]]).collect(),
+    }
 }
 
 /// The SH order of the paper's split for budget `n`: the largest with `(order+1)² ≤ n/2`.
@@ -97,28 +132,55 @@ fn split_order(n: usize) -> usize {
 /// The EMs at the working resolution (what a fit sees; downsampling the source map is excluded
 /// from the fit times).
 fn work_ems(ctx: &Ctx) -> Vec<EnvMap> {
-    ctx.ems.iter().map(|(_, m)| m.downsample(WORK, WORK / 2)).collect()
+    ctx.ems
+        .iter()
+        .map(|(_, m)| m.downsample(WORK, WORK / 2))
+        .collect()
 }
 
 fn series(name: &str, points: Vec<(f64, f64)>) -> Series {
-    Series { name: name.into(), points }
+    Series {
+        name: name.into(),
+        points,
+    }
 }
 
 fn plot(title: &str, x: &str, y: &str, log_x: bool, log_y: bool, series: Vec<Series>) -> Plot {
-    Plot { title: title.into(), x_label: x.into(), y_label: y.into(), log_x, log_y, caption: String::new(), series }
+    Plot {
+        title: title.into(),
+        x_label: x.into(),
+        y_label: y.into(),
+        log_x,
+        log_y,
+        caption: String::new(),
+        series,
+    }
 }
 
 /// Mean errors over the EMs of a fitter, and the median fit time (factorise + fit, working res).
-fn fitter_stats(ctx: &Ctx, fitter: &Fitter, works: &[EnvMap]) -> ([f64; 3], [f64; 3], [f64; 3], f64) {
+fn fitter_stats(
+    ctx: &Ctx,
+    fitter: &Fitter,
+    works: &[EnvMap],
+) -> ([f64; 3], [f64; 3], [f64; 3], f64) {
     let reps: Vec<_> = works.iter().map(|m| fitter.report(m)).collect();
     let pick = |g: &dyn Fn(&crate::method::FitReport) -> crate::method::Errors| -> [f64; 3] {
         let e: Vec<_> = reps.iter().map(g).collect();
-        [mean(&e.iter().map(|e| e.em).collect::<Vec<_>>()), mean(&e.iter().map(|e| e.diffuse).collect::<Vec<_>>()), mean(&e.iter().map(|e| e.glossy).collect::<Vec<_>>())]
+        [
+            mean(&e.iter().map(|e| e.em).collect::<Vec<_>>()),
+            mean(&e.iter().map(|e| e.diffuse).collect::<Vec<_>>()),
+            mean(&e.iter().map(|e| e.glossy).collect::<Vec<_>>()),
+        ]
     };
     let fitted = pick(&|r| r.rms.fitted);
     let sh = pick(&|r| r.rms.sh_only);
     let lo = pick(&|r| r.rms.local_only);
-    let t = mean(&works.iter().map(|m| time_ms(ctx.reps, || fitter.fit_only(m))).collect::<Vec<_>>());
+    let t = mean(
+        &works
+            .iter()
+            .map(|m| time_ms(ctx.reps, || fitter.fit_only(m)))
+            .collect::<Vec<_>>(),
+    );
     (fitted, sh, lo, t)
 }
 
@@ -144,17 +206,45 @@ pub fn budget(ctx: &Ctx) -> anyhow::Result<Section> {
         "Fitted SH + local lights (exact solver, glossy objective, 12° lights, 64×32 working EM). Errors are means over the EMs; `relit` is `relume eval`'s fitted relative RMSE on the scene. `fit ms` = factorise + fit of one working-resolution EM (median), downsampling the source map excluded.",
     );
     let works = work_ems(ctx);
-    let ns: Vec<usize> = if ctx.quick { vec![10, 15, 20, 25] } else { (10..=25).collect() };
+    let ns: Vec<usize> = if ctx.quick {
+        vec![10, 15, 20, 25]
+    } else {
+        (10..=25).collect()
+    };
     let cols = ["N", "split", "em", "diffuse", "glossy", "relit", "fit ms"];
-    let mut t = Table::new(&format!("Error vs budget N (paper's split: SH order with (o+1)² ≤ N/2). {}", ctx.caption()), &cols);
+    let mut t = Table::new(
+        &format!(
+            "Error vs budget N (paper's split: SH order with (o+1)² ≤ N/2). {}",
+            ctx.caption()
+        ),
+        &cols,
+    );
     let mut pts: [Vec<(f64, f64)>; 4] = Default::default();
     for &n in &ns {
         let o = split_order(n);
         let nl = n - num_coeffs(o);
-        let fitter = Fitter::new(FitSettings { sh_order: o, n_lights: nl, ..FitSettings::default() });
+        let fitter = Fitter::new(FitSettings {
+            sh_order: o,
+            n_lights: nl,
+            ..FitSettings::default()
+        });
         let (e, _, _, ms) = fitter_stats(ctx, &fitter, &works);
-        let r = eval_stats(ctx, &EvalSettings { budget: n, ..EvalSettings::default() })?;
-        t.push(vec![n.to_string(), format!("{}+{}", num_coeffs(o), nl), num(e[0]), num(e[1]), num(e[2]), num(r[2]), num(ms)]);
+        let r = eval_stats(
+            ctx,
+            &EvalSettings {
+                budget: n,
+                ..EvalSettings::default()
+            },
+        )?;
+        t.push(vec![
+            n.to_string(),
+            format!("{}+{}", num_coeffs(o), nl),
+            num(e[0]),
+            num(e[1]),
+            num(e[2]),
+            num(r[2]),
+            num(ms),
+        ]);
         for (i, v) in [e[0], e[1], e[2], r[2]].into_iter().enumerate() {
             pts[i].push((n as f64, v));
         }
@@ -164,19 +254,59 @@ pub fn budget(ctx: &Ctx) -> anyhow::Result<Section> {
     }
     sec.tables.push(t);
     let [a, b, c, d] = pts;
-    sec.plots.push(ctx.plot("budget", plot("Error vs budget N", "N (photographs)", "relative error", false, true, vec![series("em", a), series("diffuse", b), series("glossy", c), series("relit", d)]))?);
+    sec.plots.push(ctx.plot(
+        "budget",
+        plot(
+            "Error vs budget N",
+            "N (photographs)",
+            "relative error",
+            false,
+            true,
+            vec![
+                series("em", a),
+                series("diffuse", b),
+                series("glossy", c),
+                series("relit", d),
+            ],
+        ),
+    )?);
 
     // Split at N = 20.
     let n = 20;
-    let mut t = Table::new(&format!("Every SH/local split at N = 20, with SH-only and local-only. {}", ctx.caption()), &cols);
+    let mut t = Table::new(
+        &format!(
+            "Every SH/local split at N = 20, with SH-only and local-only. {}",
+            ctx.caption()
+        ),
+        &cols,
+    );
     let mut pts: [Vec<(f64, f64)>; 4] = Default::default();
     let mut sh_lo = None;
     for o in 0..=3usize {
         let nl = n - num_coeffs(o);
-        let fitter = Fitter::new(FitSettings { sh_order: o, n_lights: nl, ..FitSettings::default() });
+        let fitter = Fitter::new(FitSettings {
+            sh_order: o,
+            n_lights: nl,
+            ..FitSettings::default()
+        });
         let (e, sh, lo, ms) = fitter_stats(ctx, &fitter, &works);
-        let r = eval_stats(ctx, &EvalSettings { budget: n, sh_order: Some(o), ..EvalSettings::default() })?;
-        t.push(vec![n.to_string(), format!("{}+{}", num_coeffs(o), nl), num(e[0]), num(e[1]), num(e[2]), num(r[2]), num(ms)]);
+        let r = eval_stats(
+            ctx,
+            &EvalSettings {
+                budget: n,
+                sh_order: Some(o),
+                ..EvalSettings::default()
+            },
+        )?;
+        t.push(vec![
+            n.to_string(),
+            format!("{}+{}", num_coeffs(o), nl),
+            num(e[0]),
+            num(e[1]),
+            num(e[2]),
+            num(r[2]),
+            num(ms),
+        ]);
         for (i, v) in [e[0], e[1], e[2], r[2]].into_iter().enumerate() {
             pts[i].push((num_coeffs(o) as f64, v));
         }
@@ -185,14 +315,36 @@ pub fn budget(ctx: &Ctx) -> anyhow::Result<Section> {
         }
     }
     if let Some((sh, lo, r)) = sh_lo {
-        t.push(vec![n.to_string(), "sh-only 16".into(), num(sh[0]), num(sh[1]), num(sh[2]), num(r[0]), "-".into()]);
-        t.push(vec![n.to_string(), "local-only 20".into(), num(lo[0]), num(lo[1]), num(lo[2]), num(r[1]), "-".into()]);
+        t.push(vec![
+            n.to_string(),
+            "sh-only 16".into(),
+            num(sh[0]),
+            num(sh[1]),
+            num(sh[2]),
+            num(r[0]),
+            "-".into(),
+        ]);
+        t.push(vec![
+            n.to_string(),
+            "local-only 20".into(),
+            num(lo[0]),
+            num(lo[1]),
+            num(lo[2]),
+            num(r[1]),
+            "-".into(),
+        ]);
     }
     // The split rows all cost N = 20: name the best split per column instead of a knee.
     for (ci, c) in ["em", "diffuse", "glossy", "relit"].iter().enumerate() {
         let v = t.column(c);
-        if let Some((i, _)) = v.iter().enumerate().filter(|(_, x)| x.is_finite()).min_by(|a, b| a.1.total_cmp(b.1)) {
-            sec.notes.push(format!("Best at N = 20 in `{c}`: {}.", t.rows[i][1]));
+        if let Some((i, _)) = v
+            .iter()
+            .enumerate()
+            .filter(|(_, x)| x.is_finite())
+            .min_by(|a, b| a.1.total_cmp(b.1))
+        {
+            sec.notes
+                .push(format!("Best at N = 20 in `{c}`: {}.", t.rows[i][1]));
         }
         let _ = ci;
     }
@@ -200,7 +352,22 @@ pub fn budget(ctx: &Ctx) -> anyhow::Result<Section> {
     let split_tab = t.clone();
     sec.tables.push(split_tab);
     let [a, b, c, d] = pts;
-    sec.plots.push(ctx.plot("split", plot("Error vs SH share at N = 20", "SH coefficients m (N − m local lights)", "relative error", false, true, vec![series("em", a), series("diffuse", b), series("glossy", c), series("relit", d)]))?);
+    sec.plots.push(ctx.plot(
+        "split",
+        plot(
+            "Error vs SH share at N = 20",
+            "SH coefficients m (N − m local lights)",
+            "relative error",
+            false,
+            true,
+            vec![
+                series("em", a),
+                series("diffuse", b),
+                series("glossy", c),
+                series("relit", d),
+            ],
+        ),
+    )?);
     sec.notes.push("1+19 is order 0 (the uniform light) plus 19 local lights; 25+0 exceeds N = 20 and is skipped.".into());
     Ok(sec)
 }
@@ -216,7 +383,11 @@ pub fn solver(ctx: &Ctx) -> anyhow::Result<Section> {
     );
     let works = work_ems(ctx);
     let basis = Basis::new(FitSettings::default().basis_config(), WORK, WORK / 2);
-    let its: Vec<usize> = if ctx.quick { vec![1, 10, 100, 600] } else { vec![1, 2, 5, 10, 20, 50, 100, 200, 400, 600] };
+    let its: Vec<usize> = if ctx.quick {
+        vec![1, 10, 100, 600]
+    } else {
+        vec![1, 2, 5, 10, 20, 50, 100, 200, 400, 600]
+    };
     let f = basis.factorize(&works[0]);
     let p = basis.problem(&f, Space::Em);
     let nm = NmSettings::default();
@@ -224,15 +395,32 @@ pub fn solver(ctx: &Ctx) -> anyhow::Result<Section> {
     let e_ex = p.relative_error(&ex.x);
     let t_ex = time_ms(ctx.reps, || fit(&p, Solver::Exact, DEFAULT_W_MAX, nm));
     let mut t = Table::new(
-        &format!("EM `{}`: error vs iteration cap. {}", ctx.ems[0].0, ctx.caption()),
-        &["max iterations", "NM-PCA err", "NM-PCA iters", "NM-PCA ms", "NM-EM err", "NM-EM iters", "NM-EM ms", "exact err", "exact ms"],
+        &format!(
+            "EM `{}`: error vs iteration cap. {}",
+            ctx.ems[0].0,
+            ctx.caption()
+        ),
+        &[
+            "max iterations",
+            "NM-PCA err",
+            "NM-PCA iters",
+            "NM-PCA ms",
+            "NM-EM err",
+            "NM-EM iters",
+            "NM-EM ms",
+            "exact err",
+            "exact ms",
+        ],
     );
     let mut pi: [Vec<(f64, f64)>; 3] = Default::default();
     let mut pt: [Vec<(f64, f64)>; 3] = Default::default();
     for &k in &its {
         let s = NmSettings { max_iter: k, ..nm };
         let mut row = vec![k.to_string()];
-        for (si, solver) in [Solver::NelderMead, Solver::NelderMeadEm].into_iter().enumerate() {
+        for (si, solver) in [Solver::NelderMead, Solver::NelderMeadEm]
+            .into_iter()
+            .enumerate()
+        {
             let r = fit(&p, solver, DEFAULT_W_MAX, s);
             let e = p.relative_error(&r.x);
             let ms = time_ms(ctx.reps, || fit(&p, solver, DEFAULT_W_MAX, s));
@@ -249,19 +437,88 @@ pub fn solver(ctx: &Ctx) -> anyhow::Result<Section> {
     t.knee("NM-EM err");
     sec.tables.push(t);
     let [a, b, c] = pi;
-    sec.plots.push(ctx.plot("solver_iterations", plot("Error vs iterations", "iteration cap", "relative EM error", true, true, vec![series("NM, PCA objective", a), series("NM, EM objective", b), series("exact", c)]))?);
+    sec.plots.push(ctx.plot(
+        "solver_iterations",
+        plot(
+            "Error vs iterations",
+            "iteration cap",
+            "relative EM error",
+            true,
+            true,
+            vec![
+                series("NM, PCA objective", a),
+                series("NM, EM objective", b),
+                series("exact", c),
+            ],
+        ),
+    )?);
     let [a, b, c] = pt;
-    sec.plots.push(ctx.plot("solver_time", plot("Error vs time", "fit time, ms", "relative EM error", true, true, vec![series("NM, PCA objective", a), series("NM, EM objective", b), series("exact", c)]))?);
+    sec.plots.push(ctx.plot(
+        "solver_time",
+        plot(
+            "Error vs time",
+            "fit time, ms",
+            "relative EM error",
+            true,
+            true,
+            vec![
+                series("NM, PCA objective", a),
+                series("NM, EM objective", b),
+                series("exact", c),
+            ],
+        ),
+    )?);
     // Convergence history of the 600-iteration runs (each in its own objective).
-    let nm600 = NmSettings { max_iter: 600, tol_x: 0.0, tol_f: 0.0 };
-    let h: Vec<Series> = [(Solver::NelderMead, "NM, PCA objective"), (Solver::NelderMeadEm, "NM, EM objective")]
-        .into_iter()
-        .map(|(s, n)| series(n, fit(&p, s, DEFAULT_W_MAX, nm600).history.iter().enumerate().map(|(i, v)| ((i + 1) as f64, *v)).collect()))
-        .collect();
-    sec.plots.push(ctx.plot("solver_history", plot("Best objective per iteration (600 iterations, no early stop)", "iteration", "objective (own space)", true, true, h))?);
+    let nm600 = NmSettings {
+        max_iter: 600,
+        tol_x: 0.0,
+        tol_f: 0.0,
+    };
+    let h: Vec<Series> = [
+        (Solver::NelderMead, "NM, PCA objective"),
+        (Solver::NelderMeadEm, "NM, EM objective"),
+    ]
+    .into_iter()
+    .map(|(s, n)| {
+        series(
+            n,
+            fit(&p, s, DEFAULT_W_MAX, nm600)
+                .history
+                .iter()
+                .enumerate()
+                .map(|(i, v)| ((i + 1) as f64, *v))
+                .collect(),
+        )
+    })
+    .collect();
+    sec.plots.push(ctx.plot(
+        "solver_history",
+        plot(
+            "Best objective per iteration (600 iterations, no early stop)",
+            "iteration",
+            "objective (own space)",
+            true,
+            true,
+            h,
+        ),
+    )?);
 
     // Every EM at the paper's 600 iterations.
-    let mut t = Table::new(&format!("Every EM at 600 iterations (default tolerances). {}", ctx.caption()), &["EM", "exact err", "exact ms", "NM-PCA err", "NM-PCA ms", "NM-EM err", "NM-EM ms"]);
+    let mut t = Table::new(
+        &format!(
+            "Every EM at 600 iterations (default tolerances). {}",
+            ctx.caption()
+        ),
+        &[
+            "EM",
+            "exact err",
+            "exact ms",
+            "NM-PCA err",
+            "NM-PCA ms",
+            "NM-EM err",
+            "NM-EM ms",
+        ],
+    );
     for ((name, _), w) in ctx.ems.iter().zip(&works) {
         let f = basis.factorize(w);
         let p = basis.problem(&f, Space::Em);
@@ -269,12 +526,22 @@ pub fn solver(ctx: &Ctx) -> anyhow::Result<Section> {
         for solver in [Solver::Exact, Solver::NelderMead, Solver::NelderMeadEm] {
             let r = fit(&p, solver, DEFAULT_W_MAX, nm);
             row.push(num(p.relative_error(&r.x)));
-            row.push(num(time_ms(ctx.reps, || fit(&p, solver, DEFAULT_W_MAX, nm))));
+            row.push(num(time_ms(ctx.reps, || {
+                fit(&p, solver, DEFAULT_W_MAX, nm)
+            })));
         }
         t.push(row);
     }
     sec.tables.push(t);
-    let nm_best = [1usize, 4].iter().map(|&c| sec.tables[0].column(&sec.tables[0].columns[c].clone()).into_iter().fold(f64::INFINITY, f64::min)).collect::<Vec<_>>();
+    let nm_best = [1usize, 4]
+        .iter()
+        .map(|&c| {
+            sec.tables[0]
+                .column(&sec.tables[0].columns[c].clone())
+                .into_iter()
+                .fold(f64::INFINITY, f64::min)
+        })
+        .collect::<Vec<_>>();
     sec.notes.push(format!(
         "Best Nelder–Mead error over all caps: PCA {} / EM {}, vs exact {} ({} within {:.0}% of exact).",
         num(nm_best[0]),
@@ -295,7 +562,11 @@ pub fn resolution(ctx: &Ctx) -> anyhow::Result<Section> {
         "3. EM working resolution",
         "9+11, exact glossy fit at each working resolution. `basis ms` = building the EM-independent basis once (SH grid, light profiles, prefilters; cached across EMs and time steps); `factorise ms` = downsampling the source EM + SH projection + residual split (median, mean over EMs); `relit vs finest` = relative RMSE of the relit scene against the relit scene at the finest resolution; `relit vs GT` against the ground truth.",
     );
-    let widths: Vec<usize> = if ctx.quick { vec![16, 32, 64, 128] } else { vec![32, 64, 128, 256, 512, 1024] };
+    let widths: Vec<usize> = if ctx.quick {
+        vec![16, 32, 64, 128]
+    } else {
+        vec![32, 64, 128, 256, 512, 1024]
+    };
     let lights = default_lights(11, DEFAULT_WIDTH_DEG);
     let rb = RelitBasis::new(ctx, Some(2), lights.clone(), WORK)?;
     let gts: Vec<Image> = ctx.ems.iter().map(|(_, m)| ctx.ground_truth(m)).collect();
@@ -303,7 +574,14 @@ pub fn resolution(ctx: &Ctx) -> anyhow::Result<Section> {
     let mut imgs: Vec<Vec<Image>> = Vec::new();
     for &w in &widths {
         let t0 = Instant::now();
-        let basis = Basis::new(BasisConfig { sh_order: Some(2), lights: lights.clone() }, w, w / 2);
+        let basis = Basis::new(
+            BasisConfig {
+                sh_order: Some(2),
+                lights: lights.clone(),
+            },
+            w,
+            w / 2,
+        );
         let basis_ms = t0.elapsed().as_secs_f64() * 1e3;
         let mut fact = vec![];
         let mut fitms = vec![];
@@ -314,36 +592,89 @@ pub fn resolution(ctx: &Ctx) -> anyhow::Result<Section> {
             fact.push(time_ms(ctx.reps, || basis.factorize(em)));
             let f = basis.factorize(em);
             let p = basis.problem(&f, Space::Glossy);
-            fitms.push(time_ms(ctx.reps, || fit(&p, Solver::Exact, DEFAULT_W_MAX, NmSettings::default())));
+            fitms.push(time_ms(ctx.reps, || {
+                fit(&p, Solver::Exact, DEFAULT_W_MAX, NmSettings::default())
+            }));
             let x = fit(&p, Solver::Exact, DEFAULT_W_MAX, NmSettings::default()).x;
             gl.push(p.relative_error(&x));
             let img = rb.image_with(&rb.photos, &rb.coefs(&f, &x))?;
             gte.push(relative_rmse(&img, gt));
             im.push(img);
         }
-        rows.push((w, basis_ms, mean(&fact), mean(&fitms), mean(&gl), mean(&gte)));
+        rows.push((
+            w,
+            basis_ms,
+            mean(&fact),
+            mean(&fitms),
+            mean(&gl),
+            mean(&gte),
+        ));
         imgs.push(im);
         drop(basis);
     }
     let finest = imgs.last().cloned().unwrap_or_default();
-    let mut t = Table::new(&format!("Working resolution. {}", ctx.caption()), &["working res", "basis ms", "factorise ms", "fit ms", "glossy", "relit vs finest", "relit vs GT"]);
+    let mut t = Table::new(
+        &format!("Working resolution. {}", ctx.caption()),
+        &[
+            "working res",
+            "basis ms",
+            "factorise ms",
+            "fit ms",
+            "glossy",
+            "relit vs finest",
+            "relit vs GT",
+        ],
+    );
     let mut p1 = vec![];
     let mut p2 = vec![];
     for ((w, b, fa, fi, gl, gte), im) in rows.iter().zip(&imgs) {
-        let d = mean(&im.iter().zip(&finest).map(|(a, b)| relative_rmse(a, b)).collect::<Vec<_>>());
-        t.push(vec![format!("{w}x{}", w / 2), num(*b), num(*fa), num(*fi), num(*gl), num(d), num(*gte)]);
+        let d = mean(
+            &im.iter()
+                .zip(&finest)
+                .map(|(a, b)| relative_rmse(a, b))
+                .collect::<Vec<_>>(),
+        );
+        t.push(vec![
+            format!("{w}x{}", w / 2),
+            num(*b),
+            num(*fa),
+            num(*fi),
+            num(*gl),
+            num(d),
+            num(*gte),
+        ]);
         p1.push((*fa, d));
         p2.push((*fa, *gte));
     }
     t.knee("relit vs GT");
-    let within: Vec<&Vec<String>> = t.rows.iter().filter(|r| r[5].parse::<f64>().is_ok_and(|v| v <= 0.01)).collect();
+    let within: Vec<&Vec<String>> = t
+        .rows
+        .iter()
+        .filter(|r| r[5].parse::<f64>().is_ok_and(|v| v <= 0.01))
+        .collect();
     if let Some(r) = within.first() {
-        sec.notes.push(format!("Smallest working resolution whose relit image is within 1% of the finest's: {}.", r[0]));
+        sec.notes.push(format!(
+            "Smallest working resolution whose relit image is within 1% of the finest's: {}.",
+            r[0]
+        ));
     }
     sec.tables.push(t);
-    sec.plots.push(ctx.plot("resolution", plot("Factorisation time vs error", "factorise ms", "relative error", true, true, vec![series("relit vs finest", p1), series("relit vs GT", p2)]))?);
+    sec.plots.push(ctx.plot(
+        "resolution",
+        plot(
+            "Factorisation time vs error",
+            "factorise ms",
+            "relative error",
+            true,
+            true,
+            vec![series("relit vs finest", p1), series("relit vs GT", p2)],
+        ),
+    )?);
     if ctx.quick {
-        sec.notes.push("Quick mode: the EMs are 128×64 copies, so the finest working resolution is 128×64.".into());
+        sec.notes.push(
+            "Quick mode: the EMs are 128×64 copies, so the finest working resolution is 128×64."
+                .into(),
+        );
     }
     Ok(sec)
 }
@@ -358,13 +689,30 @@ pub fn lights(ctx: &Ctx) -> anyhow::Result<Section> {
         "9+11 at N = 20. Width: the Gaussian local lights' angular width, used both on the stage and in the fit (`relit` from `relume eval`). Placement: the hemisphere layout rotated about +Y by a few degrees (the stage shows, and the fit assumes, the rotated lights); `relit change` = relative RMSE between the relit images of the shifted and the unshifted layout.",
     );
     let works = work_ems(ctx);
-    let ws: Vec<f64> = if ctx.quick { vec![6.0, 12.0, 24.0] } else { vec![4.0, 6.0, 8.0, 12.0, 16.0, 24.0, 32.0] };
-    let mut t = Table::new(&format!("Error vs light width (narrowest first). {}", ctx.caption()), &["width deg", "em", "diffuse", "glossy", "relit"]);
+    let ws: Vec<f64> = if ctx.quick {
+        vec![6.0, 12.0, 24.0]
+    } else {
+        vec![4.0, 6.0, 8.0, 12.0, 16.0, 24.0, 32.0]
+    };
+    let mut t = Table::new(
+        &format!("Error vs light width (narrowest first). {}", ctx.caption()),
+        &["width deg", "em", "diffuse", "glossy", "relit"],
+    );
     let mut pts: [Vec<(f64, f64)>; 4] = Default::default();
     for &w in &ws {
-        let fitter = Fitter::new(FitSettings { width_deg: w, ..FitSettings::default() });
+        let fitter = Fitter::new(FitSettings {
+            width_deg: w,
+            ..FitSettings::default()
+        });
         let (e, _, _, _) = fitter_stats(ctx, &fitter, &works);
-        let r = eval_stats(ctx, &EvalSettings { budget: 20, width_deg: w, ..EvalSettings::default() })?;
+        let r = eval_stats(
+            ctx,
+            &EvalSettings {
+                budget: 20,
+                width_deg: w,
+                ..EvalSettings::default()
+            },
+        )?;
         t.push(vec![num(w), num(e[0]), num(e[1]), num(e[2]), num(r[2])]);
         for (i, v) in [e[0], e[1], e[2], r[2]].into_iter().enumerate() {
             pts[i].push((w, v));
@@ -375,10 +723,42 @@ pub fn lights(ctx: &Ctx) -> anyhow::Result<Section> {
     }
     sec.tables.push(t);
     let [a, b, c, d] = pts;
-    sec.plots.push(ctx.plot("light_width", plot("Error vs local-light width", "width, degrees", "relative error", false, true, vec![series("em", a), series("diffuse", b), series("glossy", c), series("relit", d)]))?);
+    sec.plots.push(ctx.plot(
+        "light_width",
+        plot(
+            "Error vs local-light width",
+            "width, degrees",
+            "relative error",
+            false,
+            true,
+            vec![
+                series("em", a),
+                series("diffuse", b),
+                series("glossy", c),
+                series("relit", d),
+            ],
+        ),
+    )?);
 
-    let shifts: Vec<f64> = if ctx.quick { vec![0.0, 5.0] } else { vec![0.0, 2.0, 5.0, 10.0, 16.0] };
-    let mut t = Table::new(&format!("Shifted light positions (layout rotated about +Y). {}", ctx.caption()), &["shift deg", "em", "diffuse", "glossy", "relit vs GT", "relit change"]);
+    let shifts: Vec<f64> = if ctx.quick {
+        vec![0.0, 5.0]
+    } else {
+        vec![0.0, 2.0, 5.0, 10.0, 16.0]
+    };
+    let mut t = Table::new(
+        &format!(
+            "Shifted light positions (layout rotated about +Y). {}",
+            ctx.caption()
+        ),
+        &[
+            "shift deg",
+            "em",
+            "diffuse",
+            "glossy",
+            "relit vs GT",
+            "relit change",
+        ],
+    );
     let gts: Vec<Image> = ctx.ems.iter().map(|(_, m)| ctx.ground_truth(m)).collect();
     let mut base: Vec<Image> = vec![];
     let mut pts: [Vec<(f64, f64)>; 2] = Default::default();
@@ -391,22 +771,57 @@ pub fn lights(ctx: &Ctx) -> anyhow::Result<Section> {
                 l
             })
             .collect();
-        let fitter = Fitter::new(FitSettings { lights: Some(lights.clone()), ..FitSettings::default() });
+        let fitter = Fitter::new(FitSettings {
+            lights: Some(lights.clone()),
+            ..FitSettings::default()
+        });
         let (e, _, _, _) = fitter_stats(ctx, &fitter, &works);
         let rb = RelitBasis::new(ctx, Some(2), lights, WORK)?;
-        let imgs: Vec<Image> = works.iter().map(|m| rb.relit(m)).collect::<anyhow::Result<_>>()?;
-        let gte = mean(&imgs.iter().zip(&gts).map(|(a, b)| relative_rmse(a, b)).collect::<Vec<_>>());
+        let imgs: Vec<Image> = works
+            .iter()
+            .map(|m| rb.relit(m))
+            .collect::<anyhow::Result<_>>()?;
+        let gte = mean(
+            &imgs
+                .iter()
+                .zip(&gts)
+                .map(|(a, b)| relative_rmse(a, b))
+                .collect::<Vec<_>>(),
+        );
         if base.is_empty() {
             base = imgs.clone();
         }
-        let ch = mean(&imgs.iter().zip(&base).map(|(a, b)| relative_rmse(a, b)).collect::<Vec<_>>());
-        t.push(vec![num(s), num(e[0]), num(e[1]), num(e[2]), num(gte), num(ch)]);
+        let ch = mean(
+            &imgs
+                .iter()
+                .zip(&base)
+                .map(|(a, b)| relative_rmse(a, b))
+                .collect::<Vec<_>>(),
+        );
+        t.push(vec![
+            num(s),
+            num(e[0]),
+            num(e[1]),
+            num(e[2]),
+            num(gte),
+            num(ch),
+        ]);
         pts[0].push((s, gte));
         pts[1].push((s, ch));
     }
     sec.tables.push(t);
     let [a, b] = pts;
-    sec.plots.push(ctx.plot("light_shift", plot("Robustness to shifted light positions", "layout rotation, degrees", "relative error", false, false, vec![series("relit vs GT", a), series("relit change vs 0°", b)]))?);
+    sec.plots.push(ctx.plot(
+        "light_shift",
+        plot(
+            "Robustness to shifted light positions",
+            "layout rotation, degrees",
+            "relative error",
+            false,
+            false,
+            vec![series("relit vs GT", a), series("relit change vs 0°", b)],
+        ),
+    )?);
     Ok(sec)
 }
 
@@ -432,11 +847,18 @@ impl U16Photos {
                 let lo = v.iter().copied().fold(f32::INFINITY, f32::min).min(0.0);
                 let hi = v.iter().copied().fold(f32::NEG_INFINITY, f32::max);
                 let scale = if hi > lo { (hi - lo) / 65535.0 } else { 1.0 };
-                let q = v.iter().map(|&x| ((x - lo) / scale).round().clamp(0.0, 65535.0) as u16).collect();
+                let q = v
+                    .iter()
+                    .map(|&x| ((x - lo) / scale).round().clamp(0.0, 65535.0) as u16)
+                    .collect();
                 (q, scale, lo)
             })
             .collect();
-        Self { width: p.width, height: p.height, photos }
+        Self {
+            width: p.width,
+            height: p.height,
+            photos,
+        }
     }
 
     /// Bytes read by one relight.
@@ -449,8 +871,20 @@ impl U16Photos {
     /// as the core's kernel; a report-local kernel — the core has no integer path).
     pub fn relight(&self, coefs: &[[f32; 3]], out: &mut [f32]) {
         const CH: usize = 4096 * 3;
-        let pre: Vec<([f32; 3], [f32; 3])> = self.photos.iter().zip(coefs).map(|((_, s, o), c)| ([c[0] * s, c[1] * s, c[2] * s], [c[0] * o, c[1] * o, c[2] * o])).collect();
-        let konst: [f32; 3] = pre.iter().fold([0.0; 3], |a, (_, k)| [a[0] + k[0], a[1] + k[1], a[2] + k[2]]);
+        let pre: Vec<([f32; 3], [f32; 3])> = self
+            .photos
+            .iter()
+            .zip(coefs)
+            .map(|((_, s, o), c)| {
+                (
+                    [c[0] * s, c[1] * s, c[2] * s],
+                    [c[0] * o, c[1] * o, c[2] * o],
+                )
+            })
+            .collect();
+        let konst: [f32; 3] = pre.iter().fold([0.0; 3], |a, (_, k)| {
+            [a[0] + k[0], a[1] + k[1], a[2] + k[2]]
+        });
         out.par_chunks_mut(CH).enumerate().for_each(|(ci, o)| {
             for px in o.chunks_exact_mut(3) {
                 px.copy_from_slice(&konst);
@@ -471,8 +905,22 @@ impl U16Photos {
 /// Synthetic basis photographs for kernel timings (as `benches/relight.rs`).
 fn synthetic(w: usize, h: usize, n: usize) -> (BasisPhotos, Vec<[f32; 3]>) {
     let samples = w * h * 3;
-    let photos = BasisPhotos { width: w, height: h, photos: (0..n).map(|k| PhotoData::F32((0..samples).map(|i| ((i * 7 + k * 13) % 1000) as f32 / 1000.0).collect())).collect() };
-    let coefs = (0..n).map(|k| [0.05 * k as f32, 0.5, 1.0 / (k + 1) as f32]).collect();
+    let photos = BasisPhotos {
+        width: w,
+        height: h,
+        photos: (0..n)
+            .map(|k| {
+                PhotoData::F32(
+                    (0..samples)
+                        .map(|i| ((i * 7 + k * 13) % 1000) as f32 / 1000.0)
+                        .collect(),
+                )
+            })
+            .collect(),
+    };
+    let coefs = (0..n)
+        .map(|k| [0.05 * k as f32, 0.5, 1.0 / (k + 1) as f32])
+        .collect();
     (photos, coefs)
 }
 
@@ -504,7 +952,14 @@ pub fn precision(ctx: &Ctx) -> anyhow::Result<Section> {
         let (f, x) = RelitBasis::fit_with(&rb.basis, wm, Space::Glossy);
         let c = rb.coefs(&f, &x);
         let r64 = relight_reference(&rb.photos, &c);
-        let reference = Image { width: rb.photos.width, height: rb.photos.height, data: r64.chunks_exact(3).map(|p| [p[0] as f32, p[1] as f32, p[2] as f32]).collect() };
+        let reference = Image {
+            width: rb.photos.width,
+            height: rb.photos.height,
+            data: r64
+                .chunks_exact(3)
+                .map(|p| [p[0] as f32, p[1] as f32, p[2] as f32])
+                .collect(),
+        };
         let i32_ = rb.image_with(&rb.photos, &c)?;
         let i16_ = rb.image_with(&p16, &c)?;
         let mut o = vec![0.0f32; rb.photos.width * rb.photos.height * 3];
@@ -539,16 +994,50 @@ pub fn precision(ctx: &Ctx) -> anyhow::Result<Section> {
     let t16 = time_ms(ctx.reps, || relight(&sp16, &coefs, &mut out));
     let tu = time_ms(ctx.reps, || spu.relight(&coefs, &mut out));
     let out_bytes = w * h * 3 * 4;
-    let mut t = Table::new(&format!("Precision (cheapest first). {}", ctx.caption()), &["precision", "bytes/sample", "basis MB", "frame ms", "GB/s", "err vs f64", "relit vs GT"]);
-    let rows = [("u16+scale", 2usize, spu.bytes(), tu, 2usize), ("f16", 2, sp16.bytes(), t16, 1), ("f32", 4, sp.bytes(), t32, 0)];
+    let mut t = Table::new(
+        &format!("Precision (cheapest first). {}", ctx.caption()),
+        &[
+            "precision",
+            "bytes/sample",
+            "basis MB",
+            "frame ms",
+            "GB/s",
+            "err vs f64",
+            "relit vs GT",
+        ],
+    );
+    let rows = [
+        ("u16+scale", 2usize, spu.bytes(), tu, 2usize),
+        ("f16", 2, sp16.bytes(), t16, 1),
+        ("f32", 4, sp.bytes(), t32, 0),
+    ];
     for (name, b, bytes, ms, i) in rows {
-        t.push(vec![name.into(), b.to_string(), num(bytes as f64 / 1e6), num(ms), num((bytes + out_bytes) as f64 / (ms * 1e-3) / 1e9), format!("{:.3e}", mean(&err[i])), num(mean(&gte[i]))]);
+        t.push(vec![
+            name.into(),
+            b.to_string(),
+            num(bytes as f64 / 1e6),
+            num(ms),
+            num((bytes + out_bytes) as f64 / (ms * 1e-3) / 1e9),
+            format!("{:.3e}", mean(&err[i])),
+            num(mean(&gte[i])),
+        ]);
     }
     t.knee("relit vs GT");
     sec.tables.push(t);
     sec.plots.push(ctx.plot(
         "precision",
-        plot("Relight error vs frame time", "frame ms", "relative error vs f64 relight", false, true, vec![series("u16+scale", vec![(tu, mean(&err[2]))]), series("f16", vec![(t16, mean(&err[1]))]), series("f32", vec![(t32, mean(&err[0]))])]),
+        plot(
+            "Relight error vs frame time",
+            "frame ms",
+            "relative error vs f64 relight",
+            false,
+            true,
+            vec![
+                series("u16+scale", vec![(tu, mean(&err[2]))]),
+                series("f16", vec![(t16, mean(&err[1]))]),
+                series("f32", vec![(t32, mean(&err[0]))]),
+            ],
+        ),
     )?);
     Ok(sec)
 }
@@ -561,7 +1050,10 @@ struct Track {
 }
 
 fn track(basis: &Basis, name: &str, maps: &[(&EnvMap, usize)], yaw_per_step: f64) -> Track {
-    let rems: Vec<RotatingEm> = maps.iter().map(|(m, _)| RotatingEm::new(basis, m)).collect();
+    let rems: Vec<RotatingEm> = maps
+        .iter()
+        .map(|(m, _)| RotatingEm::new(basis, m))
+        .collect();
     let mut facts = vec![];
     let mut problems = vec![];
     let mut step = 0usize;
@@ -574,7 +1066,11 @@ fn track(basis: &Basis, name: &str, maps: &[(&EnvMap, usize)], yaw_per_step: f64
             step += 1;
         }
     }
-    Track { name: name.into(), facts, problems }
+    Track {
+        name: name.into(),
+        facts,
+        problems,
+    }
 }
 
 /// 6. Temporal regularisation: flicker vs accuracy for a range of λ.
@@ -591,27 +1087,82 @@ pub fn temporal(ctx: &Ctx) -> anyhow::Result<Section> {
     let a = &ctx.ems[0];
     let b = &ctx.ems[1 % ctx.ems.len()];
     let tracks = [
-        track(&rb.basis, &format!("rotating `{}` (4°/step)", a.0), &[(&a.1, steps)], 4.0),
-        track(&rb.basis, &format!("cut `{}` → `{}` at step {} (1°/step spin)", a.0, b.0, steps / 2), &[(&a.1, steps / 2), (&b.1, steps - steps / 2)], 1.0),
+        track(
+            &rb.basis,
+            &format!("rotating `{}` (4°/step)", a.0),
+            &[(&a.1, steps)],
+            4.0,
+        ),
+        track(
+            &rb.basis,
+            &format!(
+                "cut `{}` → `{}` at step {} (1°/step spin)",
+                a.0,
+                b.0,
+                steps / 2
+            ),
+            &[(&a.1, steps / 2), (&b.1, steps - steps / 2)],
+            1.0,
+        ),
     ];
-    let mut lambdas: Vec<f64> = if ctx.quick { vec![0.0, 1.0, 10.0] } else { vec![0.0, 0.01, 0.1, 1.0, 10.0, 100.0] };
+    let mut lambdas: Vec<f64> = if ctx.quick {
+        vec![0.0, 1.0, 10.0]
+    } else {
+        vec![0.0, 0.01, 0.1, 1.0, 10.0, 100.0]
+    };
     lambdas.reverse();
     for (ti, tr) in tracks.iter().enumerate() {
-        let qs: Vec<_> = tr.problems.iter().map(crate::factor::LsProblem::normal).collect();
+        let qs: Vec<_> = tr
+            .problems
+            .iter()
+            .map(crate::factor::LsProblem::normal)
+            .collect();
         let mut t = Table::new(
             &format!("{} — {} steps. {}", tr.name, tr.facts.len(), ctx.caption()),
-            &["λ", "causal w flicker", "causal img change", "causal glossy err", "smoother w flicker", "smoother img change", "smoother glossy err"],
+            &[
+                "λ",
+                "causal w flicker",
+                "causal img change",
+                "causal glossy err",
+                "smoother w flicker",
+                "smoother img change",
+                "smoother glossy err",
+            ],
         );
         let mut pts: [Vec<(f64, f64)>; 2] = Default::default();
         for &lam in &lambdas {
             let mut cf = CausalFit::new(lam, DEFAULT_W_MAX);
             let xc: Vec<Vec<f64>> = qs.iter().map(|q| cf.step(q).x).collect();
-            let xs = smooth_sequence(&qs, SmootherSettings { lambda: lam, w_max: DEFAULT_W_MAX, ..SmootherSettings::default() }).x;
+            let xs = smooth_sequence(
+                &qs,
+                SmootherSettings {
+                    lambda: lam,
+                    w_max: DEFAULT_W_MAX,
+                    ..SmootherSettings::default()
+                },
+            )
+            .x;
             let mut row = vec![num(lam)];
             for (mi, x) in [&xc, &xs].into_iter().enumerate() {
-                let imgs: Vec<Image> = tr.facts.iter().zip(x).map(|(f, xt)| rb.image_with(&rb.photos, &rb.coefs(f, xt))).collect::<anyhow::Result<_>>()?;
-                let change = mean(&imgs.windows(2).map(|w| relative_rmse(&w[1], &w[0])).collect::<Vec<_>>());
-                let err = mean(&tr.problems.iter().zip(x).map(|(p, xt)| p.relative_error(xt)).collect::<Vec<_>>());
+                let imgs: Vec<Image> = tr
+                    .facts
+                    .iter()
+                    .zip(x)
+                    .map(|(f, xt)| rb.image_with(&rb.photos, &rb.coefs(f, xt)))
+                    .collect::<anyhow::Result<_>>()?;
+                let change = mean(
+                    &imgs
+                        .windows(2)
+                        .map(|w| relative_rmse(&w[1], &w[0]))
+                        .collect::<Vec<_>>(),
+                );
+                let err = mean(
+                    &tr.problems
+                        .iter()
+                        .zip(x)
+                        .map(|(p, xt)| p.relative_error(xt))
+                        .collect::<Vec<_>>(),
+                );
                 row.extend([num(weight_flicker(x)), num(change), num(err)]);
                 pts[mi].push((change, err));
             }
@@ -621,7 +1172,17 @@ pub fn temporal(ctx: &Ctx) -> anyhow::Result<Section> {
         t.knee("smoother glossy err");
         sec.tables.push(t);
         let [c, s] = pts;
-        sec.plots.push(ctx.plot(&format!("temporal_{ti}"), plot(&format!("Flicker vs accuracy: {}", tr.name), "mean image change per step", "mean glossy error", false, false, vec![series("causal", c), series("smoother", s)]))?);
+        sec.plots.push(ctx.plot(
+            &format!("temporal_{ti}"),
+            plot(
+                &format!("Flicker vs accuracy: {}", tr.name),
+                "mean image change per step",
+                "mean glossy error",
+                false,
+                false,
+                vec![series("causal", c), series("smoother", s)],
+            ),
+        )?);
     }
     sec.notes.push("The image change at λ = 0 includes the true change of the lighting (the EM turns or cuts); smoothing lowers it by lagging or blending the fit, which the glossy error measures.".into());
     Ok(sec)
@@ -643,23 +1204,45 @@ pub fn throughput(ctx: &Ctx) -> anyhow::Result<Section> {
     let mut av = vec![0.0f32; len];
     let chunk = 1 << 16;
     let t_triad = time_ms(ctx.reps.max(3), || {
-        av.par_chunks_mut(chunk).zip(bv.par_chunks(chunk)).zip(cv.par_chunks(chunk)).for_each(|((a, b), c)| {
-            for i in 0..a.len() {
-                a[i] = b[i] + 1.5 * c[i];
-            }
-        });
+        av.par_chunks_mut(chunk)
+            .zip(bv.par_chunks(chunk))
+            .zip(cv.par_chunks(chunk))
+            .for_each(|((a, b), c)| {
+                for i in 0..a.len() {
+                    a[i] = b[i] + 1.5 * c[i];
+                }
+            });
     });
     let triad = (3 * len * 4) as f64 / (t_triad * 1e-3) / 1e9;
     drop((av, bv, cv));
     let (sp, coefs) = synthetic(w, h, n);
     let sp16 = sp.to_f16()?;
     let mut out = vec![0.0f32; w * h * 3];
-    let mut t = Table::new(&format!("Relight kernel at {w}×{h}, N = {n}, vs triad ({} MiB arrays). {}", 4 * len >> 20, ctx.caption()), &["kernel", "ms/frame", "GB/s", "fraction of triad", "fps"]);
-    t.push(vec!["triad".into(), num(t_triad), num(triad), "1".into(), "-".into()]);
+    let mut t = Table::new(
+        &format!(
+            "Relight kernel at {w}×{h}, N = {n}, vs triad ({} MiB arrays). {}",
+            (4 * len) >> 20,
+            ctx.caption()
+        ),
+        &["kernel", "ms/frame", "GB/s", "fraction of triad", "fps"],
+    );
+    t.push(vec![
+        "triad".into(),
+        num(t_triad),
+        num(triad),
+        "1".into(),
+        "-".into(),
+    ]);
     for (name, p) in [("relight f32", &sp), ("relight f16", &sp16)] {
         let ms = time_ms(ctx.reps.max(3), || relight(p, &coefs, &mut out));
         let gb = (p.bytes() + w * h * 12) as f64 / (ms * 1e-3) / 1e9;
-        t.push(vec![name.into(), num(ms), num(gb), num(gb / triad), num(1e3 / ms)]);
+        t.push(vec![
+            name.into(),
+            num(ms),
+            num(gb),
+            num(gb / triad),
+            num(1e3 / ms),
+        ]);
     }
     sec.tables.push(t);
     drop((sp, sp16, out));
@@ -669,27 +1252,75 @@ pub fn throughput(ctx: &Ctx) -> anyhow::Result<Section> {
     let mut s0 = ctx.scene.clone();
     s0.camera.width = res;
     s0.camera.height = res;
-    let none = Effects { noise: false, motion: false, exposure: false, ..Effects::default() };
-    let listed = Effects { motion: false, ..ctx.scene.effects };
+    let none = Effects {
+        noise: false,
+        motion: false,
+        exposure: false,
+        ..Effects::default()
+    };
+    let listed = Effects {
+        motion: false,
+        ..ctx.scene.effects
+    };
     let configs: [(&str, Effects); 6] = [
         ("none", none),
-        ("shadows", Effects { shadows: true, ..none }),
-        ("specular", Effects { specular: true, ..none }),
-        ("subsurface", Effects { subsurface: true, ..none }),
-        ("interreflection (4 samples) + shadows", Effects { interreflection: true, shadows: true, ..none }),
+        (
+            "shadows",
+            Effects {
+                shadows: true,
+                ..none
+            },
+        ),
+        (
+            "specular",
+            Effects {
+                specular: true,
+                ..none
+            },
+        ),
+        (
+            "subsurface",
+            Effects {
+                subsurface: true,
+                ..none
+            },
+        ),
+        (
+            "interreflection (4 samples) + shadows",
+            Effects {
+                interreflection: true,
+                shadows: true,
+                ..none
+            },
+        ),
         ("the scene's list", listed),
     ];
-    let mut t = Table::new(&format!("OLAT stack of `{}` at {res}×{res} px, {} LEDs. {}", ctx.scene.name, ctx.stage.len(), ctx.caption()), &["effects", "ms", "µs per LED·pixel", "vs none"]);
+    let mut t = Table::new(
+        &format!(
+            "OLAT stack of `{}` at {res}×{res} px, {} LEDs. {}",
+            ctx.scene.name,
+            ctx.stage.len(),
+            ctx.caption()
+        ),
+        &["effects", "ms", "µs per LED·pixel", "vs none"],
+    );
     let mut base = f64::NAN;
     for (name, e) in configs {
         let mut s = s0.clone();
         s.effects = e;
         s.interreflection.samples = 4;
-        let ms = time_ms(ctx.reps, || Renderer::new(&s, &ctx.stage, 0.0).render_olat());
+        let ms = time_ms(ctx.reps, || {
+            Renderer::new(&s, &ctx.stage, 0.0).render_olat()
+        });
         if base.is_nan() {
             base = ms;
         }
-        t.push(vec![name.into(), num(ms), num(ms * 1e3 / (res * res * ctx.stage.len()) as f64), num(ms / base)]);
+        t.push(vec![
+            name.into(),
+            num(ms),
+            num(ms * 1e3 / (res * res * ctx.stage.len()) as f64),
+            num(ms / base),
+        ]);
     }
     sec.tables.push(t);
 
@@ -702,39 +1333,73 @@ pub fn throughput(ctx: &Ctx) -> anyhow::Result<Section> {
 }
 
 fn pipeline_fps(ctx: &Ctx) -> anyhow::Result<Table> {
-    use crate::process::{build_and_run, BasisCfg, EnvCfg, Overrides, OutputCfg, RunFile, SourceCfg};
-    let nanos = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_nanos());
+    use crate::process::{
+        build_and_run, BasisCfg, EnvCfg, OutputCfg, Overrides, RunFile, SourceCfg,
+    };
+    let nanos = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos());
     let dir = std::env::temp_dir().join(format!("relume-report-{}-{nanos}", std::process::id()));
     std::fs::create_dir_all(&dir)?;
     let result = (|| -> anyhow::Result<Table> {
         let set = SetSpec::load("9+11")?.build(&ctx.stage);
         let cycles = if ctx.quick { 2 } else { 6 };
-        let spec = crate::sim::capture::CaptureSpec { frames: (cycles * set.conditions.len()) as u64, ..Default::default() };
+        let spec = crate::sim::capture::CaptureSpec {
+            frames: (cycles * set.conditions.len()) as u64,
+            ..Default::default()
+        };
         let rec = dir.join("capture");
         crate::sim::capture::write_capture(&ctx.scene, &ctx.stage, &set, &spec, &rec)?;
         let mut t = Table::new(
-            &format!("`relume process` on a recorded capture ({} frames, {} steps of 9+11, {}×{} px, offline, 2 workers). {}", spec.frames, cycles, ctx.scene.camera.width, ctx.scene.camera.height, ctx.caption()),
+            &format!("`relume process` on a recorded capture ({} frames, {} steps of 9+11, {}×{} px, offline, 2 workers; wall time includes loading the EM file and building the basis). {}", spec.frames, cycles, ctx.scene.camera.width, ctx.scene.camera.height, ctx.machine.line(ctx.reps.clamp(1, 3))),
             &["sink", "wall ms", "input fps", "output fps", "written"],
         );
-        for (name, sink) in [("exr", format!("exr:{}", dir.join("exr").display())), ("png", format!("png:{}", dir.join("png").display())), ("y4m", format!("y4m:{}", dir.join("out.y4m").display()))] {
+        for (name, sink) in [
+            ("exr", format!("exr:{}", dir.join("exr").display())),
+            ("png", format!("png:{}", dir.join("png").display())),
+            ("y4m", format!("y4m:{}", dir.join("out.y4m").display())),
+        ] {
             let mut walls = vec![];
             let mut last = None;
             for _ in 0..ctx.reps.clamp(1, 3) {
                 let run = RunFile {
-                    source: SourceCfg { recording: Some(rec.clone()), ..SourceCfg::default() },
-                    basis: BasisCfg { stage: ctx.stage_name.clone(), conditions: "9+11".into() },
-                    env: EnvCfg { file: Some(ctx.em_paths[0].clone()), ..EnvCfg::default() },
-                    output: OutputCfg { sink: sink.clone(), ..OutputCfg::default() },
+                    source: SourceCfg {
+                        recording: Some(rec.clone()),
+                        ..SourceCfg::default()
+                    },
+                    basis: BasisCfg {
+                        stage: ctx.stage_name.clone(),
+                        conditions: "9+11".into(),
+                    },
+                    env: EnvCfg {
+                        file: Some(ctx.em_paths[0].clone()),
+                        ..EnvCfg::default()
+                    },
+                    output: OutputCfg {
+                        sink: sink.clone(),
+                        ..OutputCfg::default()
+                    },
                     ..RunFile::default()
                 };
                 let t0 = Instant::now();
-                let o = build_and_run(run, &dir.join("report-run.toml"), &Overrides::default(), relume_pipeline::run::StopFlag::new())?;
+                let o = build_and_run(
+                    run,
+                    &dir.join("report-run.toml"),
+                    &Overrides::default(),
+                    relume_pipeline::run::StopFlag::new(),
+                )?;
                 walls.push(t0.elapsed().as_secs_f64() * 1e3);
                 last = Some(o.summary);
             }
             let ms = super::median(&mut walls);
             let s = last.context("no run")?;
-            t.push(vec![name.into(), num(ms), num(s.input_frames as f64 / (ms * 1e-3)), num(s.output_frames as f64 / (ms * 1e-3)), s.output_frames.to_string()]);
+            t.push(vec![
+                name.into(),
+                num(ms),
+                num(s.input_frames as f64 / (ms * 1e-3)),
+                num(s.output_frames as f64 / (ms * 1e-3)),
+                s.output_frames.to_string(),
+            ]);
         }
         Ok(t)
     })();

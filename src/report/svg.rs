@@ -32,10 +32,15 @@ const L: f64 = 70.0;
 const R: f64 = 170.0;
 const T: f64 = 40.0;
 const B: f64 = 70.0;
-const COLORS: [&str; 8] = ["#1f77b4", "#d62728", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b", "#e377c2", "#17becf"];
+const COLORS: [&str; 8] = [
+    "#1f77b4", "#d62728", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b", "#e377c2", "#17becf",
+];
 
 fn esc(s: &str) -> String {
-    s.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;").replace('"', "&quot;")
+    s.replace('&', "&amp;")
+        .replace('<', "&lt;")
+        .replace('>', "&gt;")
+        .replace('"', "&quot;")
 }
 
 fn tr(v: f64, log: bool) -> Option<f64> {
@@ -58,9 +63,15 @@ fn fmt_tick(v: f64) -> String {
     } else if a >= 100.0 {
         format!("{v:.0}")
     } else if a >= 1.0 {
-        format!("{v:.3}").trim_end_matches('0').trim_end_matches('.').to_string()
+        format!("{v:.3}")
+            .trim_end_matches('0')
+            .trim_end_matches('.')
+            .to_string()
     } else {
-        format!("{v:.4}").trim_end_matches('0').trim_end_matches('.').to_string()
+        format!("{v:.4}")
+            .trim_end_matches('0')
+            .trim_end_matches('.')
+            .to_string()
     }
 }
 
@@ -68,12 +79,20 @@ fn ticks(lo: f64, hi: f64, log: bool) -> Vec<(f64, String)> {
     if log {
         let (a, b) = (lo.floor() as i32, hi.ceil() as i32);
         let step = ((b - a) / 6).max(1);
-        (a..=b).step_by(step as usize).map(|e| (f64::from(e), fmt_tick(10f64.powi(e)))).filter(|(t, _)| *t >= lo - 1e-9 && *t <= hi + 1e-9).collect()
+        (a..=b)
+            .step_by(step as usize)
+            .map(|e| (f64::from(e), fmt_tick(10f64.powi(e))))
+            .filter(|(t, _)| *t >= lo - 1e-9 && *t <= hi + 1e-9)
+            .collect()
     } else {
         let span = (hi - lo).max(1e-300);
         let raw = span / 5.0;
         let mag = 10f64.powf(raw.log10().floor());
-        let step = [1.0, 2.0, 5.0, 10.0].iter().map(|m| m * mag).find(|s| *s >= raw).unwrap_or(raw);
+        let step = [1.0, 2.0, 5.0, 10.0]
+            .iter()
+            .map(|m| m * mag)
+            .find(|s| *s >= raw)
+            .unwrap_or(raw);
         let mut t = (lo / step).ceil() * step;
         let mut out = Vec::new();
         while t <= hi + step * 1e-9 && out.len() < 20 {
@@ -91,7 +110,12 @@ impl Plot {
         let pts: Vec<Vec<(f64, f64)>> = self
             .series
             .iter()
-            .map(|s| s.points.iter().filter_map(|&(x, y)| Some((tr(x, self.log_x)?, tr(y, self.log_y)?))).collect())
+            .map(|s| {
+                s.points
+                    .iter()
+                    .filter_map(|&(x, y)| Some((tr(x, self.log_x)?, tr(y, self.log_y)?)))
+                    .collect()
+            })
             .collect();
         let all: Vec<(f64, f64)> = pts.iter().flatten().copied().collect();
         let (mut x0, mut x1, mut y0, mut y1) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
@@ -109,8 +133,16 @@ impl Plot {
             x1 += 0.5;
         }
         if y1 - y0 < 1e-12 {
-            y0 -= if self.log_y { 0.5 } else { 0.5 * y0.abs().max(1e-3) };
-            y1 += if self.log_y { 0.5 } else { 0.5 * y1.abs().max(1e-3) };
+            y0 -= if self.log_y {
+                0.5
+            } else {
+                0.5 * y0.abs().max(1e-3)
+            };
+            y1 += if self.log_y {
+                0.5
+            } else {
+                0.5 * y1.abs().max(1e-3)
+            };
         }
         if !self.log_y && y0 > 0.0 && y0 < 0.3 * y1 {
             y0 = 0.0;
@@ -125,35 +157,105 @@ impl Plot {
         let sy = |y: f64| T + ph - (y - y0) / (y1 - y0) * ph;
         let mut s = String::new();
         let _ = writeln!(s, r#"<?xml version="1.0" encoding="UTF-8"?>"#);
-        let _ = writeln!(s, r#"<svg xmlns="http://www.w3.org/2000/svg" version="1.1" width="{W}" height="{H}" viewBox="0 0 {W} {H}" font-family="sans-serif" font-size="11">"#);
-        let _ = writeln!(s, r#"<rect x="0" y="0" width="{W}" height="{H}" fill="white"/>"#);
-        let _ = writeln!(s, r#"<text x="{}" y="20" text-anchor="middle" font-size="14">{}</text>"#, L + pw / 2.0, esc(&self.title));
-        let _ = writeln!(s, r#"<rect x="{L}" y="{T}" width="{pw}" height="{ph}" fill="none" stroke="black"/>"#);
+        let _ = writeln!(
+            s,
+            r#"<svg xmlns="http://www.w3.org/2000/svg" version="1.1" width="{W}" height="{H}" viewBox="0 0 {W} {H}" font-family="sans-serif" font-size="11">"#
+        );
+        let _ = writeln!(
+            s,
+            r#"<rect x="0" y="0" width="{W}" height="{H}" fill="white"/>"#
+        );
+        let _ = writeln!(
+            s,
+            r#"<text x="{}" y="20" text-anchor="middle" font-size="14">{}</text>"#,
+            L + pw / 2.0,
+            esc(&self.title)
+        );
+        let _ = writeln!(
+            s,
+            r#"<rect x="{L}" y="{T}" width="{pw}" height="{ph}" fill="none" stroke="black"/>"#
+        );
         for (t, label) in ticks(x0, x1, self.log_x) {
             let x = sx(t);
-            let _ = writeln!(s, r##"<line x1="{x:.1}" y1="{:.1}" x2="{x:.1}" y2="{T}" stroke="#ddd"/><text x="{x:.1}" y="{:.1}" text-anchor="middle">{}</text>"##, T + ph, T + ph + 14.0, esc(&label));
+            let _ = writeln!(
+                s,
+                r##"<line x1="{x:.1}" y1="{:.1}" x2="{x:.1}" y2="{T}" stroke="#ddd"/><text x="{x:.1}" y="{:.1}" text-anchor="middle">{}</text>"##,
+                T + ph,
+                T + ph + 14.0,
+                esc(&label)
+            );
         }
         for (t, label) in ticks(y0, y1, self.log_y) {
             let y = sy(t);
-            let _ = writeln!(s, r##"<line x1="{L}" y1="{y:.1}" x2="{:.1}" y2="{y:.1}" stroke="#ddd"/><text x="{:.1}" y="{:.1}" text-anchor="end">{}</text>"##, L + pw, L - 4.0, y + 4.0, esc(&label));
+            let _ = writeln!(
+                s,
+                r##"<line x1="{L}" y1="{y:.1}" x2="{:.1}" y2="{y:.1}" stroke="#ddd"/><text x="{:.1}" y="{:.1}" text-anchor="end">{}</text>"##,
+                L + pw,
+                L - 4.0,
+                y + 4.0,
+                esc(&label)
+            );
         }
-        let lx = |l: &str, log: bool| if log { format!("{l} (log)") } else { l.to_string() };
-        let _ = writeln!(s, r#"<text x="{:.1}" y="{:.1}" text-anchor="middle">{}</text>"#, L + pw / 2.0, T + ph + 32.0, esc(&lx(&self.x_label, self.log_x)));
-        let _ = writeln!(s, r#"<text x="16" y="{:.1}" text-anchor="middle" transform="rotate(-90 16 {:.1})">{}</text>"#, T + ph / 2.0, T + ph / 2.0, esc(&lx(&self.y_label, self.log_y)));
-        let _ = writeln!(s, r##"<text x="{L}" y="{:.1}" font-size="9" fill="#444">{}</text>"##, H - 12.0, esc(&self.caption));
+        let lx = |l: &str, log: bool| {
+            if log {
+                format!("{l} (log)")
+            } else {
+                l.to_string()
+            }
+        };
+        let _ = writeln!(
+            s,
+            r#"<text x="{:.1}" y="{:.1}" text-anchor="middle">{}</text>"#,
+            L + pw / 2.0,
+            T + ph + 32.0,
+            esc(&lx(&self.x_label, self.log_x))
+        );
+        let _ = writeln!(
+            s,
+            r#"<text x="16" y="{:.1}" text-anchor="middle" transform="rotate(-90 16 {:.1})">{}</text>"#,
+            T + ph / 2.0,
+            T + ph / 2.0,
+            esc(&lx(&self.y_label, self.log_y))
+        );
+        let _ = writeln!(
+            s,
+            r##"<text x="{L}" y="{:.1}" font-size="9" fill="#444">{}</text>"##,
+            H - 12.0,
+            esc(&self.caption)
+        );
         for (i, (ser, p)) in self.series.iter().zip(&pts).enumerate() {
             let c = COLORS[i % COLORS.len()];
             if !p.is_empty() {
-                let path: Vec<String> = p.iter().map(|&(x, y)| format!("{:.1},{:.1}", sx(x), sy(y))).collect();
-                let _ = writeln!(s, r#"<polyline fill="none" stroke="{c}" stroke-width="1.5" points="{}"/>"#, path.join(" "));
+                let path: Vec<String> = p
+                    .iter()
+                    .map(|&(x, y)| format!("{:.1},{:.1}", sx(x), sy(y)))
+                    .collect();
+                let _ = writeln!(
+                    s,
+                    r#"<polyline fill="none" stroke="{c}" stroke-width="1.5" points="{}"/>"#,
+                    path.join(" ")
+                );
                 if p.len() <= 40 {
                     for &(x, y) in p {
-                        let _ = writeln!(s, r#"<circle cx="{:.1}" cy="{:.1}" r="2.5" fill="{c}"/>"#, sx(x), sy(y));
+                        let _ = writeln!(
+                            s,
+                            r#"<circle cx="{:.1}" cy="{:.1}" r="2.5" fill="{c}"/>"#,
+                            sx(x),
+                            sy(y)
+                        );
                     }
                 }
             }
             let ly = T + 12.0 + 16.0 * i as f64;
-            let _ = writeln!(s, r#"<line x1="{:.1}" y1="{ly:.1}" x2="{:.1}" y2="{ly:.1}" stroke="{c}" stroke-width="2"/><text x="{:.1}" y="{:.1}">{}</text>"#, L + pw + 8.0, L + pw + 26.0, L + pw + 30.0, ly + 4.0, esc(&ser.name));
+            let _ = writeln!(
+                s,
+                r#"<line x1="{:.1}" y1="{ly:.1}" x2="{:.1}" y2="{ly:.1}" stroke="{c}" stroke-width="2"/><text x="{:.1}" y="{:.1}">{}</text>"#,
+                L + pw + 8.0,
+                L + pw + 26.0,
+                L + pw + 30.0,
+                ly + 4.0,
+                esc(&ser.name)
+            );
         }
         s.push_str("</svg>\n");
         s
@@ -173,7 +275,10 @@ mod tests {
             log_x: true,
             log_y: true,
             caption: "c".into(),
-            series: vec![Series { name: "a".into(), points: vec![(1.0, 1.0), (10.0, 0.1), (0.0, 1.0), (f64::NAN, 2.0)] }],
+            series: vec![Series {
+                name: "a".into(),
+                points: vec![(1.0, 1.0), (10.0, 0.1), (0.0, 1.0), (f64::NAN, 2.0)],
+            }],
         };
         let s = p.to_svg();
         assert!(s.starts_with("<?xml") && s.contains("<svg") && s.trim_end().ends_with("</svg>"));
