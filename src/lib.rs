@@ -15,6 +15,7 @@ pub mod motion;
 pub mod photos;
 pub mod process;
 pub mod relight;
+pub mod report;
 pub mod sh;
 pub mod sim;
 pub mod temporal;
