@@ -5,6 +5,7 @@
 //! kernels), the light-stage simulator and the `relume` command-line program. The streaming runtime
 //! lives in the `relume-pipeline` crate.
 
+pub mod control;
 pub mod edits;
 pub mod envmap;
 pub mod factor;
