@@ -177,7 +177,7 @@ fn pause_resume_and_rotation() {
     assert_eq!(v["yaw_override"], 30.0);
     assert!(v["fps"].as_f64().unwrap() > 5.0, "fps from the step counter: {}", v["fps"]);
     // the preview frame is served as PNG
-    let mut r = agent().get(&format!("http://{a}/api/frame.png")).call().unwrap();
+    let r = agent().get(&format!("http://{a}/api/frame.png")).call().unwrap();
     assert_eq!(r.status().as_u16(), 200);
     assert!(r.headers().get("x-relume-step").is_some());
     drop(fake);
