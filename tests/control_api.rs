@@ -99,6 +99,14 @@ fn bad_requests_are_400_naming_the_field_and_change_nothing() {
     let (code, resp) = post(&url, Some(&t), r#"{"edits": [{"light": "L1", "scale": 0.5, "widen": 0.2}]}"#);
     assert_eq!((code, json(&resp)["field"].clone()), (400, "edits[0]".into()), "{resp}");
 
+    let (code, resp) = post(&url, Some(&t), r#"{"edits": ["sh:scale=1", {"light": "L1", "scael": 0.5}]}"#);
+    let v = json(&resp);
+    assert_eq!((code, v["field"].clone()), (400, "edits[1]".into()), "{resp}");
+    assert!(v["error"].as_str().unwrap().contains("scael"), "the unknown key is named: {resp}");
+
+    let (code, resp) = post(&url, Some(&t), r#"{"edits": [42]}"#);
+    assert_eq!((code, json(&resp)["field"].clone()), (400, "edits[0]".into()), "{resp}");
+
     let (code, resp) = post(&url, Some(&t), r#"{"edits": ["sh:scale=-1"]}"#);
     assert_eq!((code, json(&resp)["field"].clone()), (400, "edits[0]".into()), "{resp}");
 
@@ -175,7 +183,16 @@ fn pause_resume_and_rotation() {
     assert_eq!(*st.yaw_override.read().unwrap(), Some(30.0));
     let v = json(&get(&format!("http://{a}/api/status")).1);
     assert_eq!(v["yaw_override"], 30.0);
-    assert!(v["fps"].as_f64().unwrap() > 5.0, "fps from the step counter: {}", v["fps"]);
+    // fps comes from the step counter, sampled by the server (0 while paused, then ~30)
+    let mut fps = 0.0;
+    assert!(
+        wait_until(Duration::from_secs(5), || {
+            fps = json(&get(&format!("http://{a}/api/status")).1)["fps"].as_f64().unwrap();
+            fps > 5.0
+        }),
+        "fps from the step counter: {fps} (value {})",
+        v["fps"]
+    );
     // the preview frame is served as PNG
     let r = agent().get(&format!("http://{a}/api/frame.png")).call().unwrap();
     assert_eq!(r.status().as_u16(), 200);

@@ -119,21 +119,18 @@ fn measure(dir: &std::path::Path, rec: &std::path::Path, client: Client, tag: &s
 #[test]
 fn a_flooding_client_neither_stalls_nor_drops_frames_and_the_server_costs_little() {
     let dir = tempfile::tempdir().unwrap();
-    let rec = recording(dir.path(), 330);
+    let rec = recording(dir.path(), 990); // 90 steps
     // warm-up (page cache, allocator)
     let _ = measure(dir.path(), &rec, Client::NoServer, "warm");
     let rss0 = rss_kib();
     let mut rows = Vec::new();
-    for (c, tag) in [
-        (Client::NoServer, "none"),
-        (Client::Idle, "idle"),
-        (Client::Flood, "flood"),
-        (Client::NoServer, "none2"),
-        (Client::Flood, "flood2"),
-    ] {
-        let m = measure(dir.path(), &rec, c, tag);
+    // interleaved repeats: the machine is shared, so compare medians
+    let plan = [Client::NoServer, Client::Idle, Client::Flood];
+    for (k, c) in plan.iter().cycle().take(3 * plan.len()).enumerate() {
+        let (c, tag) = (*c, format!("{c:?}-{k}"));
+        let m = measure(dir.path(), &rec, c, &tag);
         println!(
-            "control-cost {tag:>6}: {:>4} frames, {:>7.1} fps, relight {:.3} ms/step, {} edit requests",
+            "control-cost {tag:>12}: {:>4} frames, {:>7.1} fps, relight {:.3} ms/step, {} edit requests",
             m.frames, m.fps, m.relight_ms, m.requests
         );
         rows.push((c, m));
@@ -144,8 +141,17 @@ fn a_flooding_client_neither_stalls_nor_drops_frames_and_the_server_costs_little
     assert!(flood_requests > 100, "the flood ran: {flood_requests} requests");
     // Thousands of edit requests leave no trace beyond the latest value.
     assert!(rss1 < rss0 + 64 * 1024, "memory bounded: {rss0} → {rss1} KiB");
-    let none = rows.iter().filter(|r| r.0 == Client::NoServer).map(|r| r.1.fps).fold(0.0, f64::max);
-    let flood = rows.iter().filter(|r| r.0 == Client::Flood).map(|r| r.1.fps).fold(0.0, f64::max);
+    let median = |c: Client| {
+        let mut v: Vec<f64> = rows.iter().filter(|r| r.0 == c).map(|r| r.1.fps).collect();
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    let (none, idle, flood) = (median(Client::NoServer), median(Client::Idle), median(Client::Flood));
+    println!(
+        "control-cost median fps: no server {none:.1}, idle client {idle:.1} ({:+.1}%), flooding client {flood:.1} ({:+.1}%)",
+        100.0 * (idle / none - 1.0),
+        100.0 * (flood / none - 1.0)
+    );
     // Not stalled: on two shared cores the flooding clients themselves compete for CPU, so only a
     // gross slowdown fails (the printed numbers are the measurement).
     assert!(flood > none * 0.2, "flood {flood:.1} fps vs no server {none:.1} fps");

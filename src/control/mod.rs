@@ -264,7 +264,7 @@ async fn status(State(app): State<App>) -> Response {
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
 struct EditsBody {
-    edits: Vec<EditInput>,
+    edits: Vec<serde_json::Value>,
 }
 
 #[derive(Deserialize)]
@@ -275,7 +275,7 @@ struct RotationBody {
 
 /// What a client asks for, over HTTP (the body) or the WebSocket (tagged with `type`).
 enum Command {
-    Edits(Vec<EditInput>),
+    Edits(Vec<serde_json::Value>),
     Rotation(Option<f64>),
     Pause(bool),
 }
@@ -283,13 +283,22 @@ enum Command {
 /// Applies a command; the error is an HTTP status and a JSON body naming the field.
 fn apply(state: &ControlState, cmd: Command) -> Result<serde_json::Value, (StatusCode, serde_json::Value)> {
     match cmd {
-        Command::Edits(input) => {
-            let edits = state.validate_edits(&input).map_err(|r| {
+        Command::Edits(raw) => {
+            let reject = |r: state::EditRejection| {
                 (
                     StatusCode::BAD_REQUEST,
                     json!({"error": r.to_string(), "field": r.field, "token": r.token, "message": r.message}),
                 )
-            })?;
+            };
+            if raw.len() > state::MAX_EDITS {
+                return Err(reject(state::EditRejection {
+                    field: "edits".into(),
+                    token: None,
+                    message: format!("{} edits; at most {}", raw.len(), state::MAX_EDITS),
+                }));
+            }
+            let input = EditInput::list_from_json(raw).map_err(reject)?;
+            let edits = state.validate_edits(&input).map_err(reject)?;
             let specs: Vec<String> = edits.iter().map(|k| k.edit.to_string()).collect();
             state.set_edits(edits);
             Ok(json!({"ok": true, "edits": specs, "edits_version": state.edits_version()}))
@@ -442,7 +451,7 @@ async fn ws(
 #[derive(Deserialize)]
 #[serde(tag = "type", rename_all = "lowercase", deny_unknown_fields)]
 enum WsIn {
-    Edits { edits: Vec<EditInput> },
+    Edits { edits: Vec<serde_json::Value> },
     Rotation { yaw_deg: Option<f64> },
     Pause,
     Resume,

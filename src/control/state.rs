@@ -136,6 +136,43 @@ pub enum EditInput {
     Table(crate::edits::EditToml),
 }
 
+impl EditInput {
+    /// Reads entry `index` of a JSON `edits` list: a spec string or an `[[edits]]`-style table.
+    ///
+    /// # Errors
+    /// Neither a string nor a valid table; the rejection names `edits[index]` (and serde's message
+    /// names an unknown or mistyped key).
+    pub fn from_json(index: usize, v: serde_json::Value) -> Result<Self, EditRejection> {
+        let field = format!("edits[{index}]");
+        match v {
+            serde_json::Value::String(s) => Ok(Self::Spec(s)),
+            serde_json::Value::Object(_) => serde_json::from_value(v)
+                .map(Self::Table)
+                .map_err(|e| EditRejection {
+                    field,
+                    token: None,
+                    message: e.to_string(),
+                }),
+            other => Err(EditRejection {
+                field,
+                token: Some(other.to_string()),
+                message: "an edit is a spec string (`light=L1:scale=0.5`) or a table ({\"light\": \"L1\", \"scale\": 0.5, \"t\": 1.0})".into(),
+            }),
+        }
+    }
+
+    /// Reads a JSON `edits` list.
+    ///
+    /// # Errors
+    /// The first bad entry (see [`EditInput::from_json`]).
+    pub fn list_from_json(v: Vec<serde_json::Value>) -> Result<Vec<Self>, EditRejection> {
+        v.into_iter()
+            .enumerate()
+            .map(|(i, e)| Self::from_json(i, e))
+            .collect()
+    }
+}
+
 /// What the server keeps besides [`LiveControls`].
 pub struct ControlState {
     /// Read by the processor once per step.
