@@ -96,30 +96,69 @@ fn bad_requests_are_400_naming_the_field_and_change_nothing() {
     assert_eq!(v["field"], "edits[0]");
     assert!(v["error"].as_str().unwrap().contains("L99"), "{resp}");
 
-    let (code, resp) = post(&url, Some(&t), r#"{"edits": [{"light": "L1", "scale": 0.5, "widen": 0.2}]}"#);
-    assert_eq!((code, json(&resp)["field"].clone()), (400, "edits[0]".into()), "{resp}");
+    let (code, resp) = post(
+        &url,
+        Some(&t),
+        r#"{"edits": [{"light": "L1", "scale": 0.5, "widen": 0.2}]}"#,
+    );
+    assert_eq!(
+        (code, json(&resp)["field"].clone()),
+        (400, "edits[0]".into()),
+        "{resp}"
+    );
 
-    let (code, resp) = post(&url, Some(&t), r#"{"edits": ["sh:scale=1", {"light": "L1", "scael": 0.5}]}"#);
+    let (code, resp) = post(
+        &url,
+        Some(&t),
+        r#"{"edits": ["sh:scale=1", {"light": "L1", "scael": 0.5}]}"#,
+    );
     let v = json(&resp);
-    assert_eq!((code, v["field"].clone()), (400, "edits[1]".into()), "{resp}");
-    assert!(v["error"].as_str().unwrap().contains("scael"), "the unknown key is named: {resp}");
+    assert_eq!(
+        (code, v["field"].clone()),
+        (400, "edits[1]".into()),
+        "{resp}"
+    );
+    assert!(
+        v["error"].as_str().unwrap().contains("scael"),
+        "the unknown key is named: {resp}"
+    );
 
     let (code, resp) = post(&url, Some(&t), r#"{"edits": [42]}"#);
-    assert_eq!((code, json(&resp)["field"].clone()), (400, "edits[0]".into()), "{resp}");
+    assert_eq!(
+        (code, json(&resp)["field"].clone()),
+        (400, "edits[0]".into()),
+        "{resp}"
+    );
 
     let (code, resp) = post(&url, Some(&t), r#"{"edits": ["sh:scale=-1"]}"#);
-    assert_eq!((code, json(&resp)["field"].clone()), (400, "edits[0]".into()), "{resp}");
+    assert_eq!(
+        (code, json(&resp)["field"].clone()),
+        (400, "edits[0]".into()),
+        "{resp}"
+    );
 
     let (code, resp) = post(&url, Some(&t), r#"{"edit": []}"#);
     assert_eq!(code, 400);
     assert_eq!(json(&resp)["field"], "edit", "{resp}");
 
     let (code, resp) = post(&url, Some(&t), "not json");
-    assert_eq!((code, json(&resp)["field"].clone()), (400, "body".into()), "{resp}");
+    assert_eq!(
+        (code, json(&resp)["field"].clone()),
+        (400, "body".into()),
+        "{resp}"
+    );
 
     let many: Vec<String> = (0..300).map(|_| "\"sh:scale=1\"".to_owned()).collect();
-    let (code, resp) = post(&url, Some(&t), &format!("{{\"edits\": [{}]}}", many.join(",")));
-    assert_eq!((code, json(&resp)["field"].clone()), (400, "edits".into()), "{resp}");
+    let (code, resp) = post(
+        &url,
+        Some(&t),
+        &format!("{{\"edits\": [{}]}}", many.join(",")),
+    );
+    assert_eq!(
+        (code, json(&resp)["field"].clone()),
+        (400, "edits".into()),
+        "{resp}"
+    );
 
     let (code, resp) = post(
         &format!("http://{a}/api/rotation"),
@@ -132,7 +171,11 @@ fn bad_requests_are_400_naming_the_field_and_change_nothing() {
     let (code, _) = post(&url, Some(&t), &huge);
     assert_eq!(code, 413, "bodies are bounded");
 
-    assert_eq!(st.edits_version(), 1, "only the first request changed the edits");
+    assert_eq!(
+        st.edits_version(),
+        1,
+        "only the first request changed the edits"
+    );
     let specs: Vec<String> = st.edits().iter().map(|k| k.edit.to_string()).collect();
     assert_eq!(specs, ["light=L2:scale=0.25"]);
 }
@@ -170,15 +213,32 @@ fn pause_resume_and_rotation() {
     let (a, t) = (srv.addr(), srv.token().to_owned());
     assert!(wait_until(Duration::from_secs(5), || st.last().is_some()));
     assert_eq!(post(&format!("http://{a}/api/pause"), Some(&t), "").0, 200);
-    assert!(st.paused() && st.controls.paused.load(std::sync::atomic::Ordering::Relaxed));
+    assert!(
+        st.paused()
+            && st
+                .controls
+                .paused
+                .load(std::sync::atomic::Ordering::Relaxed)
+    );
     std::thread::sleep(Duration::from_millis(100));
     let s0 = st.last().unwrap().step;
     std::thread::sleep(Duration::from_millis(300));
     assert_eq!(st.last().unwrap().step, s0, "no step while paused");
-    assert_eq!(json(&get(&format!("http://{a}/api/status")).1)["paused"], true);
+    assert_eq!(
+        json(&get(&format!("http://{a}/api/status")).1)["paused"],
+        true
+    );
     assert_eq!(post(&format!("http://{a}/api/resume"), Some(&t), "").0, 200);
-    assert!(wait_until(Duration::from_secs(5), || st.last().unwrap().step > s0 + 3));
-    let (code, resp) = post(&format!("http://{a}/api/rotation"), Some(&t), r#"{"yaw_deg": 390}"#);
+    assert!(wait_until(Duration::from_secs(5), || st
+        .last()
+        .unwrap()
+        .step
+        > s0 + 3));
+    let (code, resp) = post(
+        &format!("http://{a}/api/rotation"),
+        Some(&t),
+        r#"{"yaw_deg": 390}"#,
+    );
     assert_eq!(code, 200, "{resp}");
     assert_eq!(*st.yaw_override.read().unwrap(), Some(30.0));
     let v = json(&get(&format!("http://{a}/api/status")).1);
@@ -187,14 +247,19 @@ fn pause_resume_and_rotation() {
     let mut fps = 0.0;
     assert!(
         wait_until(Duration::from_secs(5), || {
-            fps = json(&get(&format!("http://{a}/api/status")).1)["fps"].as_f64().unwrap();
+            fps = json(&get(&format!("http://{a}/api/status")).1)["fps"]
+                .as_f64()
+                .unwrap();
             fps > 5.0
         }),
         "fps from the step counter: {fps} (value {})",
         v["fps"]
     );
     // the preview frame is served as PNG
-    let r = agent().get(&format!("http://{a}/api/frame.png")).call().unwrap();
+    let r = agent()
+        .get(&format!("http://{a}/api/frame.png"))
+        .call()
+        .unwrap();
     assert_eq!(r.status().as_u16(), 200);
     assert!(r.headers().get("x-relume-step").is_some());
     drop(fake);
@@ -209,7 +274,8 @@ fn the_websocket_pushes_status_and_frames_and_takes_edits() {
     let a = srv.addr();
     // without the token: read-only
     let (mut ro, _) = tungstenite::connect(format!("ws://{a}/ws")).unwrap();
-    ro.send(Message::Text(r#"{"type":"pause"}"#.into())).unwrap();
+    ro.send(Message::Text(r#"{"type":"pause"}"#.into()))
+        .unwrap();
     let mut saw_401 = false;
     for _ in 0..50 {
         if let Message::Text(t) = ro.read().unwrap() {
@@ -257,13 +323,18 @@ fn the_websocket_pushes_status_and_frames_and_takes_edits() {
     assert!(ack, "edit acknowledged");
     assert!(zero_seen, "a pushed status shows the edited energy");
     assert!(frames >= 2, "frames pushed: {frames}");
-    ws.send(Message::Text(r#"{"type":"edits","edits":["light=L0:bogus=1"]}"#.into()))
-        .unwrap();
+    ws.send(Message::Text(
+        r#"{"type":"edits","edits":["light=L0:bogus=1"]}"#.into(),
+    ))
+    .unwrap();
     loop {
         if let Message::Text(t) = ws.read().unwrap() {
             let v = json(t.as_str());
             if v["type"] == "error" {
-                assert_eq!((v["status"].clone(), v["field"].clone()), (400.into(), "edits[0]".into()));
+                assert_eq!(
+                    (v["status"].clone(), v["field"].clone()),
+                    (400.into(), "edits[0]".into())
+                );
                 break;
             }
         }
@@ -328,9 +399,71 @@ fn an_edit_changes_the_next_steps_of_a_real_run() {
     assert_eq!(n0, n1);
     assert!(n0 >= 3, "{n0} steps");
     assert_eq!(base.step, edited.step);
-    assert!(base.energies[0].iter().any(|&e| e > 0.0), "{:?}", base.energies);
-    assert_eq!(edited.energies[0], [0.0; 3], "L0 removed from the next steps on");
-    assert!((edited.weights[0] - 3.0 * base.weights[0]).abs() < 1e-9 * base.weights[0].abs().max(1.0),
-        "SH weight tripled: {} vs {}", edited.weights[0], base.weights[0]);
-    assert!(edited_mean > base_mean + 1.0, "the output frames change: {base_mean} → {edited_mean}");
+    assert!(
+        base.energies[0].iter().any(|&e| e > 0.0),
+        "{:?}",
+        base.energies
+    );
+    assert_eq!(
+        edited.energies[0], [0.0; 3],
+        "L0 removed from the next steps on"
+    );
+    assert!(
+        (edited.weights[0] - 3.0 * base.weights[0]).abs() < 1e-9 * base.weights[0].abs().max(1.0),
+        "SH weight tripled: {} vs {}",
+        edited.weights[0],
+        base.weights[0]
+    );
+    assert!(
+        edited_mean > base_mean + 1.0,
+        "the output frames change: {base_mean} → {edited_mean}"
+    );
+}
+
+#[test]
+fn run_with_control_serves_a_real_run() {
+    let dir = tempfile::tempdir().unwrap();
+    let rec = recording(dir.path(), 132);
+    let rf = run_file(dir.path(), &rec, &dir.path().join("out"));
+    let port = std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    let ov = Overrides {
+        realtime: true, // ~2 s at the capture rate
+        ..Default::default()
+    };
+    let runner =
+        std::thread::spawn(move || relume::control::run_with_control(&rf, ov, &port.to_string()));
+    let mut seen = serde_json::Value::Null;
+    assert!(
+        wait_until(Duration::from_secs(20), || {
+            let Ok(mut r) = agent()
+                .get(&format!("http://127.0.0.1:{port}/api/status"))
+                .call()
+            else {
+                return false;
+            };
+            seen = json(&r.body_mut().read_to_string().unwrap());
+            !seen["step"].is_null()
+        }),
+        "status of the running job: {seen}"
+    );
+    assert_eq!(seen["lights"].as_array().unwrap().len(), 6);
+    assert!(seen["weights"].as_array().unwrap().len() >= 6, "{seen}");
+    let (code, _) = post(
+        &format!("http://127.0.0.1:{port}/api/edits"),
+        None,
+        r#"{"edits": []}"#,
+    );
+    assert_eq!(code, 401);
+    runner.join().unwrap().unwrap();
+    assert!(
+        agent()
+            .get(&format!("http://127.0.0.1:{port}/api/status"))
+            .call()
+            .is_err(),
+        "the server stops with the run"
+    );
 }

@@ -149,18 +149,32 @@ fn a_slider_on_the_page_changes_the_frames_that_follow() {
     let v = wd(&d, "POST", "/session", caps);
     d.session = Some(v["sessionId"].as_str().unwrap().to_owned());
     let s = d.session.clone().unwrap();
-    wd(&d, "POST", &format!("/session/{s}/url"), json!({"url": srv.url()}));
+    wd(
+        &d,
+        "POST",
+        &format!("/session/{s}/url"),
+        json!({"url": srv.url()}),
+    );
 
     // the page connects, builds a slider per light and shows frames
     assert!(
-        wait_until(Duration::from_secs(20), || script(
+        wait_until(Duration::from_secs(20), || {
+            script(
             &d,
             "return window.relume && window.relume.frames > 2 && !!document.getElementById('scale-L0')"
-        ) == json!(true)),
+        ) == json!(true)
+        }),
         "no frames on the page"
     );
-    let n_sliders = script(&d, "return document.querySelectorAll('#lights input[type=range]').length");
-    assert_eq!(n_sliders, json!(2 * st.lights.len()), "intensity + width per light");
+    let n_sliders = script(
+        &d,
+        "return document.querySelectorAll('#lights input[type=range]').length",
+    );
+    assert_eq!(
+        n_sliders,
+        json!(2 * st.lights.len()),
+        "intensity + width per light"
+    );
     let before_page = script(&d, PAGE_FRAME_MEAN).as_f64().unwrap();
     let before_srv = st.preview().unwrap().mean();
 
@@ -182,7 +196,9 @@ fn a_slider_on_the_page_changes_the_frames_that_follow() {
     let step_at_edit = st.last().unwrap().step;
     assert!(wait_until(Duration::from_secs(10), || st
         .preview()
-        .is_some_and(|p| p.step > step_at_edit && p.mean() > before_srv + 2.0)));
+        .is_some_and(
+            |p| p.step > step_at_edit && p.mean() > before_srv + 2.0
+        )));
     let mut after_page = 0.0;
     assert!(
         wait_until(Duration::from_secs(10), || {
@@ -191,7 +207,10 @@ fn a_slider_on_the_page_changes_the_frames_that_follow() {
         }),
         "page frame mean {before_page} → {after_page}"
     );
-    println!("page frame mean {before_page:.1} → {after_page:.1}; server {before_srv:.1} → {:.1}", st.preview().unwrap().mean());
+    println!(
+        "page frame mean {before_page:.1} → {after_page:.1}; server {before_srv:.1} → {:.1}",
+        st.preview().unwrap().mean()
+    );
     assert!(v0 >= 1);
     let shot = wd(&d, "GET", &format!("/session/{s}/screenshot"), Value::Null);
     let png = b64decode(shot.as_str().unwrap());

@@ -5,8 +5,8 @@
 mod control_util;
 
 use control_util::*;
-use relume::control::state::ControlState;
 use relume::control::serve;
+use relume::control::state::ControlState;
 use relume::process::{build_and_run, LiveControls, Overrides, RunFile};
 use relume_pipeline::image::{Image, Layout};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -38,7 +38,8 @@ fn measure(dir: &std::path::Path, rec: &std::path::Path, client: Client, tag: &s
     };
     let st: Arc<ControlState> =
         Arc::new(relume::control::state_for_run(&run, &ov, controls.clone()).unwrap());
-    let srv = (client != Client::NoServer).then(|| serve("127.0.0.1:0".parse().unwrap(), st.clone(), None).unwrap());
+    let srv = (client != Client::NoServer)
+        .then(|| serve("127.0.0.1:0".parse().unwrap(), st.clone(), None).unwrap());
     let done = Arc::new(AtomicBool::new(false));
     let requests = Arc::new(AtomicU64::new(0));
     let mut clients = Vec::new();
@@ -49,7 +50,8 @@ fn measure(dir: &std::path::Path, rec: &std::path::Path, client: Client, tag: &s
         clients.push(std::thread::spawn(move || {
             let (mut ws, _) = tungstenite::connect(format!("ws://{a}/ws?token={t}")).unwrap();
             if let tungstenite::stream::MaybeTlsStream::Plain(s) = ws.get_ref() {
-                s.set_read_timeout(Some(Duration::from_millis(100))).unwrap();
+                s.set_read_timeout(Some(Duration::from_millis(100)))
+                    .unwrap();
             }
             while !d.load(Ordering::Relaxed) {
                 let _ = ws.read();
@@ -65,10 +67,13 @@ fn measure(dir: &std::path::Path, rec: &std::path::Path, client: Client, tag: &s
                     let mut i = 0u64;
                     while !d.load(Ordering::Relaxed) {
                         let s = (i % 100) as f64 / 50.0;
-                        let body = if i % 7 == 0 {
+                        let body = if i.is_multiple_of(7) {
                             r#"{"edits": ["light=L1:scale=oops"]}"#.to_owned()
                         } else {
-                            format!(r#"{{"edits": ["light=L{}:scale={s}", "sh:scale=1.1"]}}"#, (i + k) % 6)
+                            format!(
+                                r#"{{"edits": ["light=L{}:scale={s}", "sh:scale=1.1"]}}"#,
+                                (i + k) % 6
+                            )
                         };
                         let (code, _) = post_with(&ag, &url, Some(&t), &body);
                         assert!(code == 200 || code == 400);
@@ -83,7 +88,11 @@ fn measure(dir: &std::path::Path, rec: &std::path::Path, client: Client, tag: &s
                 let (mut ws, _) = tungstenite::connect(format!("ws://{a}/ws?token={t}")).unwrap();
                 let mut i = 0u64;
                 while !d.load(Ordering::Relaxed) {
-                    let msg = format!(r#"{{"type":"edits","edits":["light=L{}:scale={}"]}}"#, i % 6, (i % 10) as f64 / 5.0);
+                    let msg = format!(
+                        r#"{{"type":"edits","edits":["light=L{}:scale={}"]}}"#,
+                        i % 6,
+                        (i % 10) as f64 / 5.0
+                    );
                     if ws.send(tungstenite::Message::Text(msg.into())).is_err() {
                         break;
                     }
@@ -106,7 +115,10 @@ fn measure(dir: &std::path::Path, rec: &std::path::Path, client: Client, tag: &s
     s.check_accounting().unwrap();
     assert_eq!(s.dropped_frames, 0, "{client:?}: no frame dropped");
     assert_eq!(s.skipped_steps, 0, "{client:?}: no step skipped");
-    assert_eq!(s.output_frames, s.time_steps, "{client:?}: every step written");
+    assert_eq!(
+        s.output_frames, s.time_steps,
+        "{client:?}: every step written"
+    );
     drop(srv);
     Measured {
         fps: s.output_frames as f64 / wall,
@@ -120,7 +132,7 @@ fn measure(dir: &std::path::Path, rec: &std::path::Path, client: Client, tag: &s
 fn a_flooding_client_neither_stalls_nor_drops_frames_and_the_server_costs_little() {
     let dir = tempfile::tempdir().unwrap();
     let rec = recording(dir.path(), 990); // 90 steps
-    // warm-up (page cache, allocator)
+                                          // warm-up (page cache, allocator)
     let _ = measure(dir.path(), &rec, Client::NoServer, "warm");
     let rss0 = rss_kib();
     let mut rows = Vec::new();
@@ -137,16 +149,30 @@ fn a_flooding_client_neither_stalls_nor_drops_frames_and_the_server_costs_little
     }
     let rss1 = rss_kib();
     println!("control-cost rss: {} KiB → {} KiB", rss0, rss1);
-    let flood_requests: u64 = rows.iter().filter(|r| r.0 == Client::Flood).map(|r| r.1.requests).sum();
-    assert!(flood_requests > 100, "the flood ran: {flood_requests} requests");
+    let flood_requests: u64 = rows
+        .iter()
+        .filter(|r| r.0 == Client::Flood)
+        .map(|r| r.1.requests)
+        .sum();
+    assert!(
+        flood_requests > 100,
+        "the flood ran: {flood_requests} requests"
+    );
     // Thousands of edit requests leave no trace beyond the latest value.
-    assert!(rss1 < rss0 + 64 * 1024, "memory bounded: {rss0} → {rss1} KiB");
+    assert!(
+        rss1 < rss0 + 64 * 1024,
+        "memory bounded: {rss0} → {rss1} KiB"
+    );
     let median = |c: Client| {
         let mut v: Vec<f64> = rows.iter().filter(|r| r.0 == c).map(|r| r.1.fps).collect();
         v.sort_by(f64::total_cmp);
         v[v.len() / 2]
     };
-    let (none, idle, flood) = (median(Client::NoServer), median(Client::Idle), median(Client::Flood));
+    let (none, idle, flood) = (
+        median(Client::NoServer),
+        median(Client::Idle),
+        median(Client::Flood),
+    );
     println!(
         "control-cost median fps: no server {none:.1}, idle client {idle:.1} ({:+.1}%), flooding client {flood:.1} ({:+.1}%)",
         100.0 * (idle / none - 1.0),
@@ -154,7 +180,10 @@ fn a_flooding_client_neither_stalls_nor_drops_frames_and_the_server_costs_little
     );
     // Not stalled: on two shared cores the flooding clients themselves compete for CPU, so only a
     // gross slowdown fails (the printed numbers are the measurement).
-    assert!(flood > none * 0.2, "flood {flood:.1} fps vs no server {none:.1} fps");
+    assert!(
+        flood > none * 0.2,
+        "flood {flood:.1} fps vs no server {none:.1} fps"
+    );
 }
 
 #[test]
@@ -182,7 +211,10 @@ fn the_preview_hook_is_cheap_and_holds_one_frame() {
     );
     let p = st.preview().unwrap();
     assert_eq!(p.step, n);
-    assert!(p.width <= relume::control::state::PREVIEW_MAX_SIDE && p.height <= relume::control::state::PREVIEW_MAX_SIDE);
+    assert!(
+        p.width <= relume::control::state::PREVIEW_MAX_SIDE
+            && p.height <= relume::control::state::PREVIEW_MAX_SIDE
+    );
     assert!(burst < 50e-6, "skipped offers are cheap: {burst}");
     // an older step never replaces a newer one
     std::thread::sleep(relume::control::state::PREVIEW_INTERVAL);

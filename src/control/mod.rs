@@ -15,6 +15,25 @@
 //!
 //! The token goes in `Authorization: Bearer TOKEN` or `?token=TOKEN`. The pipeline only ever
 //! touches latest-value state here (see [`state`]), so clients cannot slow or stall it.
+//!
+//! ## Hooks the run needs (not in `process.rs` yet)
+//!
+//! * **Preview**: the relit frame of each step offered to [`state::ControlState::offer_frame`]
+//!   (rate-limited and `try_lock`ed inside; ~0.1 µs when skipped). Either wrap the processor in
+//!   [`state::PreviewTap`], or give `LiveControls` an
+//!   `on_frame: RwLock<Option<Arc<dyn Fn(u64, &Image<f32>) + Send + Sync>>>` that
+//!   `RelumeProcessor::process` calls after `relight_planar_f16`; until then `run_with_control`
+//!   serves status and edits but no frames.
+//! * **EM yaw**: `LiveControls::yaw_override: RwLock<Option<f64>>` (degrees about +Y) read by the
+//!   weight track when it factorises a new grid point (composed after the track's rotation; the
+//!   offline smoother ignores it). The server stores it in `ControlState::yaw_override` today and
+//!   would write the `LiveControls` field instead.
+//! * **Metrics**: the runtime's `Metrics` shared out of `relume_pipeline::run::run` (e.g. an
+//!   `Option<Arc<Metrics>>` in `RunConfig`) so the server can call `summary()` on demand and feed
+//!   [`state::ControlState::set_metrics`]; today per-stage times and queue depths appear at the end
+//!   of the run, and `fps` is estimated from the step counter.
+//! * **Pause vs stop**: `RelumeProcessor::process` sleeps while paused without looking at the stop
+//!   flag; `run_with_control` releases the pause on a stop, a check in the loop would be cleaner.
 
 pub mod state;
 
@@ -281,7 +300,10 @@ enum Command {
 }
 
 /// Applies a command; the error is an HTTP status and a JSON body naming the field.
-fn apply(state: &ControlState, cmd: Command) -> Result<serde_json::Value, (StatusCode, serde_json::Value)> {
+fn apply(
+    state: &ControlState,
+    cmd: Command,
+) -> Result<serde_json::Value, (StatusCode, serde_json::Value)> {
     match cmd {
         Command::Edits(raw) => {
             let reject = |r: state::EditRejection| {
@@ -565,7 +587,7 @@ pub fn state_for_run(
     Ok(st)
 }
 
-/// `relume process RUN.toml --control ADDR`: starts the control server on `addr` (prints the page's
+/// `relume process RUN.toml --control ADDR` (`IP:PORT`, or a bare port for loopback): starts the control server on `addr` (prints the page's
 /// URL with a fresh token to stderr), runs the pipeline with the server's live controls, and stops
 /// the server when the run ends (printing the live edits as an edit file if a client changed them).
 ///
@@ -576,9 +598,13 @@ pub fn run_with_control(
     overrides: Overrides,
     addr: &str,
 ) -> anyhow::Result<()> {
-    let addr: SocketAddr = addr.parse().map_err(|_| ControlError::BadAddr {
-        addr: addr.to_owned(),
-    })?;
+    // A bare port means loopback.
+    let addr: SocketAddr = match addr.parse::<u16>() {
+        Ok(port) => SocketAddr::from(([127, 0, 0, 1], port)),
+        Err(_) => addr.parse().map_err(|_| ControlError::BadAddr {
+            addr: addr.to_owned(),
+        })?,
+    };
     let run = RunFile::load(run_file_path)?;
     let controls = overrides.controls.clone().unwrap_or_default();
     let state = Arc::new(state_for_run(&run, &overrides, controls.clone())?);

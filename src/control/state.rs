@@ -286,14 +286,15 @@ impl ControlState {
                 EditInput::Spec(s) => crate::edits::parse_edit_spec(s)
                     .map(|edit| KeyedEdit { t: None, edit })
                     .map_err(|err| EditRejection::new(field.clone(), &err))?,
-                EditInput::Table(t) => t
-                    .to_edit()
-                    .map(|edit| KeyedEdit { t: t.t, edit })
-                    .map_err(|message| EditRejection {
-                        field: field.clone(),
-                        token: None,
-                        message,
-                    })?,
+                EditInput::Table(t) => {
+                    t.to_edit()
+                        .map(|edit| KeyedEdit { t: t.t, edit })
+                        .map_err(|message| EditRejection {
+                            field: field.clone(),
+                            token: None,
+                            message,
+                        })?
+                }
             };
             self.check_resolves(&keyed.edit)
                 .map_err(|err| EditRejection::new(field.clone(), &err))?;
@@ -344,7 +345,9 @@ impl ControlState {
     /// The edits in force as an edit file (`relume process --edit-file` replays it).
     #[must_use]
     pub fn edit_file(&self) -> EditFile {
-        EditFile { edits: self.edits() }
+        EditFile {
+            edits: self.edits(),
+        }
     }
 
     /// Pauses or resumes the workers.
@@ -507,7 +510,10 @@ impl ControlState {
             fps: self.fps(),
             paused: self.paused(),
             weights: last.as_ref().map(|l| l.weights.clone()).unwrap_or_default(),
-            energies: last.as_ref().map(|l| l.energies.clone()).unwrap_or_default(),
+            energies: last
+                .as_ref()
+                .map(|l| l.energies.clone())
+                .unwrap_or_default(),
             rotation: last.as_ref().map(|l| l.rotation),
             yaw_deg: last.as_ref().map(|l| yaw_of(l.rotation)),
             yaw_override: *self.yaw_override.read().unwrap_or_else(|e| e.into_inner()),

@@ -102,7 +102,9 @@ impl FakePipeline {
                     .unwrap_or_else(|| EditSet::new(Vec::new()));
                 let mut x = vec![0.5; n + usize::from(has_sh)];
                 let mut en = vec![[0.25; 3]; n];
-                edits.apply_to_fit(&lights, &mut x, &mut en, has_sh).unwrap();
+                edits
+                    .apply_to_fit(&lights, &mut x, &mut en, has_sh)
+                    .unwrap();
                 let mut img = Image::<f32>::new(64, 64, Layout::Planar);
                 for y in 0..64 {
                     for xx in 0..64 {
