@@ -88,6 +88,10 @@ enum Cmd {
         /// Print the run summary as JSON on stdout (not with a y4m:- sink).
         #[arg(long)]
         json: bool,
+        /// Serve live control (status, edits, EM rotation, pause) and a web page on ADDR
+        /// (IP:PORT or a port on 127.0.0.1); a token printed at start guards changes.
+        #[arg(long)]
+        control: Option<String>,
         /// A lighting edit, e.g. `light=L3:scale=0.5`, `light=dir:0,1,0:widen=0.4`, `sh:scale=1.2`
         /// (repeatable; see README "Lighting edits").
         #[arg(long = "edit")]
@@ -138,6 +142,15 @@ enum Cmd {
         /// Skip the per-frame EXRs (fast form only).
         #[arg(long)]
         no_exr: bool,
+    },
+    /// Write the accuracy/time report (Markdown + SVG plots): every knob that trades one for the other.
+    Report {
+        /// Output directory.
+        #[arg(long, default_value = "report_out")]
+        out: PathBuf,
+        /// Seconds instead of minutes: fewer EMs, tiny resolutions, 1-3 repeats.
+        #[arg(long)]
+        quick: bool,
     },
     /// Relight basis photographs (a `relume simulate` directory) against an EM, with edits.
     Relight {
@@ -402,16 +415,11 @@ fn main() -> Result<()> {
                 Some(serde_json::to_value(&rep)?),
             )
         }
-        Cmd::Process {
-            run,
-            sink,
-            realtime,
-            mode,
-            lambda,
-            temporal,
-            json,
-            edits,
-        } => {
+        Cmd::Process { run, sink, realtime, mode, lambda, temporal, edits, control: Some(addr), .. } => {
+            let ov = relume::process::Overrides { sink, realtime, mode, lambda, temporal, edits, controls: None };
+            relume::control::run_with_control(&run, ov, &addr)
+        }
+        Cmd::Process { run, sink, realtime, mode, lambda, temporal, json, edits, control: None } => {
             let file = relume::process::RunFile::load(&run)?;
             let stop = relume_pipeline::run::StopFlag::new();
             stop.install_signal_handlers()
@@ -477,6 +485,11 @@ fn main() -> Result<()> {
                 out,
                 spec,
             })
+        }
+        Cmd::Report { out, quick } => {
+            let s = relume::report::run_report(&relume::report::ReportArgs { out, quick })?;
+            eprintln!("wrote {}", s.report.display());
+            Ok(())
         }
         Cmd::Relight { photos, env, edits, edit_file, objective, w_max, work_width, out, png, exposure } => {
             let objective = Space::parse(&objective).with_context(|| format!("--objective {objective}: expected em, diffuse or glossy"))?;

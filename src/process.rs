@@ -516,14 +516,15 @@ pub struct WeightTrack {
 }
 
 impl WeightTrack {
-    fn factorize_at(&self, t: f64) -> (crate::factor::Factorization, UnitQuaternion<f64>, usize) {
+    fn factorize_at(&self, t: f64, yaw: Option<f64>) -> (crate::factor::Factorization, UnitQuaternion<f64>, usize) {
+        let extra = yaw.map_or_else(UnitQuaternion::identity, |y| euler_deg(y, 0.0, 0.0));
         match &self.em {
             EmTrack::Rotating { em, track } => {
-                let q = track.at(t);
+                let q = extra * track.at(t);
                 (em.factorize(&self.basis, &to_mat3(&q)), q, 0)
             }
             EmTrack::Sequence { maps, seq, track } => {
-                let q = track.at(t);
+                let q = extra * track.at(t);
                 let i = seq.index_at(t);
                 (maps[i].factorize(&self.basis, &to_mat3(&q)), q, i)
             }
@@ -549,8 +550,9 @@ impl WeightTrack {
         }
     }
 
-    /// The grid point for time `t` (extending the causal chain in time order when needed).
-    pub fn at(&self, t: f64) -> TrackPoint {
+    /// The grid point for time `t` (extending the causal chain in time order when needed; new
+    /// points use the extra `yaw`, degrees about +Y, if given).
+    pub fn at(&self, t: f64, yaw: Option<f64>) -> TrackPoint {
         let k = (((t - self.t0) / self.dt).round().max(0.0)) as usize;
         if let Some(p) = &self.precomputed {
             return p[k.min(p.len() - 1)].clone();
@@ -558,7 +560,7 @@ impl WeightTrack {
         let mut g = self.causal.lock().unwrap_or_else(|e| e.into_inner());
         while g.1.len() <= k {
             let tk = self.t0 + g.1.len() as f64 * self.dt;
-            let (f, q, i) = self.factorize_at(tk);
+            let (f, q, i) = self.factorize_at(tk, yaw);
             let qd = self.basis.problem(&f, self.space).normal();
             let x = g.0.step(&qd).x;
             let p = self.point(tk, x, &f, q, i);
@@ -662,7 +664,7 @@ pub fn weight_track(
         let mut qs = Vec::with_capacity(n);
         for k in 0..n {
             let t = t0 + k as f64 * dt;
-            let (f, q, i) = wt.factorize_at(t);
+            let (f, q, i) = wt.factorize_at(t, None);
             qs.push(wt.basis.problem(&f, space).normal());
             fs.push((t, f, q, i));
         }
@@ -694,7 +696,7 @@ pub fn weight_track(
 /// Controls shared with a live control server (or a test): the edits in force, a pause switch,
 /// and the last step's fit for status reports. The processor reads them once per step, so a change
 /// takes effect from the next step on.
-#[derive(Default, Debug)]
+#[derive(Default)]
 pub struct LiveControls {
     /// Replaces the run file's edit track when set.
     pub edits: std::sync::RwLock<Option<crate::edits::EditTrack>>,
@@ -702,6 +704,25 @@ pub struct LiveControls {
     pub paused: std::sync::atomic::AtomicBool,
     /// The most recent step's time, weights and edited energies.
     pub last: Mutex<Option<StepReport>>,
+    /// An extra EM yaw (degrees about +Y) applied after the run's own rotation, from the next
+    /// time-grid point the weight track computes on (the offline smoother's precomputed grid
+    /// ignores it).
+    pub yaw_override: std::sync::RwLock<Option<f64>>,
+    /// Called with every relit frame (e.g. a preview); must be cheap (it runs on a worker).
+    pub on_frame: std::sync::RwLock<Option<FrameHook>>,
+}
+
+/// A per-frame callback: step number and the relit image.
+pub type FrameHook = Arc<dyn Fn(u64, &Image<f32>) + Send + Sync>;
+
+impl std::fmt::Debug for LiveControls {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("LiveControls")
+            .field("paused", &self.paused)
+            .field("yaw_override", &self.yaw_override)
+            .field("on_frame", &self.on_frame.read().map(|h| h.is_some()).unwrap_or(false))
+            .finish_non_exhaustive()
+    }
 }
 
 /// What the processor reports about a step.
@@ -776,7 +797,8 @@ impl StepProcessor for RelumeProcessor {
         {
             std::thread::sleep(std::time::Duration::from_millis(5));
         }
-        let p = self.track.at(set.timestamp);
+        let yaw = *self.controls.yaw_override.read().unwrap_or_else(|e| e.into_inner());
+        let p = self.track.at(set.timestamp, yaw);
         if set.frames.len() != self.conditions {
             return Err(format!(
                 "step {}: {} frames, expected {}",
@@ -836,6 +858,9 @@ impl StepProcessor for RelumeProcessor {
             .collect();
         relight_planar_f16(&inputs, &coefs, plane, out.data_mut())
             .map_err(|e| format!("step {}: {e}", set.step))?;
+        if let Some(hook) = &*self.controls.on_frame.read().unwrap_or_else(|e| e.into_inner()) {
+            hook(set.step, out);
+        }
         if let Ok(mut l) = self.controls.last.lock() {
             if l.as_ref().is_none_or(|r| r.step <= set.step) {
                 *l = Some(StepReport {

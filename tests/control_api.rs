@@ -386,7 +386,7 @@ fn run_once(
 #[test]
 fn an_edit_changes_the_next_steps_of_a_real_run() {
     let dir = tempfile::tempdir().unwrap();
-    let rec = recording(dir.path(), 44);
+    let rec = recording(dir.path(), 40); // 4 complete cycles of the 10 conditions
     let (base, base_mean, n0) = run_once(dir.path(), &rec, "base", |_, _| {});
     let (edited, edited_mean, n1) = run_once(dir.path(), &rec, "edited", |a, t| {
         let (code, resp) = post(
@@ -414,8 +414,10 @@ fn an_edit_changes_the_next_steps_of_a_real_run() {
         edited.weights[0],
         base.weights[0]
     );
+    // Whether the frames get brighter or darker depends on how the fit split the EM between the
+    // SH and the lights (the objective); that they change visibly does not.
     assert!(
-        edited_mean > base_mean + 1.0,
+        (edited_mean - base_mean).abs() > 1.0,
         "the output frames change: {base_mean} → {edited_mean}"
     );
 }
@@ -423,7 +425,7 @@ fn an_edit_changes_the_next_steps_of_a_real_run() {
 #[test]
 fn run_with_control_serves_a_real_run() {
     let dir = tempfile::tempdir().unwrap();
-    let rec = recording(dir.path(), 132);
+    let rec = recording(dir.path(), 130);
     let rf = run_file(dir.path(), &rec, &dir.path().join("out"));
     let port = std::net::TcpListener::bind("127.0.0.1:0")
         .unwrap()

@@ -131,7 +131,7 @@ fn measure(dir: &std::path::Path, rec: &std::path::Path, client: Client, tag: &s
 #[test]
 fn a_flooding_client_neither_stalls_nor_drops_frames_and_the_server_costs_little() {
     let dir = tempfile::tempdir().unwrap();
-    let rec = recording(dir.path(), 990); // 90 steps
+    let rec = recording(dir.path(), 900); // 90 steps of the 10 conditions
                                           // warm-up (page cache, allocator)
     let _ = measure(dir.path(), &rec, Client::NoServer, "warm");
     let rss0 = rss_kib();

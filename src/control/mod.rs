@@ -339,6 +339,12 @@ fn apply(
                 .yaw_override
                 .write()
                 .unwrap_or_else(|e| e.into_inner()) = y;
+            // The weight track reads this one for the next time-grid points.
+            *state
+                .controls
+                .yaw_override
+                .write()
+                .unwrap_or_else(|e| e.into_inner()) = y;
             Ok(json!({"ok": true, "yaw_deg": y}))
         }
         Command::Pause(on) => {
@@ -610,6 +616,12 @@ pub fn run_with_control(
     let state = Arc::new(state_for_run(&run, &overrides, controls.clone())?);
     let server = serve(addr, state.clone(), None)?;
     eprintln!("relume control: {}", server.url());
+    // Preview: every relit frame is offered to the server (it keeps at most one, every 50 ms).
+    {
+        let st = state.clone();
+        *controls.on_frame.write().unwrap_or_else(|e| e.into_inner()) =
+            Some(Arc::new(move |step, img| st.offer_frame(step, img)));
+    }
     let stop = relume_pipeline::run::StopFlag::new();
     stop.install_signal_handlers()?;
     // A paused run would hold its workers through a stop request: release them.
