@@ -105,9 +105,12 @@ impl RotationTrack {
                 q = euler_deg(e[0], e[1], e[2]) * q;
             }
             if let Some(qq) = k.quaternion {
-                let raw = Quaternion::new(qq[0], qq[1], qq[2], qq[3]);
+                // Divide by the largest component first: any finite, non-zero scale is the same
+                // rotation, even one whose squared norm over- or underflows f64.
+                let big = qq.iter().fold(0.0f64, |a, v| a.max(v.abs()));
+                let raw = Quaternion::new(qq[0], qq[1], qq[2], qq[3]) / big;
                 let n = raw.norm();
-                if !(n > 1e-300) || !n.is_finite() {
+                if !(big > 0.0) || !big.is_finite() || !n.is_finite() {
                     return Err(MotionError::ZeroQuaternion { index, q: qq });
                 }
                 q = UnitQuaternion::new_normalize(raw) * q;
