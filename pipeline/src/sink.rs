@@ -681,9 +681,12 @@ impl Sink for Y4mSink {
             &mut self.rgb,
             &mut self.planes,
         );
+        // Flushed per frame: a write error (a full disk, a closed pipe) is reported at the frame it
+        // hits, and a frame counted as written has left the buffer.
         self.out
             .write_all(b"FRAME\n")
             .and_then(|_| self.out.write_all(&self.planes))
+            .and_then(|_| self.out.flush())
             .map_err(io_err(&self.path))
     }
 
