@@ -270,8 +270,10 @@ fn exr_sink_directory_vanishing_mid_run_is_a_sink_error_naming_step_and_path() {
     assert!(!out.exists(), "nothing recreated the directory");
 }
 
-/// `y4m:/dev/full`: every write fails with ENOSPC. The first write (header + frame 0) fails; the
-/// error names `/dev/full` and the step; the accounting holds.
+/// `y4m:/dev/full`: every write fails with ENOSPC. The first frame fails; the error names
+/// `/dev/full` and step 0; the accounting holds and counts no frame as written. (Before the fix
+/// the sink's 1 MiB buffer took 50 small frames, the error came only at the final flush, and the
+/// summary counted 50 frames as written that never reached the device.)
 #[test]
 fn y4m_to_dev_full_is_a_disk_full_error_naming_the_device() {
     if !Path::new("/dev/full").exists() {
@@ -290,7 +292,7 @@ fn y4m_to_dev_full_is_a_disk_full_error_naming_the_device() {
         .unwrap_err();
         let msg = format!("{e}");
         assert!(msg.contains("/dev/full"), "{spec}: {msg}");
-        assert!(matches!(e, RunError::Sink { .. }), "{spec}: {e:?}");
+        assert!(matches!(e, RunError::Sink { step: 0, .. }), "{spec}: {e:?}");
         let s = e.summary().unwrap();
         ok(s);
         assert_eq!(s.output_frames, 0, "{spec}");
@@ -408,7 +410,9 @@ fn check_json_accounting(v: &serde_json::Value) {
     assert_eq!(g("output_frames"), g("time_steps") - g("skipped_steps"), "{v}");
 }
 
-/// The whole job end to end, no signal: 400 frames of 20 conditions give 20 steps, all written.
+/// The whole job end to end, no signal: 400 frames of the 21 conditions of `9+11` (9 SH, 11 lights
+/// and the uniform frame) are 19 whole cycles and one frame: 19 steps written, the trailing partial
+/// cycle skipped and its frame counted as dropped.
 #[test]
 fn relume_process_on_a_tiny_capture_writes_every_step() {
     let tmp = tempfile::tempdir().unwrap();
@@ -418,9 +422,11 @@ fn relume_process_on_a_tiny_capture_writes_every_step() {
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let v = summary_json(&o.stdout);
     check_json_accounting(&v);
-    assert_eq!(v["output_frames"], 20, "{v}");
+    assert_eq!(v["output_frames"], 19, "{v}");
+    assert_eq!(v["skipped_steps"], 1, "{v}");
+    assert_eq!(v["dropped_frames"], 1, "{v}");
     assert_eq!(v["stopped_early"], false);
-    assert_eq!(dir_exrs(&out), 20);
+    assert_eq!(dir_exrs(&out), 19);
 }
 
 fn dir_exrs(dir: &Path) -> usize {
@@ -468,9 +474,9 @@ fn sigint_and_sigterm_mid_run_stop_cleanly_with_whole_frames_and_a_summary() {
         check_json_accounting(&v);
         assert_eq!(v["stopped_early"], true, "SIG{sig}: {v}");
         let written = v["output_frames"].as_u64().unwrap();
-        assert!(written < 20, "SIG{sig}: the run was not cut short: {v}");
+        assert!(written < 19, "SIG{sig}: the run was not cut short: {v}");
         assert_eq!(dir_exrs(&out) as u64, written, "SIG{sig}: files on disk = frames in the summary");
-        eprintln!("SIG{sig}: stopped after {written} of 20 steps in {:.2} s", t0.elapsed().as_secs_f64());
+        eprintln!("SIG{sig}: stopped after {written} of 19 steps in {:.2} s", t0.elapsed().as_secs_f64());
     }
 }
 
