@@ -38,11 +38,18 @@ fn settings(sh_order: usize, n_lights: usize, solver: Solver, objective: Space) 
 fn assert_report_sane(ctx: &str, f: &Fitter, em: &EnvMap) {
     let r = f.report(em);
     assert!(
-        r.weights.iter().all(|v| v.is_finite() && (0.0..=W_MAX).contains(v)),
+        r.weights
+            .iter()
+            .all(|v| v.is_finite() && (0.0..=W_MAX).contains(v)),
         "{ctx}: weights {:?}",
         r.weights
     );
-    for e in [r.rms.fitted, r.rms.unoptimized, r.rms.sh_only, r.rms.local_only] {
+    for e in [
+        r.rms.fitted,
+        r.rms.unoptimized,
+        r.rms.sh_only,
+        r.rms.local_only,
+    ] {
         assert!(
             e.em.is_finite() && e.diffuse.is_finite() && e.glossy.is_finite(),
             "{ctx}: {e:?}"
@@ -105,7 +112,11 @@ fn degenerate_ems_fit_to_finite_bounded_weights_with_every_solver() {
         ),
         (
             "only below the horizon",
-            EnvMap::from_fn(64, 32, |d| if d.y < 0.0 { [3.0, 2.0, 1.0] } else { [0.0; 3] }),
+            EnvMap::from_fn(
+                64,
+                32,
+                |d| if d.y < 0.0 { [3.0, 2.0, 1.0] } else { [0.0; 3] },
+            ),
         ),
         (
             // In memory, bypassing the loader (which clamps them): the fit must still be finite.
@@ -164,9 +175,15 @@ fn sun_of_1e9_keeps_its_power_through_downsample_and_factorisation() {
     for s in Space::ALL {
         let p = basis.problem(&f, s);
         let r = solve_exact(&p.normal(), 0.0, W_MAX);
-        assert!(r.x.iter().all(|v| v.is_finite() && (0.0..=W_MAX).contains(v)));
+        assert!(r
+            .x
+            .iter()
+            .all(|v| v.is_finite() && (0.0..=W_MAX).contains(v)));
         assert!(p.relative_error(&r.x).is_finite());
-        assert!(fit::kkt_violation(&p.normal(), &r.x, 0.0, W_MAX) < 1e-6, "{s:?}");
+        assert!(
+            fit::kkt_violation(&p.normal(), &r.x, 0.0, W_MAX) < 1e-6,
+            "{s:?}"
+        );
     }
 }
 
@@ -224,7 +241,8 @@ fn lights_with_zero_residual_energy_fit_finite_and_bounded() {
     let power = em.integral()[0];
     for e in &f.energies {
         assert!(
-            e.iter().all(|v| v.is_finite() && *v >= 0.0 && *v < 1e-4 * power),
+            e.iter()
+                .all(|v| v.is_finite() && *v >= 0.0 && *v < 1e-4 * power),
             "{e:?}"
         );
     }
@@ -233,7 +251,8 @@ fn lights_with_zero_residual_energy_fit_finite_and_bounded() {
         for solver in [Solver::Exact, Solver::NelderMead, Solver::NelderMeadEm] {
             let r = fit::fit(&p, solver, W_MAX, NmSettings::default());
             assert!(
-                r.x.iter().all(|v| v.is_finite() && (0.0..=W_MAX).contains(v)),
+                r.x.iter()
+                    .all(|v| v.is_finite() && (0.0..=W_MAX).contains(v)),
                 "{solver:?} {s:?}: {:?}",
                 r.x
             );
@@ -264,12 +283,17 @@ fn very_wide_and_sub_pixel_lobes_keep_energy_finite_and_conserved() {
             assert!(prof.iter().all(|v| v.is_finite() && *v >= 0.0), "{width}");
         }
         let f = basis.factorize(&em);
-        assert!(f.energies.iter().flatten().all(|v| v.is_finite() && *v >= 0.0));
+        assert!(f
+            .energies
+            .iter()
+            .flatten()
+            .all(|v| v.is_finite() && *v >= 0.0));
         for s in Space::ALL {
             let p = basis.problem(&f, s);
             let r = fit::fit(&p, Solver::Exact, W_MAX, NmSettings::default());
             assert!(
-                r.x.iter().all(|v| v.is_finite() && (0.0..=W_MAX).contains(v)),
+                r.x.iter()
+                    .all(|v| v.is_finite() && (0.0..=W_MAX).contains(v)),
                 "{width} {s:?} {:?}",
                 r.x
             );
@@ -315,7 +339,10 @@ fn pca_of_a_rank_deficient_basis_is_finite_and_reports_rank() {
         assert_eq!(fit::effective_rank(&q), 1, "{s:?}");
         let obj = PcaObjective::new(&p);
         let r = nelder_mead(&obj, 3, 0.0, W_MAX, NmSettings::default());
-        assert!(r.x.iter().all(|v| v.is_finite() && (0.0..=W_MAX).contains(v)));
+        assert!(r
+            .x
+            .iter()
+            .all(|v| v.is_finite() && (0.0..=W_MAX).contains(v)));
         let e = solve_exact(&q, 0.0, W_MAX);
         assert_eq!(e.effective_rank, 1);
         assert!(p.relative_error(&e.x) <= p.relative_error(&r.x) + 1e-9);
@@ -328,7 +355,10 @@ fn pca_of_a_rank_deficient_basis_is_finite_and_reports_rank() {
     };
     let r = solve_exact(&z, 0.0, W_MAX);
     assert_eq!(r.effective_rank, 0);
-    assert!(r.x.iter().all(|v| v.is_finite() && (0.0..=W_MAX).contains(v)));
+    assert!(r
+        .x
+        .iter()
+        .all(|v| v.is_finite() && (0.0..=W_MAX).contains(v)));
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -348,7 +378,10 @@ fn assert_sh_rotation_exact(ctx: &str, r: &DMat3, order: usize) {
     ] {
         let a = sh::eval_rgb(&rc, order, d);
         let b = sh::eval_rgb(&c, order, r.transpose() * d);
-        assert!((a[0] - b[0]).abs() < 1e-9 * (1.0 + b[0].abs()), "{ctx}: {a:?} vs {b:?}");
+        assert!(
+            (a[0] - b[0]).abs() < 1e-9 * (1.0 + b[0].abs()),
+            "{ctx}: {a:?} vs {b:?}"
+        );
         assert!((a[1] - b[1]).abs() < 1e-9 * (1.0 + b[1].abs()), "{ctx}");
     }
 }
@@ -365,7 +398,10 @@ fn half_turns_about_each_axis_rotate_sh_exactly() {
         let rot = ShRotation::new(&r, 4);
         let back = rot.apply(&rot.apply(&c));
         for (a, b) in back.iter().zip(&c) {
-            assert!((a[0] - b[0]).abs() < 1e-9 && (a[2] - b[2]).abs() < 1e-9, "{name}");
+            assert!(
+                (a[0] - b[0]).abs() < 1e-9 && (a[2] - b[2]).abs() < 1e-9,
+                "{name}"
+            );
         }
     }
 }
@@ -384,7 +420,11 @@ fn near_gimbal_euler_inputs_give_orthonormal_continuous_rotations() {
         assert_sh_rotation_exact(&format!("pitch {pitch}"), &m, 4);
         if (pitch - 90.0f64).abs() < 1e-3 {
             // 1e-6 degrees of pitch move the rotation by 1.7e-8 rad: no jump at the singularity.
-            assert!(q.angle_to(&at_gimbal) < 1e-7, "jump at pitch {pitch}: {}", q.angle_to(&at_gimbal));
+            assert!(
+                q.angle_to(&at_gimbal) < 1e-7,
+                "jump at pitch {pitch}: {}",
+                q.angle_to(&at_gimbal)
+            );
         }
     }
 }
@@ -409,11 +449,14 @@ fn quaternions_that_are_not_unit_length_normalise_at_any_scale() {
     let unit = [c.w, c.x, c.y, c.z];
     for s in [1e-200, 1e-10, 0.5, 3.0, 1e10, 1e200, f64::MAX / 2.0] {
         let q = unit.map(|v| v * s);
-        let tr = RotationTrack::new(&[qkey(0.0, q)])
-            .unwrap_or_else(|e| panic!("scale {s:e}: {e}"));
+        let tr = RotationTrack::new(&[qkey(0.0, q)]).unwrap_or_else(|e| panic!("scale {s:e}: {e}"));
         assert!(tr.at(0.0).angle_to(&want) < 1e-12, "scale {s:e}");
     }
-    for bad in [[0.0; 4], [f64::NAN, 1.0, 0.0, 0.0], [f64::INFINITY, 0.0, 0.0, 0.0]] {
+    for bad in [
+        [0.0; 4],
+        [f64::NAN, 1.0, 0.0, 0.0],
+        [f64::INFINITY, 0.0, 0.0, 0.0],
+    ] {
         let e = RotationTrack::new(&[qkey(0.0, bad)]).unwrap_err();
         assert!(e.to_string().contains("rotation key 0"), "{e}");
     }
@@ -468,11 +511,16 @@ fn f16_conversion_never_produces_inf() {
     let b = BasisPhotos {
         width: 1,
         height: 1,
-        photos: vec![PhotoData::F32(vec![ok[0], ok[1], ok[2]]), PhotoData::F32(vec![ok[3], ok[4], 0.0])],
+        photos: vec![
+            PhotoData::F32(vec![ok[0], ok[1], ok[2]]),
+            PhotoData::F32(vec![ok[3], ok[4], 0.0]),
+        ],
     };
     let h = b.to_f16().unwrap();
     for p in &h.photos {
-        let PhotoData::F16(v) = p else { panic!("not f16") };
+        let PhotoData::F16(v) = p else {
+            panic!("not f16")
+        };
         assert!(v.iter().all(|x| x.is_finite()));
     }
     for (bad, sample) in [
@@ -491,7 +539,9 @@ fn f16_conversion_never_produces_inf() {
             photos: vec![PhotoData::F32(vec![1.0; 3]), PhotoData::F32(v)],
         };
         match b.to_f16() {
-            Err(RelightError::F16Overflow { index, sample: s, .. }) => {
+            Err(RelightError::F16Overflow {
+                index, sample: s, ..
+            }) => {
                 assert_eq!((index, s), (1, sample), "{bad}");
             }
             other => panic!("{bad}: {other:?}"),
@@ -522,7 +572,9 @@ fn long_f32_relight_sums_stay_close_to_the_f64_reference() {
         height: h,
         photos,
     };
-    let coefs: Vec<[f32; 3]> = (0..n).map(|k| [0.1 + (k % 7) as f32 * 0.05, 0.3, 1.0 / (1 + k) as f32]).collect();
+    let coefs: Vec<[f32; 3]> = (0..n)
+        .map(|k| [0.1 + (k % 7) as f32 * 0.05, 0.3, 1.0 / (1 + k) as f32])
+        .collect();
     let f16 = b.to_f16().unwrap();
     for basis in [&b, &f16] {
         let mut out = vec![0.0f32; w * h * 3];
@@ -533,7 +585,10 @@ fn long_f32_relight_sums_stay_close_to_the_f64_reference() {
             .zip(&r)
             .map(|(a, e)| (*a as f64 - e).abs() / e.abs().max(1e-30))
             .fold(0.0, f64::max);
-        assert!(worst < n as f64 * f32::EPSILON as f64, "worst rel err {worst}");
+        assert!(
+            worst < n as f64 * f32::EPSILON as f64,
+            "worst rel err {worst}"
+        );
         assert!(out.iter().all(|v| v.is_finite()));
         eprintln!("600-term f32 relight sum: worst rel err {worst:.2e}");
     }
@@ -548,7 +603,14 @@ fn mismatched_basis_photographs_are_errors_naming_the_photograph() {
     };
     let mut out = vec![0.0f32; 24];
     let e = relight(&b, &[[1.0; 3]; 2], &mut out).unwrap_err();
-    assert_eq!(e, RelightError::SizeMismatch { index: 1, got: 21, expected: 24 });
+    assert_eq!(
+        e,
+        RelightError::SizeMismatch {
+            index: 1,
+            got: 21,
+            expected: 24
+        }
+    );
     assert!(e.to_string().contains("photograph 1"), "{e}");
     let b = BasisPhotos {
         width: 4,
@@ -556,7 +618,13 @@ fn mismatched_basis_photographs_are_errors_naming_the_photograph() {
         photos: vec![PhotoData::F32(vec![0.0; 24])],
     };
     let e = relight(&b, &[[1.0; 3]; 2], &mut out).unwrap_err();
-    assert_eq!(e, RelightError::CountMismatch { photos: 1, coefs: 2 });
+    assert_eq!(
+        e,
+        RelightError::CountMismatch {
+            photos: 1,
+            coefs: 2
+        }
+    );
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -581,25 +649,44 @@ fn sudden_cut_in_the_em_sequence_stays_finite_and_converges() {
     );
     let a = problems_of(&procedural_em(128), &basis);
     let b = problems_of(&sky_with_sun(128, 64, 1e7), &basis);
-    let qs: Vec<Quadratic> = (0..24).map(|i| if i < 8 { a.clone() } else { b.clone() }).collect();
+    let qs: Vec<Quadratic> = (0..24)
+        .map(|i| if i < 8 { a.clone() } else { b.clone() })
+        .collect();
     let xa = solve_exact(&a, 0.0, W_MAX).x;
     let xb = solve_exact(&b, 0.0, W_MAX).x;
-    let dist = |x: &[f64], y: &[f64]| x.iter().zip(y).map(|(p, q)| (p - q).abs()).fold(0.0, f64::max);
+    let dist = |x: &[f64], y: &[f64]| {
+        x.iter()
+            .zip(y)
+            .map(|(p, q)| (p - q).abs())
+            .fold(0.0, f64::max)
+    };
     assert!(dist(&xa, &xb) > 1e-2, "the cut changes the optimum");
     for lambda in [0.0, 1e-300, 1e-6, 1.0, 1e6, 1e300, f64::MAX] {
         let mut c = CausalFit::new(lambda, W_MAX);
         let xs: Vec<Vec<f64>> = qs.iter().map(|q| c.step(q).x).collect();
         for x in xs.iter().flatten() {
-            assert!(x.is_finite() && (0.0..=W_MAX).contains(x), "causal λ {lambda:e}: {x}");
+            assert!(
+                x.is_finite() && (0.0..=W_MAX).contains(x),
+                "causal λ {lambda:e}: {x}"
+            );
         }
         if lambda <= 1e-6 {
-            assert!(dist(&xs[8], &xb) < 1e-4, "λ {lambda:e} follows the cut at once");
+            assert!(
+                dist(&xs[8], &xb) < 1e-4,
+                "λ {lambda:e} follows the cut at once"
+            );
         }
         if lambda == 1.0 {
-            assert!(dist(&xs[23], &xb) < dist(&xs[8], &xb), "λ 1 converges toward the new fit");
+            assert!(
+                dist(&xs[23], &xb) < dist(&xs[8], &xb),
+                "λ 1 converges toward the new fit"
+            );
         }
         if lambda >= 1e6 {
-            assert!(dist(&xs[23], &xa) < 1e-3, "λ {lambda:e} holds the first fit");
+            assert!(
+                dist(&xs[23], &xa) < 1e-3,
+                "λ {lambda:e} holds the first fit"
+            );
         }
         let sm = smooth_sequence(
             &qs,
@@ -610,10 +697,17 @@ fn sudden_cut_in_the_em_sequence_stays_finite_and_converges() {
             },
         );
         for x in sm.x.iter().flatten() {
-            assert!(x.is_finite() && (0.0..=W_MAX).contains(x), "smoother λ {lambda:e}: {x}");
+            assert!(
+                x.is_finite() && (0.0..=W_MAX).contains(x),
+                "smoother λ {lambda:e}: {x}"
+            );
         }
         if lambda >= 1e6 {
-            assert!(weight_flicker(&sm.x) < 1e-3, "λ {lambda:e}: {}", weight_flicker(&sm.x));
+            assert!(
+                weight_flicker(&sm.x) < 1e-3,
+                "λ {lambda:e}: {}",
+                weight_flicker(&sm.x)
+            );
         }
     }
 }
@@ -624,7 +718,11 @@ fn sudden_cut_in_the_em_sequence_stays_finite_and_converges() {
 fn arb_rotation() -> impl Strategy<Value = DMat3> {
     (-1.0f64..1.0, -1.0f64..1.0, -1.0f64..1.0, -720.0f64..720.0).prop_map(|(x, y, z, a)| {
         let ax = DVec3::new(x, y, z);
-        let ax = if ax.length() < 1e-3 { DVec3::Y } else { ax.normalize() };
+        let ax = if ax.length() < 1e-3 {
+            DVec3::Y
+        } else {
+            ax.normalize()
+        };
         DMat3::from_axis_angle(ax, a.to_radians())
     })
 }
@@ -688,7 +786,13 @@ fn small_photos() -> BasisPhotos {
         width: w,
         height: h,
         photos: (0..3)
-            .map(|k| PhotoData::F32((0..w * h * 3).map(|i| ((i * 11 + k * 5) % 17) as f32 / 2.0).collect()))
+            .map(|k| {
+                PhotoData::F32(
+                    (0..w * h * 3)
+                        .map(|i| ((i * 11 + k * 5) % 17) as f32 / 2.0)
+                        .collect(),
+                )
+            })
             .collect(),
     }
 }

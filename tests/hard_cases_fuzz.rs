@@ -26,10 +26,18 @@ fn root() -> PathBuf {
 
 fn corpus(target: &str) -> Vec<Vec<u8>> {
     let mut v = Vec::new();
-    let dirs = [root().join("fuzz/corpus").join(target), root().join("tests/data/envmaps/fuzzed").join(target)];
+    let dirs = [
+        root().join("fuzz/corpus").join(target),
+        root().join("tests/data/envmaps/fuzzed").join(target),
+    ];
     for d in dirs {
-        let Ok(rd) = std::fs::read_dir(&d) else { continue };
-        let mut paths: Vec<PathBuf> = rd.map(|e| e.unwrap().path()).filter(|p| p.is_file()).collect();
+        let Ok(rd) = std::fs::read_dir(&d) else {
+            continue;
+        };
+        let mut paths: Vec<PathBuf> = rd
+            .map(|e| e.unwrap().path())
+            .filter(|p| p.is_file())
+            .collect();
         paths.sort();
         for p in paths {
             v.push(std::fs::read(&p).unwrap());
@@ -41,10 +49,21 @@ fn corpus(target: &str) -> Vec<Vec<u8>> {
 // ---------------------------------------------------------------------------------------------
 // The entry points (the fuzz targets call the same code).
 
-fn check_map(r: Result<(relume::envmap::EnvMap, relume::envmap::io::LoadReport), relume::envmap::io::EnvError>) -> bool {
+fn check_map(
+    r: Result<
+        (relume::envmap::EnvMap, relume::envmap::io::LoadReport),
+        relume::envmap::io::EnvError,
+    >,
+) -> bool {
     match r {
         Ok((m, _)) => {
-            assert!(m.pixels().iter().flatten().all(|v| v.is_finite() && *v >= 0.0), "a loaded map holds a non-finite or negative sample");
+            assert!(
+                m.pixels()
+                    .iter()
+                    .flatten()
+                    .all(|v| v.is_finite() && *v >= 0.0),
+                "a loaded map holds a non-finite or negative sample"
+            );
             true
         }
         Err(e) => {
@@ -58,7 +77,11 @@ fn opts(b: &[u8]) -> LoadOptions {
     // The first byte picks the options, so both policies and both aspect rules are exercised.
     let k = b.last().copied().unwrap_or(0);
     LoadOptions {
-        non_finite: if k & 1 == 0 { NonFinitePolicy::Reject } else { NonFinitePolicy::Zero },
+        non_finite: if k & 1 == 0 {
+            NonFinitePolicy::Reject
+        } else {
+            NonFinitePolicy::Zero
+        },
         any_aspect: k & 2 != 0,
     }
 }
@@ -109,8 +132,24 @@ impl Rng {
 
 /// Tokens that break parsers of text formats: huge, negative, non-finite numbers, odd types.
 const TOKENS: &[&[u8]] = &[
-    b"-1", b"0", b"1e400", b"-0.0", b"nan", b"inf", b"18446744073709551616", b"4294967296", b"null", b"\"\"", b"[]", b"{}", b"true",
-    b"\"../x\"", b"\xff\xfe", b"\n[x]\n", b"65504", b"1e-320",
+    b"-1",
+    b"0",
+    b"1e400",
+    b"-0.0",
+    b"nan",
+    b"inf",
+    b"18446744073709551616",
+    b"4294967296",
+    b"null",
+    b"\"\"",
+    b"[]",
+    b"{}",
+    b"true",
+    b"\"../x\"",
+    b"\xff\xfe",
+    b"\n[x]\n",
+    b"65504",
+    b"1e-320",
 ];
 
 fn mutate(seed: &[u8], rng: &mut Rng) -> Vec<u8> {
@@ -136,7 +175,9 @@ fn mutate(seed: &[u8], rng: &mut Rng) -> Vec<u8> {
                 // Overwrite a run of digits (a number in a header or a text format) with a token.
                 let i = rng.below(len);
                 let j = (i..len).find(|&k| b[k].is_ascii_digit()).unwrap_or(i);
-                let e = (j..len).find(|&k| !b[k].is_ascii_digit() && b[k] != b'.').unwrap_or(len);
+                let e = (j..len)
+                    .find(|&k| !b[k].is_ascii_digit() && b[k] != b'.')
+                    .unwrap_or(len);
                 let t = TOKENS[rng.below(TOKENS.len())];
                 b.splice(j..e, t.iter().copied());
             }
@@ -163,12 +204,19 @@ fn mutate(seed: &[u8], rng: &mut Rng) -> Vec<u8> {
 /// Runs `f` on every seed and `mutations` mutations; panics name the input, saved for replay.
 fn replay(target: &str, mutations: usize, mut f: impl FnMut(&[u8]) -> bool) {
     let seeds = corpus(target);
-    assert!(!seeds.is_empty(), "no corpus for {target}: regenerate it (see the module docs)");
+    assert!(
+        !seeds.is_empty(),
+        "no corpus for {target}: regenerate it (see the module docs)"
+    );
     let mut rng = Rng(0x9e37_79b9_7f4a_7c15 ^ target.len() as u64);
     let (mut accepted, mut total) = (0usize, 0usize);
     let t0 = std::time::Instant::now();
     for i in 0..seeds.len() + mutations {
-        let input = if i < seeds.len() { seeds[i].clone() } else { mutate(&seeds[rng.below(seeds.len())], &mut rng) };
+        let input = if i < seeds.len() {
+            seeds[i].clone()
+        } else {
+            mutate(&seeds[rng.below(seeds.len())], &mut rng)
+        };
         match catch_unwind(AssertUnwindSafe(|| f(&input))) {
             Ok(ok) => accepted += usize::from(ok),
             Err(_) => {
@@ -179,7 +227,11 @@ fn replay(target: &str, mutations: usize, mut f: impl FnMut(&[u8]) -> bool) {
         }
         total += 1;
     }
-    eprintln!("{target}: {total} inputs ({} seeds), {accepted} accepted, no panic, {:.2} s", seeds.len(), t0.elapsed().as_secs_f64());
+    eprintln!(
+        "{target}: {total} inputs ({} seeds), {accepted} accepted, no panic, {:.2} s",
+        seeds.len(),
+        t0.elapsed().as_secs_f64()
+    );
 }
 
 #[test]
@@ -270,15 +322,28 @@ fn regenerate_fuzz_corpus() {
                 timestamp: i as f64 / 100.0,
                 label: relume_pipeline::recording::schedule_label(i, 3, t),
             };
-            let img = relume_pipeline::Image::<half::f16>::new(4, 2, relume_pipeline::Layout::Planar);
+            let img =
+                relume_pipeline::Image::<half::f16>::new(4, 2, relume_pipeline::Layout::Planar);
             wr.push(&meta, &img).unwrap();
         }
         wr.finish().unwrap();
-        put("manifest", name, &std::fs::read(d.join("manifest.json")).unwrap());
+        put(
+            "manifest",
+            name,
+            &std::fs::read(d.join("manifest.json")).unwrap(),
+        );
     }
     // Run config: the shipped example, a minimal one and one with every table.
-    put("run_config", "replay-test.toml", &std::fs::read(root().join("configs/runs/replay-test.toml")).unwrap());
-    put("run_config", "minimal.toml", b"[source]\nrecording = \"rec\"\n[basis]\nstage = \"ls253\"\nconditions = \"9+11\"\n");
+    put(
+        "run_config",
+        "replay-test.toml",
+        &std::fs::read(root().join("configs/runs/replay-test.toml")).unwrap(),
+    );
+    put(
+        "run_config",
+        "minimal.toml",
+        b"[source]\nrecording = \"rec\"\n[basis]\nstage = \"ls253\"\nconditions = \"9+11\"\n",
+    );
     put(
         "run_config",
         "full.toml",

@@ -37,7 +37,10 @@ fn small_exr(dir: &Path) -> PathBuf {
 /// Byte offset of the one-byte value of the `compression` attribute.
 fn compression_offset(b: &[u8]) -> usize {
     let key = b"compression\0compression\0\x01\0\0\0";
-    b.windows(key.len()).position(|w| w == key).expect("compression attribute") + key.len()
+    b.windows(key.len())
+        .position(|w| w == key)
+        .expect("compression attribute")
+        + key.len()
 }
 
 /// A ZIP file relabelled as DWAA (8) or DWAB (9): the DCT decoder gets data it cannot parse. The
@@ -63,7 +66,11 @@ fn dwaa_and_dwab_labels_on_zip_data_fail_cleanly() {
             }
             Ok((m, rep)) => {
                 assert_eq!(rep.compression.as_deref(), Some(name));
-                assert!(m.pixels().iter().flatten().all(|v| v.is_finite() && *v >= 0.0));
+                assert!(m
+                    .pixels()
+                    .iter()
+                    .flatten()
+                    .all(|v| v.is_finite() && *v >= 0.0));
             }
         }
     }
@@ -91,27 +98,91 @@ fn run_files_with_unknown_keys_or_out_of_range_values_name_the_field() {
     assert_eq!(r.source.recording.unwrap(), dir.path().join("rec"));
     let cases: &[(&str, &str, &[&str])] = &[
         ("unknown top-level table", "[extra]\nx = 1\n", &["extra"]),
-        ("unknown key in [fit]", "[fit]\nlamda = 1.0\n", &["lamda", "lambda"]),
-        ("unknown key in [output]", "[output]\nsinks = \"y4m:-\"\n", &["sinks"]),
+        (
+            "unknown key in [fit]",
+            "[fit]\nlamda = 1.0\n",
+            &["lamda", "lambda"],
+        ),
+        (
+            "unknown key in [output]",
+            "[output]\nsinks = \"y4m:-\"\n",
+            &["sinks"],
+        ),
         ("negative lambda", "[fit]\nlambda = -1.0\n", &["fit.lambda"]),
         ("infinite lambda", "[fit]\nlambda = inf\n", &["fit.lambda"]),
         ("NaN lambda", "[fit]\nlambda = nan\n", &["fit.lambda"]),
         ("zero w_max", "[fit]\nw_max = 0.0\n", &["fit.w_max"]),
-        ("odd work width", "[fit]\nwork_width = 33\n", &["fit.work_width"]),
-        ("huge work width", "[fit]\nwork_width = 100000\n", &["fit.work_width"]),
-        ("negative work width", "[fit]\nwork_width = -2\n", &["work_width"]),
-        ("unknown objective", "[fit]\nobjective = \"specular\"\n", &["fit.objective"]),
-        ("unknown temporal", "[fit]\ntemporal = \"kalman\"\n", &["fit.temporal"]),
-        ("zero workers", "[output]\nworkers = 0\n", &["output.workers"]),
-        ("queue too long", "[output]\nqueue = 5000\n", &["output.queue"]),
-        ("unknown run mode", "[output]\nmode = \"fast\"\n", &["output.mode"]),
-        ("smoother in a live run", "[output]\nmode = \"live\"\n[fit]\ntemporal = \"smoother\"\n", &["fit.temporal"]),
-        ("unknown demux mode", "[demux]\nmode = \"interleaved\"\n", &["demux.mode"]),
-        ("unknown gap policy", "[demux]\npolicy = \"guess\"\n", &["demux.policy"]),
-        ("unknown phase source", "[demux]\nphase = \"magic\"\n", &["demux.phase"]),
+        (
+            "odd work width",
+            "[fit]\nwork_width = 33\n",
+            &["fit.work_width"],
+        ),
+        (
+            "huge work width",
+            "[fit]\nwork_width = 100000\n",
+            &["fit.work_width"],
+        ),
+        (
+            "negative work width",
+            "[fit]\nwork_width = -2\n",
+            &["work_width"],
+        ),
+        (
+            "unknown objective",
+            "[fit]\nobjective = \"specular\"\n",
+            &["fit.objective"],
+        ),
+        (
+            "unknown temporal",
+            "[fit]\ntemporal = \"kalman\"\n",
+            &["fit.temporal"],
+        ),
+        (
+            "zero workers",
+            "[output]\nworkers = 0\n",
+            &["output.workers"],
+        ),
+        (
+            "queue too long",
+            "[output]\nqueue = 5000\n",
+            &["output.queue"],
+        ),
+        (
+            "unknown run mode",
+            "[output]\nmode = \"fast\"\n",
+            &["output.mode"],
+        ),
+        (
+            "smoother in a live run",
+            "[output]\nmode = \"live\"\n[fit]\ntemporal = \"smoother\"\n",
+            &["fit.temporal"],
+        ),
+        (
+            "unknown demux mode",
+            "[demux]\nmode = \"interleaved\"\n",
+            &["demux.mode"],
+        ),
+        (
+            "unknown gap policy",
+            "[demux]\npolicy = \"guess\"\n",
+            &["demux.policy"],
+        ),
+        (
+            "unknown phase source",
+            "[demux]\nphase = \"magic\"\n",
+            &["demux.phase"],
+        ),
         ("unknown replay form", "[source.x]\n", &["x"]),
-        ("unknown non-finite policy", "[env]\nnon_finite = \"clamp\"\n", &["clamp"]),
-        ("file and sequence", "[env]\nfile = \"a.exr\"\nsequence = [{ t = 0.0, file = \"b.exr\" }]\n", &["env.file"]),
+        (
+            "unknown non-finite policy",
+            "[env]\nnon_finite = \"clamp\"\n",
+            &["clamp"],
+        ),
+        (
+            "file and sequence",
+            "[env]\nfile = \"a.exr\"\nsequence = [{ t = 0.0, file = \"b.exr\" }]\n",
+            &["env.file"],
+        ),
         ("wrong type", "[output]\nworkers = \"two\"\n", &["workers"]),
     ];
     for (what, extra, needles) in cases {
@@ -122,7 +193,10 @@ fn run_files_with_unknown_keys_or_out_of_range_values_name_the_field() {
             .map(|_| ())
             .expect_err(what);
         let msg = format!("{e:#}");
-        assert!(msg.contains("bad.toml"), "{what}: does not name the file: {msg}");
+        assert!(
+            msg.contains("bad.toml"),
+            "{what}: does not name the file: {msg}"
+        );
         for n in *needles {
             assert!(msg.contains(n), "{what}: does not name `{n}`: {msg}");
         }
@@ -133,7 +207,11 @@ fn run_files_with_unknown_keys_or_out_of_range_values_name_the_field() {
     for (name, text, needle) in [
         ("empty.toml", "", "source"),
         ("syntax.toml", "[source\nrecording = 1", "syntax.toml"),
-        ("norec.toml", "[source]\n[basis]\nstage = \"ls253\"\nconditions = \"9+11\"\n", "source.recording"),
+        (
+            "norec.toml",
+            "[source]\n[basis]\nstage = \"ls253\"\nconditions = \"9+11\"\n",
+            "source.recording",
+        ),
     ] {
         let e = load_run(dir.path(), name, text).unwrap_err();
         let msg = format!("{e:#}");
@@ -161,7 +239,12 @@ fn frame(i: u64, n: usize) -> (FrameMeta, Image<f16>) {
     )
 }
 
-fn source(n: usize, count: u64) -> FnSource<impl FnMut() -> Result<Option<(FrameMeta, Image<f16>)>, relume_pipeline::SourceError> + Send> {
+fn source(
+    n: usize,
+    count: u64,
+) -> FnSource<
+    impl FnMut() -> Result<Option<(FrameMeta, Image<f16>)>, relume_pipeline::SourceError> + Send,
+> {
     let info = SourceInfo {
         width: W,
         height: H,
@@ -213,7 +296,8 @@ impl<S: Sink> Sink for Sabotage<S> {
 }
 
 fn ok(s: &RunSummary) {
-    s.check_accounting().unwrap_or_else(|e| panic!("{e}\n{s:#?}"));
+    s.check_accounting()
+        .unwrap_or_else(|e| panic!("{e}\n{s:#?}"));
 }
 
 fn assert_whole_exrs(dir: &Path) -> usize {
@@ -221,7 +305,10 @@ fn assert_whole_exrs(dir: &Path) -> usize {
     for e in std::fs::read_dir(dir).unwrap() {
         let p = e.unwrap().path();
         let name = p.file_name().unwrap().to_string_lossy().into_owned();
-        assert!(!name.ends_with(".tmp") && !name.starts_with('.'), "left behind: {name}");
+        assert!(
+            !name.ends_with(".tmp") && !name.starts_with('.'),
+            "left behind: {name}"
+        );
         let (m, _) = emio::load(
             &p,
             &LoadOptions {
@@ -261,7 +348,10 @@ fn exr_sink_directory_vanishing_mid_run_is_a_sink_error_naming_step_and_path() {
     .unwrap_err();
     assert!(matches!(e, RunError::Sink { step: 6, .. }), "{e}");
     let msg = e.to_string();
-    assert!(msg.contains("step 6") && msg.contains("relit.000006.exr"), "{msg}");
+    assert!(
+        msg.contains("step 6") && msg.contains("relit.000006.exr"),
+        "{msg}"
+    );
     let s = e.summary().unwrap();
     ok(s);
     assert!(s.stopped_early);
@@ -330,8 +420,11 @@ fn accounting_holds_when_a_sink_dies_after_each_injected_fault() {
             RunConfig::default(),
         )
         .unwrap_err();
-        let s = e.summary().unwrap_or_else(|| panic!("{f:?}: no summary: {e}"));
-        s.check_accounting().unwrap_or_else(|a| panic!("{f:?}: {a}\n{s:#?}"));
+        let s = e
+            .summary()
+            .unwrap_or_else(|| panic!("{f:?}: no summary: {e}"));
+        s.check_accounting()
+            .unwrap_or_else(|a| panic!("{f:?}: {a}\n{s:#?}"));
         assert!(matches!(e, RunError::Sink { step: 5, .. }), "{f:?}: {e}");
     }
 }
@@ -370,11 +463,26 @@ fn tiny_recording() -> &'static Path {
         let st = Command::new(BIN)
             .args(["capture", "--scene"])
             .arg(&scene)
-            .args(["--stage", "ls253", "--conditions", "9+11", "--frames", "400", "--fps", "100", "--no-exr", "--out"])
+            .args([
+                "--stage",
+                "ls253",
+                "--conditions",
+                "9+11",
+                "--frames",
+                "400",
+                "--fps",
+                "100",
+                "--no-exr",
+                "--out",
+            ])
             .arg(dir.path().join("rec"))
             .output()
             .unwrap();
-        assert!(st.status.success(), "capture failed: {}", String::from_utf8_lossy(&st.stderr));
+        assert!(
+            st.status.success(),
+            "capture failed: {}",
+            String::from_utf8_lossy(&st.stderr)
+        );
         dir
     })
     .path()
@@ -396,7 +504,10 @@ fn write_run(dir: &Path, sink: &str, realtime: bool) -> PathBuf {
 
 fn summary_json(stdout: &[u8]) -> serde_json::Value {
     let text = String::from_utf8_lossy(stdout);
-    let line = text.lines().last().unwrap_or_else(|| panic!("no summary on stdout: {text}"));
+    let line = text
+        .lines()
+        .last()
+        .unwrap_or_else(|| panic!("no summary on stdout: {text}"));
     serde_json::from_str(line).unwrap_or_else(|e| panic!("{e}: {line}"))
 }
 
@@ -407,7 +518,11 @@ fn check_json_accounting(v: &serde_json::Value) {
         g("used_frames") + g("dropped_frames") + g("rejected_frames"),
         "{v}"
     );
-    assert_eq!(g("output_frames"), g("time_steps") - g("skipped_steps"), "{v}");
+    assert_eq!(
+        g("output_frames"),
+        g("time_steps") - g("skipped_steps"),
+        "{v}"
+    );
 }
 
 /// The whole job end to end, no signal: 400 frames of the 21 conditions of `9+11` (9 SH, 11 lights
@@ -418,7 +533,12 @@ fn relume_process_on_a_tiny_capture_writes_every_step() {
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().join("out");
     let run = write_run(tmp.path(), &format!("exr:{}", out.display()), false);
-    let o = Command::new(BIN).arg("process").arg(&run).arg("--json").output().unwrap();
+    let o = Command::new(BIN)
+        .arg("process")
+        .arg(&run)
+        .arg("--json")
+        .output()
+        .unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let v = summary_json(&o.stdout);
     check_json_accounting(&v);
@@ -434,8 +554,18 @@ fn dir_exrs(dir: &Path) -> usize {
     for e in std::fs::read_dir(dir).unwrap() {
         let p = e.unwrap().path();
         let name = p.file_name().unwrap().to_string_lossy().into_owned();
-        assert!(!name.ends_with(".tmp") && !name.starts_with('.'), "left behind: {name}");
-        let (m, _) = emio::load(&p, &LoadOptions { any_aspect: true, ..Default::default() }).unwrap_or_else(|e| panic!("{name}: {e}"));
+        assert!(
+            !name.ends_with(".tmp") && !name.starts_with('.'),
+            "left behind: {name}"
+        );
+        let (m, _) = emio::load(
+            &p,
+            &LoadOptions {
+                any_aspect: true,
+                ..Default::default()
+            },
+        )
+        .unwrap_or_else(|e| panic!("{name}: {e}"));
         assert_eq!((m.width(), m.height()), (32, 32), "{name}");
         assert!(m.pixels().iter().flatten().all(|v| v.is_finite()), "{name}");
         n += 1;
@@ -462,21 +592,39 @@ fn sigint_and_sigterm_mid_run_stop_cleanly_with_whole_frames_and_a_summary() {
         let t0 = Instant::now();
         // Wait for the second frame on disk, then signal.
         while std::fs::read_dir(&out).map_or(0, |d| d.count()) < 2 {
-            assert!(t0.elapsed() < Duration::from_secs(60), "SIG{sig}: no output appeared");
+            assert!(
+                t0.elapsed() < Duration::from_secs(60),
+                "SIG{sig}: no output appeared"
+            );
             std::thread::sleep(Duration::from_millis(20));
         }
-        let st = Command::new("kill").arg(format!("-{sig}")).arg(child.id().to_string()).status().unwrap();
+        let st = Command::new("kill")
+            .arg(format!("-{sig}"))
+            .arg(child.id().to_string())
+            .status()
+            .unwrap();
         assert!(st.success());
         let o = child.wait_with_output().unwrap();
         let stderr = String::from_utf8_lossy(&o.stderr);
-        assert!(o.status.success(), "SIG{sig}: exit {:?}: {stderr}", o.status);
+        assert!(
+            o.status.success(),
+            "SIG{sig}: exit {:?}: {stderr}",
+            o.status
+        );
         let v = summary_json(&o.stdout);
         check_json_accounting(&v);
         assert_eq!(v["stopped_early"], true, "SIG{sig}: {v}");
         let written = v["output_frames"].as_u64().unwrap();
         assert!(written < 19, "SIG{sig}: the run was not cut short: {v}");
-        assert_eq!(dir_exrs(&out) as u64, written, "SIG{sig}: files on disk = frames in the summary");
-        eprintln!("SIG{sig}: stopped after {written} of 19 steps in {:.2} s", t0.elapsed().as_secs_f64());
+        assert_eq!(
+            dir_exrs(&out) as u64,
+            written,
+            "SIG{sig}: files on disk = frames in the summary"
+        );
+        eprintln!(
+            "SIG{sig}: stopped after {written} of 19 steps in {:.2} s",
+            t0.elapsed().as_secs_f64()
+        );
     }
 }
 

@@ -7,10 +7,18 @@ use relume::envmap::io::{load_exr_bytes, LoadOptions, NonFinitePolicy};
 fuzz_target!(|data: &[u8]| {
     let k = data.last().copied().unwrap_or(0);
     let opts = LoadOptions {
-        non_finite: if k & 1 == 0 { NonFinitePolicy::Reject } else { NonFinitePolicy::Zero },
+        non_finite: if k & 1 == 0 {
+            NonFinitePolicy::Reject
+        } else {
+            NonFinitePolicy::Zero
+        },
         any_aspect: k & 2 != 0,
     };
     if let Ok((m, _)) = load_exr_bytes(data, std::path::Path::new("fuzz.exr"), &opts) {
-        assert!(m.pixels().iter().flatten().all(|v| v.is_finite() && *v >= 0.0));
+        assert!(m
+            .pixels()
+            .iter()
+            .flatten()
+            .all(|v| v.is_finite() && *v >= 0.0));
     }
 });
