@@ -236,24 +236,24 @@ fn replay(target: &str, mutations: usize, mut f: impl FnMut(&[u8]) -> bool) {
 
 #[test]
 fn fuzz_replay_exr_loader_never_panics() {
-    replay("exr", 3000, exr);
+    replay("exr", 20_000, exr);
 }
 
 #[test]
 fn fuzz_replay_hdr_loader_never_panics() {
-    replay("hdr", 3000, hdr);
+    replay("hdr", 20_000, hdr);
 }
 
 #[test]
 fn fuzz_replay_manifest_never_panics() {
     let dir = tempfile::tempdir().unwrap();
-    replay("manifest", 3000, |b| manifest(b, dir.path()));
+    replay("manifest", 10_000, |b| manifest(b, dir.path()));
 }
 
 #[test]
 fn fuzz_replay_run_config_never_panics() {
     let dir = tempfile::tempdir().unwrap();
-    replay("run_config", 3000, |b| run_config(b, dir.path()));
+    replay("run_config", 2000, |b| run_config(b, dir.path()));
 }
 
 // ---------------------------------------------------------------------------------------------

@@ -63,9 +63,11 @@ fn dwaa_and_dwab_labels_on_zip_data_fail_cleanly() {
                     "{name}: {e:?}"
                 );
                 assert!(e.to_string().contains(&*p.to_string_lossy()), "{e}");
+                eprintln!("{name}: {e}");
             }
             Ok((m, rep)) => {
                 assert_eq!(rep.compression.as_deref(), Some(name));
+                eprintln!("{name}: decoded to a finite map");
                 assert!(m
                     .pixels()
                     .iter()
