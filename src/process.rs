@@ -309,6 +309,28 @@ impl RunFile {
         if !self.env.sequence.is_empty() && self.env.file.is_some() {
             return Err(bad("env.file", "(with env.sequence)".into(), "either env.file or env.sequence"));
         }
+        // Orientations: a NaN or infinite angle or time would rotate the EM into NaN (the relit
+        // frames with it), and an unbounded spin asks `RotationTrack::spin_y` for a key every 90°.
+        if !self.env.yaw_deg.is_finite() {
+            return Err(bad("env.yaw_deg", self.env.yaw_deg.to_string(), "a finite number of degrees"));
+        }
+        if let Some(s) = self.env.spin_deg_per_s {
+            if !(s.is_finite() && s.abs() <= 36_000.0) {
+                return Err(bad("env.spin_deg_per_s", s.to_string(), "finite, |v| <= 36000 (100 turns per second)"));
+            }
+        }
+        for (i, k) in self.env.rotation.iter().enumerate() {
+            let nums = [Some(k.t), k.yaw_deg, k.angle_deg].into_iter().flatten().chain(k.euler_deg.into_iter().flatten()).chain(k.quaternion.into_iter().flatten()).chain(k.axis.into_iter().flatten());
+            if let Some(v) = nums.into_iter().find(|v| !v.is_finite()) {
+                return Err(RunFileError::Value { path: path.into(), field: "env.rotation", value: format!("key {i}: {v}"), allowed: "finite times, angles, quaternions and axes" });
+            }
+        }
+        if let Some((i, e)) = self.env.sequence.iter().enumerate().find(|(_, e)| !e.t.is_finite()) {
+            return Err(RunFileError::Value { path: path.into(), field: "env.sequence", value: format!("entry {i}: t = {}", e.t), allowed: "finite times" });
+        }
+        if !self.output.exposure.is_finite() {
+            return Err(bad("output.exposure", self.output.exposure.to_string(), "a finite number of stops"));
+        }
         if let Some(f) = &self.source.form {
             if !["auto", "fast", "exr"].contains(&f.as_str()) {
                 return Err(bad("source.form", f.clone(), "auto, fast, exr"));
