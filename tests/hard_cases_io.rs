@@ -185,6 +185,26 @@ fn run_files_with_unknown_keys_or_out_of_range_values_name_the_field() {
             "[env]\nfile = \"a.exr\"\nsequence = [{ t = 0.0, file = \"b.exr\" }]\n",
             &["env.file"],
         ),
+        ("NaN yaw", "[env]\nyaw_deg = nan\n", &["env.yaw_deg"]),
+        ("infinite spin", "[env]\nspin_deg_per_s = inf\n", &["env.spin_deg_per_s"]),
+        ("spin too fast", "[env]\nspin_deg_per_s = 1e12\n", &["env.spin_deg_per_s"]),
+        (
+            "NaN Euler angle in a key",
+            "[env]\nrotation = [{ t = 0.0, yaw_deg = 0.0 }, { t = 1.0, euler_deg = [nan, 0.0, 0.0] }]\n",
+            &["env.rotation", "key 1"],
+        ),
+        (
+            "infinite axis angle",
+            "[env]\nrotation = [{ t = 0.0, axis = [0.0, 1.0, 0.0], angle_deg = inf }]\n",
+            &["env.rotation", "key 0"],
+        ),
+        ("NaN key time", "[env]\nrotation = [{ t = nan }]\n", &["env.rotation"]),
+        (
+            "infinite sequence time",
+            "[env]\nsequence = [{ t = inf, file = \"a.exr\" }]\n",
+            &["env.sequence", "entry 0"],
+        ),
+        ("NaN exposure", "[output]\nexposure = nan\n", &["output.exposure"]),
         ("wrong type", "[output]\nworkers = \"two\"\n", &["workers"]),
     ];
     for (what, extra, needles) in cases {
@@ -645,4 +665,30 @@ fn relume_process_into_dev_full_fails_naming_the_device() {
     assert!(stderr.contains("/dev/full"), "{stderr}");
     assert!(!stderr.contains("panicked"), "{stderr}");
     assert!(stderr.contains("frames: input"), "no summary: {stderr}");
+}
+
+/// `spin_deg_per_s = inf` in a run file made `relume process` panic ("capacity overflow": a key
+/// every 90° of an infinite turn) and `yaw_deg = nan` ran to the end on a NaN rotation; both are
+/// now refused by `RunFile::load`, naming the field, before anything is read or written.
+#[test]
+fn relume_process_with_non_finite_orientation_is_a_field_error_not_a_panic() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("out");
+    for (env, field) in [
+        ("spin_deg_per_s = inf", "env.spin_deg_per_s"),
+        ("yaw_deg = nan", "env.yaw_deg"),
+    ] {
+        let run = write_run(tmp.path(), &format!("exr:{}", out.display()), false);
+        let text = std::fs::read_to_string(&run).unwrap();
+        std::fs::write(&run, format!("{text}[env]\n{env}\n")).unwrap();
+        let o = Command::new(BIN).arg("process").arg(&run).output().unwrap();
+        let stderr = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success(), "{env}: {stderr}");
+        assert!(!stderr.contains("panicked"), "{env}: {stderr}");
+        assert!(
+            stderr.contains(field) && stderr.contains("run.toml"),
+            "{env}: {stderr}"
+        );
+        assert!(!out.exists(), "{env}: nothing written");
+    }
 }
