@@ -78,6 +78,44 @@ fn dwaa_and_dwab_labels_on_zip_data_fail_cleanly() {
     }
 }
 
+/// The smallest maps as files: 2×1 and 4×2 load; 1×1 is not 2:1 and says so (it loads with
+/// `any_aspect`); an all-zero map loads as zeros.
+#[test]
+fn tiny_em_files_load_or_name_the_aspect_ratio() {
+    let dir = tempfile::tempdir().unwrap();
+    for (w, h) in [(2usize, 1usize), (4, 2), (1, 1)] {
+        for half in [true, false] {
+            let m = EnvMap::from_pixels(w, h, (0..w * h).map(|i| [i as f32, 0.0, 1.0]).collect());
+            let p = dir.path().join(format!("m{w}x{h}_{half}.exr"));
+            emio::write_exr(&p, &m, half).unwrap();
+            match emio::load(&p, &LoadOptions::default()) {
+                Ok((got, _)) => assert_eq!(got, m, "{w}x{h}"),
+                Err(EnvError::AspectRatio {
+                    width: 1,
+                    height: 1,
+                    ..
+                }) if w == 1 => {
+                    let (got, _) = emio::load(
+                        &p,
+                        &LoadOptions {
+                            any_aspect: true,
+                            ..Default::default()
+                        },
+                    )
+                    .unwrap();
+                    assert_eq!(got, m);
+                }
+                Err(e) => panic!("{w}x{h}: {e}"),
+            }
+        }
+    }
+    let p = dir.path().join("zeros.exr");
+    emio::write_exr(&p, &EnvMap::black(64, 32), true).unwrap();
+    let (z, rep) = emio::load(&p, &LoadOptions::default()).unwrap();
+    assert!(z.pixels().iter().flatten().all(|v| *v == 0.0));
+    assert_eq!((rep.negatives_clamped, rep.non_finite_replaced), (0, 0));
+}
+
 /// A run file: the smallest valid one, then one broken field at a time.
 const RUN_OK: &str = r#"
 [source]
