@@ -113,10 +113,11 @@ impl Source for ReplaySource {
             fps: m.fps,
             conditions: Some(m.conditions.iter().map(|c| c.name.clone()).collect()),
             tracking_period: m.tracking_period,
+            // An empty recording is vacuously labelled (it has no frame whose label is unknown).
             labelled: !self.strip_labels
                 && m.frames
                     .first()
-                    .is_some_and(|f| f.condition != Label::Unknown),
+                    .is_none_or(|f| f.condition != Label::Unknown),
         }
     }
 
