@@ -730,3 +730,64 @@ fn relume_process_with_non_finite_orientation_is_a_field_error_not_a_panic() {
         assert!(!out.exists(), "{env}: nothing written");
     }
 }
+
+/// A capture of zero frames (`relume capture --frames 0`) is a valid, empty recording: `relume
+/// process` ends with an all-zero summary and exit 0. Before the fix it failed with "the source's
+/// frames are unlabelled; use PhaseSource::Tracking or ::Signature", which was wrong for the file.
+#[test]
+fn relume_process_on_an_empty_capture_is_an_empty_run_not_a_label_error() {
+    let tmp = tempfile::tempdir().unwrap();
+    let scene = tmp.path().join("scene.toml");
+    std::fs::write(&scene, SCENE).unwrap();
+    let rec = tmp.path().join("empty");
+    let st = Command::new(BIN)
+        .args(["capture", "--scene"])
+        .arg(&scene)
+        .args([
+            "--stage",
+            "ls253",
+            "--conditions",
+            "9+11",
+            "--frames",
+            "0",
+            "--no-exr",
+            "--out",
+        ])
+        .arg(&rec)
+        .output()
+        .unwrap();
+    assert!(
+        st.status.success(),
+        "{}",
+        String::from_utf8_lossy(&st.stderr)
+    );
+    for temporal in ["causal", "smoother"] {
+        let run = tmp.path().join("run.toml");
+        std::fs::write(
+            &run,
+            format!(
+                "[source]\nrecording = {rec:?}\n[basis]\nstage = \"ls253\"\nconditions = \"9+11\"\n\
+                 [fit]\nwork_width = 8\ntemporal = \"{temporal}\"\n[output]\nsink = \"y4m:/dev/null\"\n"
+            ),
+        )
+        .unwrap();
+        let o = Command::new(BIN)
+            .arg("process")
+            .arg(&run)
+            .arg("--json")
+            .output()
+            .unwrap();
+        assert!(
+            o.status.success(),
+            "{temporal}: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+        let v = summary_json(&o.stdout);
+        check_json_accounting(&v);
+        assert_eq!(
+            (v["input_frames"].as_u64(), v["output_frames"].as_u64()),
+            (Some(0), Some(0)),
+            "{v}"
+        );
+    }
+}
