@@ -529,7 +529,7 @@ fn tiny_recording() -> &'static Path {
                 "--conditions",
                 "9+11",
                 "--frames",
-                "400",
+                "401",
                 "--fps",
                 "100",
                 "--no-exr",
@@ -585,9 +585,9 @@ fn check_json_accounting(v: &serde_json::Value) {
     );
 }
 
-/// The whole job end to end, no signal: 400 frames of the 21 conditions of `9+11` (9 SH, 11 lights
-/// and the uniform frame) are 19 whole cycles and one frame: 19 steps written, the trailing partial
-/// cycle skipped and its frame counted as dropped.
+/// The whole job end to end, no signal: 401 frames of the 20 conditions of `9+11` (9 SH patterns,
+/// `Y_00` being the uniform light, and 11 lights) are 20 whole cycles and one frame: 20 steps
+/// written, the trailing partial cycle skipped and its frame counted as dropped.
 #[test]
 fn relume_process_on_a_tiny_capture_writes_every_step() {
     let tmp = tempfile::tempdir().unwrap();
@@ -602,11 +602,11 @@ fn relume_process_on_a_tiny_capture_writes_every_step() {
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let v = summary_json(&o.stdout);
     check_json_accounting(&v);
-    assert_eq!(v["output_frames"], 19, "{v}");
+    assert_eq!(v["output_frames"], 20, "{v}");
     assert_eq!(v["skipped_steps"], 1, "{v}");
     assert_eq!(v["dropped_frames"], 1, "{v}");
     assert_eq!(v["stopped_early"], false);
-    assert_eq!(dir_exrs(&out), 19);
+    assert_eq!(dir_exrs(&out), 20);
 }
 
 fn dir_exrs(dir: &Path) -> usize {
@@ -675,14 +675,14 @@ fn sigint_and_sigterm_mid_run_stop_cleanly_with_whole_frames_and_a_summary() {
         check_json_accounting(&v);
         assert_eq!(v["stopped_early"], true, "SIG{sig}: {v}");
         let written = v["output_frames"].as_u64().unwrap();
-        assert!(written < 19, "SIG{sig}: the run was not cut short: {v}");
+        assert!(written < 20, "SIG{sig}: the run was not cut short: {v}");
         assert_eq!(
             dir_exrs(&out) as u64,
             written,
             "SIG{sig}: files on disk = frames in the summary"
         );
         eprintln!(
-            "SIG{sig}: stopped after {written} of 19 steps in {:.2} s",
+            "SIG{sig}: stopped after {written} of 20 steps in {:.2} s",
             t0.elapsed().as_secs_f64()
         );
     }
