@@ -505,7 +505,7 @@ fn main() -> Result<()> {
             let (img, x) = relume::photos::relight_dir(&args)?;
             img.write_exr(&out)?;
             if let Some(p) = &png {
-                relume::sim::image::Image::write_png_row(&[&img], exposure, p)?;
+                relume::sim::image::Image::write_png_row(&[&img], 2f32.powf(exposure), p)?;
             }
             let w: Vec<String> = x.iter().map(|v| format!("{v:.3}")).collect();
             eprintln!("wrote {} (weights after edits: [{}])", out.display(), w.join(", "));
