@@ -332,7 +332,12 @@ fn demo(out: &std::path::Path, frames: u64, fit: &FitArgs) -> Result<()> {
     // 1. The fit table on the built-in EM.
     let em = procedural_em(512);
     println!("== 1. factorise + fit (relume fit)");
-    run_fit(&em, "built-in procedural EM (sky + sun + window)", fit, None)?;
+    run_fit(
+        &em,
+        "built-in procedural EM (sky + sun + window)",
+        fit,
+        None,
+    )?;
     let em_path = out.join("builtin_em.exr");
     io::write_exr(&em_path, &em, false)?;
     // 2. The simulated subject relit three ways against the ground truth (paper Fig. 1).
@@ -346,9 +351,14 @@ fn demo(out: &std::path::Path, frames: u64, fit: &FitArgs) -> Result<()> {
         json: false,
         png: Some(png.clone()),
     })?;
-    println!("  wrote {} (SH only | local only | fitted | ground truth)", png.display());
+    println!(
+        "  wrote {} (SH only | local only | fitted | ground truth)",
+        png.display()
+    );
     // 3. A recorded time-multiplexed performance, relit by the streaming pipeline.
-    println!("\n== 3. record a moving performance and relight it (relume capture + relume process)");
+    println!(
+        "\n== 3. record a moving performance and relight it (relume capture + relume process)"
+    );
     let rec = out.join("capture");
     if rec.exists() {
         std::fs::remove_dir_all(&rec).with_context(|| format!("clearing {}", rec.display()))?;
@@ -358,22 +368,53 @@ fn demo(out: &std::path::Path, frames: u64, fit: &FitArgs) -> Result<()> {
     scene.camera.height = 128;
     let stage = simcli::load_stage("ls253")?;
     let set = SetSpec::load("9+11")?.build(&stage);
-    let spec = capture::CaptureSpec { frames, fps: 240.0, write_exr: false, write_fast: true, ..Default::default() };
+    let spec = capture::CaptureSpec {
+        frames,
+        fps: 240.0,
+        write_exr: false,
+        write_fast: true,
+        ..Default::default()
+    };
     capture::write_capture(&scene, &stage, &set, &spec, &rec)?;
     let relit = out.join("relit");
     let run = relume::process::RunFile {
-        source: relume::process::SourceCfg { recording: Some(rec.clone()), ..Default::default() },
-        demux: relume::process::DemuxCfg { mode: "sliding".into(), ..Default::default() },
-        basis: relume::process::BasisCfg { stage: "ls253".into(), conditions: "9+11".into() },
-        env: relume::process::EnvCfg { file: Some(em_path), spin_deg_per_s: Some(120.0), ..Default::default() },
+        source: relume::process::SourceCfg {
+            recording: Some(rec.clone()),
+            ..Default::default()
+        },
+        demux: relume::process::DemuxCfg {
+            mode: "sliding".into(),
+            ..Default::default()
+        },
+        basis: relume::process::BasisCfg {
+            stage: "ls253".into(),
+            conditions: "9+11".into(),
+        },
+        env: relume::process::EnvCfg {
+            file: Some(em_path),
+            spin_deg_per_s: Some(120.0),
+            ..Default::default()
+        },
         fit: relume::process::FitCfg::default(),
-        output: relume::process::OutputCfg { sink: format!("png:{}", relit.display()), ..Default::default() },
+        output: relume::process::OutputCfg {
+            sink: format!("png:{}", relit.display()),
+            ..Default::default()
+        },
         ..Default::default()
     };
-    let o = relume::process::build_and_run(run, std::path::Path::new("(built-in demo run)"), &Default::default(), relume_pipeline::run::StopFlag::new())?;
+    let o = relume::process::build_and_run(
+        run,
+        std::path::Path::new("(built-in demo run)"),
+        &Default::default(),
+        relume_pipeline::run::StopFlag::new(),
+    )?;
     o.summary.check_accounting().context("run accounting")?;
     println!("{}", o.summary);
-    println!("  wrote {} relit frames to {} (EM turning at 120 deg/s, causal temporal fit)", o.summary.output_frames, relit.display());
+    println!(
+        "  wrote {} relit frames to {} (EM turning at 120 deg/s, causal temporal fit)",
+        o.summary.output_frames,
+        relit.display()
+    );
     Ok(())
 }
 
@@ -415,11 +456,39 @@ fn main() -> Result<()> {
                 Some(serde_json::to_value(&rep)?),
             )
         }
-        Cmd::Process { run, sink, realtime, mode, lambda, temporal, edits, control: Some(addr), .. } => {
-            let ov = relume::process::Overrides { sink, realtime, mode, lambda, temporal, edits, controls: None };
+        Cmd::Process {
+            run,
+            sink,
+            realtime,
+            mode,
+            lambda,
+            temporal,
+            edits,
+            control: Some(addr),
+            ..
+        } => {
+            let ov = relume::process::Overrides {
+                sink,
+                realtime,
+                mode,
+                lambda,
+                temporal,
+                edits,
+                controls: None,
+            };
             relume::control::run_with_control(&run, ov, &addr)
         }
-        Cmd::Process { run, sink, realtime, mode, lambda, temporal, json, edits, control: None } => {
+        Cmd::Process {
+            run,
+            sink,
+            realtime,
+            mode,
+            lambda,
+            temporal,
+            json,
+            edits,
+            control: None,
+        } => {
             let file = relume::process::RunFile::load(&run)?;
             let stop = relume_pipeline::run::StopFlag::new();
             stop.install_signal_handlers()
@@ -491,30 +560,82 @@ fn main() -> Result<()> {
             eprintln!("wrote {}", s.report.display());
             Ok(())
         }
-        Cmd::Relight { photos, env, edits, edit_file, objective, w_max, work_width, out, png, exposure } => {
-            let objective = Space::parse(&objective).with_context(|| format!("--objective {objective}: expected em, diffuse or glossy"))?;
+        Cmd::Relight {
+            photos,
+            env,
+            edits,
+            edit_file,
+            objective,
+            w_max,
+            work_width,
+            out,
+            png,
+            exposure,
+        } => {
+            let objective = Space::parse(&objective).with_context(|| {
+                format!("--objective {objective}: expected em, diffuse or glossy")
+            })?;
             let (em, _) = io::load(&env, &Default::default())?;
             let mut list = Vec::new();
             if let Some(f) = &edit_file {
                 list.extend(relume::edits::EditFile::load(f)?.edit_set().edits);
             }
             for e in &edits {
-                list.push(relume::edits::parse_edit_spec(e).with_context(|| format!("--edit {e}"))?);
+                list.push(
+                    relume::edits::parse_edit_spec(e).with_context(|| format!("--edit {e}"))?,
+                );
             }
-            let args = relume::photos::RelightArgs { photos, env: em, objective, w_max, work_width, edits: relume::edits::EditSet::new(list) };
+            let args = relume::photos::RelightArgs {
+                photos,
+                env: em,
+                objective,
+                w_max,
+                work_width,
+                edits: relume::edits::EditSet::new(list),
+            };
             let (img, x) = relume::photos::relight_dir(&args)?;
             img.write_exr(&out)?;
             if let Some(p) = &png {
                 relume::sim::image::Image::write_png_row(&[&img], 2f32.powf(exposure), p)?;
             }
             let w: Vec<String> = x.iter().map(|v| format!("{v:.3}")).collect();
-            eprintln!("wrote {} (weights after edits: [{}])", out.display(), w.join(", "));
+            eprintln!(
+                "wrote {} (weights after edits: [{}])",
+                out.display(),
+                w.join(", ")
+            );
             Ok(())
         }
-        Cmd::Eval { scene, stage, env, budget, sh_order, width_deg, objective, work_width, png, json } => {
-            let objective = Space::parse(&objective).with_context(|| format!("--objective {objective}: expected em, diffuse or glossy"))?;
-            let settings = relume::sim::eval::EvalSettings { budget, sh_order, width_deg, work_width, objective };
-            relume::sim::cli::run_eval(&relume::sim::cli::EvalArgs { scene, stage, env, settings, json, png })
+        Cmd::Eval {
+            scene,
+            stage,
+            env,
+            budget,
+            sh_order,
+            width_deg,
+            objective,
+            work_width,
+            png,
+            json,
+        } => {
+            let objective = Space::parse(&objective).with_context(|| {
+                format!("--objective {objective}: expected em, diffuse or glossy")
+            })?;
+            let settings = relume::sim::eval::EvalSettings {
+                budget,
+                sh_order,
+                width_deg,
+                work_width,
+                objective,
+            };
+            relume::sim::cli::run_eval(&relume::sim::cli::EvalArgs {
+                scene,
+                stage,
+                env,
+                settings,
+                json,
+                png,
+            })
         }
         Cmd::Demo { out, frames, fit } => demo(&out, frames, &fit),
     }

@@ -19,11 +19,21 @@ use std::path::{Path, PathBuf};
 #[non_exhaustive]
 pub enum PhotosError {
     #[error("{path}: cannot read: {source}")]
-    Io { path: PathBuf, source: std::io::Error },
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
     #[error("{path}: {message}")]
     Invalid { path: PathBuf, message: String },
     #[error("{path}: photograph {name} is {got_w}x{got_h}, the first one {want_w}x{want_h}; every basis photograph must have one size")]
-    SizeMismatch { path: PathBuf, name: String, got_w: usize, got_h: usize, want_w: usize, want_h: usize },
+    SizeMismatch {
+        path: PathBuf,
+        name: String,
+        got_w: usize,
+        got_h: usize,
+        want_w: usize,
+        want_h: usize,
+    },
 }
 
 #[derive(Deserialize)]
@@ -71,13 +81,30 @@ pub struct PhotoBasis {
 /// Missing or malformed index, unknown condition kinds, unreadable or mismatched photographs.
 pub fn load_dir(dir: &Path) -> Result<PhotoBasis, PhotosError> {
     let ipath = dir.join("index.json");
-    let text = std::fs::read(&ipath).map_err(|source| PhotosError::Io { path: ipath.clone(), source })?;
-    let idx: Index = serde_json::from_slice(&text).map_err(|e| PhotosError::Invalid { path: ipath.clone(), message: e.to_string() })?;
-    let inv = |m: String| PhotosError::Invalid { path: ipath.clone(), message: m };
-    if idx.stage.directions.len() != idx.stage.solid_angles.len() || idx.stage.directions.is_empty() {
-        return Err(inv("stage.directions and stage.solid_angles must be non-empty and of one length".into()));
+    let text = std::fs::read(&ipath).map_err(|source| PhotosError::Io {
+        path: ipath.clone(),
+        source,
+    })?;
+    let idx: Index = serde_json::from_slice(&text).map_err(|e| PhotosError::Invalid {
+        path: ipath.clone(),
+        message: e.to_string(),
+    })?;
+    let inv = |m: String| PhotosError::Invalid {
+        path: ipath.clone(),
+        message: m,
+    };
+    if idx.stage.directions.len() != idx.stage.solid_angles.len() || idx.stage.directions.is_empty()
+    {
+        return Err(inv(
+            "stage.directions and stage.solid_angles must be non-empty and of one length".into(),
+        ));
     }
-    let dirs: Vec<DVec3> = idx.stage.directions.iter().map(|d| DVec3::from_array(*d)).collect();
+    let dirs: Vec<DVec3> = idx
+        .stage
+        .directions
+        .iter()
+        .map(|d| DVec3::from_array(*d))
+        .collect();
     let mut conditions = Vec::new();
     let mut lights = Vec::new();
     let mut light_power = Vec::new();
@@ -88,35 +115,67 @@ pub fn load_dir(dir: &Path) -> Result<PhotoBasis, PhotosError> {
     for p in &idx.photos {
         match p.kind.as_str() {
             "sh" => {
-                let (Some(order), Some(k), Some(scale), Some(offset)) = (p.order, p.index, p.scale, p.offset) else {
-                    return Err(inv(format!("photo {}: an SH photograph needs order, index, scale and offset", p.name)));
+                let (Some(order), Some(k), Some(scale), Some(offset)) =
+                    (p.order, p.index, p.scale, p.offset)
+                else {
+                    return Err(inv(format!(
+                        "photo {}: an SH photograph needs order, index, scale and offset",
+                        p.name
+                    )));
                 };
                 sh_order = Some(order);
                 if sh_patterns.len() <= k {
-                    sh_patterns.resize(k + 1, StagePattern { scale: 0.0, offset: 0.0 });
+                    sh_patterns.resize(
+                        k + 1,
+                        StagePattern {
+                            scale: 0.0,
+                            offset: 0.0,
+                        },
+                    );
                 }
                 sh_patterns[k] = StagePattern { scale, offset };
                 conditions.push(Condition::Sh(k));
             }
             "local" => {
                 let (Some(d), Some(w)) = (p.dir, p.width_deg) else {
-                    return Err(inv(format!("photo {}: a local-light photograph needs dir and width_deg", p.name)));
+                    return Err(inv(format!(
+                        "photo {}: a local-light photograph needs dir and width_deg",
+                        p.name
+                    )));
                 };
                 let mut l = LocalLight::gaussian(DVec3::from_array(d), w);
                 l.name = Some(format!("L{}", lights.len()));
-                light_power.push(dirs.iter().zip(&idx.stage.solid_angles).map(|(dj, o)| l.eval(*dj) * o).sum());
+                light_power.push(
+                    dirs.iter()
+                        .zip(&idx.stage.solid_angles)
+                        .map(|(dj, o)| l.eval(*dj) * o)
+                        .sum(),
+                );
                 conditions.push(Condition::Local(lights.len()));
                 lights.push(l);
             }
             "uniform" => conditions.push(Condition::Local(usize::MAX)),
-            other => return Err(inv(format!("photo {}: kind `{other}` is not part of a relighting basis (sh, local, uniform)", p.name))),
+            other => return Err(inv(format!(
+                "photo {}: kind `{other}` is not part of a relighting basis (sh, local, uniform)",
+                p.name
+            ))),
         }
         let path = dir.join(&p.file);
-        let img = Image::read_exr(&path).map_err(|e| PhotosError::Invalid { path: path.clone(), message: e.to_string() })?;
+        let img = Image::read_exr(&path).map_err(|e| PhotosError::Invalid {
+            path: path.clone(),
+            message: e.to_string(),
+        })?;
         match size {
             None => size = Some((img.width, img.height)),
             Some((w, h)) if (w, h) != (img.width, img.height) => {
-                return Err(PhotosError::SizeMismatch { path, name: p.name.clone(), got_w: img.width, got_h: img.height, want_w: w, want_h: h });
+                return Err(PhotosError::SizeMismatch {
+                    path,
+                    name: p.name.clone(),
+                    got_w: img.width,
+                    got_h: img.height,
+                    want_w: w,
+                    want_h: h,
+                });
             }
             _ => {}
         }
@@ -124,9 +183,24 @@ pub fn load_dir(dir: &Path) -> Result<PhotoBasis, PhotosError> {
     }
     let (width, height) = size.ok_or_else(|| inv("no photographs".into()))?;
     if sh_order.is_some() && !conditions.contains(&Condition::Sh(0)) {
-        return Err(inv("SH photographs without sh_00 (the uniform light, needed to undo the offsets)".into()));
+        return Err(inv(
+            "SH photographs without sh_00 (the uniform light, needed to undo the offsets)".into(),
+        ));
     }
-    Ok(PhotoBasis { photos: BasisPhotos { width, height, photos }, plan: RelightPlan { conditions, sh_patterns, light_power }, lights, sh_order })
+    Ok(PhotoBasis {
+        photos: BasisPhotos {
+            width,
+            height,
+            photos,
+        },
+        plan: RelightPlan {
+            conditions,
+            sh_patterns,
+            light_power,
+        },
+        lights,
+        sh_order,
+    })
 }
 
 /// Settings of `relume relight`.
@@ -146,18 +220,44 @@ pub struct RelightArgs {
 /// Reading the photographs, bad edits, kernel size mismatches.
 pub fn relight_dir(a: &RelightArgs) -> anyhow::Result<(Image, Vec<f64>)> {
     let pb = load_dir(&a.photos)?;
-    let basis = Basis::new(BasisConfig { sh_order: pb.sh_order, lights: pb.lights.clone() }, a.work_width, a.work_width / 2);
+    let basis = Basis::new(
+        BasisConfig {
+            sh_order: pb.sh_order,
+            lights: pb.lights.clone(),
+        },
+        a.work_width,
+        a.work_width / 2,
+    );
     let f = basis.factorize(&a.env);
-    let r = fit(&basis.problem(&f, a.objective), Solver::Exact, a.w_max, NmSettings::default());
+    let r = fit(
+        &basis.problem(&f, a.objective),
+        Solver::Exact,
+        a.w_max,
+        NmSettings::default(),
+    );
     let mut x = r.x;
     let mut energies = f.energies.clone();
     let has_sh = pb.sh_order.is_some();
-    a.edits.apply_to_fit(&pb.lights, &mut x, &mut energies, has_sh)?;
-    let repl = a.edits.apply_width(&pb.photos, &pb.plan, &pb.lights, &WidthOptions::default())?;
-    let photos = if repl.is_empty() { pb.photos } else { repl.apply(&pb.photos) };
+    a.edits
+        .apply_to_fit(&pb.lights, &mut x, &mut energies, has_sh)?;
+    let repl = a
+        .edits
+        .apply_width(&pb.photos, &pb.plan, &pb.lights, &WidthOptions::default())?;
+    let photos = if repl.is_empty() {
+        pb.photos
+    } else {
+        repl.apply(&pb.photos)
+    };
     let coefs = pb.plan.coefficients(&f.sh, &energies, &x, has_sh);
     let mut out = vec![0.0f32; photos.width * photos.height * 3];
     relight(&photos, &coefs, &mut out)?;
     let data = out.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect();
-    Ok((Image { width: photos.width, height: photos.height, data }, x))
+    Ok((
+        Image {
+            width: photos.width,
+            height: photos.height,
+            data,
+        },
+        x,
+    ))
 }

@@ -404,24 +404,57 @@ impl RunFile {
         // Orientations: a NaN or infinite angle or time would rotate the EM into NaN (the relit
         // frames with it), and an unbounded spin asks `RotationTrack::spin_y` for a key every 90°.
         if !self.env.yaw_deg.is_finite() {
-            return Err(bad("env.yaw_deg", self.env.yaw_deg.to_string(), "a finite number of degrees"));
+            return Err(bad(
+                "env.yaw_deg",
+                self.env.yaw_deg.to_string(),
+                "a finite number of degrees",
+            ));
         }
         if let Some(s) = self.env.spin_deg_per_s {
             if !(s.is_finite() && s.abs() <= 36_000.0) {
-                return Err(bad("env.spin_deg_per_s", s.to_string(), "finite, |v| <= 36000 (100 turns per second)"));
+                return Err(bad(
+                    "env.spin_deg_per_s",
+                    s.to_string(),
+                    "finite, |v| <= 36000 (100 turns per second)",
+                ));
             }
         }
         for (i, k) in self.env.rotation.iter().enumerate() {
-            let nums = [Some(k.t), k.yaw_deg, k.angle_deg].into_iter().flatten().chain(k.euler_deg.into_iter().flatten()).chain(k.quaternion.into_iter().flatten()).chain(k.axis.into_iter().flatten());
+            let nums = [Some(k.t), k.yaw_deg, k.angle_deg]
+                .into_iter()
+                .flatten()
+                .chain(k.euler_deg.into_iter().flatten())
+                .chain(k.quaternion.into_iter().flatten())
+                .chain(k.axis.into_iter().flatten());
             if let Some(v) = nums.into_iter().find(|v| !v.is_finite()) {
-                return Err(RunFileError::Value { path: path.into(), field: "env.rotation", value: format!("key {i}: {v}"), allowed: "finite times, angles, quaternions and axes" });
+                return Err(RunFileError::Value {
+                    path: path.into(),
+                    field: "env.rotation",
+                    value: format!("key {i}: {v}"),
+                    allowed: "finite times, angles, quaternions and axes",
+                });
             }
         }
-        if let Some((i, e)) = self.env.sequence.iter().enumerate().find(|(_, e)| !e.t.is_finite()) {
-            return Err(RunFileError::Value { path: path.into(), field: "env.sequence", value: format!("entry {i}: t = {}", e.t), allowed: "finite times" });
+        if let Some((i, e)) = self
+            .env
+            .sequence
+            .iter()
+            .enumerate()
+            .find(|(_, e)| !e.t.is_finite())
+        {
+            return Err(RunFileError::Value {
+                path: path.into(),
+                field: "env.sequence",
+                value: format!("entry {i}: t = {}", e.t),
+                allowed: "finite times",
+            });
         }
         if !self.output.exposure.is_finite() {
-            return Err(bad("output.exposure", self.output.exposure.to_string(), "a finite number of stops"));
+            return Err(bad(
+                "output.exposure",
+                self.output.exposure.to_string(),
+                "a finite number of stops",
+            ));
         }
         if let Some(f) = &self.source.form {
             if !["auto", "fast", "exr"].contains(&f.as_str()) {
@@ -538,7 +571,11 @@ pub struct WeightTrack {
 }
 
 impl WeightTrack {
-    fn factorize_at(&self, t: f64, yaw: Option<f64>) -> (crate::factor::Factorization, UnitQuaternion<f64>, usize) {
+    fn factorize_at(
+        &self,
+        t: f64,
+        yaw: Option<f64>,
+    ) -> (crate::factor::Factorization, UnitQuaternion<f64>, usize) {
         let extra = yaw.map_or_else(UnitQuaternion::identity, |y| euler_deg(y, 0.0, 0.0));
         match &self.em {
             EmTrack::Rotating { em, track } => {
@@ -742,7 +779,10 @@ impl std::fmt::Debug for LiveControls {
         f.debug_struct("LiveControls")
             .field("paused", &self.paused)
             .field("yaw_override", &self.yaw_override)
-            .field("on_frame", &self.on_frame.read().map(|h| h.is_some()).unwrap_or(false))
+            .field(
+                "on_frame",
+                &self.on_frame.read().map(|h| h.is_some()).unwrap_or(false),
+            )
             .finish_non_exhaustive()
     }
 }
@@ -819,7 +859,11 @@ impl StepProcessor for RelumeProcessor {
         {
             std::thread::sleep(std::time::Duration::from_millis(5));
         }
-        let yaw = *self.controls.yaw_override.read().unwrap_or_else(|e| e.into_inner());
+        let yaw = *self
+            .controls
+            .yaw_override
+            .read()
+            .unwrap_or_else(|e| e.into_inner());
         let p = self.track.at(set.timestamp, yaw);
         if set.frames.len() != self.conditions {
             return Err(format!(
@@ -880,7 +924,12 @@ impl StepProcessor for RelumeProcessor {
             .collect();
         relight_planar_f16(&inputs, &coefs, plane, out.data_mut())
             .map_err(|e| format!("step {}: {e}", set.step))?;
-        if let Some(hook) = &*self.controls.on_frame.read().unwrap_or_else(|e| e.into_inner()) {
+        if let Some(hook) = &*self
+            .controls
+            .on_frame
+            .read()
+            .unwrap_or_else(|e| e.into_inner())
+        {
             hook(set.step, out);
         }
         if let Ok(mut l) = self.controls.last.lock() {

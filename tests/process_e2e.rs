@@ -22,7 +22,14 @@ fn capture(dir: &Path, cycles: u64, tracking: Option<u32>) -> usize {
     let set = SetSpec::load(SET).unwrap().build(&stage);
     let n = set.conditions.len();
     let period = tracking.map_or(n as u64, |t| t as u64);
-    let spec = CaptureSpec { frames: cycles * period, fps: 240.0, tracking_period: tracking, write_exr: true, write_fast: true, ..Default::default() };
+    let spec = CaptureSpec {
+        frames: cycles * period,
+        fps: 240.0,
+        tracking_period: tracking,
+        write_exr: true,
+        write_fast: true,
+        ..Default::default()
+    };
     write_capture(&scene, &stage, &set, &spec, dir).expect("capture");
     n
 }
@@ -38,7 +45,8 @@ fn run_file(dir: &Path, rec: &Path, extra: &str) -> PathBuf {
 }
 
 fn have(tool: &str) -> bool {
-    Command::new(tool).arg("-version").output().is_ok() || Command::new(tool).arg("--help").output().is_ok()
+    Command::new(tool).arg("-version").output().is_ok()
+        || Command::new(tool).arg("--help").output().is_ok()
 }
 
 #[test]
@@ -47,8 +55,18 @@ fn block_replay_to_y4m_decodes_with_ffprobe_and_counts_match() {
     let rec = d.path().join("rec");
     let n = capture(&rec, 4, None);
     let y4m = d.path().join("out.y4m");
-    let rf = run_file(d.path(), &rec, &format!("[output]\nsink = \"y4m:{}\"\n", y4m.display()));
-    let out = build_and_run(RunFile::load(&rf).unwrap(), &rf, &Overrides::default(), StopFlag::new()).unwrap();
+    let rf = run_file(
+        d.path(),
+        &rec,
+        &format!("[output]\nsink = \"y4m:{}\"\n", y4m.display()),
+    );
+    let out = build_and_run(
+        RunFile::load(&rf).unwrap(),
+        &rf,
+        &Overrides::default(),
+        StopFlag::new(),
+    )
+    .unwrap();
     let s = &out.summary;
     s.check_accounting().unwrap();
     assert_eq!(s.input_frames, 4 * n as u64);
@@ -56,11 +74,24 @@ fn block_replay_to_y4m_decodes_with_ffprobe_and_counts_match() {
     assert_eq!(s.output_frames, s.time_steps - s.skipped_steps);
     if have("ffprobe") {
         let o = Command::new("ffprobe")
-            .args(["-v", "error", "-count_frames", "-select_streams", "v:0", "-show_entries", "stream=nb_read_frames", "-of", "csv=p=0"])
+            .args([
+                "-v",
+                "error",
+                "-count_frames",
+                "-select_streams",
+                "v:0",
+                "-show_entries",
+                "stream=nb_read_frames",
+                "-of",
+                "csv=p=0",
+            ])
             .arg(&y4m)
             .output()
             .unwrap();
-        let count: u64 = String::from_utf8_lossy(&o.stdout).trim().parse().expect("ffprobe frame count");
+        let count: u64 = String::from_utf8_lossy(&o.stdout)
+            .trim()
+            .parse()
+            .expect("ffprobe frame count");
         assert_eq!(count, s.output_frames);
     } else {
         eprintln!("ffprobe not on PATH: skipped the decode check (CI installs ffmpeg)");
@@ -73,27 +104,55 @@ fn sliding_replay_to_exr_reads_back_with_attributes_and_exrheader() {
     let rec = d.path().join("rec");
     let n = capture(&rec, 3, None);
     let outdir = d.path().join("exr");
-    let rf = run_file(d.path(), &rec, &format!("[demux]\nmode = \"sliding\"\n[output]\nsink = \"exr:{}\"\n", outdir.display()));
-    let out = build_and_run(RunFile::load(&rf).unwrap(), &rf, &Overrides::default(), StopFlag::new()).unwrap();
+    let rf = run_file(
+        d.path(),
+        &rec,
+        &format!(
+            "[demux]\nmode = \"sliding\"\n[output]\nsink = \"exr:{}\"\n",
+            outdir.display()
+        ),
+    );
+    let out = build_and_run(
+        RunFile::load(&rf).unwrap(),
+        &rf,
+        &Overrides::default(),
+        StopFlag::new(),
+    )
+    .unwrap();
     let s = &out.summary;
     s.check_accounting().unwrap();
     // Sliding: one step per frame once every condition has been seen.
     assert_eq!(s.time_steps, (3 * n - (n - 1)) as u64);
-    let mut files: Vec<_> = std::fs::read_dir(&outdir).unwrap().map(|e| e.unwrap().path()).filter(|p| p.extension().is_some_and(|e| e == "exr")).collect();
+    let mut files: Vec<_> = std::fs::read_dir(&outdir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|e| e == "exr"))
+        .collect();
     files.sort();
     assert_eq!(files.len() as u64, s.output_frames);
     for f in &files {
-        let img = exr::prelude::read_all_flat_layers_from_file(f).expect("exr crate reads the frame");
+        let img =
+            exr::prelude::read_all_flat_layers_from_file(f).expect("exr crate reads the frame");
         let attrs = &img.layer_data[0].attributes.other;
-        assert!(attrs.keys().any(|k| k.to_string() == "relume.weights"), "{f:?} lacks relume.weights");
+        assert!(
+            attrs.keys().any(|k| k.to_string() == "relume.weights"),
+            "{f:?} lacks relume.weights"
+        );
         let px = &img.layer_data[0].channel_data.list[0].sample_data;
         assert!(px.values_as_f32().all(|v| v.is_finite()));
     }
     if have("exrheader") {
         let o = Command::new("exrheader").arg(&files[0]).output().unwrap();
-        assert!(o.status.success(), "exrheader failed: {}", String::from_utf8_lossy(&o.stderr));
+        assert!(
+            o.status.success(),
+            "exrheader failed: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
         let text = String::from_utf8_lossy(&o.stdout);
-        assert!(text.contains("framesPerSecond") && text.contains("chromaticities"), "{text}");
+        assert!(
+            text.contains("framesPerSecond") && text.contains("chromaticities"),
+            "{text}"
+        );
     } else {
         eprintln!("exrheader not on PATH: skipped the OpenEXR check (CI installs openexr)");
     }
@@ -106,26 +165,54 @@ fn identity_edits_are_bit_identical_and_removing_a_light_changes_the_frames() {
     capture(&rec, 2, None);
     let frames = |edits: &[&str], name: &str| -> Vec<Vec<f32>> {
         let outdir = d.path().join(name);
-        let rf = run_file(d.path(), &rec, &format!("[output]\nsink = \"exr:{}\"\n", outdir.display()));
-        let ov = Overrides { edits: edits.iter().map(|s| s.to_string()).collect(), ..Default::default() };
+        let rf = run_file(
+            d.path(),
+            &rec,
+            &format!("[output]\nsink = \"exr:{}\"\n", outdir.display()),
+        );
+        let ov = Overrides {
+            edits: edits.iter().map(|s| s.to_string()).collect(),
+            ..Default::default()
+        };
         build_and_run(RunFile::load(&rf).unwrap(), &rf, &ov, StopFlag::new()).unwrap();
-        let mut files: Vec<_> = std::fs::read_dir(&outdir).unwrap().map(|e| e.unwrap().path()).collect();
+        let mut files: Vec<_> = std::fs::read_dir(&outdir)
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .collect();
         files.sort();
         files
             .iter()
             .map(|f| {
                 let img = exr::prelude::read_all_flat_layers_from_file(f).unwrap();
-                img.layer_data[0].channel_data.list.iter().flat_map(|c| c.sample_data.values_as_f32().collect::<Vec<_>>()).collect()
+                img.layer_data[0]
+                    .channel_data
+                    .list
+                    .iter()
+                    .flat_map(|c| c.sample_data.values_as_f32().collect::<Vec<_>>())
+                    .collect()
             })
             .collect()
     };
     let base = frames(&[], "base");
-    let same = frames(&["light=L0:scale=1", "light=L1:widen=0", "light=L2:exponent=1"], "same");
+    let same = frames(
+        &[
+            "light=L0:scale=1",
+            "light=L1:widen=0",
+            "light=L2:exponent=1",
+        ],
+        "same",
+    );
     assert_eq!(base, same, "identity edits must not change a bit");
-    let removed = frames(&["light=L0:remove", "light=L1:remove", "light=L2:remove"], "removed");
+    let removed = frames(
+        &["light=L0:remove", "light=L1:remove", "light=L2:remove"],
+        "removed",
+    );
     assert_ne!(base, removed);
     let sum = |v: &Vec<Vec<f32>>| -> f64 { v.iter().flatten().map(|&x| x as f64).sum() };
-    assert!(sum(&removed) < sum(&base), "removing lights must not add light");
+    assert!(
+        sum(&removed) < sum(&base),
+        "removing lights must not add light"
+    );
 }
 
 #[test]
@@ -142,7 +229,15 @@ fn run_file_errors_name_the_field_and_mismatched_captures_are_refused() {
     // The capture used 4+6; naming 9+11 is refused before anything is written.
     let p = d.path().join("wrong.toml");
     std::fs::write(&p, format!("[source]\nrecording = {rec:?}\n[basis]\nstage = \"{STAGE}\"\nconditions = \"9+11\"\n[output]\nsink = \"exr:{}\"\n", d.path().join("never").display())).unwrap();
-    let e = build_and_run(RunFile::load(&p).unwrap(), &p, &Overrides::default(), StopFlag::new()).err().expect("mismatch refused").to_string();
+    let e = build_and_run(
+        RunFile::load(&p).unwrap(),
+        &p,
+        &Overrides::default(),
+        StopFlag::new(),
+    )
+    .err()
+    .expect("mismatch refused")
+    .to_string();
     assert!(e.contains("conditions") && e.contains("rec"), "{e}");
     assert!(!d.path().join("never").exists());
 }
@@ -153,13 +248,28 @@ fn the_binary_replays_with_tracking_frames_and_prints_a_balanced_summary() {
     let rec = d.path().join("rec");
     let n = capture(&rec, 3, Some(11));
     assert_eq!(n, 10);
-    let rf = run_file(d.path(), &rec, &format!("[output]\nsink = \"exr:{}\"\n[fit]\ntemporal = \"smoother\"\nlambda = 2.0\n", d.path().join("o").display()));
-    let o = Command::new(env!("CARGO_BIN_EXE_relume")).arg("process").arg(&rf).arg("--json").output().unwrap();
+    let rf = run_file(
+        d.path(),
+        &rec,
+        &format!(
+            "[output]\nsink = \"exr:{}\"\n[fit]\ntemporal = \"smoother\"\nlambda = 2.0\n",
+            d.path().join("o").display()
+        ),
+    );
+    let o = Command::new(env!("CARGO_BIN_EXE_relume"))
+        .arg("process")
+        .arg(&rf)
+        .arg("--json")
+        .output()
+        .unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     let g = |k: &str| v[k].as_u64().unwrap();
     assert_eq!(g("input_frames"), 33);
-    assert_eq!(g("input_frames"), g("used_frames") + g("dropped_frames") + g("rejected_frames"));
+    assert_eq!(
+        g("input_frames"),
+        g("used_frames") + g("dropped_frames") + g("rejected_frames")
+    );
     assert_eq!(g("output_frames"), g("time_steps") - g("skipped_steps"));
     assert_eq!(g("time_steps"), 3);
 }

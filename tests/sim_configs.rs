@@ -105,7 +105,10 @@ fn paper_budgets_have_the_stated_conditions_and_sh_scale_offset_undo_the_pattern
             .count();
         assert_eq!((n_sh, n_local), (sh, local));
         assert!(set.uniform_index().is_none());
-        assert!(set.conditions[0].pattern.iter().all(|&p| p == 1.0), "{name}: Y_00 is all-on");
+        assert!(
+            set.conditions[0].pattern.iter().all(|&p| p == 1.0),
+            "{name}: Y_00 is all-on"
+        );
         let order = spec.sh_order.unwrap();
         for c in &set.conditions {
             assert!(
