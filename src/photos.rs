@@ -155,10 +155,12 @@ pub fn load_dir(dir: &Path) -> Result<PhotoBasis, PhotosError> {
                 lights.push(l);
             }
             "uniform" => conditions.push(Condition::Local(usize::MAX)),
-            other => return Err(inv(format!(
+            other => {
+                return Err(inv(format!(
                 "photo {}: kind `{other}` is not part of a relighting basis (sh, local, uniform)",
                 p.name
-            ))),
+            )))
+            }
         }
         let path = dir.join(&p.file);
         let img = Image::read_exr(&path).map_err(|e| PhotosError::Invalid {
