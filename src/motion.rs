@@ -261,12 +261,12 @@ impl RotatingEm {
     }
 }
 
-/// A time-varying EM given as files with timestamps: the map in force at `t` is the last one whose
-/// time is `<= t` (sample and hold; a cut stays a cut).
+/// The timing of a time-varying EM given as files with timestamps: the map in force at `t` is the
+/// last one whose time is `<= t` (sample and hold; a cut stays a cut). The maps themselves are held
+/// by the caller, indexed like `times`.
 #[derive(Clone, Debug)]
 pub struct EmSequence {
     pub times: Vec<f64>,
-    pub maps: Vec<std::sync::Arc<EnvMap>>,
 }
 
 impl EmSequence {

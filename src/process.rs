@@ -9,7 +9,6 @@
 
 use crate::envmap::{io as emio, EnvMap};
 use crate::factor::{Basis, BasisConfig, Space};
-use crate::fit::{solve_exact, NmSettings, Solver};
 use crate::motion::{euler_deg, to_mat3, EmSequence, RotatingEm, RotationKey, RotationTrack};
 use crate::relight::{relight_planar_f16, Condition, RelightPlan};
 use crate::sh::StagePattern;
@@ -490,8 +489,7 @@ impl CaptureBasis {
             nsh
         ];
         let mut light_power = Vec::new();
-        let mut uniform_only = None;
-        for (j, c) in set.conditions.iter().enumerate() {
+        for c in &set.conditions {
             match &c.kind {
                 ConditionKind::Sh { index, scale, offset, .. } => {
                     sh_patterns[*index] = StagePattern { scale: *scale, offset: *offset };
@@ -503,7 +501,6 @@ impl CaptureBasis {
                     conditions.push(Condition::Local(i));
                 }
                 ConditionKind::Uniform => {
-                    uniform_only = Some(j);
                     // A separate all-on frame: the same photograph as Y_00's pattern; used for
                     // tracking, not in the weighted sum.
                     conditions.push(Condition::Local(usize::MAX));
@@ -517,7 +514,6 @@ impl CaptureBasis {
                 set.name
             );
         }
-        let _ = uniform_only;
         let fit_basis = BasisConfig {
             sh_order: set.sh_order,
             lights: set.lights.clone(),
@@ -566,6 +562,8 @@ pub struct WeightTrack {
     space: Space,
     w_max: f64,
     em: EmTrack,
+    /// The run's fixed yaw (`env.yaw_deg`).
+    yaw: UnitQuaternion<f64>,
     causal: Mutex<(CausalFit, Vec<TrackPoint>)>,
     precomputed: Option<Vec<TrackPoint>>,
 }
@@ -576,7 +574,9 @@ impl WeightTrack {
         t: f64,
         yaw: Option<f64>,
     ) -> (crate::factor::Factorization, UnitQuaternion<f64>, usize) {
-        let extra = yaw.map_or_else(UnitQuaternion::identity, |y| euler_deg(y, 0.0, 0.0));
+        // R(t) = live yaw override · the run's fixed yaw · the run's motion at t.
+        let extra =
+            yaw.map_or_else(UnitQuaternion::identity, |y| euler_deg(y, 0.0, 0.0)) * self.yaw;
         match &self.em {
             EmTrack::Rotating { em, track } => {
                 let q = extra * track.at(t);
@@ -642,17 +642,14 @@ pub fn weight_track(
 ) -> Result<WeightTrack> {
     let w = run.fit.work_width;
     let basis = Basis::new(cb.fit_basis.clone(), w, w / 2);
-    let base = euler_deg(run.env.yaw_deg, 0.0, 0.0);
+    // The fixed yaw composes with whichever motion the run names (keys, spin or none).
+    let yaw = euler_deg(run.env.yaw_deg, 0.0, 0.0);
     let track = if !run.env.rotation.is_empty() {
-        let t = RotationTrack::new(&run.env.rotation).context("env.rotation")?;
-        // compose the fixed yaw after the keys
-        let keys: Vec<RotationKey> = run.env.rotation.clone();
-        let _ = keys;
-        t
+        RotationTrack::new(&run.env.rotation).context("env.rotation")?
     } else if let Some(s) = run.env.spin_deg_per_s {
         RotationTrack::spin_y(s, duration.unwrap_or(3600.0).max(dt))
     } else {
-        RotationTrack::fixed(base)
+        RotationTrack::fixed(UnitQuaternion::identity())
     };
     let load = |p: &Path| -> Result<EnvMap> {
         let (m, rep) = emio::load(
@@ -679,7 +676,6 @@ pub fn weight_track(
     } else {
         let mut maps = Vec::new();
         let mut times = Vec::new();
-        let mut arcs = Vec::new();
         for (i, e) in run.env.sequence.iter().enumerate() {
             if i > 0 && !(e.t > times[i - 1]) {
                 bail!(
@@ -691,11 +687,10 @@ pub fn weight_track(
             let m = load(&e.file)?;
             maps.push(RotatingEm::new(&basis, &m));
             times.push(e.t);
-            arcs.push(Arc::new(EnvMap::black(1, 1)));
         }
         EmTrack::Sequence {
             maps,
-            seq: EmSequence { times, maps: arcs },
+            seq: EmSequence { times },
             track,
         }
     };
@@ -712,6 +707,7 @@ pub fn weight_track(
         space,
         w_max: run.fit.w_max,
         em,
+        yaw,
         causal: Mutex::new((CausalFit::new(lambda, run.fit.w_max), Vec::new())),
         precomputed: None,
     };
@@ -748,7 +744,6 @@ pub fn weight_track(
             .collect();
         wt.precomputed = Some(pts);
     }
-    let _ = (solve_exact, NmSettings::default(), Solver::Exact);
     Ok(wt)
 }
 

@@ -287,3 +287,37 @@ fn shipped_run_files_parse_and_validate() {
     }
     assert!(n >= 4, "one example per use");
 }
+
+/// Regression: `env.yaw_deg` used to be dropped when the run also named a spin or rotation keys.
+#[test]
+fn fixed_yaw_composes_with_spin_and_keys() {
+    use relume::process::{weight_track, CaptureBasis, EnvCfg};
+    let stage = relume::sim::cli::load_stage(STAGE).unwrap();
+    let cb = CaptureBasis::new(&stage, SetSpec::load(SET).unwrap().build(&stage)).unwrap();
+    let track = |env: EnvCfg| {
+        let run = RunFile {
+            env,
+            ..Default::default()
+        };
+        weight_track(&run, &cb, 0.1, 0.0, Some(1.0))
+            .unwrap()
+            .at(0.0, None)
+    };
+    let yaw_only = track(EnvCfg {
+        yaw_deg: 40.0,
+        ..Default::default()
+    });
+    let yaw_and_spin = track(EnvCfg {
+        yaw_deg: 40.0,
+        spin_deg_per_s: Some(90.0),
+        ..Default::default()
+    });
+    let spin_only = track(EnvCfg {
+        spin_deg_per_s: Some(90.0),
+        ..Default::default()
+    });
+    // At t = 0 the spin has not turned yet: the yaw alone decides.
+    assert_eq!(yaw_only.rotation, yaw_and_spin.rotation);
+    assert_eq!(yaw_only.weights, yaw_and_spin.weights);
+    assert_ne!(yaw_and_spin.rotation, spin_only.rotation);
+}
