@@ -154,7 +154,7 @@ pub fn load_dir(dir: &Path) -> Result<PhotoBasis, PhotosError> {
                 conditions.push(Condition::Local(lights.len()));
                 lights.push(l);
             }
-            "uniform" => conditions.push(Condition::Local(usize::MAX)),
+            "uniform" => conditions.push(Condition::Uniform),
             other => {
                 return Err(inv(format!(
                 "photo {}: kind `{other}` is not part of a relighting basis (sh, local, uniform)",

@@ -503,7 +503,7 @@ impl CaptureBasis {
                 ConditionKind::Uniform => {
                     // A separate all-on frame: the same photograph as Y_00's pattern; used for
                     // tracking, not in the weighted sum.
-                    conditions.push(Condition::Local(usize::MAX));
+                    conditions.push(Condition::Uniform);
                 }
                 ConditionKind::Olat { .. } => bail!("condition set `{}` holds OLAT conditions: relight from an SH + local-light set", set.name),
             }

@@ -360,6 +360,9 @@ pub enum Condition {
     Sh(usize),
     /// Local light `i`'s peak-1 pattern.
     Local(usize),
+    /// A separate all-on frame (e.g. for tracking): the same light as `Sh(0)`'s pattern, not part
+    /// of the weighted sum (its coefficient is 0).
+    Uniform,
 }
 
 /// Turns a fit into per-photograph RGB coefficients.
