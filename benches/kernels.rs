@@ -6,7 +6,7 @@ use criterion::{criterion_group, criterion_main, Criterion};
 use relume::factor::{Basis, Space};
 use relume::fit::{fit, NmSettings, Solver};
 use relume::method::{procedural_em, FitSettings, DEFAULT_W_MAX};
-use relume::relight::{relight, BasisPhotos, PhotoData};
+use relume::relight::relight;
 use relume::sh::ShGrid;
 use std::hint::black_box;
 use std::time::Duration;
@@ -47,23 +47,8 @@ fn bench(c: &mut Criterion) {
 
     let (pw, ph, n) = (640usize, 480usize, 20usize);
     let samples = pw * ph * 3;
-    let photos = BasisPhotos {
-        width: pw,
-        height: ph,
-        photos: (0..n)
-            .map(|k| {
-                PhotoData::F32(
-                    (0..samples)
-                        .map(|i| ((i * 7 + k * 13) % 1000) as f32 / 1000.0)
-                        .collect(),
-                )
-            })
-            .collect(),
-    };
+    let (photos, coefs) = relume::relight::synthetic_basis(pw, ph, n);
     let p16 = photos.to_f16().expect("in range");
-    let coefs: Vec<[f32; 3]> = (0..n)
-        .map(|k| [0.05 * k as f32, 0.5, 1.0 / (k + 1) as f32])
-        .collect();
     let mut out = vec![0.0f32; samples];
     g.bench_function("relight_f32_640x480_n20", |b| {
         b.iter(|| relight(black_box(&photos), &coefs, &mut out).expect("relight"))

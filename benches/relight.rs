@@ -3,7 +3,7 @@
 //! Run: `cargo bench --bench relight`.
 
 use rayon::prelude::*;
-use relume::relight::{relight, BasisPhotos, PhotoData};
+use relume::relight::relight;
 use std::time::Instant;
 
 fn median(mut v: Vec<f64>) -> f64 {
@@ -45,23 +45,8 @@ fn main() {
             })
     });
     let triad_bw = (3 * len * 4) as f64 / t_triad;
-    let photos32 = BasisPhotos {
-        width: w,
-        height: h,
-        photos: (0..n)
-            .map(|k| {
-                PhotoData::F32(
-                    (0..samples)
-                        .map(|i| ((i * 7 + k * 13) % 1000) as f32 / 1000.0)
-                        .collect(),
-                )
-            })
-            .collect(),
-    };
+    let (photos32, coefs) = relume::relight::synthetic_basis(w, h, n);
     let photos16 = photos32.to_f16().expect("in range");
-    let coefs: Vec<[f32; 3]> = (0..n)
-        .map(|k| [0.05 * k as f32, 0.5, 1.0 / (k + 1) as f32])
-        .collect();
     let mut out = vec![0.0f32; samples];
     println!(
         "machine: {} threads (rayon), {}",

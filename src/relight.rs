@@ -335,6 +335,33 @@ mod simd {
     }
 }
 
+/// A deterministic synthetic basis of `n` f32 photographs (values in `[0, 1)`) and RGB
+/// coefficients, for kernel timings in benchmarks and the report.
+#[must_use]
+pub fn synthetic_basis(w: usize, h: usize, n: usize) -> (BasisPhotos, Vec<[f32; 3]>) {
+    let samples = w * h * 3;
+    let photos = (0..n)
+        .map(|k| {
+            PhotoData::F32(
+                (0..samples)
+                    .map(|i| ((i * 7 + k * 13) % 1000) as f32 / 1000.0)
+                    .collect(),
+            )
+        })
+        .collect();
+    let coefs = (0..n)
+        .map(|k| [0.05 * k as f32, 0.5, 1.0 / (k + 1) as f32])
+        .collect();
+    (
+        BasisPhotos {
+            width: w,
+            height: h,
+            photos,
+        },
+        coefs,
+    )
+}
+
 /// Scalar f64 reference of [`relight`] (for tests).
 #[must_use]
 pub fn relight_reference(photos: &BasisPhotos, coefs: &[[f32; 3]]) -> Vec<f64> {

@@ -902,26 +902,9 @@ impl U16Photos {
     }
 }
 
-/// Synthetic basis photographs for kernel timings (as `benches/relight.rs`).
+/// Synthetic basis photographs for kernel timings (the benchmarks use the same).
 fn synthetic(w: usize, h: usize, n: usize) -> (BasisPhotos, Vec<[f32; 3]>) {
-    let samples = w * h * 3;
-    let photos = BasisPhotos {
-        width: w,
-        height: h,
-        photos: (0..n)
-            .map(|k| {
-                PhotoData::F32(
-                    (0..samples)
-                        .map(|i| ((i * 7 + k * 13) % 1000) as f32 / 1000.0)
-                        .collect(),
-                )
-            })
-            .collect(),
-    };
-    let coefs = (0..n)
-        .map(|k| [0.05 * k as f32, 0.5, 1.0 / (k + 1) as f32])
-        .collect();
-    (photos, coefs)
+    crate::relight::synthetic_basis(w, h, n)
 }
 
 fn kernel_size(ctx: &Ctx) -> (usize, usize, usize) {
