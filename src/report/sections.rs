@@ -157,6 +157,16 @@ fn plot(title: &str, x: &str, y: &str, log_x: bool, log_y: bool, series: Vec<Ser
     }
 }
 
+/// Relative error in the four spaces (em, diffuse, glossy, relit) against one knob, log error axis.
+fn spaces_plot(title: &str, x: &str, pts: [Vec<(f64, f64)>; 4]) -> Plot {
+    let series = ["em", "diffuse", "glossy", "relit"]
+        .into_iter()
+        .zip(pts)
+        .map(|(n, p)| series(n, p))
+        .collect();
+    plot(title, x, "relative error", false, true, series)
+}
+
 /// Mean errors over the EMs of a fitter, and the median fit time (factorise + fit, working res).
 fn fitter_stats(
     ctx: &Ctx,
@@ -253,22 +263,9 @@ pub fn budget(ctx: &Ctx) -> anyhow::Result<Section> {
         t.knee(c);
     }
     sec.tables.push(t);
-    let [a, b, c, d] = pts;
     sec.plots.push(ctx.plot(
         "budget",
-        plot(
-            "Error vs budget N",
-            "N (photographs)",
-            "relative error",
-            false,
-            true,
-            vec![
-                series("em", a),
-                series("diffuse", b),
-                series("glossy", c),
-                series("relit", d),
-            ],
-        ),
+        spaces_plot("Error vs budget N", "N (photographs)", pts),
     )?);
 
     // Split at N = 20.
@@ -351,21 +348,12 @@ pub fn budget(ctx: &Ctx) -> anyhow::Result<Section> {
     // Knee over the split rows (first column is N for all; label by split).
     let split_tab = t.clone();
     sec.tables.push(split_tab);
-    let [a, b, c, d] = pts;
     sec.plots.push(ctx.plot(
         "split",
-        plot(
+        spaces_plot(
             "Error vs SH share at N = 20",
             "SH coefficients m (N − m local lights)",
-            "relative error",
-            false,
-            true,
-            vec![
-                series("em", a),
-                series("diffuse", b),
-                series("glossy", c),
-                series("relit", d),
-            ],
+            pts,
         ),
     )?);
     sec.notes.push("1+19 is order 0 (the uniform light) plus 19 local lights; 25+0 exceeds N = 20 and is skipped.".into());
@@ -722,22 +710,9 @@ pub fn lights(ctx: &Ctx) -> anyhow::Result<Section> {
         t.knee(c);
     }
     sec.tables.push(t);
-    let [a, b, c, d] = pts;
     sec.plots.push(ctx.plot(
         "light_width",
-        plot(
-            "Error vs local-light width",
-            "width, degrees",
-            "relative error",
-            false,
-            true,
-            vec![
-                series("em", a),
-                series("diffuse", b),
-                series("glossy", c),
-                series("relit", d),
-            ],
-        ),
+        spaces_plot("Error vs local-light width", "width, degrees", pts),
     )?);
 
     let shifts: Vec<f64> = if ctx.quick {
