@@ -53,6 +53,20 @@ struct FitArgs {
     json: bool,
 }
 
+/// What is photographed, and on which stage under which conditions (simulate, capture).
+#[derive(clap::Args, Clone)]
+struct SubjectArgs {
+    /// Scene file or built-in name (head, helmet, plant, sphere).
+    #[arg(long, default_value = "head")]
+    scene: String,
+    /// Stage file or built-in name (ls156, ls253, ...).
+    #[arg(long, default_value = "ls253")]
+    stage: String,
+    /// Condition-set file or built-in name (9+11, 4+6, 4+16, 16+4, olat, sh2, sh4).
+    #[arg(long, default_value = "9+11")]
+    conditions: String,
+}
+
 #[derive(Subcommand)]
 enum Cmd {
     /// Factorise an EM into SH + local lights and fit the combination weights.
@@ -99,12 +113,8 @@ enum Cmd {
     },
     /// Simulate a subject on a light stage: OLAT stack, condition photographs, ground truth.
     Simulate {
-        #[arg(long, default_value = "head")]
-        scene: String,
-        #[arg(long, default_value = "ls253")]
-        stage: String,
-        #[arg(long, default_value = "9+11")]
-        conditions: String,
+        #[command(flatten)]
+        subject: SubjectArgs,
         #[arg(long)]
         out: PathBuf,
         /// Scene time, seconds.
@@ -119,12 +129,8 @@ enum Cmd {
     },
     /// Record a simulated time-multiplexed capture (frame k lit by condition k mod N).
     Capture {
-        #[arg(long, default_value = "head")]
-        scene: String,
-        #[arg(long, default_value = "ls253")]
-        stage: String,
-        #[arg(long, default_value = "9+11")]
-        conditions: String,
+        #[command(flatten)]
+        subject: SubjectArgs,
         #[arg(long)]
         out: PathBuf,
         /// Camera frames.
@@ -512,9 +518,12 @@ fn main() -> Result<()> {
             Ok(())
         }
         Cmd::Simulate {
-            scene,
-            stage,
-            conditions,
+            subject:
+                SubjectArgs {
+                    scene,
+                    stage,
+                    conditions,
+                },
             out,
             time,
             olat,
@@ -529,9 +538,12 @@ fn main() -> Result<()> {
             env,
         }),
         Cmd::Capture {
-            scene,
-            stage,
-            conditions,
+            subject:
+                SubjectArgs {
+                    scene,
+                    stage,
+                    conditions,
+                },
             out,
             frames,
             fps,
