@@ -274,7 +274,7 @@ impl Sink for ExrSequenceSink {
         let mut image = exr::image::Image::from_layer(layer);
         image.attributes.chromaticities = Some(rec709_chromaticities());
         let step = f.step;
-        write_atomic(&path, |file| {
+        write_file(&path, |file| {
             image
                 .write()
                 .to_buffered(file)
@@ -283,13 +283,6 @@ impl Sink for ExrSequenceSink {
                     step,
                     source,
                 })
-        })
-        .map_err(|e| match e {
-            SinkError::Io { source, .. } => SinkError::Io {
-                path: path.clone(),
-                source,
-            },
-            e => e,
         })
     }
 
@@ -471,7 +464,7 @@ impl Sink for PngSequenceSink {
         let (w, h) = (f.image.width() as u32, f.image.height() as u32);
         let step = f.step;
         let buf = &self.buf;
-        write_atomic(&path, |file| {
+        write_file(&path, |file| {
             use image::ImageEncoder;
             image::codecs::png::PngEncoder::new(file)
                 .write_image(buf, w, h, image::ExtendedColorType::Rgb8)
@@ -481,14 +474,21 @@ impl Sink for PngSequenceSink {
                     source,
                 })
         })
-        .map_err(|e| match e {
-            SinkError::Io { source, .. } => SinkError::Io {
-                path: path.clone(),
-                source,
-            },
-            e => e,
-        })
     }
+}
+
+/// [`write_atomic`] for a sink's output file: I/O errors name the file.
+fn write_file(
+    path: &Path,
+    write: impl FnOnce(&mut std::io::BufWriter<std::fs::File>) -> Result<(), SinkError>,
+) -> Result<(), SinkError> {
+    write_atomic(path, write).map_err(|e| match e {
+        SinkError::Io { source, .. } => SinkError::Io {
+            path: path.to_path_buf(),
+            source,
+        },
+        e => e,
+    })
 }
 
 /// Y4M chroma layout.
