@@ -21,7 +21,9 @@ use serde::{Deserialize, Serialize};
 use std::sync::Arc;
 
 /// The space in which the fit's objective (and an error) is measured.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, PartialOrd, Ord)]
+#[derive(
+    Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, PartialOrd, Ord, clap::ValueEnum,
+)]
 #[serde(rename_all = "kebab-case")]
 pub enum Space {
     /// The EM's pixels (solid-angle-weighted luminance): the paper's measure.

@@ -122,15 +122,17 @@ impl LocalLight {
     }
 }
 
-/// `n` directions over the upper hemisphere (y > 0), equal-area and deterministic: light `i` has
-/// `y = 1 − (i + ½)/n` (uniform in height, hence in area) and azimuth `i · φ_golden` with
-/// `φ_golden = π (3 − √5)` — a Fibonacci spiral, starting near the zenith.
+/// `n` directions on the cap `y >= y_min` of the unit sphere, equal-area and deterministic: the
+/// spherical Fibonacci (golden-angle spiral) set. Point `i` has `y = 1 − (i + ½)/n · (1 − y_min)`
+/// (uniform in height, hence in area) and azimuth `i · φ_golden` with `φ_golden = π (3 − √5)`,
+/// starting near the zenith. The one Fibonacci layout of the project: local lights, stage LEDs and
+/// quadrature directions all use it.
 #[must_use]
-pub fn hemisphere_layout(n: usize) -> Vec<DVec3> {
+pub fn fibonacci_cap(n: usize, y_min: f64) -> Vec<DVec3> {
     let ga = PI * (3.0 - 5f64.sqrt());
     (0..n)
         .map(|i| {
-            let y = 1.0 - (i as f64 + 0.5) / n as f64;
+            let y = 1.0 - (i as f64 + 0.5) / n as f64 * (1.0 - y_min);
             let r = (1.0 - y * y).max(0.0).sqrt();
             let phi = i as f64 * ga;
             DVec3::new(r * phi.cos(), y, r * phi.sin())
@@ -138,18 +140,16 @@ pub fn hemisphere_layout(n: usize) -> Vec<DVec3> {
         .collect()
 }
 
-/// `n` directions over the whole sphere, same rule as [`hemisphere_layout`] with `y` in `(−1, 1)`.
+/// `n` directions over the upper hemisphere (y > 0): [`fibonacci_cap`] with `y_min = 0`.
+#[must_use]
+pub fn hemisphere_layout(n: usize) -> Vec<DVec3> {
+    fibonacci_cap(n, 0.0)
+}
+
+/// `n` directions over the whole sphere: [`fibonacci_cap`] with `y_min = −1`.
 #[must_use]
 pub fn sphere_layout(n: usize) -> Vec<DVec3> {
-    let ga = PI * (3.0 - 5f64.sqrt());
-    (0..n)
-        .map(|i| {
-            let y = 1.0 - 2.0 * (i as f64 + 0.5) / n as f64;
-            let r = (1.0 - y * y).max(0.0).sqrt();
-            let phi = i as f64 * ga;
-            DVec3::new(r * phi.cos(), y, r * phi.sin())
-        })
-        .collect()
+    fibonacci_cap(n, -1.0)
 }
 
 /// `n` Gaussian lights of one width on the hemisphere layout.

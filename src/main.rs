@@ -33,12 +33,12 @@ struct FitArgs {
     /// Light list (TOML, see configs/lights/) instead of the hemisphere layout.
     #[arg(long)]
     lights: Option<PathBuf>,
-    /// exact | nelder-mead | nelder-mead-em
-    #[arg(long, default_value = "exact")]
-    solver: String,
-    /// Objective space: em | diffuse | glossy
-    #[arg(long, default_value = relume::method::DEFAULT_OBJECTIVE.name())]
-    objective: String,
+    /// Solver of the weights.
+    #[arg(long, value_enum, default_value_t = Solver::Exact)]
+    solver: Solver,
+    /// Objective space.
+    #[arg(long, value_enum, default_value_t = relume::method::DEFAULT_OBJECTIVE)]
+    objective: Space,
     /// Upper bound of the weights.
     #[arg(long, default_value_t = relume::method::DEFAULT_W_MAX)]
     w_max: f64,
@@ -74,9 +74,9 @@ enum Cmd {
         /// The EM (OpenEXR or Radiance .hdr, lat-long 2:1).
         #[arg(long)]
         env: PathBuf,
-        /// NaN/Inf pixels: reject | zero
-        #[arg(long, default_value = "reject")]
-        non_finite: String,
+        /// NaN/Inf pixels.
+        #[arg(long, value_enum, default_value_t = io::NonFinitePolicy::Reject)]
+        non_finite: io::NonFinitePolicy,
         #[command(flatten)]
         fit: FitArgs,
     },
@@ -86,19 +86,19 @@ enum Cmd {
         run: PathBuf,
         /// Override [output].sink: exr:DIR, exr-piz:DIR, png:DIR, y4m:FILE|-, y4m420:FILE|-, v4l2:DEV
         #[arg(long)]
-        sink: Option<String>,
+        sink: Option<relume_pipeline::sink::SinkSpec>,
         /// Pace the replay at the capture rate.
         #[arg(long)]
         realtime: bool,
-        /// Override [output].mode: offline | live
-        #[arg(long)]
-        mode: Option<String>,
+        /// Override [output].mode.
+        #[arg(long, value_enum)]
+        mode: Option<relume::process::RunModeCfg>,
         /// Override [fit].lambda.
         #[arg(long)]
         lambda: Option<f64>,
-        /// Override [fit].temporal: none | causal | smoother
-        #[arg(long)]
-        temporal: Option<String>,
+        /// Override [fit].temporal.
+        #[arg(long, value_enum)]
+        temporal: Option<relume::process::Temporal>,
         /// Print the run summary as JSON on stdout (not with a y4m:- sink).
         #[arg(long)]
         json: bool,
@@ -172,8 +172,8 @@ enum Cmd {
         /// A saved edit file ([[edits]] tables).
         #[arg(long)]
         edit_file: Option<PathBuf>,
-        #[arg(long, default_value = relume::method::DEFAULT_OBJECTIVE.name())]
-        objective: String,
+        #[arg(long, value_enum, default_value_t = relume::method::DEFAULT_OBJECTIVE)]
+        objective: Space,
         #[arg(long, default_value_t = relume::method::DEFAULT_W_MAX)]
         w_max: f64,
         #[arg(long, default_value_t = relume::method::DEFAULT_WORK_WIDTH)]
@@ -205,8 +205,8 @@ enum Cmd {
         sh_order: Option<usize>,
         #[arg(long, default_value_t = relume::method::DEFAULT_WIDTH_DEG)]
         width_deg: f64,
-        #[arg(long, default_value = relume::method::DEFAULT_OBJECTIVE.name())]
-        objective: String,
+        #[arg(long, value_enum, default_value_t = relume::method::DEFAULT_OBJECTIVE)]
+        objective: Space,
         #[arg(long, default_value_t = relume::method::DEFAULT_WORK_WIDTH)]
         work_width: usize,
         /// Where to write the side-by-side PNG.
@@ -231,18 +231,7 @@ enum Cmd {
 }
 
 fn settings(a: &FitArgs) -> Result<FitSettings> {
-    let solver = Solver::parse(&a.solver).with_context(|| {
-        format!(
-            "--solver {}: expected exact, nelder-mead or nelder-mead-em",
-            a.solver
-        )
-    })?;
-    let objective = Space::parse(&a.objective).with_context(|| {
-        format!(
-            "--objective {}: expected em, diffuse or glossy",
-            a.objective
-        )
-    })?;
+    let (solver, objective) = (a.solver, a.objective);
     if a.sh_order > 8 {
         bail!("--sh-order {}: allowed range is 0..=8", a.sh_order);
     }
@@ -389,7 +378,7 @@ fn demo(out: &std::path::Path, frames: u64, fit: &FitArgs) -> Result<()> {
             ..Default::default()
         },
         demux: relume::process::DemuxCfg {
-            mode: "sliding".into(),
+            mode: relume::process::Assembly::Sliding,
             ..Default::default()
         },
         basis: relume::process::BasisCfg {
@@ -403,7 +392,9 @@ fn demo(out: &std::path::Path, frames: u64, fit: &FitArgs) -> Result<()> {
         },
         fit: relume::process::FitCfg::default(),
         output: relume::process::OutputCfg {
-            sink: format!("png:{}", relit.display()),
+            sink: format!("png:{}", relit.display())
+                .parse()
+                .map_err(anyhow::Error::msg)?,
             ..Default::default()
         },
         ..Default::default()
@@ -436,11 +427,7 @@ fn main() -> Result<()> {
             non_finite,
             fit,
         } => {
-            let policy = match non_finite.as_str() {
-                "reject" => io::NonFinitePolicy::Reject,
-                "zero" => io::NonFinitePolicy::Zero,
-                o => bail!("--non-finite {o}: expected reject or zero"),
-            };
+            let policy = non_finite;
             let (em, rep) = io::load(
                 &env,
                 &io::LoadOptions {
@@ -584,9 +571,6 @@ fn main() -> Result<()> {
             png,
             exposure,
         } => {
-            let objective = Space::parse(&objective).with_context(|| {
-                format!("--objective {objective}: expected em, diffuse or glossy")
-            })?;
             let (em, _) = io::load(&env, &Default::default())?;
             let mut list = Vec::new();
             if let Some(f) = &edit_file {
@@ -630,9 +614,6 @@ fn main() -> Result<()> {
             png,
             json,
         } => {
-            let objective = Space::parse(&objective).with_context(|| {
-                format!("--objective {objective}: expected em, diffuse or glossy")
-            })?;
             let settings = relume::sim::eval::EvalSettings {
                 budget,
                 sh_order,

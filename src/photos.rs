@@ -9,7 +9,7 @@ use crate::fit::{fit, NmSettings, Solver};
 use crate::lights::LocalLight;
 use crate::relight::{relight, BasisPhotos, Condition, PhotoData, RelightPlan};
 use crate::sh::StagePattern;
-use crate::sim::image::Image;
+use crate::image::Image;
 use glam::DVec3;
 use serde::Deserialize;
 use std::path::{Path, PathBuf};

@@ -54,11 +54,17 @@ pub enum GapPolicy {
 pub enum PhaseSource {
     /// Trust `FrameMeta::label` (a recording). Unlabelled frames are rejected.
     Labels,
-    /// Lock onto the tracking frame: every `tracking_period` frames, a frame brighter than every
-    /// other frame by at least `min_ratio` (> 1).
+    /// Lock onto the schedule's all-on frames: the tracking frame and every condition that lights
+    /// each LED fully (an SH budget's `Y_00`, a uniform condition). The schedule says which slots of
+    /// a period are all-on (`all_on`, offsets in `0..period`); the lock is the one phase at which
+    /// every frame in an all-on slot is brighter than every other frame by at least `min_ratio`
+    /// (> 1). The set of all-on slots must not repeat under a shift of the period (it would
+    /// leave the phase ambiguous).
     Tracking {
-        /// How much brighter the tracking frame is than the brightest condition frame.
+        /// How much brighter an all-on frame is than the brightest other frame.
         min_ratio: f32,
+        /// Schedule offsets of the all-on frames (`[0]`: only the tracking frame).
+        all_on: Vec<usize>,
     },
     /// Lock by correlating mean luminance with an expected per-slot brightness over one period:
     /// N entries (conditions 0..N) without tracking frames, T entries (slot 0 the tracking frame,
@@ -114,9 +120,27 @@ impl DemuxConfig {
         let n = info.conditions.as_ref()?.len();
         let mut cfg = Self::new(n, info.tracking_period, info.fps);
         if !info.labelled {
-            cfg.phase = PhaseSource::Tracking { min_ratio: 1.2 };
+            cfg.phase = PhaseSource::Tracking {
+                min_ratio: 1.2,
+                all_on: vec![0],
+            };
         }
         Some(cfg)
+    }
+
+    /// Per slot of one period: whether the tracking lock treats it as all-on (empty without a
+    /// tracking lock).
+    #[must_use]
+    pub fn all_on_mask(&self) -> Vec<bool> {
+        let mut m = vec![false; self.period()];
+        if let PhaseSource::Tracking { all_on, .. } = &self.phase {
+            for &k in all_on {
+                if let Some(v) = m.get_mut(k) {
+                    *v = true;
+                }
+            }
+        }
+        m
     }
 
     /// Frames per schedule period: T with tracking frames, else N.
@@ -152,12 +176,26 @@ impl DemuxConfig {
         }
         match &self.phase {
             PhaseSource::Labels => {}
-            PhaseSource::Tracking { min_ratio } => {
-                if self.tracking_period.is_none() {
+            PhaseSource::Tracking { min_ratio, all_on } => {
+                if all_on.is_empty() {
                     return Err(DemuxConfigError::TrackingLockWithoutPeriod);
+                }
+                if let Some(&k) = all_on.iter().find(|&&k| k >= self.period()) {
+                    return Err(DemuxConfigError::AllOnSlot {
+                        slot: k,
+                        period: self.period(),
+                    });
                 }
                 if !(min_ratio.is_finite() && *min_ratio > 1.0) {
                     return Err(DemuxConfigError::MinRatio { value: *min_ratio });
+                }
+                let mask = self.all_on_mask();
+                let p = mask.len();
+                if let Some(shift) = (1..p).find(|&d| (0..p).all(|k| mask[k] == mask[(k + d) % p])) {
+                    return Err(DemuxConfigError::AmbiguousSchedule {
+                        all_on: all_on.clone(),
+                        shift,
+                    });
                 }
             }
             PhaseSource::Signature {
@@ -222,8 +260,24 @@ pub enum DemuxConfigError {
         value: usize,
     },
     /// Tracking lock asked for without a tracking period.
-    #[error("demux: phase lock `Tracking` needs `tracking_period`; use `Signature` without tracking frames")]
+    #[error("demux: phase lock `Tracking` needs an all-on slot (tracking frames, or a uniform / Y_00 condition); use `Signature` otherwise")]
     TrackingLockWithoutPeriod,
+    /// An all-on slot outside the period.
+    #[error("demux: all-on slot {slot} is outside the schedule period 0..{period}")]
+    AllOnSlot {
+        /// The slot.
+        slot: usize,
+        /// The period.
+        period: usize,
+    },
+    /// The all-on slots repeat under a shift: the tracking lock could not tell the phase.
+    #[error("demux: the all-on slots {all_on:?} repeat every {shift} frames, so a tracking lock cannot tell the phase; use `Signature`, or a schedule with tracking frames")]
+    AmbiguousSchedule {
+        /// The all-on slots.
+        all_on: Vec<usize>,
+        /// The smallest shift that maps them onto themselves.
+        shift: usize,
+    },
     /// `min_ratio` not > 1.
     #[error("demux: `min_ratio` = {value}, must be > 1 (e.g. 1.2)")]
     MinRatio {
@@ -590,19 +644,23 @@ impl Demuxer {
                 mut pending,
                 mut last_tracking,
             } => {
-                let label = self.label_at(origin, item.meta.index);
                 let offset = |index: u64| ((index + p * (1 + origin / p) - origin) % p) as usize;
                 let mut release = false;
                 let mut lost = None;
                 match &self.cfg.phase {
-                    PhaseSource::Tracking { min_ratio } => {
-                        let max_cond = pending.iter().map(|it| it.luma).fold(0.0f32, f32::max);
-                        if label == Label::Tracking {
+                    PhaseSource::Tracking { min_ratio, .. } => {
+                        let bright = self.cfg.all_on_mask();
+                        if bright[offset(item.meta.index)] {
+                            let max_cond = pending
+                                .iter()
+                                .filter(|it| !bright[offset(it.meta.index)])
+                                .map(|it| it.luma)
+                                .fold(0.0f32, f32::max);
                             if item.luma >= min_ratio * max_cond {
                                 last_tracking = item.luma;
                                 release = true;
                             } else {
-                                lost = Some("tracking frame not where the lock expects it");
+                                lost = Some("all-on frame not where the lock expects it");
                             }
                         } else if item.luma * min_ratio > last_tracking {
                             lost = Some("bright frame where the lock expects a condition");
@@ -667,17 +725,26 @@ impl Demuxer {
         let lum: Vec<f32> = w.iter().map(|it| it.luma).collect();
         // Returns the window position of a frame at schedule offset 0.
         let found: Option<usize> = match &self.cfg.phase {
-            PhaseSource::Tracking { min_ratio } => (0..p).find(|&ph| {
-                let on = (ph..lum.len())
-                    .step_by(p)
-                    .map(|j| lum[j])
-                    .fold(f32::MAX, f32::min);
-                let off = (0..lum.len())
-                    .filter(|j| j % p != ph)
-                    .map(|j| lum[j])
-                    .fold(0.0f32, f32::max);
-                on >= min_ratio * off
-            }),
+            PhaseSource::Tracking { min_ratio, .. } => {
+                // Window position j has schedule offset (j + p - ph) % p. The lock needs exactly
+                // one phase to fit (validation excludes schedules where two always would).
+                let bright = self.cfg.all_on_mask();
+                let fits: Vec<usize> = (0..p)
+                    .filter(|&ph| {
+                        let on_slot = |j: usize| bright[(j + p - ph) % p];
+                        let on = (0..lum.len())
+                            .filter(|&j| on_slot(j))
+                            .map(|j| lum[j])
+                            .fold(f32::MAX, f32::min);
+                        let off = (0..lum.len())
+                            .filter(|&j| !on_slot(j))
+                            .map(|j| lum[j])
+                            .fold(0.0f32, f32::max);
+                        on >= min_ratio * off
+                    })
+                    .collect();
+                (fits.len() == 1).then(|| fits[0])
+            }
             PhaseSource::Signature {
                 brightness,
                 min_correlation,
@@ -721,23 +788,26 @@ impl Demuxer {
         info!(origin, "demux: phase locked");
         let mut last_tracking = 0.0;
         let tracking_lock = matches!(self.cfg.phase, PhaseSource::Tracking { .. });
-        // With a tracking lock, frames before the first tracking frame in the window are only
+        // With a tracking lock, frames before the first all-on frame in the window are only
         // confirmed on one side: reject them. Frames after the last one wait for the next.
-        let last_zero = ph + (w.len() - 1 - ph) / p * p;
+        let bright = self.cfg.all_on_mask();
+        let on_slot = |j: usize| bright[(j + p - ph) % p];
+        let first_on = (0..w.len()).find(|&j| on_slot(j)).unwrap_or(0);
+        let last_on = (0..w.len()).rev().find(|&j| on_slot(j)).unwrap_or(w.len() - 1);
         let mut pending = Vec::new();
         for (j, it) in w.into_iter().enumerate() {
-            if tracking_lock && j < ph {
+            if tracking_lock && j < first_on {
                 self.stats.unlocked += 1;
                 continue;
             }
-            if tracking_lock && j > last_zero {
+            if tracking_lock && j > last_on {
                 pending.push(it);
                 continue;
             }
-            let label = self.label_at(origin, it.meta.index);
-            if label == Label::Tracking {
+            if tracking_lock && on_slot(j) {
                 last_tracking = it.luma;
             }
+            let label = self.label_at(origin, it.meta.index);
             self.asm.push(&self.cfg, &mut self.stats, it, label, out);
         }
         self.lock = LockState::Locked {

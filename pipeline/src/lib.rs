@@ -49,6 +49,7 @@ pub mod metrics;
 pub mod recording;
 pub mod run;
 pub mod sink;
+pub mod sinkspec_tmp;
 pub mod source;
 mod util;
 

@@ -965,3 +965,4 @@ mod v4l2_out {
         }
     }
 }
+pub use crate::sinkspec_tmp::SinkSpec;

@@ -226,7 +226,7 @@ fn sliding_policies_skip_or_reuse_and_never_span_two_cycles() {
 
 fn tracking_cfg(n: usize, t: u32, mode: DemuxMode) -> DemuxConfig {
     let mut cfg = DemuxConfig::new(n, Some(t), 100.0);
-    cfg.phase = PhaseSource::Tracking { min_ratio: 1.2 };
+    cfg.phase = PhaseSource::Tracking { min_ratio: 1.2, all_on: vec![0] };
     cfg.mode = mode;
     cfg.luminance_stride = 2; // skips the marker pixel
     cfg
@@ -307,7 +307,7 @@ fn config_errors_name_field_and_range() {
     ));
     assert!(e.to_string().contains("tracking_period"), "{e}");
     cfg.tracking_period = None;
-    cfg.phase = PhaseSource::Tracking { min_ratio: 1.5 };
+    cfg.phase = PhaseSource::Tracking { min_ratio: 1.5, all_on: vec![0] };
     assert_eq!(
         cfg.validate(),
         Err(DemuxConfigError::TrackingLockWithoutPeriod)

@@ -562,8 +562,8 @@ pub fn state_for_run(
     controls: Arc<LiveControls>,
 ) -> anyhow::Result<ControlState> {
     use crate::edits::KeyedEdit;
-    let stage = crate::sim::cli::load_stage(&run.basis.stage)?;
-    let set = crate::sim::conditions::SetSpec::load(&run.basis.conditions)?.build(&stage);
+    let stage = crate::stage::load_stage(&run.basis.stage)?;
+    let set = crate::stage::SetSpec::load(&run.basis.conditions)?.build(&stage);
     let mut initial = Vec::new();
     if let Some(f) = &run.edit_file {
         initial.extend(crate::edits::EditFile::load(f)?.edits);

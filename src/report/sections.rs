@@ -1334,7 +1334,7 @@ fn pipeline_fps(ctx: &Ctx) -> anyhow::Result<Table> {
                         ..EnvCfg::default()
                     },
                     output: OutputCfg {
-                        sink: sink.clone(),
+                        sink: sink.parse().map_err(anyhow::Error::msg)?,
                         ..OutputCfg::default()
                     },
                     ..RunFile::default()

@@ -22,21 +22,7 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 /// Built-in stages, embedded: `(name, TOML)`.
-pub const BUILTIN_STAGES: [(&str, &str); 2] = [
-    ("ls156", include_str!("../../configs/stages/ls156.toml")),
-    ("ls253", include_str!("../../configs/stages/ls253.toml")),
-];
-
-/// Loads a stage file or a built-in stage by name.
-///
-/// # Errors
-/// See [`Stage::load`].
-pub fn load_stage(name_or_path: &str) -> Result<Stage, SimError> {
-    if let Some((n, text)) = BUILTIN_STAGES.iter().find(|(n, _)| *n == name_or_path) {
-        return Stage::from_toml(text, Path::new(&format!("<built-in {n}>")));
-    }
-    Stage::load(Path::new(name_or_path))
-}
+pub use crate::stage::{load_stage, BUILTIN_STAGES};
 
 /// Loads an environment map (EXR or HDR) through the core's loader, falling back to the simulator's
 /// own EXR reader while the core's is interim.

@@ -1,7 +1,7 @@
 //! Linear RGB images of the simulator, with EXR (float) and PNG (sRGB-encoded, tone-mapped by a named
 //! exposure) writers and the error metrics used by `relume eval`.
 
-use crate::sim::SimError;
+use crate::stage::ConfigError as SimError;
 use std::path::Path;
 
 /// A linear, scene-referred RGB image, row-major, row 0 at the top.

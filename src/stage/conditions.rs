@@ -28,8 +28,8 @@
 
 use crate::lights::{hemisphere_layout, LocalLight};
 use crate::sh::{num_coeffs, stage_pattern, StagePattern};
-use crate::sim::stage::Stage;
-use crate::sim::SimError;
+use crate::stage::layout::Stage;
+use crate::stage::ConfigError as SimError;
 use glam::DVec3;
 use serde::{Deserialize, Serialize};
 use std::path::Path;

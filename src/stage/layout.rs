@@ -25,11 +25,12 @@
 //! map into LED intensities ([`Stage::integrate_env`]).
 
 use crate::envmap::{pixel_dir, pixel_solid_angle, EnvMap};
-use crate::sim::SimError;
+#[cfg(test)]
+use std::f64::consts::PI;
+use crate::stage::ConfigError as SimError;
 use glam::DVec3;
 use rayon::prelude::*;
 use serde::Deserialize;
-use std::f64::consts::PI;
 use std::path::{Path, PathBuf};
 
 /// Width of the lat-long grid on which cell solid angles are measured.
@@ -79,18 +80,10 @@ enum LayoutSpec {
     },
 }
 
-/// Spherical Fibonacci directions on the cap `y >= y_min` (see the module docs for the rule).
+/// Spherical Fibonacci directions on the cap `y >= y_min` ([`crate::lights::fibonacci_cap`]).
 #[must_use]
 pub fn fibonacci_dirs(n: usize, y_min: f64) -> Vec<DVec3> {
-    let golden = PI * (3.0 - 5f64.sqrt());
-    (0..n)
-        .map(|i| {
-            let y = 1.0 - (i as f64 + 0.5) / n as f64 * (1.0 - y_min);
-            let r = (1.0 - y * y).max(0.0).sqrt();
-            let phi = i as f64 * golden;
-            DVec3::new(r * phi.cos(), y, r * phi.sin())
-        })
-        .collect()
+    crate::lights::fibonacci_cap(n, y_min)
 }
 
 /// Parses the `light_directions.txt` form (one `x y z` per line, subject → light).

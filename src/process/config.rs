@@ -1,0 +1,767 @@
+//! The run file (`configs/runs/*.toml`): typed settings for `relume process`, read and validated in
+//! one place ([`RunFile::load`]) before any work starts.
+//!
+//! Every closed choice is an enum that serde parses where the file is read, so a typo fails with the
+//! key, the value and the allowed values, and the file's line ([`RunFileError`]). Nothing downstream
+//! matches strings. The same enums derive clap's `ValueEnum`, so the command line takes the same
+//! names with the same rules.
+
+use crate::envmap::io as emio;
+use crate::factor::Space;
+use crate::motion::RotationKey;
+use relume_pipeline::demux::{DemuxMode, GapPolicy};
+use relume_pipeline::recording::ReplayForm;
+use relume_pipeline::run::RunMode;
+use relume_pipeline::sink::{SinkSpec, ToneMap};
+use serde::{Deserialize, Deserializer, Serialize};
+use std::path::{Path, PathBuf};
+
+/// Parses a field through its `FromStr` (the error text names the allowed forms).
+fn from_str<'de, D, T>(d: D) -> Result<T, D::Error>
+where
+    D: Deserializer<'de>,
+    T: std::str::FromStr,
+    T::Err: std::fmt::Display,
+{
+    let s = String::deserialize(d)?;
+    s.parse().map_err(serde::de::Error::custom)
+}
+
+fn opt_from_str<'de, D, T>(d: D) -> Result<Option<T>, D::Error>
+where
+    D: Deserializer<'de>,
+    T: std::str::FromStr,
+    T::Err: std::fmt::Display,
+{
+    from_str(d).map(Some)
+}
+
+macro_rules! choice {
+    ($(#[$m:meta])* $name:ident { $($(#[$vm:meta])* $v:ident),+ $(,)? }) => {
+        $(#[$m])*
+        #[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Deserialize, Serialize, clap::ValueEnum)]
+        #[serde(rename_all = "kebab-case")]
+        pub enum $name {
+            $($(#[$vm])* $v,)+
+        }
+    };
+}
+
+choice!(
+    /// `[demux] mode`: how frames become time steps.
+    Assembly {
+        /// Every cycle of N frames → one step.
+        #[default]
+        Block,
+        /// Every new frame → one step from the newest frame of each condition.
+        Sliding,
+    }
+);
+
+choice!(
+    /// `[demux] policy`: what a step with a missing condition does.
+    GapCfg {
+        /// Skip the step (counted).
+        #[default]
+        Skip,
+        /// Reuse the condition's last good frame (at most `max_reuse_cycles` old).
+        Reuse,
+    }
+);
+
+choice!(
+    /// `[demux] phase`: where frame labels come from.
+    PhaseCfg {
+        /// The recording's manifest.
+        #[default]
+        Labels,
+        /// Lock on the schedule's all-on frames (tracking frames and every other all-on condition).
+        Tracking,
+        /// Lock by correlating each frame's brightness with the schedule's predicted brightness.
+        Signature,
+    }
+);
+
+choice!(
+    /// `[fit] temporal`: regularisation of the weights in time.
+    Temporal {
+        /// Every step fitted on its own.
+        None,
+        /// `‖A x − y‖² + λ‖x − x_prev‖²`, per step (live).
+        #[default]
+        Causal,
+        /// The whole sequence at once (offline; needs a source of known length).
+        Smoother,
+    }
+);
+
+choice!(
+    /// `[output] mode`: scheduling.
+    RunModeCfg {
+        /// Block on full queues, never drop.
+        #[default]
+        Offline,
+        /// Bounded latency: the oldest work is dropped (counted) when behind.
+        Live,
+    }
+);
+
+choice!(
+    /// `[source] form`: which copy of a recording to replay.
+    FormCfg {
+        /// The fast file when present, else the EXR frames.
+        #[default]
+        Auto,
+        /// The fast f16 file.
+        Fast,
+        /// The per-frame EXRs.
+        Exr,
+    }
+);
+
+choice!(
+    /// `[source] pixel_format`: what a V4L2 camera delivers.
+    PixelFormat {
+        /// Packed 4:2:2 Y'CbCr, 8 bits (BT.709, limited range, sRGB transfer).
+        #[default]
+        Yuyv,
+    }
+);
+
+impl From<Assembly> for DemuxMode {
+    fn from(a: Assembly) -> Self {
+        match a {
+            Assembly::Block => DemuxMode::Block,
+            Assembly::Sliding => DemuxMode::Sliding,
+        }
+    }
+}
+impl From<GapCfg> for GapPolicy {
+    fn from(g: GapCfg) -> Self {
+        match g {
+            GapCfg::Skip => GapPolicy::SkipStep,
+            GapCfg::Reuse => GapPolicy::ReuseLast,
+        }
+    }
+}
+impl From<RunModeCfg> for RunMode {
+    fn from(m: RunModeCfg) -> Self {
+        match m {
+            RunModeCfg::Offline => RunMode::Offline,
+            RunModeCfg::Live => RunMode::Live,
+        }
+    }
+}
+impl From<FormCfg> for ReplayForm {
+    fn from(f: FormCfg) -> Self {
+        match f {
+            FormCfg::Auto => ReplayForm::Auto,
+            FormCfg::Fast => ReplayForm::Fast,
+            FormCfg::Exr => ReplayForm::Exr,
+        }
+    }
+}
+
+/// A run file. Unknown keys are errors with their location.
+#[derive(Clone, Debug, Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+pub struct RunFile {
+    pub source: SourceCfg,
+    #[serde(default)]
+    pub demux: DemuxCfg,
+    pub basis: BasisCfg,
+    #[serde(default)]
+    pub env: EnvCfg,
+    #[serde(default)]
+    pub fit: FitCfg,
+    #[serde(default)]
+    pub output: OutputCfg,
+    /// Lighting edits, optionally keyframed (`t = seconds`), see `relume::edits`.
+    #[serde(default)]
+    pub edits: Vec<crate::edits::EditToml>,
+    /// A saved edit file whose `[[edits]]` are added to these.
+    #[serde(default)]
+    pub edit_file: Option<PathBuf>,
+}
+
+/// Where frames come from: a recorded capture (`recording`, written by `relume capture` or a
+/// recorder), or a V4L2 camera (`device`). A camera has no manifest, so its schedule (condition
+/// order from `[basis]`, `tracking_period`, `fps`) is given here.
+#[derive(Clone, Debug, Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+pub struct SourceCfg {
+    /// A recorded capture directory.
+    pub recording: Option<PathBuf>,
+    /// Recording: pace at the capture rate instead of as fast as possible.
+    #[serde(default)]
+    pub realtime: bool,
+    /// Recording: which copy to replay.
+    #[serde(default)]
+    pub form: Option<FormCfg>,
+    /// Recording: ignore the manifest's labels (test the demuxer's phase lock).
+    #[serde(default)]
+    pub strip_labels: bool,
+    /// A V4L2 capture device, e.g. `/dev/video0`.
+    pub device: Option<String>,
+    /// Device: pixel format.
+    #[serde(default)]
+    pub pixel_format: Option<PixelFormat>,
+    /// Device: frame size.
+    pub width: Option<u32>,
+    pub height: Option<u32>,
+    /// Device: the camera's frame rate (the lighting schedule's rate).
+    pub fps: Option<f64>,
+    /// Device: driver buffers (2..=32).
+    pub buffers: Option<u32>,
+    /// Device: a tracking (all-on) frame every T frames, or none.
+    pub tracking_period: Option<u32>,
+    /// Device: stop after this many frames (default: until stopped).
+    pub frames: Option<u64>,
+}
+
+/// A validated source ([`SourceCfg`] with its exclusive choices resolved).
+#[derive(Clone, Debug, PartialEq)]
+pub enum SourceSpec {
+    Recording {
+        dir: PathBuf,
+        realtime: bool,
+        form: ReplayForm,
+        strip_labels: bool,
+    },
+    Device(DeviceSpec),
+}
+
+/// A V4L2 camera and its lighting schedule.
+#[derive(Clone, Debug, PartialEq)]
+pub struct DeviceSpec {
+    pub device: String,
+    pub pixel_format: PixelFormat,
+    pub width: u32,
+    pub height: u32,
+    pub fps: f64,
+    pub buffers: u32,
+    pub tracking_period: Option<u32>,
+    pub frames: Option<u64>,
+}
+
+/// How frames become time steps.
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DemuxCfg {
+    #[serde(default)]
+    pub mode: Assembly,
+    #[serde(default)]
+    pub policy: GapCfg,
+    #[serde(default)]
+    pub phase: PhaseCfg,
+    #[serde(default = "one")]
+    pub max_reuse_cycles: u32,
+}
+
+fn one() -> u32 {
+    1
+}
+
+impl Default for DemuxCfg {
+    fn default() -> Self {
+        Self {
+            mode: Assembly::default(),
+            policy: GapCfg::default(),
+            phase: PhaseCfg::default(),
+            max_reuse_cycles: 1,
+        }
+    }
+}
+
+/// The stage and the condition set the capture used (built-in names or files).
+#[derive(Clone, Debug, Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+pub struct BasisCfg {
+    pub stage: String,
+    pub conditions: String,
+}
+
+/// The EM over time.
+#[derive(Clone, Debug, Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+pub struct EnvCfg {
+    /// An EM file; absent: the built-in procedural EM.
+    pub file: Option<PathBuf>,
+    /// A fixed yaw applied to the EM (degrees about +Y; positive turns the panorama right).
+    #[serde(default)]
+    pub yaw_deg: f64,
+    /// A constant spin about +Y, degrees per second.
+    #[serde(default)]
+    pub spin_deg_per_s: Option<f64>,
+    /// Keyframed orientations (slerp between keys).
+    #[serde(default)]
+    pub rotation: Vec<RotationKey>,
+    /// A time-varying EM: files with timestamps (sample and hold).
+    #[serde(default)]
+    pub sequence: Vec<SequenceEntry>,
+    /// NaN/Inf pixels in EM files.
+    #[serde(default)]
+    pub non_finite: emio::NonFinitePolicy,
+}
+
+/// One EM of a sequence.
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SequenceEntry {
+    pub t: f64,
+    pub file: PathBuf,
+}
+
+/// Fit settings of a run.
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FitCfg {
+    #[serde(default = "default_objective")]
+    pub objective: Space,
+    #[serde(default = "default_wmax")]
+    pub w_max: f64,
+    #[serde(default = "default_work")]
+    pub work_width: usize,
+    #[serde(default)]
+    pub temporal: Temporal,
+    /// Dimensionless regularisation weight (see `temporal`).
+    #[serde(default = "default_lambda")]
+    pub lambda: f64,
+}
+
+fn default_objective() -> Space {
+    crate::method::DEFAULT_OBJECTIVE
+}
+fn default_wmax() -> f64 {
+    crate::method::DEFAULT_W_MAX
+}
+fn default_work() -> usize {
+    crate::method::DEFAULT_WORK_WIDTH
+}
+fn default_lambda() -> f64 {
+    1.0
+}
+
+impl Default for FitCfg {
+    fn default() -> Self {
+        Self {
+            objective: default_objective(),
+            w_max: default_wmax(),
+            work_width: default_work(),
+            temporal: Temporal::default(),
+            lambda: default_lambda(),
+        }
+    }
+}
+
+/// Where relit frames go and how the run is scheduled.
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct OutputCfg {
+    /// `exr:DIR`, `exr-piz:DIR`, `png:DIR`, `y4m:FILE|-`, `y4m420:FILE|-`, `v4l2:DEVICE`.
+    #[serde(default = "default_sink", deserialize_with = "from_str")]
+    pub sink: SinkSpec,
+    #[serde(default)]
+    pub mode: RunModeCfg,
+    #[serde(default = "two")]
+    pub workers: usize,
+    #[serde(default = "four")]
+    pub queue: usize,
+    /// 8-bit sinks: `clamp` or `reinhard` (default clamp).
+    #[serde(default, deserialize_with = "opt_from_str")]
+    pub tone_map: Option<ToneMap>,
+    /// 8-bit sinks: exposure in stops.
+    #[serde(default)]
+    pub exposure: f32,
+    /// Skip frames an earlier run already wrote (EXR sink).
+    #[serde(default)]
+    pub resume: bool,
+}
+
+fn default_sink() -> SinkSpec {
+    "exr:out".parse().expect("the default sink spec parses")
+}
+fn two() -> usize {
+    2
+}
+fn four() -> usize {
+    4
+}
+
+impl Default for OutputCfg {
+    fn default() -> Self {
+        Self {
+            sink: default_sink(),
+            mode: RunModeCfg::default(),
+            workers: 2,
+            queue: 4,
+            tone_map: None,
+            exposure: 0.0,
+            resume: false,
+        }
+    }
+}
+
+/// Errors of a run file, each naming the file, the key, the bad value and what is allowed.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum RunFileError {
+    /// The file cannot be read.
+    #[error("{path}: cannot read the run file: {source}")]
+    Io {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    /// TOML syntax, an unknown key, a wrong type or a value outside a closed set. `key` is the
+    /// dotted key the error sits at, when it can be told; `message` carries the line and column.
+    #[error("{path}: {}{message}", key.as_ref().map(|k| format!("`{k}`: ")).unwrap_or_default())]
+    Parse {
+        path: PathBuf,
+        key: Option<String>,
+        message: String,
+    },
+    /// A value out of range, or inconsistent with another key.
+    #[error("{path}: `{key}` = {value}; allowed: {allowed}")]
+    Value {
+        path: PathBuf,
+        key: &'static str,
+        value: String,
+        allowed: String,
+    },
+}
+
+/// The dotted key at byte `offset` of a TOML document: the enclosing `[table]` plus the `key =` of
+/// the line (best effort; `None` when the offset is not on a key's line).
+fn key_at(text: &str, offset: usize) -> Option<String> {
+    let mut table = String::new();
+    let mut pos = 0;
+    for line in text.split_inclusive('\n') {
+        let t = line.trim();
+        if let Some(h) = t.strip_prefix('[') {
+            table = h.trim_start_matches('[').split(']').next().unwrap_or("").trim().to_string();
+        }
+        if offset < pos + line.len() {
+            let key = t.split_once('=').map(|(k, _)| k.trim().trim_matches('"'))?;
+            if key.is_empty() || key.starts_with('[') {
+                return None;
+            }
+            return Some(if table.is_empty() {
+                key.to_string()
+            } else {
+                format!("{table}.{key}")
+            });
+        }
+        pos += line.len();
+    }
+    None
+}
+
+impl RunFile {
+    /// Reads and validates a run file; relative paths are resolved against its directory.
+    ///
+    /// # Errors
+    /// I/O, TOML syntax, unknown keys or values (with location), out-of-range values.
+    pub fn load(path: &Path) -> Result<Self, RunFileError> {
+        let text = std::fs::read_to_string(path).map_err(|source| RunFileError::Io {
+            path: path.into(),
+            source,
+        })?;
+        Self::parse(&text, path)
+    }
+
+    /// Parses and validates the text of a run file at `path` (for relative paths and messages).
+    ///
+    /// # Errors
+    /// See [`RunFile::load`].
+    pub fn parse(text: &str, path: &Path) -> Result<Self, RunFileError> {
+        let mut r: RunFile = toml::from_str(text).map_err(|e| RunFileError::Parse {
+            path: path.into(),
+            key: e.span().and_then(|s| key_at(text, s.start)),
+            message: e.to_string().trim_end().to_string(),
+        })?;
+        r.resolve_paths(path.parent().unwrap_or(Path::new(".")));
+        r.validate(path)?;
+        Ok(r)
+    }
+
+    fn resolve_paths(&mut self, base: &Path) {
+        let fix = |p: &mut PathBuf| {
+            if p.is_relative() {
+                *p = base.join(&*p);
+            }
+        };
+        if let Some(p) = &mut self.source.recording {
+            fix(p);
+        }
+        if let Some(p) = &mut self.env.file {
+            fix(p);
+        }
+        if let Some(p) = &mut self.edit_file {
+            fix(p);
+        }
+        for e in &mut self.env.sequence {
+            fix(&mut e.file);
+        }
+        self.output.sink.resolve_relative(base);
+        for s in [&mut self.basis.stage, &mut self.basis.conditions] {
+            if s.ends_with(".toml") || s.ends_with(".txt") {
+                let p = Path::new(s.as_str());
+                if p.is_relative() {
+                    *s = base.join(p).display().to_string();
+                }
+            }
+        }
+    }
+
+    /// Applies command-line overrides, then validates again (an override can make the run
+    /// inconsistent, e.g. `--mode live` with the smoother).
+    ///
+    /// # Errors
+    /// See [`RunFile::validate`].
+    pub fn apply(&mut self, ov: &super::Overrides, path: &Path) -> Result<(), RunFileError> {
+        if let Some(s) = &ov.sink {
+            self.output.sink = s.clone();
+        }
+        if ov.realtime {
+            self.source.realtime = true;
+        }
+        if let Some(m) = ov.mode {
+            self.output.mode = m;
+        }
+        if let Some(l) = ov.lambda {
+            self.fit.lambda = l;
+        }
+        if let Some(t) = ov.temporal {
+            self.fit.temporal = t;
+        }
+        self.validate(path)
+    }
+
+    /// The source with its exclusive choices resolved.
+    ///
+    /// # Panics
+    /// On a run file that [`RunFile::validate`] did not accept.
+    #[must_use]
+    pub fn source_spec(&self) -> SourceSpec {
+        let s = &self.source;
+        match (&s.recording, &s.device) {
+            (Some(dir), None) => SourceSpec::Recording {
+                dir: dir.clone(),
+                realtime: s.realtime,
+                form: s.form.unwrap_or_default().into(),
+                strip_labels: s.strip_labels,
+            },
+            (None, Some(dev)) => SourceSpec::Device(DeviceSpec {
+                device: dev.clone(),
+                pixel_format: s.pixel_format.unwrap_or_default(),
+                width: s.width.expect("validated"),
+                height: s.height.expect("validated"),
+                fps: s.fps.expect("validated"),
+                buffers: s.buffers.unwrap_or(4),
+                tracking_period: s.tracking_period,
+                frames: s.frames,
+            }),
+            _ => panic!("source_spec on an unvalidated run file"),
+        }
+    }
+
+    /// Checks every value's range and the keys' consistency.
+    ///
+    /// # Errors
+    /// The first bad value, with its key and what is allowed.
+    pub fn validate(&self, path: &Path) -> Result<(), RunFileError> {
+        let bad = |key: &'static str, value: String, allowed: &str| {
+            Err(RunFileError::Value {
+                path: path.into(),
+                key,
+                value,
+                allowed: allowed.into(),
+            })
+        };
+        self.validate_source(path)?;
+        let f = &self.fit;
+        if !(f.lambda >= 0.0 && f.lambda.is_finite()) {
+            return bad("fit.lambda", f.lambda.to_string(), "finite, >= 0");
+        }
+        if !(f.w_max > 0.0 && f.w_max.is_finite()) {
+            return bad("fit.w_max", f.w_max.to_string(), "finite, > 0");
+        }
+        if !(2..=4096).contains(&f.work_width) || f.work_width % 2 != 0 {
+            return bad("fit.work_width", f.work_width.to_string(), "even, 2..=4096");
+        }
+        let o = &self.output;
+        if !(1..=256).contains(&o.workers) {
+            return bad("output.workers", o.workers.to_string(), "1..=256");
+        }
+        if !(1..=4096).contains(&o.queue) {
+            return bad("output.queue", o.queue.to_string(), "1..=4096");
+        }
+        if !o.exposure.is_finite() {
+            return bad("output.exposure", o.exposure.to_string(), "a finite number of stops");
+        }
+        if !(1..=1000).contains(&self.demux.max_reuse_cycles) {
+            return bad(
+                "demux.max_reuse_cycles",
+                self.demux.max_reuse_cycles.to_string(),
+                "1..=1000",
+            );
+        }
+        if f.temporal == Temporal::Smoother && o.mode == RunModeCfg::Live {
+            return bad(
+                "fit.temporal",
+                "\"smoother\"".into(),
+                "\"none\" or \"causal\" in a live run (the smoother needs the whole sequence)",
+            );
+        }
+        if f.temporal == Temporal::Smoother && self.source.device.is_some() {
+            return bad(
+                "fit.temporal",
+                "\"smoother\"".into(),
+                "\"none\" or \"causal\" with a camera (the smoother needs the whole sequence)",
+            );
+        }
+        if self.demux.phase == PhaseCfg::Labels && self.source.device.is_some() {
+            return bad(
+                "demux.phase",
+                "\"labels\"".into(),
+                "\"tracking\" or \"signature\" with a camera (it delivers no labels)",
+            );
+        }
+        self.validate_env(path)
+    }
+
+    fn validate_source(&self, path: &Path) -> Result<(), RunFileError> {
+        let s = &self.source;
+        let bad = |key: &'static str, value: String, allowed: &str| {
+            Err(RunFileError::Value {
+                path: path.into(),
+                key,
+                value,
+                allowed: allowed.into(),
+            })
+        };
+        match (&s.recording, &s.device) {
+            (None, None) => {
+                return bad(
+                    "source",
+                    "(neither recording nor device)".into(),
+                    "`recording = \"DIR\"` (a recorded capture) or `device = \"/dev/videoN\"` (a camera)",
+                )
+            }
+            (Some(_), Some(_)) => {
+                return bad(
+                    "source.device",
+                    "(with source.recording)".into(),
+                    "either recording or device",
+                )
+            }
+            (Some(_), None) => {
+                let device_keys = [
+                    ("source.pixel_format", s.pixel_format.is_some()),
+                    ("source.width", s.width.is_some()),
+                    ("source.height", s.height.is_some()),
+                    ("source.fps", s.fps.is_some()),
+                    ("source.buffers", s.buffers.is_some()),
+                    ("source.tracking_period", s.tracking_period.is_some()),
+                    ("source.frames", s.frames.is_some()),
+                ];
+                if let Some((k, _)) = device_keys.iter().find(|(_, set)| *set) {
+                    return bad(k, "(with source.recording)".into(), "only with source.device (a recording's manifest gives it)");
+                }
+            }
+            (None, Some(_)) => {
+                let recording_keys = [
+                    ("source.realtime", s.realtime),
+                    ("source.form", s.form.is_some()),
+                    ("source.strip_labels", s.strip_labels),
+                ];
+                if let Some((k, _)) = recording_keys.iter().find(|(_, set)| *set) {
+                    return bad(k, "(with source.device)".into(), "only with source.recording");
+                }
+                for (k, v) in [("source.width", s.width), ("source.height", s.height)] {
+                    match v {
+                        Some(v) if (2..=8192).contains(&v) && v % 2 == 0 => {}
+                        Some(v) => return bad(k, v.to_string(), "even, 2..=8192"),
+                        None => return bad(k, "(missing)".into(), "the camera's frame size, even, 2..=8192"),
+                    }
+                }
+                match s.fps {
+                    Some(f) if f.is_finite() && f > 0.0 && f <= 100_000.0 => {}
+                    Some(f) => return bad("source.fps", f.to_string(), "finite, 0 < fps <= 100000"),
+                    None => return bad("source.fps", "(missing)".into(), "the camera's frame rate"),
+                }
+                if let Some(b) = s.buffers {
+                    if !(2..=32).contains(&b) {
+                        return bad("source.buffers", b.to_string(), "2..=32");
+                    }
+                }
+                if s.frames == Some(0) {
+                    return bad("source.frames", "0".into(), ">= 1, or absent (until stopped)");
+                }
+            }
+        }
+        Ok(())
+    }
+
+    fn validate_env(&self, path: &Path) -> Result<(), RunFileError> {
+        let e = &self.env;
+        let bad = |key: &'static str, value: String, allowed: &str| {
+            Err(RunFileError::Value {
+                path: path.into(),
+                key,
+                value,
+                allowed: allowed.into(),
+            })
+        };
+        if !e.sequence.is_empty() && e.file.is_some() {
+            return bad("env.file", "(with env.sequence)".into(), "either env.file or env.sequence");
+        }
+        // Orientations: a NaN or infinite angle or time would rotate the EM into NaN (the relit
+        // frames with it), and an unbounded spin asks `RotationTrack::spin_y` for a key every 90°.
+        if !e.yaw_deg.is_finite() {
+            return bad("env.yaw_deg", e.yaw_deg.to_string(), "a finite number of degrees");
+        }
+        if let Some(s) = e.spin_deg_per_s {
+            if !(s.is_finite() && s.abs() <= 36_000.0) {
+                return bad(
+                    "env.spin_deg_per_s",
+                    s.to_string(),
+                    "finite, |v| <= 36000 (100 turns per second)",
+                );
+            }
+        }
+        for (i, k) in e.rotation.iter().enumerate() {
+            let nums = [Some(k.t), k.yaw_deg, k.angle_deg]
+                .into_iter()
+                .flatten()
+                .chain(k.euler_deg.into_iter().flatten())
+                .chain(k.quaternion.into_iter().flatten())
+                .chain(k.axis.into_iter().flatten());
+            if let Some(v) = nums.into_iter().find(|v| !v.is_finite()) {
+                return bad(
+                    "env.rotation",
+                    format!("key {i}: {v}"),
+                    "finite times, angles, quaternions and axes",
+                );
+            }
+        }
+        if let Some((i, s)) = e.sequence.iter().enumerate().find(|(_, s)| !s.t.is_finite()) {
+            return bad("env.sequence", format!("entry {i}: t = {}", s.t), "finite times");
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::key_at;
+
+    #[test]
+    fn key_at_names_table_and_key() {
+        let t = "[source]\nrecording = \"x\"\n\n[output]\ntone_map = \"reinhardt\"\n";
+        let off = t.find("reinhardt").unwrap();
+        assert_eq!(key_at(t, off).as_deref(), Some("output.tone_map"));
+        assert_eq!(key_at(t, 1), None);
+    }
+}

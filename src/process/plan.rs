@@ -1,0 +1,315 @@
+//! The one place a run is wired: [`RunPlan::build`] validates the run file against the capture,
+//! loads the EM track, opens the source and the sink, and builds the demuxer's configuration and
+//! the relight processor; [`RunPlan::execute`] hands them to the `relume-pipeline` runtime. Every
+//! error a run file can cause is raised by `build`, before any frame is read.
+
+use super::config::{Assembly, PhaseCfg, RunFile, SourceSpec};
+use super::processor::RelumeProcessor;
+use super::track::weight_track;
+use super::{Overrides, RunOutcome};
+use crate::factor::BasisConfig;
+use crate::relight::{Condition, RelightPlan};
+use crate::sh::StagePattern;
+use crate::stage::{load_stage, ConditionKind, ConditionSet, SetSpec, Stage};
+use anyhow::{bail, Context, Result};
+use relume_pipeline::demux::{DemuxConfig, DemuxMode, PhaseSource};
+use relume_pipeline::image::{BufferPool, Layout};
+use relume_pipeline::recording::Recording;
+use relume_pipeline::run::{run, RunConfig, RunSummary, StopFlag};
+use relume_pipeline::sink::{Display8, Sink};
+use relume_pipeline::source::{ReplaySource, Source};
+use std::path::Path;
+use std::sync::Arc;
+
+/// What every condition of the capture is, for relighting: built from the stage and the condition
+/// set the capture used.
+#[derive(Clone, Debug)]
+pub struct CaptureBasis {
+    pub set: ConditionSet,
+    pub plan: RelightPlan,
+    pub fit_basis: BasisConfig,
+}
+
+impl CaptureBasis {
+    /// Maps a condition set on a stage to the relighting plan.
+    ///
+    /// # Errors
+    /// A set without SH `Y_00` but with SH offsets, or OLAT conditions (not a relighting basis).
+    pub fn new(stage: &Stage, set: ConditionSet) -> Result<Self> {
+        let mut conditions = Vec::with_capacity(set.conditions.len());
+        let nsh = set.sh_order.map_or(0, crate::sh::num_coeffs);
+        let mut sh_patterns = vec![
+            StagePattern {
+                scale: 0.0,
+                offset: 0.0
+            };
+            nsh
+        ];
+        let mut light_power = Vec::new();
+        for c in &set.conditions {
+            match &c.kind {
+                ConditionKind::Sh { index, scale, offset, .. } => {
+                    sh_patterns[*index] = StagePattern { scale: *scale, offset: *offset };
+                    conditions.push(Condition::Sh(*index));
+                }
+                ConditionKind::Local { .. } => {
+                    let i = light_power.len();
+                    light_power.push(c.pattern.iter().zip(&stage.solid_angles).map(|(p, o)| p * o).sum());
+                    conditions.push(Condition::Local(i));
+                }
+                ConditionKind::Uniform => {
+                    // A separate all-on frame: the same photograph as Y_00's pattern; used for
+                    // tracking, not in the weighted sum.
+                    conditions.push(Condition::Uniform);
+                }
+                ConditionKind::Olat { .. } => bail!("condition set `{}` holds OLAT conditions: relight from an SH + local-light set", set.name),
+            }
+        }
+        if nsh > 0 && !conditions.contains(&Condition::Sh(0)) {
+            bail!(
+                "condition set `{}` has SH conditions but no Y_00 (uniform) pattern",
+                set.name
+            );
+        }
+        let fit_basis = BasisConfig {
+            sh_order: set.sh_order,
+            lights: set.lights.clone(),
+        };
+        Ok(Self {
+            plan: RelightPlan {
+                conditions,
+                sh_patterns,
+                light_power,
+            },
+            set,
+            fit_basis,
+        })
+    }
+}
+
+
+/// What the run knows of the camera's schedule before the first frame: from a recording's
+/// manifest, or from `[source]` for a camera.
+#[derive(Clone, Debug)]
+pub struct Schedule {
+    pub fps: f64,
+    pub tracking_period: Option<u32>,
+    /// Timestamps of the first and last frame, when the source has a known length.
+    pub span: Option<(f64, f64)>,
+}
+
+/// A run, built and validated, ready to execute.
+pub struct RunPlan {
+    source: Box<dyn Source>,
+    demux: DemuxConfig,
+    processor: Arc<RelumeProcessor>,
+    sink: Box<dyn Sink>,
+    config: RunConfig,
+}
+
+impl RunPlan {
+    /// Validates `run` (with the overrides applied), loads the stage, the condition set, the EM
+    /// track and the edits, and opens the source and the sink.
+    ///
+    /// # Errors
+    /// Bad inputs, a mismatch between the recording and the named condition set, a device or a
+    /// sink that cannot be opened.
+    pub fn build(mut run: RunFile, path: &Path, ov: &Overrides) -> Result<Self> {
+        run.apply(ov, path)?;
+        let stage = load_stage(&run.basis.stage)?;
+        let set = SetSpec::load(&run.basis.conditions)?.build(&stage);
+        let cb = CaptureBasis::new(&stage, set)?;
+        let n = cb.set.conditions.len();
+        let (source, schedule) = open_source(&run, &cb)?;
+        let demux = demux_config(&run, &cb, &stage, &schedule)?;
+        let period = demux.period() as f64;
+        let fps = schedule.fps;
+        let block = run.demux.mode == Assembly::Block;
+        let dt = if block { period / fps } else { 1.0 / fps };
+        let (first_t, last_t) = schedule.span.unwrap_or((0.0, 0.0));
+        // A block step's timestamp is the centre of its frames; a sliding step's the centre of the
+        // newest cycle. Grid points sit at those centres.
+        let t0 = first_t + (period - 1.0) / (2.0 * fps);
+        let duration = schedule.span.map(|_| last_t - first_t + dt);
+        let track = weight_track(&run, &cb, dt, t0, duration)?;
+        let edits = super::edit_track(&run, path, ov, &cb)?;
+        let processor = Arc::new(RelumeProcessor {
+            track,
+            conditions: n,
+            plan: cb.plan.clone(),
+            lights: cb.set.lights.clone(),
+            edits,
+            width_options: crate::edits::WidthOptions::default(),
+            controls: ov.controls.clone().unwrap_or_default(),
+        });
+        let display = Display8 {
+            tonemap: run.output.tone_map.unwrap_or_default(),
+            exposure: run.output.exposure,
+        };
+        let out_fps = if block { fps / period } else { fps };
+        let sink = run
+            .output
+            .sink
+            .open(out_fps, display, run.output.resume)
+            .with_context(|| format!("[output] sink = \"{}\"", run.output.sink))?;
+        let config = RunConfig {
+            mode: run.output.mode.into(),
+            workers: run.output.workers,
+            queue_capacity: run.output.queue,
+            output_layout: Layout::Planar,
+            stop: StopFlag::new(),
+        };
+        Ok(Self {
+            source,
+            demux,
+            processor,
+            sink,
+            config,
+        })
+    }
+
+    /// The processor (its weight track and live controls).
+    #[must_use]
+    pub fn processor(&self) -> &Arc<RelumeProcessor> {
+        &self.processor
+    }
+
+    /// Runs the plan until the end of the stream, `stop`, or an error. On an error the summary so
+    /// far is printed to stderr.
+    ///
+    /// # Errors
+    /// A source, relight or sink error.
+    pub fn execute(self, stop: StopFlag) -> Result<RunOutcome> {
+        let processor = self.processor.clone();
+        let config = RunConfig { stop, ..self.config };
+        let summary: RunSummary = match run(self.source, self.demux, processor.clone(), self.sink, config) {
+            Ok(s) => s,
+            Err(e) => {
+                if let Some(s) = e.summary() {
+                    eprintln!("{}", super::summary_table(s));
+                }
+                return Err(e.into());
+            }
+        };
+        Ok(RunOutcome {
+            summary,
+            steps_in_track: processor.track.computed(),
+        })
+    }
+}
+
+/// Opens the run's source and tells its schedule.
+fn open_source(run: &RunFile, cb: &CaptureBasis) -> Result<(Box<dyn Source>, Schedule)> {
+    let n = cb.set.conditions.len();
+    match run.source_spec() {
+        SourceSpec::Recording {
+            dir,
+            realtime,
+            form,
+            strip_labels,
+        } => {
+            let rec = Arc::new(Recording::open(&dir).map_err(|e| {
+                let hint = if dir.join("manifest.json").exists() {
+                    String::new()
+                } else {
+                    format!(
+                        "; record it first, e.g. `relume capture --scene head --stage {} --conditions {} --out {}`",
+                        run.basis.stage, run.basis.conditions, dir.display()
+                    )
+                };
+                anyhow::anyhow!("{e}{hint}")
+            })?);
+            let m = rec.manifest().clone();
+            let names: Vec<&str> = cb.set.conditions.iter().map(|c| c.name.as_str()).collect();
+            let rec_names: Vec<&str> = m.conditions.iter().map(|c| c.name.as_str()).collect();
+            if names != rec_names {
+                bail!(
+                    "{}: the recording's conditions {:?} are not the condition set `{}` on stage `{}` ({:?}); name the set the capture used in [basis]",
+                    dir.display(), rec_names, run.basis.conditions, run.basis.stage, names
+                );
+            }
+            let span = m.frames.first().zip(m.frames.last()).map(|(a, b)| (a.timestamp, b.timestamp));
+            let source = ReplaySource::new(rec.clone(), form, BufferPool::new(4 * n + 8))
+                .realtime(realtime)
+                .strip_labels(strip_labels);
+            Ok((
+                Box::new(source),
+                Schedule {
+                    fps: m.fps,
+                    tracking_period: m.tracking_period,
+                    span: span.or(Some((0.0, 0.0))),
+                },
+            ))
+        }
+        SourceSpec::Device(d) => {
+            let schedule = Schedule {
+                fps: d.fps,
+                tracking_period: d.tracking_period,
+                span: None,
+            };
+            Ok((super::device::open(&d, n)?, schedule))
+        }
+    }
+}
+
+/// The demuxer's configuration: assembly, gap policy and the phase lock predicted from the
+/// schedule (which slots are all-on, and every slot's relative brightness).
+fn demux_config(
+    run: &RunFile,
+    cb: &CaptureBasis,
+    stage: &Stage,
+    schedule: &Schedule,
+) -> Result<DemuxConfig> {
+    let n = cb.set.conditions.len();
+    let mut demux = DemuxConfig::new(n, schedule.tracking_period, schedule.fps);
+    demux.mode = DemuxMode::from(run.demux.mode);
+    demux.policy = run.demux.policy.into();
+    demux.max_reuse_cycles = run.demux.max_reuse_cycles;
+    let brightness = slot_brightness(cb, stage, &demux);
+    demux.phase = match run.demux.phase {
+        PhaseCfg::Labels => PhaseSource::Labels,
+        PhaseCfg::Tracking => {
+            // All-on slots: the tracking frame and every condition that lights each LED fully
+            // (the SH budgets' Y_00, a uniform condition). The slots in between are at most
+            // about 0.7 of an all-on frame on the built-in subjects (SH patterns scaled to [0,1]
+            // average 1/3..1/2 of full power; local lights a few per cent), so 1.2 is a margin.
+            let full = brightness.iter().copied().fold(0.0f32, f32::max);
+            PhaseSource::Tracking {
+                min_ratio: 1.2,
+                all_on: (0..brightness.len())
+                    .filter(|&k| brightness[k] >= full * 0.999)
+                    .collect(),
+            }
+        }
+        PhaseCfg::Signature => PhaseSource::Signature {
+            brightness,
+            min_correlation: 0.9,
+        },
+    };
+    demux
+        .validate()
+        .with_context(|| format!("[demux] phase = {:?} on condition set `{}`", run.demux.phase, cb.set.name))?;
+    Ok(demux)
+}
+
+/// Expected relative brightness of every slot of one schedule period: the power each pattern
+/// delivers (a proxy for the mean luminance of a roughly diffuse subject); slot 0 is the tracking
+/// frame when there is one, and longer tracking periods repeat the cycle after it.
+fn slot_brightness(cb: &CaptureBasis, stage: &Stage, demux: &DemuxConfig) -> Vec<f32> {
+    let power = |c: &crate::stage::Condition| -> f32 {
+        c.pattern
+            .iter()
+            .zip(&stage.solid_angles)
+            .map(|(p, o)| p * o)
+            .sum::<f64>() as f32
+    };
+    let cond: Vec<f32> = cb.set.conditions.iter().map(power).collect();
+    let tracking = demux.tracking_period.is_some();
+    (0..demux.period())
+        .map(|k| match (tracking, k) {
+            (true, 0) => stage.solid_angles.iter().sum::<f64>() as f32,
+            (true, k) => cond[(k - 1) % cond.len()],
+            (false, k) => cond[k % cond.len()],
+        })
+        .collect()
+}

@@ -1,0 +1,232 @@
+//! The relight stage of `relume process`: per time step, the weight track's fit, edited (the run's
+//! keyframed edits, or a control server's), turned into per-photograph coefficients and applied to
+//! the basis set's frames; and the live controls a control server shares with it.
+
+use super::track::WeightTrack;
+use crate::relight::{relight_planar_f16, RelightPlan};
+use relume_pipeline::demux::BasisSet;
+use relume_pipeline::image::{Image, Layout};
+use relume_pipeline::run::{StepOutput, StepProcessor};
+use relume_pipeline::sink::AttrValue;
+use relume_pipeline::source::BoxError;
+use std::sync::{Arc, Mutex};
+
+/// Controls shared with a live control server (or a test): the edits in force, a pause switch,
+/// and the last step's fit for status reports. The processor reads them once per step, so a change
+/// takes effect from the next step on.
+#[derive(Default)]
+pub struct LiveControls {
+    /// Replaces the run file's edit track when set.
+    pub edits: std::sync::RwLock<Option<crate::edits::EditTrack>>,
+    /// While set, workers hold the current step (the source is back-pressured in offline runs).
+    pub paused: std::sync::atomic::AtomicBool,
+    /// The most recent step's time, weights and edited energies.
+    pub last: Mutex<Option<StepReport>>,
+    /// An extra EM yaw (degrees about +Y) applied after the run's own rotation, from the next
+    /// time-grid point the weight track computes on (the offline smoother's precomputed grid
+    /// ignores it).
+    pub yaw_override: std::sync::RwLock<Option<f64>>,
+    /// Called with every relit frame (e.g. a preview); must be cheap (it runs on a worker).
+    pub on_frame: std::sync::RwLock<Option<FrameHook>>,
+}
+
+/// A per-frame callback: step number and the relit image.
+pub type FrameHook = Arc<dyn Fn(u64, &Image<f32>) + Send + Sync>;
+
+impl std::fmt::Debug for LiveControls {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("LiveControls")
+            .field("paused", &self.paused)
+            .field("yaw_override", &self.yaw_override)
+            .field(
+                "on_frame",
+                &self.on_frame.read().map(|h| h.is_some()).unwrap_or(false),
+            )
+            .finish_non_exhaustive()
+    }
+}
+
+/// What the processor reports about a step.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct StepReport {
+    pub step: u64,
+    pub t: f64,
+    pub weights: Vec<f64>,
+    pub energies: Vec<[f64; 3]>,
+    pub rotation: [f64; 4],
+}
+
+/// The relight stage: per step, the track's fit, edited, turned into coefficients and applied to
+/// the basis set's frames.
+pub struct RelumeProcessor {
+    pub track: WeightTrack,
+    pub conditions: usize,
+    pub plan: RelightPlan,
+    pub lights: Vec<crate::lights::LocalLight>,
+    pub edits: crate::edits::EditTrack,
+    pub width_options: crate::edits::WidthOptions,
+    pub controls: Arc<LiveControls>,
+}
+
+impl RelumeProcessor {
+    /// The edits in force at `t` (live controls first, then the run's track).
+    fn edits_at(&self, t: f64) -> crate::edits::EditSet {
+        let live = self
+            .controls
+            .edits
+            .read()
+            .unwrap_or_else(|e| e.into_inner());
+        match &*live {
+            Some(tr) => tr.at(t),
+            None => self.edits.at(t),
+        }
+    }
+}
+
+fn planar_to_interleaved(f: &[half::f16], plane: usize) -> Vec<half::f16> {
+    let mut v = Vec::with_capacity(plane * 3);
+    for i in 0..plane {
+        v.push(f[i]);
+        v.push(f[plane + i]);
+        v.push(f[2 * plane + i]);
+    }
+    v
+}
+
+fn interleaved_to_planar(p: &crate::relight::PhotoData, plane: usize) -> Vec<half::f16> {
+    let mut v = vec![half::f16::ZERO; plane * 3];
+    for i in 0..plane {
+        for ch in 0..3 {
+            let x = match p {
+                crate::relight::PhotoData::F32(d) => {
+                    half::f16::from_f32(d[3 * i + ch].min(65504.0))
+                }
+                crate::relight::PhotoData::F16(d) => d[3 * i + ch],
+            };
+            v[ch * plane + i] = x;
+        }
+    }
+    v
+}
+
+impl StepProcessor for RelumeProcessor {
+    fn process(&self, set: &BasisSet, out: &mut Image<f32>) -> Result<StepOutput, BoxError> {
+        while self
+            .controls
+            .paused
+            .load(std::sync::atomic::Ordering::Relaxed)
+        {
+            std::thread::sleep(std::time::Duration::from_millis(5));
+        }
+        let yaw = *self
+            .controls
+            .yaw_override
+            .read()
+            .unwrap_or_else(|e| e.into_inner());
+        let p = self.track.at(set.timestamp, yaw);
+        if set.frames.len() != self.conditions {
+            return Err(format!(
+                "step {}: {} frames, expected {}",
+                set.step,
+                set.frames.len(),
+                self.conditions
+            )
+            .into());
+        }
+        let has_sh = self.track.basis().config.sh_order.is_some();
+        let mut x = p.weights.clone();
+        let mut energies = p.energies.clone();
+        let edits = self.edits_at(set.timestamp);
+        edits
+            .apply_to_fit(&self.lights, &mut x, &mut energies, has_sh)
+            .map_err(|e| format!("step {}: {e}", set.step))?;
+        let coefs = self.plan.coefficients(&p.sh, &energies, &x, has_sh);
+        let plane = out.width() * out.height();
+        for f in &set.frames {
+            if f.layout() != Layout::Planar || out.layout() != Layout::Planar {
+                return Err(format!("step {}: relume relights planar frames", set.step).into());
+            }
+        }
+        // Width edits replace the edited lights' photographs (per-pixel work only then).
+        let mut replaced: Vec<(usize, Vec<half::f16>)> = Vec::new();
+        if !edits
+            .width_edits(&self.lights)
+            .map_err(|e| format!("step {}: {e}", set.step))?
+            .is_empty()
+        {
+            let photos = crate::relight::BasisPhotos {
+                width: out.width(),
+                height: out.height(),
+                photos: set
+                    .frames
+                    .iter()
+                    .map(|f| crate::relight::PhotoData::F16(planar_to_interleaved(f.data(), plane)))
+                    .collect(),
+            };
+            let r = edits
+                .apply_width(&photos, &self.plan, &self.lights, &self.width_options)
+                .map_err(|e| format!("step {}: {e}", set.step))?;
+            for (j, img) in &r.images {
+                replaced.push((*j, interleaved_to_planar(img, plane)));
+            }
+        }
+        let inputs: Vec<&[half::f16]> = set
+            .frames
+            .iter()
+            .enumerate()
+            .map(|(j, f)| {
+                replaced
+                    .iter()
+                    .find(|(k, _)| *k == j)
+                    .map_or(f.data(), |(_, v)| v.as_slice())
+            })
+            .collect();
+        relight_planar_f16(&inputs, &coefs, plane, out.data_mut())
+            .map_err(|e| format!("step {}: {e}", set.step))?;
+        if let Some(hook) = &*self
+            .controls
+            .on_frame
+            .read()
+            .unwrap_or_else(|e| e.into_inner())
+        {
+            hook(set.step, out);
+        }
+        if let Ok(mut l) = self.controls.last.lock() {
+            if l.as_ref().is_none_or(|r| r.step <= set.step) {
+                *l = Some(StepReport {
+                    step: set.step,
+                    t: p.t,
+                    weights: x.clone(),
+                    energies: energies.clone(),
+                    rotation: p.rotation,
+                });
+            }
+        }
+        Ok(StepOutput {
+            attributes: vec![
+                (
+                    "relume.weights".into(),
+                    AttrValue::FloatVec(x.iter().map(|&v| v as f32).collect()),
+                ),
+                (
+                    "relume.emRotation".into(),
+                    AttrValue::FloatVec(p.rotation.iter().map(|&v| v as f32).collect()),
+                ),
+                ("relume.emIndex".into(), AttrValue::Float(p.em_index as f32)),
+                ("relume.fitTime".into(), AttrValue::Float(p.t as f32)),
+                (
+                    "relume.edits".into(),
+                    AttrValue::Text(
+                        edits
+                            .edits
+                            .iter()
+                            .map(|e| e.to_string())
+                            .collect::<Vec<_>>()
+                            .join(";"),
+                    ),
+                ),
+            ],
+        })
+    }
+}
+

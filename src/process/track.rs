@@ -1,0 +1,289 @@
+//! The weight track: the fit of every time step, on a fixed time grid, in time order.
+//!
+//! The fit is defined on the EM alone, so it is computed on a grid (one point per time step)
+//! whatever order the relight workers finish in. **Owner of the fit:** the track itself. Causal
+//! runs extend the chain under the track's mutex, on whichever worker first asks for a grid point
+//! past its end, always in time order, so the causal filter stays causal and the output does not
+//! depend on worker scheduling; the whole-sequence smoother solves the grid before the run. A causal
+//! chain keeps only its newest [`KEEP_POINTS`] points, so memory stays bounded on a run of any length.
+
+use super::config::{RunFile, Temporal};
+use super::plan::CaptureBasis;
+use crate::envmap::{io as emio, EnvMap};
+use crate::factor::{Basis, Factorization, Space};
+use crate::motion::{euler_deg, to_mat3, EmSequence, RotatingEm, RotationTrack};
+use crate::temporal::{smooth_sequence, CausalFit, SmootherSettings};
+use anyhow::{bail, Context, Result};
+use nalgebra::UnitQuaternion;
+use std::collections::VecDeque;
+use std::path::Path;
+use std::sync::Mutex;
+
+/// Grid points a causal chain keeps. Workers ask for steps at most `queue + workers` steps behind
+/// the newest (the run's dispatch window, at most 4096 + 256), so this never discards a point a
+/// worker still needs.
+pub const KEEP_POINTS: usize = 8192;
+
+/// The causal chain: the filter's state and its newest points (`first` is the grid index of
+/// `points[0]`).
+struct Chain {
+    fit: CausalFit,
+    points: VecDeque<TrackPoint>,
+    first: usize,
+}
+
+impl Chain {
+    fn len(&self) -> usize {
+        self.first + self.points.len()
+    }
+}
+
+/// The EM over time, prepared for factorisation at the working resolution.
+enum EmTrack {
+    Rotating {
+        em: RotatingEm,
+        track: RotationTrack,
+    },
+    Sequence {
+        maps: Vec<RotatingEm>,
+        seq: EmSequence,
+        track: RotationTrack,
+    },
+}
+
+/// One grid point of the weight track.
+#[derive(Clone, Debug)]
+pub struct TrackPoint {
+    pub t: f64,
+    pub weights: Vec<f64>,
+    pub sh: Vec<[f64; 3]>,
+    pub energies: Vec<[f64; 3]>,
+    pub rotation: [f64; 4],
+    pub em_index: usize,
+}
+
+/// Per-time-step weights and relight coefficients on a fixed grid (see the module docs).
+pub struct WeightTrack {
+    dt: f64,
+    t0: f64,
+    basis: Basis,
+    space: Space,
+    w_max: f64,
+    em: EmTrack,
+    /// The run's fixed yaw (`env.yaw_deg`).
+    yaw: UnitQuaternion<f64>,
+    causal: Mutex<Chain>,
+    precomputed: Option<Vec<TrackPoint>>,
+}
+
+impl WeightTrack {
+    fn factorize_at(
+        &self,
+        t: f64,
+        yaw: Option<f64>,
+    ) -> (Factorization, UnitQuaternion<f64>, usize) {
+        // R(t) = live yaw override · the run's fixed yaw · the run's motion at t.
+        let extra =
+            yaw.map_or_else(UnitQuaternion::identity, |y| euler_deg(y, 0.0, 0.0)) * self.yaw;
+        match &self.em {
+            EmTrack::Rotating { em, track } => {
+                let q = extra * track.at(t);
+                (em.factorize(&self.basis, &to_mat3(&q)), q, 0)
+            }
+            EmTrack::Sequence { maps, seq, track } => {
+                let q = extra * track.at(t);
+                let i = seq.index_at(t);
+                (maps[i].factorize(&self.basis, &to_mat3(&q)), q, i)
+            }
+        }
+    }
+
+    fn point(
+        &self,
+        t: f64,
+        x: Vec<f64>,
+        f: &Factorization,
+        q: UnitQuaternion<f64>,
+        em_index: usize,
+    ) -> TrackPoint {
+        let c = q.quaternion().coords;
+        TrackPoint {
+            t,
+            weights: x,
+            sh: f.sh.clone(),
+            energies: f.energies.clone(),
+            rotation: [c.w, c.x, c.y, c.z],
+            em_index,
+        }
+    }
+
+    /// The grid point for time `t` (extending the causal chain in time order when needed; new
+    /// points use the extra `yaw`, degrees about +Y, if given).
+    pub fn at(&self, t: f64, yaw: Option<f64>) -> TrackPoint {
+        let k = (((t - self.t0) / self.dt).round().max(0.0)) as usize;
+        if let Some(p) = &self.precomputed {
+            return p[k.min(p.len() - 1)].clone();
+        }
+        let mut g = self.causal.lock().unwrap_or_else(|e| e.into_inner());
+        while g.len() <= k {
+            let tk = self.t0 + g.len() as f64 * self.dt;
+            let (f, q, i) = self.factorize_at(tk, yaw);
+            let qd = self.basis.problem(&f, self.space).normal();
+            let x = g.fit.step(&qd).x;
+            let p = self.point(tk, x, &f, q, i);
+            g.points.push_back(p);
+            if g.points.len() > KEEP_POINTS {
+                g.points.pop_front();
+                g.first += 1;
+            }
+        }
+        // A step older than the kept window cannot be asked for (see KEEP_POINTS); the oldest
+        // kept point is the nearest in time if it ever is.
+        debug_assert!(k >= g.first, "grid point {k} older than the kept window");
+        g.points[k.saturating_sub(g.first)].clone()
+    }
+
+    /// Grid points computed so far (the causal chain's length, or the precomputed grid's).
+    #[must_use]
+    pub fn computed(&self) -> usize {
+        match &self.precomputed {
+            Some(p) => p.len(),
+            None => self.causal.lock().map_or(0, |g| g.len()),
+        }
+    }
+
+    /// The fit's basis (SH order and lights).
+    #[must_use]
+    pub fn basis(&self) -> &Basis {
+        &self.basis
+    }
+}
+
+/// Builds the weight track of a run: `dt` is the grid spacing, `t0` the first grid point,
+/// `duration` the source's length when known (a recording).
+///
+/// # Errors
+/// Loading EM files, bad rotation keys, the smoother without a known length.
+pub fn weight_track(
+    run: &RunFile,
+    cb: &CaptureBasis,
+    dt: f64,
+    t0: f64,
+    duration: Option<f64>,
+) -> Result<WeightTrack> {
+    let w = run.fit.work_width;
+    let basis = Basis::new(cb.fit_basis.clone(), w, w / 2);
+    // The fixed yaw composes with whichever motion the run names (keys, spin or none).
+    let yaw = euler_deg(run.env.yaw_deg, 0.0, 0.0);
+    let track = if !run.env.rotation.is_empty() {
+        RotationTrack::new(&run.env.rotation).context("env.rotation")?
+    } else if let Some(s) = run.env.spin_deg_per_s {
+        RotationTrack::spin_y(s, duration.unwrap_or(3600.0).max(dt))
+    } else {
+        RotationTrack::fixed(UnitQuaternion::identity())
+    };
+    let em = load_em_track(run, &basis, track)?;
+    let lambda = if run.fit.temporal == Temporal::None {
+        0.0
+    } else {
+        run.fit.lambda
+    };
+    let mut wt = WeightTrack {
+        dt,
+        t0,
+        basis,
+        space: run.fit.objective,
+        w_max: run.fit.w_max,
+        em,
+        yaw,
+        causal: Mutex::new(Chain {
+            fit: CausalFit::new(lambda, run.fit.w_max),
+            points: VecDeque::new(),
+            first: 0,
+        }),
+        precomputed: None,
+    };
+    if run.fit.temporal == Temporal::Smoother {
+        let dur = duration
+            .context("fit.temporal = smoother needs a source of known length (a recording)")?;
+        wt.precomputed = Some(smoothed_grid(&wt, dur, lambda));
+    }
+    Ok(wt)
+}
+
+/// Loads the run's EM (or EM sequence) and prepares it for rotated factorisation.
+fn load_em_track(run: &RunFile, basis: &Basis, track: RotationTrack) -> Result<EmTrack> {
+    let load = |p: &Path| -> Result<EnvMap> {
+        let (m, rep) = emio::load(
+            p,
+            &emio::LoadOptions {
+                non_finite: run.env.non_finite,
+                ..Default::default()
+            },
+        )?;
+        if rep.negatives_clamped > 0 {
+            tracing::info!(file = %p.display(), clamped = rep.negatives_clamped, "negative EM samples clamped to 0");
+        }
+        Ok(m)
+    };
+    if run.env.sequence.is_empty() {
+        let m = match &run.env.file {
+            Some(p) => load(p)?,
+            None => crate::method::procedural_em(512),
+        };
+        return Ok(EmTrack::Rotating {
+            em: RotatingEm::new(basis, &m),
+            track,
+        });
+    }
+    let mut maps = Vec::new();
+    let mut times: Vec<f64> = Vec::new();
+    for (i, e) in run.env.sequence.iter().enumerate() {
+        if i > 0 && !(e.t > times[i - 1]) {
+            bail!(
+                "env.sequence[{i}]: t = {} is not after the previous entry's {}",
+                e.t,
+                times[i - 1]
+            );
+        }
+        let m = load(&e.file)?;
+        maps.push(RotatingEm::new(basis, &m));
+        times.push(e.t);
+    }
+    Ok(EmTrack::Sequence {
+        maps,
+        seq: EmSequence { times },
+        track,
+    })
+}
+
+/// The whole grid of a sequence of length `dur`, solved at once by the temporal smoother.
+fn smoothed_grid(wt: &WeightTrack, dur: f64, lambda: f64) -> Vec<TrackPoint> {
+    let n = ((dur / wt.dt).ceil() as usize + 1).max(1);
+    let mut fs = Vec::with_capacity(n);
+    let mut qs = Vec::with_capacity(n);
+    for k in 0..n {
+        let t = wt.t0 + k as f64 * wt.dt;
+        let (f, q, i) = wt.factorize_at(t, None);
+        qs.push(wt.basis.problem(&f, wt.space).normal());
+        fs.push((t, f, q, i));
+    }
+    let sm = smooth_sequence(
+        &qs,
+        SmootherSettings {
+            lambda,
+            w_max: wt.w_max,
+            ..Default::default()
+        },
+    );
+    if !sm.converged {
+        tracing::warn!(
+            iterations = sm.iterations,
+            "temporal smoother stopped at its iteration cap"
+        );
+    }
+    fs.into_iter()
+        .zip(sm.x)
+        .map(|((t, f, q, i), x)| wt.point(t, x, &f, q, i))
+        .collect()
+}
