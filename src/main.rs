@@ -496,11 +496,15 @@ fn main() -> Result<()> {
                 controls: None,
             };
             let out = relume::process::build_and_run(file, &run, &ov, stop)?;
-            out.summary.check_accounting().context("run accounting")?;
+            // The summary first, so the numbers the checks below use are on screen.
             if json {
                 println!("{}", serde_json::to_string(&out.summary)?);
             } else {
                 eprintln!("{}", out.summary);
+            }
+            out.summary.check_accounting().context("run accounting")?;
+            if let Some(why) = out.why_no_output() {
+                bail!("{}: no frame written: {why}", run.display());
             }
             Ok(())
         }

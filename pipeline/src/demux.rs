@@ -191,7 +191,8 @@ impl DemuxConfig {
                 }
                 let mask = self.all_on_mask();
                 let p = mask.len();
-                if let Some(shift) = (1..p).find(|&d| (0..p).all(|k| mask[k] == mask[(k + d) % p])) {
+                if let Some(shift) = (1..p).find(|&d| (0..p).all(|k| mask[k] == mask[(k + d) % p]))
+                {
                     return Err(DemuxConfigError::AmbiguousSchedule {
                         all_on: all_on.clone(),
                         shift,
@@ -608,25 +609,26 @@ impl Demuxer {
     /// Drops the lock. `suspect`: the pending frames may be mislabelled, so they go back into
     /// the seek window; otherwise (a gap after them) they are released.
     fn lose_lock(&mut self, suspect: bool, out: &mut Vec<DemuxEvent>, why: &str) {
-        if let LockState::Locked {
-            origin, pending, ..
-        } = std::mem::replace(&mut self.lock, LockState::Seeking(VecDeque::new()))
-        {
-            self.stats.lock_losses += 1;
-            warn!(why, "demux: phase lock lost, re-locking");
-            if suspect {
-                self.lock = LockState::Seeking(pending.into());
-            } else {
-                for it in pending {
-                    let label = self.label_at(origin, it.meta.index);
-                    self.asm.push(&self.cfg, &mut self.stats, it, label, out);
+        match std::mem::replace(&mut self.lock, LockState::Seeking(VecDeque::new())) {
+            LockState::Locked {
+                origin, pending, ..
+            } => {
+                self.stats.lock_losses += 1;
+                warn!(why, "demux: phase lock lost, re-locking");
+                if suspect {
+                    self.lock = LockState::Seeking(pending.into());
+                } else {
+                    for it in pending {
+                        let label = self.label_at(origin, it.meta.index);
+                        self.asm.push(&self.cfg, &mut self.stats, it, label, out);
+                    }
                 }
+                self.asm.reset(&self.cfg, &mut self.stats, out);
             }
-            self.asm.reset(&self.cfg, &mut self.stats, out);
-        } else if let LockState::Seeking(w) = &mut self.lock {
-            // A gap while seeking: the window must be contiguous.
-            self.stats.unlocked += w.len() as u64;
-            w.clear();
+            // A gap while seeking: the window must be contiguous, so its frames are rejected
+            // (issue 11: they used to vanish from the counts, being replaced before counted).
+            LockState::Seeking(w) => self.stats.unlocked += w.len() as u64,
+            LockState::Off => self.lock = LockState::Off,
         }
     }
 
@@ -793,7 +795,10 @@ impl Demuxer {
         let bright = self.cfg.all_on_mask();
         let on_slot = |j: usize| bright[(j + p - ph) % p];
         let first_on = (0..w.len()).find(|&j| on_slot(j)).unwrap_or(0);
-        let last_on = (0..w.len()).rev().find(|&j| on_slot(j)).unwrap_or(w.len() - 1);
+        let last_on = (0..w.len())
+            .rev()
+            .find(|&j| on_slot(j))
+            .unwrap_or(w.len() - 1);
         let mut pending = Vec::new();
         for (j, it) in w.into_iter().enumerate() {
             if tracking_lock && j < first_on {

@@ -14,8 +14,14 @@ impl std::str::FromStr for SinkSpec {
     fn from_str(s: &str) -> Result<Self, String> {
         let allowed = "exr:DIR[/NAME.%06d.exr], exr-piz:…, png:DIR[/NAME.%06d.png], y4m:FILE|-, y4m420:FILE|-, or v4l2:DEVICE";
         match s.split_once(':') {
-            Some((k, a)) if !a.is_empty() && ["exr", "exr-piz", "png", "y4m", "y4m420", "v4l2"].contains(&k) => {
-                Ok(Self { kind: k.into(), arg: a.into() })
+            Some((k, a))
+                if !a.is_empty()
+                    && ["exr", "exr-piz", "png", "y4m", "y4m420", "v4l2"].contains(&k) =>
+            {
+                Ok(Self {
+                    kind: k.into(),
+                    arg: a.into(),
+                })
             }
             _ => Err(format!("sink `{s}`: expected {allowed}")),
         }
@@ -36,7 +42,12 @@ impl SinkSpec {
         }
     }
     /// Opens the sink.
-    pub fn open(&self, fps: f64, display: Display8, resume: bool) -> Result<Box<dyn Sink>, SinkError> {
+    pub fn open(
+        &self,
+        fps: f64,
+        display: Display8,
+        resume: bool,
+    ) -> Result<Box<dyn Sink>, SinkError> {
         open_sink(&self.to_string(), fps, display, resume)
     }
 }

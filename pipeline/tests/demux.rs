@@ -226,7 +226,10 @@ fn sliding_policies_skip_or_reuse_and_never_span_two_cycles() {
 
 fn tracking_cfg(n: usize, t: u32, mode: DemuxMode) -> DemuxConfig {
     let mut cfg = DemuxConfig::new(n, Some(t), 100.0);
-    cfg.phase = PhaseSource::Tracking { min_ratio: 1.2, all_on: vec![0] };
+    cfg.phase = PhaseSource::Tracking {
+        min_ratio: 1.2,
+        all_on: vec![0],
+    };
     cfg.mode = mode;
     cfg.luminance_stride = 2; // skips the marker pixel
     cfg
@@ -307,7 +310,10 @@ fn config_errors_name_field_and_range() {
     ));
     assert!(e.to_string().contains("tracking_period"), "{e}");
     cfg.tracking_period = None;
-    cfg.phase = PhaseSource::Tracking { min_ratio: 1.5, all_on: vec![0] };
+    cfg.phase = PhaseSource::Tracking {
+        min_ratio: 1.5,
+        all_on: vec![],
+    };
     assert_eq!(
         cfg.validate(),
         Err(DemuxConfigError::TrackingLockWithoutPeriod)
@@ -329,4 +335,77 @@ fn config_errors_name_field_and_range() {
         .unwrap_err()
         .to_string()
         .contains("fps"));
+}
+
+/// Issue 11: every frame ends in exactly one bucket, whatever faults follow each other, for both
+/// locks and both assembly modes (a hidden drop followed by a reorder during the re-lock lost
+/// two periods of frames from the counts).
+#[test]
+fn issue_11_accounting_holds_for_every_pair_of_faults() {
+    let (n, t) = (5u32, 6u32);
+    let kinds = |i: u64| {
+        vec![
+            Fault::Drop(i),
+            Fault::DropHidden(i),
+            Fault::Duplicate(i),
+            Fault::SwapWithNext(i),
+        ]
+    };
+    for mode in [DemuxMode::Block, DemuxMode::Sliding] {
+        for a in kinds(20) {
+            for gap in 1..20u64 {
+                for b in kinds(20 + gap) {
+                    let faults = vec![a.clone(), b.clone()];
+                    let src = FaultySource::new(
+                        source(n as usize, Some(t), 90, 0, false),
+                        faults.clone(),
+                    );
+                    let mut d = Demuxer::new(tracking_cfg(n as usize, t, mode)).unwrap();
+                    let mut out = Vec::new();
+                    let mut src = src;
+                    while let Some((m, f)) = src.next_frame().unwrap() {
+                        d.push(m, Arc::new(f), &mut out);
+                    }
+                    d.finish(&mut out);
+                    let s = *d.stats();
+                    assert_eq!(s.unaccounted(), 0, "{mode:?} {faults:?}: {s:?}");
+                }
+            }
+        }
+    }
+}
+
+/// Issue 11: an all-on slot that is a condition (an SH budget's `Y_00`) locks without tracking
+/// frames; a schedule whose all-on slots repeat under a shift (every slot all-on, as a `uniform`
+/// set) is refused, since no lock could tell its phase.
+#[test]
+fn issue_11_all_on_condition_locks_and_ambiguous_schedules_are_refused() {
+    let n = 5;
+    let mut cfg = DemuxConfig::new(n, None, 100.0);
+    cfg.luminance_stride = 2;
+    cfg.phase = PhaseSource::Tracking {
+        min_ratio: 1.2,
+        all_on: vec![0, 1, 2, 3, 4],
+    };
+    assert!(matches!(
+        cfg.validate(),
+        Err(DemuxConfigError::AmbiguousSchedule { shift: 1, .. })
+    ));
+    let mut six = DemuxConfig::new(6, None, 100.0);
+    six.phase = PhaseSource::Tracking {
+        min_ratio: 1.2,
+        all_on: vec![0, 3],
+    };
+    assert!(matches!(
+        six.validate(),
+        Err(DemuxConfigError::AmbiguousSchedule { shift: 3, .. })
+    ));
+    cfg.phase = PhaseSource::Tracking {
+        min_ratio: 1.2,
+        all_on: vec![7],
+    };
+    assert!(matches!(
+        cfg.validate(),
+        Err(DemuxConfigError::AllOnSlot { slot: 7, period: 5 })
+    ));
 }

@@ -361,7 +361,10 @@ fn accounting_holds_after_each_injected_fault() {
                     cfg.policy = policy;
                     cfg.luminance_stride = 2;
                     if !labelled {
-                        cfg.phase = PhaseSource::Tracking { min_ratio: 1.2, all_on: vec![0] };
+                        cfg.phase = PhaseSource::Tracking {
+                            min_ratio: 1.2,
+                            all_on: vec![0],
+                        };
                     }
                     let src = FaultySource::new(source(n, t, 120, 1, labelled), f.clone());
                     let s = run(

@@ -217,6 +217,49 @@ pub struct SourceCfg {
     pub tracking_period: Option<u32>,
     /// Device: stop after this many frames (default: until stopped).
     pub frames: Option<u64>,
+    /// Recording: faults injected into the replay, to test a setup's phase lock and drop
+    /// handling (`[source.faults]`).
+    #[serde(default)]
+    pub faults: Option<FaultsCfg>,
+}
+
+/// `[source.faults]`: frames of a replayed recording to drop, duplicate, swap with the next, or
+/// stall before (by frame index).
+#[derive(Clone, Debug, Deserialize, Default, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct FaultsCfg {
+    /// The frame never arrives (a visible gap).
+    #[serde(default)]
+    pub drop: Vec<u64>,
+    /// The frame is lost and later indices close the gap (only the lighting shows it).
+    #[serde(default)]
+    pub drop_hidden: Vec<u64>,
+    /// The frame arrives twice.
+    #[serde(default)]
+    pub duplicate: Vec<u64>,
+    /// The frame arrives after the next one.
+    #[serde(default)]
+    pub swap: Vec<u64>,
+    /// `[index, milliseconds]`: the source stalls before the frame (a stalled camera).
+    #[serde(default)]
+    pub stall: Vec<(u64, u64)>,
+}
+
+impl FaultsCfg {
+    /// The faults as the pipeline's [`relume_pipeline::source::Fault`]s.
+    #[must_use]
+    pub fn faults(&self) -> Vec<relume_pipeline::source::Fault> {
+        use relume_pipeline::source::Fault;
+        let ms = std::time::Duration::from_millis;
+        self.drop
+            .iter()
+            .map(|&i| Fault::Drop(i))
+            .chain(self.drop_hidden.iter().map(|&i| Fault::DropHidden(i)))
+            .chain(self.duplicate.iter().map(|&i| Fault::Duplicate(i)))
+            .chain(self.swap.iter().map(|&i| Fault::SwapWithNext(i)))
+            .chain(self.stall.iter().map(|&(i, t)| Fault::Stall(i, ms(t))))
+            .collect()
+    }
 }
 
 /// A validated source ([`SourceCfg`] with its exclusive choices resolved).
@@ -227,6 +270,7 @@ pub enum SourceSpec {
         realtime: bool,
         form: ReplayForm,
         strip_labels: bool,
+        faults: Vec<relume_pipeline::source::Fault>,
     },
     Device(DeviceSpec),
 }
@@ -439,7 +483,13 @@ fn key_at(text: &str, offset: usize) -> Option<String> {
     for line in text.split_inclusive('\n') {
         let t = line.trim();
         if let Some(h) = t.strip_prefix('[') {
-            table = h.trim_start_matches('[').split(']').next().unwrap_or("").trim().to_string();
+            table = h
+                .trim_start_matches('[')
+                .split(']')
+                .next()
+                .unwrap_or("")
+                .trim()
+                .to_string();
         }
         if offset < pos + line.len() {
             let key = t.split_once('=').map(|(k, _)| k.trim().trim_matches('"'))?;
@@ -551,6 +601,7 @@ impl RunFile {
                 realtime: s.realtime,
                 form: s.form.unwrap_or_default().into(),
                 strip_labels: s.strip_labels,
+                faults: s.faults.as_ref().map(FaultsCfg::faults).unwrap_or_default(),
             },
             (None, Some(dev)) => SourceSpec::Device(DeviceSpec {
                 device: dev.clone(),
@@ -598,7 +649,11 @@ impl RunFile {
             return bad("output.queue", o.queue.to_string(), "1..=4096");
         }
         if !o.exposure.is_finite() {
-            return bad("output.exposure", o.exposure.to_string(), "a finite number of stops");
+            return bad(
+                "output.exposure",
+                o.exposure.to_string(),
+                "a finite number of stops",
+            );
         }
         if !(1..=1000).contains(&self.demux.max_reuse_cycles) {
             return bad(
@@ -669,12 +724,16 @@ impl RunFile {
                 if let Some((k, _)) = device_keys.iter().find(|(_, set)| *set) {
                     return bad(k, "(with source.recording)".into(), "only with source.device (a recording's manifest gives it)");
                 }
+                if let Some(&(i, t)) = s.faults.iter().flat_map(|f| &f.stall).find(|(_, t)| *t > 60_000) {
+                    return bad("source.faults.stall", format!("[{i}, {t}]"), "[index, ms] with ms <= 60000");
+                }
             }
             (None, Some(_)) => {
                 let recording_keys = [
                     ("source.realtime", s.realtime),
                     ("source.form", s.form.is_some()),
                     ("source.strip_labels", s.strip_labels),
+                    ("source.faults", s.faults.is_some()),
                 ];
                 if let Some((k, _)) = recording_keys.iter().find(|(_, set)| *set) {
                     return bad(k, "(with source.device)".into(), "only with source.recording");
@@ -715,12 +774,20 @@ impl RunFile {
             })
         };
         if !e.sequence.is_empty() && e.file.is_some() {
-            return bad("env.file", "(with env.sequence)".into(), "either env.file or env.sequence");
+            return bad(
+                "env.file",
+                "(with env.sequence)".into(),
+                "either env.file or env.sequence",
+            );
         }
         // Orientations: a NaN or infinite angle or time would rotate the EM into NaN (the relit
         // frames with it), and an unbounded spin asks `RotationTrack::spin_y` for a key every 90°.
         if !e.yaw_deg.is_finite() {
-            return bad("env.yaw_deg", e.yaw_deg.to_string(), "a finite number of degrees");
+            return bad(
+                "env.yaw_deg",
+                e.yaw_deg.to_string(),
+                "a finite number of degrees",
+            );
         }
         if let Some(s) = e.spin_deg_per_s {
             if !(s.is_finite() && s.abs() <= 36_000.0) {
@@ -746,8 +813,17 @@ impl RunFile {
                 );
             }
         }
-        if let Some((i, s)) = e.sequence.iter().enumerate().find(|(_, s)| !s.t.is_finite()) {
-            return bad("env.sequence", format!("entry {i}: t = {}", s.t), "finite times");
+        if let Some((i, s)) = e
+            .sequence
+            .iter()
+            .enumerate()
+            .find(|(_, s)| !s.t.is_finite())
+        {
+            return bad(
+                "env.sequence",
+                format!("entry {i}: t = {}", s.t),
+                "finite times",
+            );
         }
         Ok(())
     }

@@ -23,7 +23,10 @@ pub(super) fn open(d: &DeviceSpec, conditions: usize) -> Result<Box<dyn Source>>
         BufferPool::new(4 * conditions + 8),
     )?;
     Ok(match d.frames {
-        Some(k) => Box::new(Limit { inner: src, left: k }),
+        Some(k) => Box::new(Limit {
+            inner: src,
+            left: k,
+        }),
         None => Box::new(src),
     })
 }
@@ -50,8 +53,10 @@ impl<S: Source> Source for Limit<S> {
     }
     fn next_frame(
         &mut self,
-    ) -> Result<Option<(relume_pipeline::FrameMeta, relume_pipeline::Frame)>, relume_pipeline::source::SourceError>
-    {
+    ) -> Result<
+        Option<(relume_pipeline::FrameMeta, relume_pipeline::Frame)>,
+        relume_pipeline::source::SourceError,
+    > {
         if self.left == 0 {
             return Ok(None);
         }

@@ -14,9 +14,8 @@ pub mod processor;
 pub mod track;
 
 pub use config::{
-    Assembly, BasisCfg, DemuxCfg, DeviceSpec, EnvCfg, FitCfg, FormCfg, GapCfg, OutputCfg,
-    PhaseCfg, PixelFormat, RunFile, RunFileError, RunModeCfg, SequenceEntry, SourceCfg,
-    SourceSpec, Temporal,
+    Assembly, BasisCfg, DemuxCfg, DeviceSpec, EnvCfg, FitCfg, FormCfg, GapCfg, OutputCfg, PhaseCfg,
+    PixelFormat, RunFile, RunFileError, RunModeCfg, SequenceEntry, SourceCfg, SourceSpec, Temporal,
 };
 pub use plan::{CaptureBasis, RunPlan, Schedule};
 pub use processor::{FrameHook, LiveControls, RelumeProcessor, StepReport};
@@ -49,11 +48,46 @@ pub struct RunOutcome {
     pub steps_in_track: usize,
 }
 
+impl RunOutcome {
+    /// Why the run wrote no frame, in one line a user can act on; `None` if it wrote any.
+    #[must_use]
+    pub fn why_no_output(&self) -> Option<String> {
+        let s = &self.summary;
+        if s.output_frames > 0 {
+            return None;
+        }
+        let d = &s.demux;
+        Some(if s.input_frames == 0 {
+            "the source delivered no frame".into()
+        } else if d.locks == 0 && d.unlocked > 0 {
+            format!(
+                "phase lock never acquired after {} frames: no phase of the schedule matched the frames' brightness ({} frames unlocked); check [basis] conditions and the tracking period against the capture",
+                s.input_frames, d.unlocked
+            )
+        } else if s.time_steps == 0 {
+            format!(
+                "{} frames formed no complete basis set ({} rejected, {} dropped)",
+                s.input_frames, s.rejected_frames, s.dropped_frames
+            )
+        } else {
+            format!(
+                "all {} time steps were skipped ({:?})",
+                s.time_steps, s.step_skips
+            )
+        })
+    }
+}
+
 /// Builds the run ([`RunPlan::build`]) and executes it.
 ///
 /// # Errors
 /// See [`RunPlan::build`] and [`RunPlan::execute`].
-pub fn build_and_run(run: RunFile, path: &Path, ov: &Overrides, stop: StopFlag) -> Result<RunOutcome> {
+pub fn build_and_run(
+    run: RunFile,
+    path: &Path,
+    ov: &Overrides,
+    stop: StopFlag,
+) -> Result<RunOutcome> {
     RunPlan::build(run, path, ov)?.execute(stop)
 }
 

@@ -17,7 +17,7 @@ use relume_pipeline::image::{BufferPool, Layout};
 use relume_pipeline::recording::Recording;
 use relume_pipeline::run::{run, RunConfig, RunSummary, StopFlag};
 use relume_pipeline::sink::{Display8, Sink};
-use relume_pipeline::source::{ReplaySource, Source};
+use relume_pipeline::source::{FaultySource, ReplaySource, Source};
 use std::path::Path;
 use std::sync::Arc;
 
@@ -86,7 +86,6 @@ impl CaptureBasis {
         })
     }
 }
-
 
 /// What the run knows of the camera's schedule before the first frame: from a recording's
 /// manifest, or from `[source]` for a camera.
@@ -181,8 +180,17 @@ impl RunPlan {
     /// A source, relight or sink error.
     pub fn execute(self, stop: StopFlag) -> Result<RunOutcome> {
         let processor = self.processor.clone();
-        let config = RunConfig { stop, ..self.config };
-        let summary: RunSummary = match run(self.source, self.demux, processor.clone(), self.sink, config) {
+        let config = RunConfig {
+            stop,
+            ..self.config
+        };
+        let summary: RunSummary = match run(
+            self.source,
+            self.demux,
+            processor.clone(),
+            self.sink,
+            config,
+        ) {
             Ok(s) => s,
             Err(e) => {
                 if let Some(s) = e.summary() {
@@ -207,6 +215,7 @@ fn open_source(run: &RunFile, cb: &CaptureBasis) -> Result<(Box<dyn Source>, Sch
             realtime,
             form,
             strip_labels,
+            faults,
         } => {
             let rec = Arc::new(Recording::open(&dir).map_err(|e| {
                 let hint = if dir.join("manifest.json").exists() {
@@ -228,12 +237,21 @@ fn open_source(run: &RunFile, cb: &CaptureBasis) -> Result<(Box<dyn Source>, Sch
                     dir.display(), rec_names, run.basis.conditions, run.basis.stage, names
                 );
             }
-            let span = m.frames.first().zip(m.frames.last()).map(|(a, b)| (a.timestamp, b.timestamp));
+            let span = m
+                .frames
+                .first()
+                .zip(m.frames.last())
+                .map(|(a, b)| (a.timestamp, b.timestamp));
             let source = ReplaySource::new(rec.clone(), form, BufferPool::new(4 * n + 8))
                 .realtime(realtime)
                 .strip_labels(strip_labels);
+            let source: Box<dyn Source> = if faults.is_empty() {
+                Box::new(source)
+            } else {
+                Box::new(FaultySource::new(source, faults))
+            };
             Ok((
-                Box::new(source),
+                source,
                 Schedule {
                     fps: m.fps,
                     tracking_period: m.tracking_period,
@@ -286,9 +304,12 @@ fn demux_config(
             min_correlation: 0.9,
         },
     };
-    demux
-        .validate()
-        .with_context(|| format!("[demux] phase = {:?} on condition set `{}`", run.demux.phase, cb.set.name))?;
+    demux.validate().with_context(|| {
+        format!(
+            "[demux] phase = {:?} on condition set `{}`",
+            run.demux.phase, cb.set.name
+        )
+    })?;
     Ok(demux)
 }
 

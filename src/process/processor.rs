@@ -229,4 +229,3 @@ impl StepProcessor for RelumeProcessor {
         })
     }
 }
-

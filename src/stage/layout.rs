@@ -25,12 +25,12 @@
 //! map into LED intensities ([`Stage::integrate_env`]).
 
 use crate::envmap::{pixel_dir, pixel_solid_angle, EnvMap};
-#[cfg(test)]
-use std::f64::consts::PI;
 use crate::stage::ConfigError as SimError;
 use glam::DVec3;
 use rayon::prelude::*;
 use serde::Deserialize;
+#[cfg(test)]
+use std::f64::consts::PI;
 use std::path::{Path, PathBuf};
 
 /// Width of the lat-long grid on which cell solid angles are measured.
