@@ -1,5 +1,5 @@
-//! Lighting-edit demo: relights the analytic sphere subject (`relume::edits::analytic`; the
-//! light-stage simulator had not landed on branch `sim` when this was written) with an SH sky and
+//! Lighting-edit demo: relights the analytic sphere subject (`relume::sim::analytic`, the
+//! simulator's closed-form ground-truth subject) with an SH sky and
 //! eleven 12° local lights, then writes before/after PNGs (exposure-scaled, Reinhard tone map,
 //! sRGB) for an intensity edit, a widen edit and a narrow edit.
 //!
@@ -7,10 +7,10 @@
 
 use anyhow::{Context, Result};
 use glam::DVec3;
-use relume::edits::analytic::SphereSubject;
 use relume::edits::{parse_edit_spec, EditSet, WidthOptions};
 use relume::lights::default_lights;
 use relume::relight::{relight, BasisPhotos, RelightPlan};
+use relume::sim::analytic::SphereSubject;
 use std::path::{Path, PathBuf};
 
 fn main() -> Result<()> {

@@ -2,10 +2,10 @@
 //! an analytic subject, numerical guards, spec strings, TOML tables, edit files and keyframes.
 
 use glam::DVec3;
-use relume::edits::analytic::SphereSubject;
 use relume::edits::*;
 use relume::lights::{default_lights, LocalLight};
 use relume::relight::{relight, BasisPhotos, PhotoData, RelightPlan};
+use relume::sim::analytic::SphereSubject;
 use std::path::Path;
 use std::sync::OnceLock;
 

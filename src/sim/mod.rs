@@ -12,6 +12,7 @@
 //! - Only the effects a scene lists are simulated ([`scene::Effects`]); a static scene is rendered once
 //!   (the OLAT field) and every photograph is formed from it.
 
+pub mod analytic;
 pub mod capture;
 pub mod cli;
 pub mod conditions;
