@@ -16,24 +16,23 @@
 //! The token goes in `Authorization: Bearer TOKEN` or `?token=TOKEN`. The pipeline only ever
 //! touches latest-value state here (see [`state`]), so clients cannot slow or stall it.
 //!
-//! ## Hooks the run needs (not in `process.rs` yet)
+//! ## How the run is wired to the server ([`crate::process::LiveControls`])
 //!
-//! * **Preview**: the relit frame of each step offered to [`state::ControlState::offer_frame`]
-//!   (rate-limited and `try_lock`ed inside; ~0.1 µs when skipped). Either wrap the processor in
-//!   [`state::PreviewTap`], or give `LiveControls` an
-//!   `on_frame: RwLock<Option<Arc<dyn Fn(u64, &Image<f32>) + Send + Sync>>>` that
-//!   `RelumeProcessor::process` calls after `relight_planar_f16`; until then `run_with_control`
-//!   serves status and edits but no frames.
-//! * **EM yaw**: `LiveControls::yaw_override: RwLock<Option<f64>>` (degrees about +Y) read by the
-//!   weight track when it factorises a new grid point (composed after the track's rotation; the
-//!   offline smoother ignores it). The server stores it in `ControlState::yaw_override` today and
-//!   would write the `LiveControls` field instead.
-//! * **Metrics**: the runtime's `Metrics` shared out of `relume_pipeline::run::run` (e.g. an
-//!   `Option<Arc<Metrics>>` in `RunConfig`) so the server can call `summary()` on demand and feed
-//!   [`state::ControlState::set_metrics`]; today per-stage times and queue depths appear at the end
-//!   of the run, and `fps` is estimated from the step counter.
+//! * **Edits and pause**: the server writes `LiveControls::edits` and `LiveControls::paused`;
+//!   `RelumeProcessor::process` reads them once per step.
+//! * **Preview**: [`run_with_control`] installs a `LiveControls::on_frame` hook that offers every
+//!   relit frame to [`state::ControlState::offer_frame`] (rate-limited and `try_lock`ed inside;
+//!   ~0.1 µs when skipped); `RelumeProcessor::process` calls it after `relight_planar_f16`.
+//! * **EM yaw**: `/api/rotation` writes `LiveControls::yaw_override` (degrees about +Y), which the
+//!   weight track reads when it factorises a new grid point (composed after the track's rotation;
+//!   the offline smoother's precomputed grid ignores it), and keeps a copy in
+//!   `ControlState::yaw_override` for the status.
 //! * **Pause vs stop**: `RelumeProcessor::process` sleeps while paused without looking at the stop
-//!   flag; `run_with_control` releases the pause on a stop, a check in the loop would be cleaner.
+//!   flag, so [`run_with_control`] runs a watcher thread that releases the pause on a stop.
+//!
+//! Not wired: the runtime's `Metrics` are not shared out of `relume_pipeline::run::run` while it
+//! runs, so per-stage times and queue depths reach [`state::ControlState::set_metrics`] only with
+//! the run's summary at the end, and `fps` is estimated from the step counter.
 
 pub mod state;
 

@@ -10,12 +10,10 @@
 use crate::edits::{Edit, EditError, EditFile, EditSet, EditTrack, KeyedEdit};
 use crate::lights::LocalLight;
 use crate::process::{LiveControls, StepReport};
-use relume_pipeline::demux::BasisSet;
 use relume_pipeline::image::Image;
 use relume_pipeline::metrics::MetricsSummary;
-use relume_pipeline::run::{RunSummary, StepOutput, StepProcessor};
+use relume_pipeline::run::RunSummary;
 use relume_pipeline::sink::{Display8, Encode8};
-use relume_pipeline::source::{BoxError, SourceInfo};
 use serde::Serialize;
 use std::collections::VecDeque;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -575,23 +573,4 @@ pub struct Status {
     pub output_frames: Option<u64>,
     pub dropped_frames: Option<u64>,
     pub skipped_steps: Option<u64>,
-}
-
-/// Wraps a processor so every relit frame is offered to the preview ([`ControlState::offer_frame`]).
-/// This is the preview hook in processor form: `build_and_run` can wrap its `RelumeProcessor`
-/// with it when a control server is attached.
-pub struct PreviewTap<P> {
-    pub inner: P,
-    pub state: Arc<ControlState>,
-}
-
-impl<P: StepProcessor> StepProcessor for PreviewTap<P> {
-    fn output_size(&self, info: &SourceInfo) -> (usize, usize) {
-        self.inner.output_size(info)
-    }
-    fn process(&self, set: &BasisSet, out: &mut Image<f32>) -> Result<StepOutput, BoxError> {
-        let r = self.inner.process(set, out)?;
-        self.state.offer_frame(set.step, out);
-        Ok(r)
-    }
 }

@@ -210,7 +210,7 @@ pub enum Edit {
 }
 
 impl fmt::Display for Edit {
-    /// Prints the spec form parsed by [`parse_edit_spec`].
+    /// Prints the spec form parsed by [`super::parse_edit_spec`].
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         let v3 = |v: &[f64; 3]| format!("{},{},{}", v[0], v[1], v[2]);
         match self {
