@@ -275,60 +275,23 @@ impl ShContext {
         gamma: f64,
         opts: &WidthOptions,
     ) -> Vec<f32> {
-        let kappa = light.kappa();
         let narrowed = LocalLight::gaussian(light.dir, light.width_deg() / gamma.sqrt());
         let p2 = narrowed.power_of_unit_pattern();
         let n = l.len();
         // Per-unit-power light image A = L/P, and the low-order predictions B, B'.
         let (b, b2) = match (opts.narrow, self.order) {
             (NarrowModel::LowFrequencySplit, Some(order)) => {
-                let z = self.zonal(light.dir, order);
-                let f1 = lobe_band_ratios(kappa, order);
-                let f2 = lobe_band_ratios(kappa * gamma, order);
-                let mut b = vec![0.0f32; n];
-                let mut b2 = vec![0.0f32; n];
-                for (lb, zl) in z.iter().enumerate() {
-                    let (c1, c2) = (f1[lb] as f32, f2[lb] as f32);
-                    for i in 0..n {
-                        b[i] += c1 * zl[i];
-                        b2[i] += c2 * zl[i];
-                    }
-                }
+                let (b, b2) = self.low_order_predictions(light, gamma, order);
                 (Some(b), Some(b2))
             }
             _ => (None, None),
         };
-        let inv_p = (1.0 / p) as f32;
         // Diffuse-like part D and specular-like excess S (per unit power).
-        let mut d = vec![0.0f32; n];
-        let mut s = vec![0.0f32; n];
-        for i in 0..n {
-            let a = (l[i] * inv_p).max(0.0);
-            match &b {
-                Some(b) => {
-                    let dv = a.min(b[i].max(0.0));
-                    d[i] = dv;
-                    s[i] = a - dv;
-                }
-                None => s[i] = a,
-            }
-        }
+        let (d, s) = split_excess(l, (1.0 / p) as f32, b.as_deref());
         // Ratio of the excess, normalised by its maximum over non-dark pixels (per channel).
         let pf = p as f32;
-        let ratio = |i: usize| -> f32 {
-            let r = s[i] * pf / self.u[i];
-            if r.is_finite() {
-                r.clamp(0.0, 1.0)
-            } else {
-                0.0
-            }
-        };
-        let mut m = [0.0f32; 3];
-        for i in 0..n {
-            if !self.dark(i, opts.dark_threshold) {
-                m[i % 3] = m[i % 3].max(ratio(i));
-            }
-        }
+        let ratio = |i: usize| excess_ratio(s[i], pf, self.u[i]);
+        let m = self.ratio_max(n, ratio, opts.dark_threshold);
         let g = gamma as f32;
         (0..n)
             .map(|i| {
@@ -352,6 +315,74 @@ impl ShContext {
                 finite_nonneg(pf * (diff_unit + spec_unit))
             })
             .collect()
+    }
+
+    /// The light's low-order SH projections per unit power, `B = Σ_l φ_l(κ) Z_l`, and the
+    /// narrowed lobe's `B' = Σ_l φ_l(γκ) Z_l`, up to `order`.
+    fn low_order_predictions(
+        &self,
+        light: &LocalLight,
+        gamma: f64,
+        order: usize,
+    ) -> (Vec<f32>, Vec<f32>) {
+        let kappa = light.kappa();
+        let n = self.u.len();
+        let z = self.zonal(light.dir, order);
+        let f1 = lobe_band_ratios(kappa, order);
+        let f2 = lobe_band_ratios(kappa * gamma, order);
+        let mut b = vec![0.0f32; n];
+        let mut b2 = vec![0.0f32; n];
+        for (lb, zl) in z.iter().enumerate() {
+            let (c1, c2) = (f1[lb] as f32, f2[lb] as f32);
+            for i in 0..n {
+                b[i] += c1 * zl[i];
+                b2[i] += c2 * zl[i];
+            }
+        }
+        (b, b2)
+    }
+
+    /// Per-channel maximum of `ratio` over the non-dark pixels.
+    fn ratio_max(&self, n: usize, ratio: impl Fn(usize) -> f32, thr: f64) -> [f32; 3] {
+        let mut m = [0.0f32; 3];
+        for i in 0..n {
+            if !self.dark(i, thr) {
+                m[i % 3] = m[i % 3].max(ratio(i));
+            }
+        }
+        m
+    }
+}
+
+/// Splits the per-unit-power light image `A = L/P` (`inv_p = 1/P`) into the diffuse-like part
+/// `D = min(A, B)` its low-order projection `B` explains and the specular-like excess `S = A − D`
+/// (all of `A` without `B`).
+fn split_excess(l: &[f32], inv_p: f32, b: Option<&[f32]>) -> (Vec<f32>, Vec<f32>) {
+    let n = l.len();
+    let mut d = vec![0.0f32; n];
+    let mut s = vec![0.0f32; n];
+    for i in 0..n {
+        let a = (l[i] * inv_p).max(0.0);
+        match b {
+            Some(b) => {
+                let dv = a.min(b[i].max(0.0));
+                d[i] = dv;
+                s[i] = a - dv;
+            }
+            None => s[i] = a,
+        }
+    }
+    (d, s)
+}
+
+/// The ratio of the excess `s` (per unit power; `pf = P`) over the uniform photograph `u`,
+/// clamped to `[0, 1]` (0 where it is not finite).
+fn excess_ratio(s: f32, pf: f32, u: f32) -> f32 {
+    let r = s * pf / u;
+    if r.is_finite() {
+        r.clamp(0.0, 1.0)
+    } else {
+        0.0
     }
 }
 
