@@ -128,7 +128,7 @@ conditions = "9+11"
 fn load_run(dir: &Path, name: &str, text: &str) -> anyhow::Result<RunFile> {
     let p = dir.join(name);
     std::fs::write(&p, text).unwrap();
-    RunFile::load(&p)
+    Ok(RunFile::load(&p)?)
 }
 
 #[test]
@@ -732,8 +732,10 @@ fn relume_process_with_non_finite_orientation_is_a_field_error_not_a_panic() {
 }
 
 /// A capture of zero frames (`relume capture --frames 0`) is a valid, empty recording: `relume
-/// process` ends with an all-zero summary and exit 0. Before the fix it failed with "the source's
-/// frames are unlabelled; use PhaseSource::Tracking or ::Signature", which was wrong for the file.
+/// process` prints an all-zero, balanced summary, then exits non-zero saying the source delivered
+/// no frame (issue 11: a run that writes nothing fails with one line saying why). Before the first
+/// fix it failed with "the source's frames are unlabelled; use PhaseSource::Tracking or
+/// ::Signature", which was wrong for the file.
 #[test]
 fn relume_process_on_an_empty_capture_is_an_empty_run_not_a_label_error() {
     let tmp = tempfile::tempdir().unwrap();
@@ -777,10 +779,15 @@ fn relume_process_on_an_empty_capture_is_an_empty_run_not_a_label_error() {
             .arg("--json")
             .output()
             .unwrap();
+        // Issue 11: a run that writes no frame exits non-zero with one line saying why (here:
+        // the source delivered nothing, which is not a label error); the summary is still printed
+        // and still balances.
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success(), "{temporal}: an empty run must fail");
         assert!(
-            o.status.success(),
-            "{temporal}: {}",
-            String::from_utf8_lossy(&o.stderr)
+            err.contains("no frame written: the source delivered no frame")
+                && !err.contains("label"),
+            "{temporal}: {err}"
         );
         let v = summary_json(&o.stdout);
         check_json_accounting(&v);

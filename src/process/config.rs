@@ -699,8 +699,8 @@ impl RunFile {
         match (&s.recording, &s.device) {
             (None, None) => {
                 return bad(
-                    "source",
-                    "(neither recording nor device)".into(),
+                    "source.recording",
+                    "(missing, and no source.device)".into(),
                     "`recording = \"DIR\"` (a recorded capture) or `device = \"/dev/videoN\"` (a camera)",
                 )
             }
