@@ -1,0 +1,153 @@
+//! The dispatch stage: feeds frames to the demuxer and hands each step it makes on — a basis set
+//! to the workers (under a dispatch token), or a skip notice straight to the sink stage (demuxer
+//! skips, steps already written, steps made after a stop). Live, a full work queue loses its
+//! oldest step, which becomes a skip notice too, so every step number reaches the sink stage once.
+//!
+//! Frames arriving after a stop are counted (`at_stop`) and discarded, so the source never blocks.
+//! The demuxer's counters are returned with the stage's own tally once the demuxer has finished,
+//! so the summary never sees a demuxer still holding frames.
+
+use super::entry_times::EntryTimes;
+use super::queue::{send_or_drop_oldest, Disconnected};
+use super::shared::{Job, Msg, Outcome, Shared, SkipKind};
+use crate::demux::{BasisSet, DemuxEvent, DemuxStats, Demuxer};
+use crossbeam_channel::Sender;
+use std::sync::Arc;
+use std::time::Instant;
+use tracing::{info_span, warn};
+
+/// What the dispatch stage did.
+#[derive(Debug, Default)]
+pub(super) struct DispatchTally {
+    /// Frames discarded because the run was stopping.
+    pub at_stop: u64,
+    /// Steps (and their fresh frames) that could not be handed on (the sink stage was gone).
+    pub lost_steps: u64,
+    pub lost_fresh: u64,
+    /// The demuxer's counters after `finish`.
+    pub demux: DemuxStats,
+}
+
+struct Dispatcher<'a> {
+    sh: &'a Shared,
+    work: Sender<Job>,
+    results: Sender<Msg>,
+    times: EntryTimes,
+    tally: DispatchTally,
+}
+
+/// Runs the dispatch stage until the frame queue closes; `work` closes when this returns.
+pub(super) fn dispatch_stage(
+    sh: &Shared,
+    mut demuxer: Demuxer,
+    work: Sender<Job>,
+    results: Sender<Msg>,
+) -> DispatchTally {
+    let _span = info_span!("demux").entered();
+    let mut d = Dispatcher {
+        sh,
+        work,
+        results,
+        times: EntryTimes::new(sh.period),
+        tally: DispatchTally::default(),
+    };
+    let mut events = Vec::new();
+    for a in sh.frames_rx.iter() {
+        if sh.stopped() {
+            d.tally.at_stop += 1;
+            continue; // drain, so the source never blocks
+        }
+        d.times.note(a.meta.index, a.entered);
+        let t = Instant::now();
+        demuxer.push(a.meta, Arc::new(a.frame), &mut events);
+        sh.metrics.demux.record(t.elapsed());
+        d.forward(&mut events);
+    }
+    demuxer.finish(&mut events);
+    d.forward(&mut events);
+    d.tally.demux = *demuxer.stats();
+    d.tally
+}
+
+impl Dispatcher<'_> {
+    fn forward(&mut self, events: &mut Vec<DemuxEvent>) {
+        for ev in events.drain(..) {
+            match ev {
+                DemuxEvent::Skipped {
+                    step,
+                    fresh,
+                    reason,
+                } => self.notify(step, fresh, SkipKind::Demux(reason)),
+                DemuxEvent::Step(set) if self.sh.completed.contains(&set.step) => {
+                    self.notify(set.step, set.fresh, SkipKind::Resumed)
+                }
+                DemuxEvent::Step(set) if self.sh.stopped() => {
+                    self.notify(set.step, set.fresh, SkipKind::Stopped)
+                }
+                DemuxEvent::Step(set) => self.dispatch(set),
+            }
+        }
+    }
+
+    /// A skip notice for the sink stage (holds no token).
+    fn notify(&mut self, step: u64, fresh: u32, kind: SkipKind) {
+        let msg = Msg {
+            step,
+            outcome: Outcome::Skip { fresh, kind },
+            token: false,
+        };
+        if self.results.send(msg).is_err() {
+            self.tally.lost_steps += 1;
+            self.tally.lost_fresh += u64::from(fresh);
+        }
+        self.sh.metrics.result_queue.observe(self.results.len());
+    }
+
+    fn live_drop(&mut self, old: Job, why: &str) {
+        warn!(
+            step = old.set.step,
+            "live: {why}, oldest queued step dropped"
+        );
+        self.notify(old.set.step, old.set.fresh, SkipKind::LiveDrop);
+    }
+
+    /// Takes a dispatch token: blocks while `window` steps are in flight. Live: rather than wait,
+    /// drops the oldest queued step and takes over its token (waits only if every step in flight
+    /// is past the work queue).
+    fn take_token(&mut self) {
+        let sh = self.sh;
+        if sh.tokens_rx.try_recv().is_ok() {
+            return;
+        }
+        if sh.live {
+            if let Ok(old) = sh.work_rx.try_recv() {
+                self.live_drop(old, "falling behind");
+                return;
+            }
+        }
+        // `Shared` holds a token sender, so this cannot disconnect.
+        let _ = sh.tokens_rx.recv();
+    }
+
+    fn dispatch(&mut self, set: BasisSet) {
+        let entered = self.times.step_entered(&set, Instant::now());
+        self.take_token();
+        let sh = self.sh;
+        let mut dropped = Vec::new();
+        let job = Job { set, entered };
+        match send_or_drop_oldest(&self.work, &sh.work_rx, job, sh.live, |old| {
+            dropped.push(old)
+        }) {
+            Ok(()) => sh.metrics.work_queue.observe(self.work.len()),
+            Err(Disconnected(job)) => {
+                sh.return_token();
+                self.notify(job.set.step, job.set.fresh, SkipKind::Stopped);
+            }
+        }
+        for old in dropped {
+            // A dropped step never reaches a worker: its token goes back now.
+            sh.return_token();
+            self.live_drop(old, "work queue full");
+        }
+    }
+}
