@@ -250,3 +250,50 @@ fn writer_rejects_bad_frames_and_truncated_fast_files_are_caught() {
     assert!(matches!(e, RecordingError::FastFile { .. }), "{e}");
     assert!(e.to_string().contains("frames.rlf"), "{e}");
 }
+
+/// Writing a recording whose directory vanished, or under a regular file, fails with errors that
+/// name the file being written.
+#[test]
+fn io_errors_name_the_path() {
+    let dir = tempfile::tempdir().unwrap();
+    let plain = dir.path().join("plain-file");
+    std::fs::write(&plain, b"x").unwrap();
+    let e = RecordingWriter::create(plain.join("take"), meta(2, None, true, true))
+        .err()
+        .expect("a directory under a regular file");
+    assert!(
+        matches!(&e, RecordingError::Io { path, .. } if path.starts_with(&plain)),
+        "{e:?}"
+    );
+    assert!(e.to_string().contains("plain-file"), "{e}");
+
+    // The EXR frame of a push into a directory that is gone.
+    let take = dir.path().join("take-exr");
+    let mut w = RecordingWriter::create(&take, meta(2, None, true, false)).unwrap();
+    std::fs::remove_dir_all(&take).unwrap();
+    let m = FrameMeta {
+        index: 0,
+        timestamp: 0.0,
+        label: Label::Condition(0),
+    };
+    let e = w.push(&m, &frame(0)).unwrap_err();
+    let want = take.join(recording::exr_file_name(0));
+    assert!(
+        matches!(&e, RecordingError::Io { path, .. } if *path == want),
+        "{e:?}"
+    );
+    assert!(e.to_string().contains("frame.000000.exr"), "{e}");
+
+    // The manifest at finish.
+    let take = dir.path().join("take-fast");
+    let mut w = RecordingWriter::create(&take, meta(2, None, false, true)).unwrap();
+    w.push(&m, &frame(0)).unwrap();
+    std::fs::remove_dir_all(&take).unwrap();
+    let e = w.finish().unwrap_err();
+    assert!(
+        matches!(&e, RecordingError::Io { path, .. } if path.starts_with(&take)),
+        "{e:?}"
+    );
+    let msg = e.to_string();
+    assert!(msg.contains("take-fast/"), "{msg}");
+}

@@ -254,3 +254,49 @@ fn sink_specs_parse_and_reject_bad_ones() {
             .contains("--features v4l2")
     );
 }
+
+/// A write whose directory is gone, or whose path runs through a regular file, fails with an
+/// error that names the file (or directory) it was touching.
+#[test]
+fn io_errors_name_the_path() {
+    use relume_pipeline::sink::{open, SinkSpec};
+    use relume_pipeline::SinkError;
+    let dir = tempfile::tempdir().unwrap();
+    let frame = gradient(4, 4, 1.0);
+    let out = OutputFrame {
+        step: 3,
+        sequence: 0,
+        timestamp: 0.0,
+        image: &frame,
+        attributes: &[],
+    };
+    for kind in ["exr", "exr-piz", "png"] {
+        let sub = dir.path().join(format!("gone-{kind}"));
+        let spec: SinkSpec = format!("{kind}:{}/relit.%06d.{}", sub.display(), &kind[..3])
+            .parse()
+            .unwrap();
+        let mut sink = open(&spec, 25.0, Display8::default(), false).unwrap();
+        std::fs::remove_dir_all(&sub).unwrap();
+        let e = sink.write(&out).unwrap_err();
+        let want = sub.join(format!("relit.000003.{}", &kind[..3]));
+        assert!(
+            matches!(&e, SinkError::Io { path, .. } if *path == want),
+            "{kind}: {e:?}"
+        );
+        assert!(e.to_string().contains(&*want.to_string_lossy()), "{e}");
+    }
+    // A "directory" that is a regular file: creating the sink fails naming it.
+    let file = dir.path().join("plain-file");
+    std::fs::write(&file, b"x").unwrap();
+    for spec in [
+        format!("exr:{}/sub", file.display()),
+        format!("png:{}/sub", file.display()),
+        format!("y4m:{}/out.y4m", file.display()),
+    ] {
+        let e = open_sink(&spec, 25.0, Display8::default(), false)
+            .err()
+            .expect(&spec);
+        assert!(matches!(e, SinkError::Io { .. }), "{spec}: {e:?}");
+        assert!(e.to_string().contains("plain-file/"), "{spec}: {e}");
+    }
+}

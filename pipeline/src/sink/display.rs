@@ -1,0 +1,140 @@
+//! Linear to display for the 8-bit sinks: exposure (stops), a named tone map ([`ToneMap`]), the
+//! piecewise sRGB encoding ([`srgb_encode`]) through a lookup table ([`Encode8`]).
+
+use super::SinkError;
+use crate::image::{Image, Layout};
+use serde::{Deserialize, Serialize};
+
+/// Tone-mapping operator for 8-bit sinks, applied after exposure and before sRGB encoding.
+/// Serde (and `FromStr`) use the lowercase names `clamp` and `reinhard`, so a run file can hold it
+/// typed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ToneMap {
+    /// Clip to [0, 1].
+    #[default]
+    Clamp,
+    /// Reinhard `x / (1 + x)` per channel.
+    Reinhard,
+}
+
+impl std::str::FromStr for ToneMap {
+    type Err = SinkError;
+    fn from_str(s: &str) -> Result<Self, SinkError> {
+        match s {
+            "clamp" => Ok(ToneMap::Clamp),
+            "reinhard" => Ok(ToneMap::Reinhard),
+            _ => Err(SinkError::InvalidOption {
+                option: "tonemap".into(),
+                value: s.into(),
+                expected: "`clamp` or `reinhard`".into(),
+            }),
+        }
+    }
+}
+
+/// Linear → display: exposure (stops), tone map, piecewise sRGB encode, 8 bits.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Display8 {
+    /// Tone-mapping operator.
+    pub tonemap: ToneMap,
+    /// Exposure in stops (multiplies by `2^exposure`).
+    pub exposure: f32,
+}
+
+impl Default for Display8 {
+    fn default() -> Self {
+        Self {
+            tonemap: ToneMap::Clamp,
+            exposure: 0.0,
+        }
+    }
+}
+
+/// Piecewise sRGB encoding of a linear value in [0, 1].
+pub fn srgb_encode(v: f32) -> f32 {
+    if v <= 0.003_130_8 {
+        12.92 * v
+    } else {
+        1.055 * v.powf(1.0 / 2.4) - 0.055
+    }
+}
+
+/// A [`Display8`] ready to apply: tone map, then a 65536-entry sRGB lookup table.
+#[derive(Clone)]
+pub struct Encode8 {
+    display: Display8,
+    scale: f32,
+    lut: Vec<u8>,
+}
+
+impl Encode8 {
+    /// Builds the table.
+    pub fn new(display: Display8) -> Self {
+        let lut = (0..=65535u32)
+            .map(|i| (srgb_encode(i as f32 / 65535.0) * 255.0 + 0.5) as u8)
+            .collect();
+        Self {
+            display,
+            scale: display.exposure.exp2(),
+            lut,
+        }
+    }
+
+    /// The settings.
+    pub fn display(&self) -> Display8 {
+        self.display
+    }
+
+    /// One linear sample to 8-bit sRGB (NaN and negatives to 0).
+    #[inline]
+    pub fn encode(&self, v: f32) -> u8 {
+        let x = (v * self.scale).max(0.0);
+        let x = match self.display.tonemap {
+            ToneMap::Clamp => x.min(1.0),
+            ToneMap::Reinhard => x / (1.0 + x),
+        };
+        self.lut[(x * 65535.0 + 0.5) as usize]
+    }
+
+    /// Interleaved 8-bit sRGB of an image.
+    pub fn to_rgb8(&self, img: &Image<f32>, out: &mut Vec<u8>) {
+        let (w, h) = (img.width(), img.height());
+        out.clear();
+        out.reserve(w * h * 3);
+        match img.layout() {
+            Layout::Interleaved => out.extend(img.data().iter().map(|&v| self.encode(v))),
+            Layout::Planar => {
+                let n = w * h;
+                let d = img.data();
+                let (r, rest) = d.split_at(n);
+                let (g, b) = rest.split_at(n);
+                for ((&r, &g), &b) in r.iter().zip(g).zip(b) {
+                    out.extend_from_slice(&[self.encode(r), self.encode(g), self.encode(b)]);
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[derive(Debug, Deserialize)]
+    struct Holder {
+        tone_map: ToneMap,
+    }
+
+    #[test]
+    fn tone_map_deserializes_from_lowercase_names_only() {
+        for (text, want) in [("clamp", ToneMap::Clamp), ("reinhard", ToneMap::Reinhard)] {
+            let h: Holder = serde_json::from_str(&format!("{{\"tone_map\": \"{text}\"}}")).unwrap();
+            assert_eq!(h.tone_map, want);
+            assert_eq!(text.parse::<ToneMap>().unwrap(), want);
+            assert_eq!(serde_json::to_string(&want).unwrap(), format!("\"{text}\""));
+        }
+        let e = serde_json::from_str::<Holder>("{\"tone_map\": \"Reinhard\"}").unwrap_err();
+        assert!(e.to_string().contains("clamp"), "{e}");
+    }
+}

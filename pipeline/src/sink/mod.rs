@@ -1,0 +1,241 @@
+//! Sinks: where relit frames go. EXR and PNG sequences, Y4M to a file or stdout, a V4L2 loopback
+//! device (feature `v4l2`), and an in-memory collector for tests and tools.
+//!
+//! A sink gets frames in step order from the run's reorder buffer ([`crate::run`]). File sinks
+//! name files by step (`name.%06d.ext`) and write each atomically (temporary name in the same
+//! directory, then rename), so an interrupted run leaves only whole files, and an EXR sink can
+//! resume: [`Sink::completed_steps`] tells the run which steps to skip.
+//!
+//! Tone mapping and sRGB encoding happen only at 8-bit sinks (PNG, Y4M, V4L2), as named options
+//! ([`ToneMap`], `exposure` in stops).
+//!
+//! Where frames go is a [`SinkSpec`] (parsed once from `exr:DIR`, `png:DIR`, `y4m:FILE`, …) that
+//! [`open`] turns into a sink; [`open_sink`] does both. One file per sink: `exr`, `png`, `y4m`,
+//! `v4l2`, `collect`; `display` holds the 8-bit display transform and `spec` the spec grammar.
+
+mod collect;
+mod display;
+mod exr;
+mod png;
+mod spec;
+#[cfg(feature = "v4l2")]
+mod v4l2;
+mod y4m;
+
+pub use self::exr::{rec709_chromaticities, ExrCompression, ExrSequenceSink};
+pub use collect::{CollectSink, Collected};
+pub use display::{srgb_encode, Display8, Encode8, ToneMap};
+pub use png::PngSequenceSink;
+pub use spec::{SinkSpec, SINK_SPEC_FORMS};
+#[cfg(feature = "v4l2")]
+pub use v4l2::V4l2LoopbackSink;
+pub use y4m::{Y4mChroma, Y4mSink};
+
+use crate::image::Image;
+use crate::util::write_atomic;
+use serde::Serialize;
+use std::collections::BTreeSet;
+use std::io;
+use std::path::{Path, PathBuf};
+
+/// A per-frame attribute supplied by the step processor (e.g. fitted weights, EM rotation).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub enum AttrValue {
+    /// A string (EXR `string`).
+    Text(String),
+    /// One float (EXR `float`).
+    Float(f32),
+    /// A list of floats (EXR `floatvector`, as OpenEXR's `FloatVectorAttribute`).
+    FloatVec(Vec<f32>),
+}
+
+/// One relit frame handed to a sink.
+#[derive(Debug, Clone, Copy)]
+pub struct OutputFrame<'a> {
+    /// Time step number (file names use it).
+    pub step: u64,
+    /// Output frame number: frames written before this one in this run.
+    pub sequence: u64,
+    /// Time of the step, seconds.
+    pub timestamp: f64,
+    /// Linear Rec.709 RGB.
+    pub image: &'a Image<f32>,
+    /// Named attributes for this frame.
+    pub attributes: &'a [(String, AttrValue)],
+}
+
+/// Sink errors; each names the file or device, and the step where it applies.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum SinkError {
+    /// Writing failed.
+    #[error("{}: {source}", path.display())]
+    Io {
+        /// File (or `-` for stdout).
+        path: PathBuf,
+        /// Cause.
+        source: io::Error,
+    },
+    /// EXR encoding failed.
+    #[error("{}: step {step}: {source}", path.display())]
+    Exr {
+        /// File.
+        path: PathBuf,
+        /// Step.
+        step: u64,
+        /// Cause.
+        source: ::exr::error::Error,
+    },
+    /// PNG encoding failed.
+    #[error("{}: step {step}: {source}", path.display())]
+    Png {
+        /// File.
+        path: PathBuf,
+        /// Step.
+        step: u64,
+        /// Cause.
+        source: image::ImageError,
+    },
+    /// A frame's size differs from the stream's (Y4M and V4L2 fix the size at the first frame).
+    #[error("{}: step {step}: frame is {}x{}, the stream is {}x{}", path.display(), found.0, found.1, expected.0, expected.1)]
+    SizeChanged {
+        /// Output.
+        path: PathBuf,
+        /// Step.
+        step: u64,
+        /// Stream size.
+        expected: (usize, usize),
+        /// Frame size.
+        found: (usize, usize),
+    },
+    /// An option is out of range or a spec cannot be parsed.
+    #[error("sink: `{option}` = {value:?}: {expected}")]
+    InvalidOption {
+        /// Option name.
+        option: String,
+        /// Value given.
+        value: String,
+        /// What is allowed.
+        expected: String,
+    },
+    /// A device could not be used.
+    #[error("{device}: {message}")]
+    Device {
+        /// Device path.
+        device: String,
+        /// What went wrong and what to do.
+        message: String,
+    },
+    /// A caller-supplied sink failed.
+    #[error("sink: step {step}: {message}")]
+    Other {
+        /// Step.
+        step: u64,
+        /// Message.
+        message: String,
+    },
+}
+
+/// Where relit frames go, in step order.
+pub trait Sink: Send {
+    /// Writes one frame.
+    fn write(&mut self, frame: &OutputFrame<'_>) -> Result<(), SinkError>;
+    /// Flushes and closes at the end of the run.
+    fn finish(&mut self) -> Result<(), SinkError> {
+        Ok(())
+    }
+    /// Steps already written by an earlier run (resume); asked once, before the run starts.
+    fn completed_steps(&self) -> BTreeSet<u64> {
+        BTreeSet::new()
+    }
+}
+
+impl<S: Sink + ?Sized> Sink for Box<S> {
+    fn write(&mut self, frame: &OutputFrame<'_>) -> Result<(), SinkError> {
+        (**self).write(frame)
+    }
+    fn finish(&mut self) -> Result<(), SinkError> {
+        (**self).finish()
+    }
+    fn completed_steps(&self) -> BTreeSet<u64> {
+        (**self).completed_steps()
+    }
+}
+
+/// `name.%06d.ext`.
+pub fn sequence_file_name(name: &str, step: u64, ext: &str) -> String {
+    format!("{name}.{step:06}.{ext}")
+}
+
+fn check_name(name: &str) -> Result<(), SinkError> {
+    if name.is_empty() || name.contains(['/', '\\']) {
+        return Err(SinkError::InvalidOption {
+            option: "name".into(),
+            value: name.into(),
+            expected: "a non-empty file name prefix without path separators".into(),
+        });
+    }
+    Ok(())
+}
+
+fn check_fps(fps: f64) -> Result<(), SinkError> {
+    if !(fps.is_finite() && fps > 0.0) {
+        return Err(SinkError::InvalidOption {
+            option: "fps".into(),
+            value: fps.to_string(),
+            expected: "a positive number".into(),
+        });
+    }
+    Ok(())
+}
+
+/// [`write_atomic`] for a sink's output file: I/O errors name the file being written.
+fn write_file(
+    path: &Path,
+    write: impl FnOnce(&mut std::io::BufWriter<std::fs::File>) -> Result<(), SinkError>,
+) -> Result<(), SinkError> {
+    write_atomic(path, |path, source| SinkError::Io { path, source }, write)
+}
+
+/// Opens the sink `spec` names. `fps` is the output (step) rate (EXR metadata, Y4M header);
+/// `display` is the 8-bit display transform (PNG, Y4M, V4L2); `resume` makes an EXR sequence skip
+/// steps whose file exists.
+pub fn open(
+    spec: &SinkSpec,
+    fps: f64,
+    display: Display8,
+    resume: bool,
+) -> Result<Box<dyn Sink>, SinkError> {
+    Ok(match spec {
+        SinkSpec::Exr {
+            dir,
+            name,
+            compression,
+        } => Box::new(
+            ExrSequenceSink::new(dir, name, fps)?
+                .compression(*compression)
+                .resume(resume),
+        ),
+        SinkSpec::Png { dir, name } => Box::new(PngSequenceSink::new(dir, name, display)?),
+        SinkSpec::Y4m { path, chroma } => Box::new(Y4mSink::new(path, fps, *chroma, display)?),
+        #[cfg(feature = "v4l2")]
+        SinkSpec::V4l2 { device } => Box::new(V4l2LoopbackSink::new(device, display)?),
+        #[cfg(not(feature = "v4l2"))]
+        SinkSpec::V4l2 { device } => {
+            return Err(SinkError::Device {
+                device: device.clone(),
+                message: "V4L2 output needs relume built with `--features v4l2`".into(),
+            })
+        }
+    })
+}
+
+/// Parses `spec` ([`SinkSpec`]'s grammar) and [`open`]s it.
+pub fn open_sink(
+    spec: &str,
+    fps: f64,
+    display: Display8,
+    resume: bool,
+) -> Result<Box<dyn Sink>, SinkError> {
+    open(&spec.parse()?, fps, display, resume)
+}
