@@ -3,7 +3,8 @@
 //! Frames and image buffers ([`image`]), the recorded-stream format ([`recording`], see
 //! `pipeline/RECORDING.md`), capture sources ([`source`]), demultiplexing into basis sets
 //! ([`demux`]), stage threads joined by bounded queues with back-pressure and drop policies
-//! ([`run`]), sinks ([`sink`]) and metrics ([`metrics`]).
+//! ([`run`]), sinks ([`sink`], chosen by a [`SinkSpec`]) and metrics ([`metrics`], including the
+//! source-to-sink latency of written frames).
 //!
 //! Building a run (the `relume` crate supplies the [`StepProcessor`]):
 //!
@@ -61,7 +62,7 @@ pub use recording::{
     Manifest, Recording, RecordingError, RecordingMeta, RecordingWriter, ReplayForm,
 };
 pub use run::{run, RunConfig, RunError, RunMode, RunSummary, StepOutput, StepProcessor, StopFlag};
-pub use sink::{AttrValue, OutputFrame, Sink, SinkError};
+pub use sink::{AttrValue, OutputFrame, Sink, SinkError, SinkSpec};
 pub use source::{
     BoxError, Fault, FaultySource, FnSource, ReplaySource, Source, SourceError, SourceInfo,
 };

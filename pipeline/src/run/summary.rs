@@ -245,3 +245,102 @@ pub(super) fn assemble(t: Tallies<'_>, metrics: MetricsSummary, pool: PoolStats)
         output_pool: pool,
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::metrics::Metrics;
+
+    /// 10 frames read: 1 dropped from the live frame queue, 9 into the demuxer (1 duplicate, 1
+    /// tracking, 7 in 4 steps: 2 written with 4 fresh frames, 1 live-dropped with 1, 1 skipped
+    /// incomplete with 2).
+    fn summary() -> RunSummary {
+        let source = SourceTally {
+            input: 10,
+            live_queue: 1,
+            reached_end: true,
+            ..Default::default()
+        };
+        let dispatch = DispatchTally {
+            demux: DemuxStats {
+                frames_in: 9,
+                tracking: 1,
+                duplicates: 1,
+                steps: 4,
+                steps_emitted: 3,
+                skipped_incomplete: 1,
+                fresh_emitted: 5,
+                fresh_skipped: 2,
+                ..Default::default()
+            },
+            ..Default::default()
+        };
+        let sink = SinkTally {
+            written: 2,
+            used_fresh: 4,
+            skips: StepSkips {
+                incomplete: 1,
+                live_dropped: 1,
+                ..Default::default()
+            },
+            demux_skipped_fresh: 2,
+            live_work_fresh: 1,
+            ..Default::default()
+        };
+        let t = Tallies {
+            source: &source,
+            dispatch: &dispatch,
+            workers: WorkerTally::default(),
+            sink: &sink,
+        };
+        assemble(t, Metrics::new(1, 1, 1, 1).summary(1), PoolStats::default())
+    }
+
+    #[test]
+    fn assembled_tallies_balance_and_display_the_checked_numbers() {
+        let s = summary();
+        s.check_accounting().unwrap();
+        assert!(!s.stopped_early);
+        let text = s.to_string();
+        assert!(
+            text.contains("frames: 10 in = 5 used + 4 dropped + 1 rejected"),
+            "{text}"
+        );
+        assert!(
+            text.contains("steps:  2 out = 4 time steps - 2 skipped"),
+            "{text}"
+        );
+        assert!(
+            text.contains("1 live queue, 0 at stop, 2 in skipped steps"),
+            "{text}"
+        );
+    }
+
+    #[test]
+    fn each_broken_equation_is_reported_with_its_numbers() {
+        let mut s = summary();
+        s.demux.unlocked += 3; // the demuxer counted frames it never saw
+        let e = s.check_accounting().unwrap_err();
+        assert!(e.what.contains("none of its buckets"), "{e}");
+
+        let mut s = summary();
+        s.used_frames += 1;
+        let e = s.check_accounting().unwrap_err();
+        assert!(e.what.contains(&s.frame_balance()), "{e}");
+
+        let mut s = summary();
+        s.output_frames -= 1;
+        let e = s.check_accounting().unwrap_err();
+        assert!(e.what.contains(&s.step_balance()), "{e}");
+
+        // A frame read and dropped at a stop, counted in every place it shows: still balanced.
+        let mut s = summary();
+        s.frame_drops.at_stop += 1;
+        s.input_frames += 1;
+        s.dropped_frames += 1;
+        s.check_accounting().unwrap();
+        s.frame_drops.at_stop += 1; // counted as dropped but never read
+        s.dropped_frames += 1;
+        assert!(s.check_accounting().is_err());
+    }
+}
