@@ -111,6 +111,9 @@ fn live_mode_with_faults_and_a_phase_lock_balances_for_every_seed() {
 
 fn live_with_faults(phase_lock: bool) {
     let (n, t, count) = (3, Some(4), 160);
+    // Over all seeds: frames dropped from the live frame queue, steps from the live work queue,
+    // and work dropped at a stop (the paths under test).
+    let mut seen = [0u64; 3];
     for seed in 1..=48u64 {
         let mut rng = Rng(seed.wrapping_mul(0x9e37_79b9_7f4a_7c15) | 1);
         let f = faults(&mut rng, count);
@@ -161,7 +164,14 @@ fn live_with_faults(phase_lock: bool) {
         if s.output_frames > 0 {
             assert_eq!(s.metrics.latency.frames, s.output_frames, "{ctx}");
         }
+        seen[0] += s.frame_drops.live_queue;
+        seen[1] += s.step_skips.live_dropped;
+        seen[2] += s.frame_drops.at_stop + s.step_skips.stopped;
     }
+    assert!(
+        seen.iter().all(|&k| k > 0),
+        "every drop path exercised: {seen:?}"
+    );
 }
 
 /// Unlabelled frames of equal brightness: a tracking lock never finds its frame.
