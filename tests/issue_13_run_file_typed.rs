@@ -6,7 +6,8 @@
 use relume::process::RunFile;
 use std::path::Path;
 
-const BASE: &str = "[source]\nrecording = \"nowhere\"\n[basis]\nstage = \"ls253\"\nconditions = \"9+11\"\n";
+const BASE: &str =
+    "[source]\nrecording = \"nowhere\"\n[basis]\nstage = \"ls253\"\nconditions = \"9+11\"\n";
 
 fn err(table: &str, key: &str, value: &str) -> String {
     let text = if table == "source" {
@@ -39,7 +40,10 @@ fn issue_13_every_closed_choice_names_key_value_and_choices() {
         let bad = "\"reinhardt\"";
         let m = err(table, key, bad);
         assert!(m.contains("dir/typo.toml"), "{table}.{key}: no file: {m}");
-        assert!(m.contains(&format!("{table}.{key}")), "{table}.{key}: no key: {m}");
+        assert!(
+            m.contains(&format!("{table}.{key}")),
+            "{table}.{key}: no key: {m}"
+        );
         assert!(m.contains("reinhardt"), "{table}.{key}: no value: {m}");
         for a in *allowed {
             assert!(m.contains(a), "{table}.{key}: does not offer `{a}`: {m}");
@@ -63,7 +67,10 @@ fn issue_13_every_range_names_key_value_and_range() {
     ];
     for (table, key, value, range) in cases {
         let m = err(table, key, value);
-        assert!(m.contains(&format!("{table}.{key}")), "{table}.{key}: no key: {m}");
+        assert!(
+            m.contains(&format!("{table}.{key}")),
+            "{table}.{key}: no key: {m}"
+        );
         let shown = value.trim_start_matches('+');
         assert!(
             m.contains(shown) || m.contains(&shown.parse::<f64>().unwrap().to_string()),
@@ -79,15 +86,28 @@ fn issue_13_source_keys_of_the_other_kind_are_refused() {
     let m = err("source", "width", "64");
     assert!(m.contains("source.width") && m.contains("device"), "{m}");
     let text = "[source]\ndevice = \"/dev/video0\"\nwidth = 64\nheight = 64\nfps = 100\nrealtime = true\n[basis]\nstage = \"ls253\"\nconditions = \"9+11\"\n[demux]\nphase = \"tracking\"\n";
-    let e = RunFile::parse(text, Path::new("cam.toml")).unwrap_err().to_string();
-    assert!(e.contains("source.realtime") && e.contains("recording"), "{e}");
+    let e = RunFile::parse(text, Path::new("cam.toml"))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("source.realtime") && e.contains("recording"),
+        "{e}"
+    );
     // A camera delivers no labels.
-    let text = text.replace("realtime = true\n", "").replace("tracking", "labels");
-    let e = RunFile::parse(&text, Path::new("cam.toml")).unwrap_err().to_string();
+    let text = text
+        .replace("realtime = true\n", "")
+        .replace("tracking", "labels");
+    let e = RunFile::parse(&text, Path::new("cam.toml"))
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("demux.phase") && e.contains("tracking"), "{e}");
     // A camera needs its frame size.
-    let text = text.replace("width = 64\n", "").replace("labels", "tracking");
-    let e = RunFile::parse(&text, Path::new("cam.toml")).unwrap_err().to_string();
+    let text = text
+        .replace("width = 64\n", "")
+        .replace("labels", "tracking");
+    let e = RunFile::parse(&text, Path::new("cam.toml"))
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("source.width") && e.contains("missing"), "{e}");
 }
 

@@ -27,15 +27,6 @@ where
     s.parse().map_err(serde::de::Error::custom)
 }
 
-fn opt_from_str<'de, D, T>(d: D) -> Result<Option<T>, D::Error>
-where
-    D: Deserializer<'de>,
-    T: std::str::FromStr,
-    T::Err: std::fmt::Display,
-{
-    from_str(d).map(Some)
-}
-
 macro_rules! choice {
     ($(#[$m:meta])* $name:ident { $($(#[$vm:meta])* $v:ident),+ $(,)? }) => {
         $(#[$m])*
@@ -412,7 +403,7 @@ pub struct OutputCfg {
     #[serde(default = "four")]
     pub queue: usize,
     /// 8-bit sinks: `clamp` or `reinhard` (default clamp).
-    #[serde(default, deserialize_with = "opt_from_str")]
+    #[serde(default)]
     pub tone_map: Option<ToneMap>,
     /// 8-bit sinks: exposure in stops.
     #[serde(default)]
@@ -507,6 +498,21 @@ fn key_at(text: &str, offset: usize) -> Option<String> {
     None
 }
 
+/// Resolves a sink's relative file or directory against the run file's directory (not stdout, not
+/// a device).
+fn resolve_sink(s: &mut SinkSpec, base: &Path) {
+    let fix = |p: &mut PathBuf| {
+        if p.is_relative() {
+            *p = base.join(&*p);
+        }
+    };
+    match s {
+        SinkSpec::Exr { dir, .. } | SinkSpec::Png { dir, .. } => fix(dir),
+        SinkSpec::Y4m { path, .. } if path.as_os_str() != "-" => fix(path),
+        _ => {}
+    }
+}
+
 impl RunFile {
     /// Reads and validates a run file; relative paths are resolved against its directory.
     ///
@@ -553,7 +559,7 @@ impl RunFile {
         for e in &mut self.env.sequence {
             fix(&mut e.file);
         }
-        self.output.sink.resolve_relative(base);
+        resolve_sink(&mut self.output.sink, base);
         for s in [&mut self.basis.stage, &mut self.basis.conditions] {
             if s.ends_with(".toml") || s.ends_with(".txt") {
                 let p = Path::new(s.as_str());

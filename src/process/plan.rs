@@ -146,11 +146,9 @@ impl RunPlan {
             exposure: run.output.exposure,
         };
         let out_fps = if block { fps / period } else { fps };
-        let sink = run
-            .output
-            .sink
-            .open(out_fps, display, run.output.resume)
-            .with_context(|| format!("[output] sink = \"{}\"", run.output.sink))?;
+        let sink =
+            relume_pipeline::sink::open(&run.output.sink, out_fps, display, run.output.resume)
+                .with_context(|| format!("[output] sink = \"{}\"", run.output.sink))?;
         let config = RunConfig {
             mode: run.output.mode.into(),
             workers: run.output.workers,
