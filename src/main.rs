@@ -67,6 +67,53 @@ struct SubjectArgs {
     conditions: String,
 }
 
+/// `relume process`: a run file and its command-line overrides.
+#[derive(clap::Args)]
+struct ProcessArgs {
+    /// The run file (configs/runs/*.toml).
+    run: PathBuf,
+    /// Override [output].sink: exr:DIR, exr-piz:DIR, png:DIR, y4m:FILE|-, y4m420:FILE|-, v4l2:DEV
+    #[arg(long)]
+    sink: Option<relume_pipeline::sink::SinkSpec>,
+    /// Pace the replay at the capture rate.
+    #[arg(long)]
+    realtime: bool,
+    /// Override [output].mode.
+    #[arg(long, value_enum)]
+    mode: Option<relume::process::RunModeCfg>,
+    /// Override [fit].lambda.
+    #[arg(long)]
+    lambda: Option<f64>,
+    /// Override [fit].temporal.
+    #[arg(long, value_enum)]
+    temporal: Option<relume::process::Temporal>,
+    /// Print the run summary as JSON on stdout (not with a y4m:- sink).
+    #[arg(long)]
+    json: bool,
+    /// Serve live control (status, edits, EM rotation, pause) and a web page on ADDR
+    /// (IP:PORT or a port on 127.0.0.1); a token printed at start guards changes.
+    #[arg(long)]
+    control: Option<String>,
+    /// A lighting edit, e.g. `light=L3:scale=0.5`, `light=dir:0,1,0:widen=0.4`, `sh:scale=1.2`
+    /// (repeatable; see README "Lighting edits").
+    #[arg(long = "edit")]
+    edits: Vec<String>,
+}
+
+impl ProcessArgs {
+    fn overrides(&self) -> relume::process::Overrides {
+        relume::process::Overrides {
+            sink: self.sink.clone(),
+            realtime: self.realtime,
+            mode: self.mode,
+            lambda: self.lambda,
+            temporal: self.temporal,
+            edits: self.edits.clone(),
+            controls: None,
+        }
+    }
+}
+
 #[derive(Subcommand)]
 enum Cmd {
     /// Factorise an EM into SH + local lights and fit the combination weights.
@@ -80,37 +127,9 @@ enum Cmd {
         #[command(flatten)]
         fit: FitArgs,
     },
-    /// Relight a recorded capture against an EM over time and stream it to a sink (the main job).
-    Process {
-        /// The run file (configs/runs/*.toml).
-        run: PathBuf,
-        /// Override [output].sink: exr:DIR, exr-piz:DIR, png:DIR, y4m:FILE|-, y4m420:FILE|-, v4l2:DEV
-        #[arg(long)]
-        sink: Option<relume_pipeline::sink::SinkSpec>,
-        /// Pace the replay at the capture rate.
-        #[arg(long)]
-        realtime: bool,
-        /// Override [output].mode.
-        #[arg(long, value_enum)]
-        mode: Option<relume::process::RunModeCfg>,
-        /// Override [fit].lambda.
-        #[arg(long)]
-        lambda: Option<f64>,
-        /// Override [fit].temporal.
-        #[arg(long, value_enum)]
-        temporal: Option<relume::process::Temporal>,
-        /// Print the run summary as JSON on stdout (not with a y4m:- sink).
-        #[arg(long)]
-        json: bool,
-        /// Serve live control (status, edits, EM rotation, pause) and a web page on ADDR
-        /// (IP:PORT or a port on 127.0.0.1); a token printed at start guards changes.
-        #[arg(long)]
-        control: Option<String>,
-        /// A lighting edit, e.g. `light=L3:scale=0.5`, `light=dir:0,1,0:widen=0.4`, `sh:scale=1.2`
-        /// (repeatable; see README "Lighting edits").
-        #[arg(long = "edit")]
-        edits: Vec<String>,
-    },
+    /// Relight a capture (a recording or a camera) against an EM over time and stream it to a
+    /// sink (the main job).
+    Process(ProcessArgs),
     /// Simulate a subject on a light stage: OLAT stack, condition photographs, ground truth.
     Simulate {
         #[command(flatten)]
@@ -415,6 +434,90 @@ fn demo(out: &std::path::Path, frames: u64, fit: &FitArgs) -> Result<()> {
     Ok(())
 }
 
+/// `relume fit`: load the EM, report what the loader changed, fit and print.
+fn cmd_fit(env: &std::path::Path, non_finite: io::NonFinitePolicy, fit: &FitArgs) -> Result<()> {
+    let (em, rep) = io::load(
+        env,
+        &io::LoadOptions {
+            non_finite,
+            ..Default::default()
+        },
+    )?;
+    if rep.negatives_clamped > 0 && !fit.json {
+        eprintln!(
+            "{}: {} negative samples clamped to 0",
+            env.display(),
+            rep.negatives_clamped
+        );
+    }
+    run_fit(
+        &em,
+        &env.display().to_string(),
+        fit,
+        Some(serde_json::to_value(&rep)?),
+    )
+}
+
+/// `relume process`: with `--control`, under the control server; else build, run, print the
+/// summary, then check the accounting and that frames were written.
+fn cmd_process(p: &ProcessArgs) -> Result<()> {
+    if let Some(addr) = &p.control {
+        return relume::control::run_with_control(&p.run, p.overrides(), addr);
+    }
+    let file = relume::process::RunFile::load(&p.run)?;
+    let stop = relume_pipeline::run::StopFlag::new();
+    stop.install_signal_handlers()
+        .context("installing SIGINT/SIGTERM handlers")?;
+    let out = relume::process::build_and_run(file, &p.run, &p.overrides(), stop)?;
+    // The summary first, so the numbers the checks below use are on screen.
+    if p.json {
+        println!("{}", serde_json::to_string(&out.summary)?);
+    } else {
+        eprintln!("{}", out.summary);
+    }
+    out.summary.check_accounting().context("run accounting")?;
+    if let Some(why) = out.why_no_output() {
+        bail!("{}: no frame written: {why}", p.run.display());
+    }
+    Ok(())
+}
+
+/// The edits of `relume relight`: an edit file's, then every `--edit`.
+fn edit_set(
+    edits: &[String],
+    edit_file: Option<&std::path::Path>,
+) -> Result<relume::edits::EditSet> {
+    let mut list = Vec::new();
+    if let Some(f) = edit_file {
+        list.extend(relume::edits::EditFile::load(f)?.edit_set().edits);
+    }
+    for e in edits {
+        list.push(relume::edits::parse_edit_spec(e).with_context(|| format!("--edit {e}"))?);
+    }
+    Ok(relume::edits::EditSet::new(list))
+}
+
+/// `relume relight`: relight the photo directory, write the EXR (and a PNG), print the weights.
+fn cmd_relight(
+    args: relume::photos::RelightArgs,
+    out: &std::path::Path,
+    png: Option<&std::path::Path>,
+    exposure: f32,
+) -> Result<()> {
+    let (img, x) = relume::photos::relight_dir(&args)?;
+    img.write_exr(out)?;
+    if let Some(p) = png {
+        relume::image::Image::write_png_row(&[&img], 2f32.powf(exposure), p)?;
+    }
+    let w: Vec<String> = x.iter().map(|v| format!("{v:.3}")).collect();
+    eprintln!(
+        "wrote {} (weights after edits: [{}])",
+        out.display(),
+        w.join(", ")
+    );
+    Ok(())
+}
+
 fn main() -> Result<()> {
     tracing_subscriber::fmt()
         .with_env_filter(tracing_subscriber::EnvFilter::from_default_env())
@@ -426,88 +529,8 @@ fn main() -> Result<()> {
             env,
             non_finite,
             fit,
-        } => {
-            let policy = non_finite;
-            let (em, rep) = io::load(
-                &env,
-                &io::LoadOptions {
-                    non_finite: policy,
-                    ..Default::default()
-                },
-            )?;
-            if rep.negatives_clamped > 0 && !fit.json {
-                eprintln!(
-                    "{}: {} negative samples clamped to 0",
-                    env.display(),
-                    rep.negatives_clamped
-                );
-            }
-            run_fit(
-                &em,
-                &env.display().to_string(),
-                &fit,
-                Some(serde_json::to_value(&rep)?),
-            )
-        }
-        Cmd::Process {
-            run,
-            sink,
-            realtime,
-            mode,
-            lambda,
-            temporal,
-            edits,
-            control: Some(addr),
-            ..
-        } => {
-            let ov = relume::process::Overrides {
-                sink,
-                realtime,
-                mode,
-                lambda,
-                temporal,
-                edits,
-                controls: None,
-            };
-            relume::control::run_with_control(&run, ov, &addr)
-        }
-        Cmd::Process {
-            run,
-            sink,
-            realtime,
-            mode,
-            lambda,
-            temporal,
-            json,
-            edits,
-            control: None,
-        } => {
-            let file = relume::process::RunFile::load(&run)?;
-            let stop = relume_pipeline::run::StopFlag::new();
-            stop.install_signal_handlers()
-                .context("installing SIGINT/SIGTERM handlers")?;
-            let ov = relume::process::Overrides {
-                sink,
-                realtime,
-                mode,
-                lambda,
-                temporal,
-                edits,
-                controls: None,
-            };
-            let out = relume::process::build_and_run(file, &run, &ov, stop)?;
-            // The summary first, so the numbers the checks below use are on screen.
-            if json {
-                println!("{}", serde_json::to_string(&out.summary)?);
-            } else {
-                eprintln!("{}", out.summary);
-            }
-            out.summary.check_accounting().context("run accounting")?;
-            if let Some(why) = out.why_no_output() {
-                bail!("{}: no frame written: {why}", run.display());
-            }
-            Ok(())
-        }
+        } => cmd_fit(&env, non_finite, &fit),
+        Cmd::Process(p) => cmd_process(&p),
         Cmd::Simulate {
             subject:
                 SubjectArgs {
@@ -541,23 +564,20 @@ fn main() -> Result<()> {
             tracking_period,
             drop,
             no_exr,
-        } => {
-            let spec = relume::sim::capture::CaptureSpec {
+        } => relume::sim::cli::run_capture(&relume::sim::cli::CaptureArgs {
+            scene,
+            stage,
+            conditions,
+            out,
+            spec: relume::sim::capture::CaptureSpec {
                 frames,
                 fps,
                 tracking_period,
                 drop,
                 write_exr: !no_exr,
                 ..Default::default()
-            };
-            relume::sim::cli::run_capture(&relume::sim::cli::CaptureArgs {
-                scene,
-                stage,
-                conditions,
-                out,
-                spec,
-            })
-        }
+            },
+        }),
         Cmd::Report { out, quick } => {
             let s = relume::report::run_report(&relume::report::ReportArgs { out, quick })?;
             eprintln!("wrote {}", s.report.display());
@@ -574,38 +594,19 @@ fn main() -> Result<()> {
             out,
             png,
             exposure,
-        } => {
-            let (em, _) = io::load(&env, &Default::default())?;
-            let mut list = Vec::new();
-            if let Some(f) = &edit_file {
-                list.extend(relume::edits::EditFile::load(f)?.edit_set().edits);
-            }
-            for e in &edits {
-                list.push(
-                    relume::edits::parse_edit_spec(e).with_context(|| format!("--edit {e}"))?,
-                );
-            }
-            let args = relume::photos::RelightArgs {
+        } => cmd_relight(
+            relume::photos::RelightArgs {
                 photos,
-                env: em,
+                env: io::load(&env, &Default::default())?.0,
                 objective,
                 w_max,
                 work_width,
-                edits: relume::edits::EditSet::new(list),
-            };
-            let (img, x) = relume::photos::relight_dir(&args)?;
-            img.write_exr(&out)?;
-            if let Some(p) = &png {
-                relume::sim::image::Image::write_png_row(&[&img], 2f32.powf(exposure), p)?;
-            }
-            let w: Vec<String> = x.iter().map(|v| format!("{v:.3}")).collect();
-            eprintln!(
-                "wrote {} (weights after edits: [{}])",
-                out.display(),
-                w.join(", ")
-            );
-            Ok(())
-        }
+                edits: edit_set(&edits, edit_file.as_deref())?,
+            },
+            &out,
+            png.as_deref(),
+            exposure,
+        ),
         Cmd::Eval {
             scene,
             stage,
