@@ -9,12 +9,15 @@ use crate::fit::{fit, NmSettings, Solver};
 use crate::image::Image;
 use crate::lights::LocalLight;
 use crate::relight::{relight, BasisPhotos, Condition, PhotoData, RelightPlan};
-use crate::sh::StagePattern;
+use crate::sh::{num_coeffs, StagePattern};
 use glam::DVec3;
 use serde::Deserialize;
 use std::path::{Path, PathBuf};
 
-/// Errors reading a photograph directory.
+/// The largest SH order a photograph directory may declare: the orders `relume fit --sh-order` takes.
+pub const MAX_SH_ORDER: usize = 8;
+
+/// Errors reading a photograph directory or validating `relume relight`'s settings.
 #[derive(Debug, thiserror::Error)]
 #[non_exhaustive]
 pub enum PhotosError {
@@ -34,6 +37,23 @@ pub enum PhotosError {
         want_w: usize,
         want_h: usize,
     },
+    /// An SH photograph's `order` or `index` outside what a basis can hold.
+    #[error("{path}: photo {name}: SH {field} {value} is out of range; allowed: {allowed}")]
+    ShOutOfRange {
+        path: PathBuf,
+        name: String,
+        /// `order` or `index`.
+        field: &'static str,
+        value: usize,
+        /// The allowed range, e.g. `0..=8`.
+        allowed: String,
+    },
+    /// Photographs that are all `uniform`: nothing to fit the EM with.
+    #[error("{path}: the photographs are all uniform; a basis needs SH photographs (kind `sh`) or at least one local-light photograph (kind `local`)")]
+    NoShOrLights { path: PathBuf },
+    /// `relume relight --work-width` outside what `relume fit` accepts.
+    #[error("--work-width {work_width}: allowed: even numbers in 2..=4096")]
+    WorkWidth { work_width: usize },
 }
 
 #[derive(Deserialize)]
@@ -75,119 +95,225 @@ pub struct PhotoBasis {
     pub sh_order: Option<usize>,
 }
 
-/// Reads a photograph directory (`index.json` + EXRs).
-///
-/// # Errors
-/// Missing or malformed index, unknown condition kinds, unreadable or mismatched photographs.
-pub fn load_dir(dir: &Path) -> Result<PhotoBasis, PhotosError> {
-    let ipath = dir.join("index.json");
-    let text = std::fs::read(&ipath).map_err(|source| PhotosError::Io {
-        path: ipath.clone(),
+/// Reads and parses `index.json`.
+fn read_index(ipath: &Path) -> Result<Index, PhotosError> {
+    let text = std::fs::read(ipath).map_err(|source| PhotosError::Io {
+        path: ipath.to_path_buf(),
         source,
     })?;
-    let idx: Index = serde_json::from_slice(&text).map_err(|e| PhotosError::Invalid {
-        path: ipath.clone(),
+    serde_json::from_slice(&text).map_err(|e| PhotosError::Invalid {
+        path: ipath.to_path_buf(),
         message: e.to_string(),
-    })?;
-    let inv = |m: String| PhotosError::Invalid {
-        path: ipath.clone(),
-        message: m,
-    };
-    if idx.stage.directions.len() != idx.stage.solid_angles.len() || idx.stage.directions.is_empty()
-    {
-        return Err(inv(
+    })
+}
+
+fn invalid(ipath: &Path, message: String) -> PhotosError {
+    PhotosError::Invalid {
+        path: ipath.to_path_buf(),
+        message,
+    }
+}
+
+/// The stage's LED directions, after checking they pair up with the solid angles.
+fn stage_directions(stage: &IndexStage, ipath: &Path) -> Result<Vec<DVec3>, PhotosError> {
+    if stage.directions.len() != stage.solid_angles.len() || stage.directions.is_empty() {
+        return Err(invalid(
+            ipath,
             "stage.directions and stage.solid_angles must be non-empty and of one length".into(),
         ));
     }
-    let dirs: Vec<DVec3> = idx
-        .stage
+    Ok(stage
         .directions
         .iter()
         .map(|d| DVec3::from_array(*d))
-        .collect();
-    let mut conditions = Vec::new();
-    let mut lights = Vec::new();
-    let mut light_power = Vec::new();
-    let mut sh_order = None;
-    let mut sh_patterns: Vec<StagePattern> = Vec::new();
+        .collect())
+}
+
+/// The relighting plan and lights of an index, built one photograph entry at a time.
+#[derive(Default)]
+struct PlanBuilder {
+    conditions: Vec<Condition>,
+    lights: Vec<LocalLight>,
+    light_power: Vec<f64>,
+    sh_order: Option<usize>,
+    sh_patterns: Vec<StagePattern>,
+}
+
+impl PlanBuilder {
+    /// Adds the condition of photograph entry `p` (its kind and parameters).
+    fn add(
+        &mut self,
+        p: &IndexPhoto,
+        stage: &IndexStage,
+        dirs: &[DVec3],
+        ipath: &Path,
+    ) -> Result<(), PhotosError> {
+        match p.kind.as_str() {
+            "sh" => self.add_sh(p, ipath),
+            "local" => self.add_local(p, stage, dirs, ipath),
+            "uniform" => {
+                self.conditions.push(Condition::Uniform);
+                Ok(())
+            }
+            other => Err(invalid(
+                ipath,
+                format!(
+                    "photo {}: kind `{other}` is not part of a relighting basis (sh, local, uniform)",
+                    p.name
+                ),
+            )),
+        }
+    }
+
+    /// An SH photograph: its order and index bounded, its pattern recorded.
+    fn add_sh(&mut self, p: &IndexPhoto, ipath: &Path) -> Result<(), PhotosError> {
+        let (Some(order), Some(k), Some(scale), Some(offset)) =
+            (p.order, p.index, p.scale, p.offset)
+        else {
+            return Err(invalid(
+                ipath,
+                format!(
+                    "photo {}: an SH photograph needs order, index, scale and offset",
+                    p.name
+                ),
+            ));
+        };
+        check_sh_order_and_index(p, order, k, ipath)?;
+        self.sh_order = Some(order);
+        if self.sh_patterns.len() <= k {
+            self.sh_patterns.resize(
+                k + 1,
+                StagePattern {
+                    scale: 0.0,
+                    offset: 0.0,
+                },
+            );
+        }
+        self.sh_patterns[k] = StagePattern { scale, offset };
+        self.conditions.push(Condition::Sh(k));
+        Ok(())
+    }
+
+    /// A local-light photograph: its Gaussian light and the light's power on the stage.
+    fn add_local(
+        &mut self,
+        p: &IndexPhoto,
+        stage: &IndexStage,
+        dirs: &[DVec3],
+        ipath: &Path,
+    ) -> Result<(), PhotosError> {
+        let (Some(d), Some(w)) = (p.dir, p.width_deg) else {
+            return Err(invalid(
+                ipath,
+                format!(
+                    "photo {}: a local-light photograph needs dir and width_deg",
+                    p.name
+                ),
+            ));
+        };
+        let mut l = LocalLight::gaussian(DVec3::from_array(d), w);
+        l.name = Some(format!("L{}", self.lights.len()));
+        self.light_power.push(
+            dirs.iter()
+                .zip(&stage.solid_angles)
+                .map(|(dj, o)| l.eval(*dj) * o)
+                .sum(),
+        );
+        self.conditions.push(Condition::Local(self.lights.len()));
+        self.lights.push(l);
+        Ok(())
+    }
+}
+
+/// SH order at most [`MAX_SH_ORDER`], index below the order's `(order+1)²` functions.
+fn check_sh_order_and_index(
+    p: &IndexPhoto,
+    order: usize,
+    k: usize,
+    ipath: &Path,
+) -> Result<(), PhotosError> {
+    let out_of_range = |field, value, allowed| PhotosError::ShOutOfRange {
+        path: ipath.to_path_buf(),
+        name: p.name.clone(),
+        field,
+        value,
+        allowed,
+    };
+    if order > MAX_SH_ORDER {
+        return Err(out_of_range(
+            "order",
+            order,
+            format!("0..={MAX_SH_ORDER} (the orders `relume fit --sh-order` takes)"),
+        ));
+    }
+    let n = num_coeffs(order);
+    if k >= n {
+        return Err(out_of_range(
+            "index",
+            k,
+            format!(
+                "0..={} (order {order} has (order+1)² = {n} SH functions)",
+                n - 1
+            ),
+        ));
+    }
+    Ok(())
+}
+
+/// Reads photograph entry `p`'s EXR, checking it has the size of the first one (`size`, set by it
+/// when it is the first).
+fn read_photo(
+    dir: &Path,
+    p: &IndexPhoto,
+    size: &mut Option<(usize, usize)>,
+) -> Result<PhotoData, PhotosError> {
+    let path = dir.join(&p.file);
+    let img = Image::read_exr(&path).map_err(|e| PhotosError::Invalid {
+        path: path.clone(),
+        message: e.to_string(),
+    })?;
+    match *size {
+        None => *size = Some((img.width, img.height)),
+        Some((w, h)) if (w, h) != (img.width, img.height) => {
+            return Err(PhotosError::SizeMismatch {
+                path,
+                name: p.name.clone(),
+                got_w: img.width,
+                got_h: img.height,
+                want_w: w,
+                want_h: h,
+            });
+        }
+        _ => {}
+    }
+    Ok(PhotoData::F32(img.data.iter().flatten().copied().collect()))
+}
+
+/// Reads a photograph directory (`index.json` + EXRs).
+///
+/// # Errors
+/// Missing or malformed index, unknown condition kinds, SH orders or indices out of range, a basis
+/// of uniform photographs only, unreadable or mismatched photographs.
+pub fn load_dir(dir: &Path) -> Result<PhotoBasis, PhotosError> {
+    let ipath = dir.join("index.json");
+    let idx = read_index(&ipath)?;
+    let dirs = stage_directions(&idx.stage, &ipath)?;
+    let mut plan = PlanBuilder::default();
     let mut photos = Vec::new();
     let mut size: Option<(usize, usize)> = None;
     for p in &idx.photos {
-        match p.kind.as_str() {
-            "sh" => {
-                let (Some(order), Some(k), Some(scale), Some(offset)) =
-                    (p.order, p.index, p.scale, p.offset)
-                else {
-                    return Err(inv(format!(
-                        "photo {}: an SH photograph needs order, index, scale and offset",
-                        p.name
-                    )));
-                };
-                sh_order = Some(order);
-                if sh_patterns.len() <= k {
-                    sh_patterns.resize(
-                        k + 1,
-                        StagePattern {
-                            scale: 0.0,
-                            offset: 0.0,
-                        },
-                    );
-                }
-                sh_patterns[k] = StagePattern { scale, offset };
-                conditions.push(Condition::Sh(k));
-            }
-            "local" => {
-                let (Some(d), Some(w)) = (p.dir, p.width_deg) else {
-                    return Err(inv(format!(
-                        "photo {}: a local-light photograph needs dir and width_deg",
-                        p.name
-                    )));
-                };
-                let mut l = LocalLight::gaussian(DVec3::from_array(d), w);
-                l.name = Some(format!("L{}", lights.len()));
-                light_power.push(
-                    dirs.iter()
-                        .zip(&idx.stage.solid_angles)
-                        .map(|(dj, o)| l.eval(*dj) * o)
-                        .sum(),
-                );
-                conditions.push(Condition::Local(lights.len()));
-                lights.push(l);
-            }
-            "uniform" => conditions.push(Condition::Uniform),
-            other => {
-                return Err(inv(format!(
-                "photo {}: kind `{other}` is not part of a relighting basis (sh, local, uniform)",
-                p.name
-            )))
-            }
-        }
-        let path = dir.join(&p.file);
-        let img = Image::read_exr(&path).map_err(|e| PhotosError::Invalid {
-            path: path.clone(),
-            message: e.to_string(),
-        })?;
-        match size {
-            None => size = Some((img.width, img.height)),
-            Some((w, h)) if (w, h) != (img.width, img.height) => {
-                return Err(PhotosError::SizeMismatch {
-                    path,
-                    name: p.name.clone(),
-                    got_w: img.width,
-                    got_h: img.height,
-                    want_w: w,
-                    want_h: h,
-                });
-            }
-            _ => {}
-        }
-        photos.push(PhotoData::F32(img.data.iter().flatten().copied().collect()));
+        plan.add(p, &idx.stage, &dirs, &ipath)?;
+        photos.push(read_photo(dir, p, &mut size)?);
     }
-    let (width, height) = size.ok_or_else(|| inv("no photographs".into()))?;
-    if sh_order.is_some() && !conditions.contains(&Condition::Sh(0)) {
-        return Err(inv(
+    let (width, height) = size.ok_or_else(|| invalid(&ipath, "no photographs".into()))?;
+    if plan.sh_order.is_some() && !plan.conditions.contains(&Condition::Sh(0)) {
+        return Err(invalid(
+            &ipath,
             "SH photographs without sh_00 (the uniform light, needed to undo the offsets)".into(),
         ));
+    }
+    if plan.sh_order.is_none() && plan.lights.is_empty() {
+        return Err(PhotosError::NoShOrLights { path: ipath });
     }
     Ok(PhotoBasis {
         photos: BasisPhotos {
@@ -196,13 +322,24 @@ pub fn load_dir(dir: &Path) -> Result<PhotoBasis, PhotosError> {
             photos,
         },
         plan: RelightPlan {
-            conditions,
-            sh_patterns,
-            light_power,
+            conditions: plan.conditions,
+            sh_patterns: plan.sh_patterns,
+            light_power: plan.light_power,
         },
-        lights,
-        sh_order,
+        lights: plan.lights,
+        sh_order: plan.sh_order,
     })
+}
+
+/// Checks `relume relight --work-width` as `relume fit` does: an even number in `2..=4096`.
+///
+/// # Errors
+/// [`PhotosError::WorkWidth`] otherwise.
+pub fn check_work_width(work_width: usize) -> Result<(), PhotosError> {
+    if !(2..=4096).contains(&work_width) || work_width % 2 != 0 {
+        return Err(PhotosError::WorkWidth { work_width });
+    }
+    Ok(())
 }
 
 /// Settings of `relume relight`.
@@ -219,8 +356,10 @@ pub struct RelightArgs {
 /// Fits the EM against the basis, applies the edits and relights. Returns the image and weights.
 ///
 /// # Errors
-/// Reading the photographs, bad edits, kernel size mismatches.
+/// A working width `relume fit` would refuse ([`check_work_width`]), reading the photographs, bad
+/// edits, kernel size mismatches.
 pub fn relight_dir(a: &RelightArgs) -> anyhow::Result<(Image, Vec<f64>)> {
+    check_work_width(a.work_width)?;
     let pb = load_dir(&a.photos)?;
     let basis = Basis::new(
         BasisConfig {
