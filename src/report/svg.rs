@@ -103,12 +103,30 @@ fn ticks(lo: f64, hi: f64, log: bool) -> Vec<(f64, String)> {
     }
 }
 
+/// The data ranges drawn (in axis units: log10 on a log axis) and the plot area they map onto.
+struct Frame {
+    x0: f64,
+    x1: f64,
+    y0: f64,
+    y1: f64,
+    pw: f64,
+    ph: f64,
+}
+
+impl Frame {
+    fn sx(&self, x: f64) -> f64 {
+        L + (x - self.x0) / (self.x1 - self.x0) * self.pw
+    }
+
+    fn sy(&self, y: f64) -> f64 {
+        T + self.ph - (y - self.y0) / (self.y1 - self.y0) * self.ph
+    }
+}
+
 impl Plot {
-    /// Renders the plot as an SVG document.
-    #[must_use]
-    pub fn to_svg(&self) -> String {
-        let pts: Vec<Vec<(f64, f64)>> = self
-            .series
+    /// Each series' drawable points in axis units (non-finite and non-positive-on-log dropped).
+    fn axis_points(&self) -> Vec<Vec<(f64, f64)>> {
+        self.series
             .iter()
             .map(|s| {
                 s.points
@@ -116,7 +134,12 @@ impl Plot {
                     .filter_map(|&(x, y)| Some((tr(x, self.log_x)?, tr(y, self.log_y)?)))
                     .collect()
             })
-            .collect();
+            .collect()
+    }
+
+    /// The axis ranges: the points' extent, widened when flat, from zero for a linear y axis whose
+    /// data starts low, with 5% headroom on y.
+    fn frame(&self, pts: &[Vec<(f64, f64)>]) -> Frame {
         let all: Vec<(f64, f64)> = pts.iter().flatten().copied().collect();
         let (mut x0, mut x1, mut y0, mut y1) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
         for &(x, y) in &all {
@@ -152,10 +175,19 @@ impl Plot {
         if self.log_y || y0 != 0.0 {
             y0 -= pad;
         }
-        let (pw, ph) = (W - L - R, H - T - B);
-        let sx = |x: f64| L + (x - x0) / (x1 - x0) * pw;
-        let sy = |y: f64| T + ph - (y - y0) / (y1 - y0) * ph;
-        let mut s = String::new();
+        Frame {
+            x0,
+            x1,
+            y0,
+            y1,
+            pw: W - L - R,
+            ph: H - T - B,
+        }
+    }
+
+    /// The document header, background, title and plot border.
+    fn write_header(&self, s: &mut String, f: &Frame) {
+        let (pw, ph) = (f.pw, f.ph);
         let _ = writeln!(s, r#"<?xml version="1.0" encoding="UTF-8"?>"#);
         let _ = writeln!(
             s,
@@ -175,8 +207,13 @@ impl Plot {
             s,
             r#"<rect x="{L}" y="{T}" width="{pw}" height="{ph}" fill="none" stroke="black"/>"#
         );
-        for (t, label) in ticks(x0, x1, self.log_x) {
-            let x = sx(t);
+    }
+
+    /// Grid lines with tick labels on both axes, the axis labels and the caption.
+    fn write_axes(&self, s: &mut String, f: &Frame) {
+        let (pw, ph) = (f.pw, f.ph);
+        for (t, label) in ticks(f.x0, f.x1, self.log_x) {
+            let x = f.sx(t);
             let _ = writeln!(
                 s,
                 r##"<line x1="{x:.1}" y1="{:.1}" x2="{x:.1}" y2="{T}" stroke="#ddd"/><text x="{x:.1}" y="{:.1}" text-anchor="middle">{}</text>"##,
@@ -185,8 +222,8 @@ impl Plot {
                 esc(&label)
             );
         }
-        for (t, label) in ticks(y0, y1, self.log_y) {
-            let y = sy(t);
+        for (t, label) in ticks(f.y0, f.y1, self.log_y) {
+            let y = f.sy(t);
             let _ = writeln!(
                 s,
                 r##"<line x1="{L}" y1="{y:.1}" x2="{:.1}" y2="{y:.1}" stroke="#ddd"/><text x="{:.1}" y="{:.1}" text-anchor="end">{}</text>"##,
@@ -223,12 +260,18 @@ impl Plot {
             H - 12.0,
             esc(&self.caption)
         );
-        for (i, (ser, p)) in self.series.iter().zip(&pts).enumerate() {
+    }
+
+    /// Each series as a polyline (with point markers when there are at most 40) and its legend
+    /// entry.
+    fn write_series(&self, s: &mut String, f: &Frame, pts: &[Vec<(f64, f64)>]) {
+        let pw = f.pw;
+        for (i, (ser, p)) in self.series.iter().zip(pts).enumerate() {
             let c = COLORS[i % COLORS.len()];
             if !p.is_empty() {
                 let path: Vec<String> = p
                     .iter()
-                    .map(|&(x, y)| format!("{:.1},{:.1}", sx(x), sy(y)))
+                    .map(|&(x, y)| format!("{:.1},{:.1}", f.sx(x), f.sy(y)))
                     .collect();
                 let _ = writeln!(
                     s,
@@ -240,8 +283,8 @@ impl Plot {
                         let _ = writeln!(
                             s,
                             r#"<circle cx="{:.1}" cy="{:.1}" r="2.5" fill="{c}"/>"#,
-                            sx(x),
-                            sy(y)
+                            f.sx(x),
+                            f.sy(y)
                         );
                     }
                 }
@@ -257,6 +300,17 @@ impl Plot {
                 esc(&ser.name)
             );
         }
+    }
+
+    /// Renders the plot as an SVG document.
+    #[must_use]
+    pub fn to_svg(&self) -> String {
+        let pts = self.axis_points();
+        let f = self.frame(&pts);
+        let mut s = String::new();
+        self.write_header(&mut s, &f);
+        self.write_axes(&mut s, &f);
+        self.write_series(&mut s, &f, &pts);
         s.push_str("</svg>\n");
         s
     }

@@ -532,6 +532,176 @@ fn check_color(c: [f64; 3], path: &Path, key: &str) -> Result<(), SimError> {
     Ok(())
 }
 
+/// The camera's size at least 1×1 and its field of view in (0°, 180°).
+fn check_camera(c: &Camera, path: &Path) -> Result<(), SimError> {
+    if c.width == 0 || c.height == 0 {
+        return Err(SimError::invalid(
+            path,
+            "camera.width/height",
+            "must be at least 1",
+        ));
+    }
+    if !(c.fov_deg > 0.0 && c.fov_deg < 180.0) {
+        return Err(SimError::invalid(
+            path,
+            "camera.fov_deg",
+            "must be in (0, 180)",
+        ));
+    }
+    Ok(())
+}
+
+impl MaterialSpec {
+    /// The material of `[materials.NAME]` (`key`), its colours, wrap and roughness checked.
+    fn build(&self, path: &Path, key: &str) -> Result<Material, SimError> {
+        Ok(match self.clone() {
+            MaterialSpec::Lambert { albedo, texture } => {
+                check_color(albedo, path, &format!("{key}.albedo"))?;
+                Material {
+                    albedo,
+                    texture,
+                    wrap: 0.0,
+                    f0: [0.0; 3],
+                    alpha: 1.0,
+                }
+            }
+            MaterialSpec::Glossy {
+                albedo,
+                specular,
+                roughness,
+                texture,
+            } => {
+                check_color(albedo, path, &format!("{key}.albedo"))?;
+                check_color(specular, path, &format!("{key}.specular"))?;
+                Material {
+                    albedo,
+                    texture,
+                    wrap: 0.0,
+                    f0: specular,
+                    alpha: roughness_alpha(roughness, path, key)?,
+                }
+            }
+            MaterialSpec::Mirror {
+                color,
+                roughness,
+                albedo,
+            } => {
+                check_color(color, path, &format!("{key}.color"))?;
+                Material {
+                    albedo,
+                    texture: None,
+                    wrap: 0.0,
+                    f0: color,
+                    alpha: roughness_alpha(roughness, path, key)?,
+                }
+            }
+            MaterialSpec::Skin {
+                albedo,
+                wrap,
+                specular,
+                roughness,
+                texture,
+            } => {
+                check_color(albedo, path, &format!("{key}.albedo"))?;
+                if !(0.0..=1.0).contains(&wrap) {
+                    return Err(SimError::invalid(
+                        path,
+                        &format!("{key}.wrap"),
+                        "must be in [0, 1]",
+                    ));
+                }
+                Material {
+                    albedo,
+                    texture,
+                    wrap,
+                    f0: [specular; 3],
+                    alpha: roughness_alpha(roughness, path, key)?,
+                }
+            }
+        })
+    }
+}
+
+impl ShapeSpec {
+    /// The shape of `objects[i]` (`key`); mesh paths are relative to `base_dir`.
+    fn build(&self, key: &str, path: &Path, base_dir: Option<&Path>) -> Result<Shape, SimError> {
+        Ok(match self {
+            ShapeSpec::Sphere { radius } => {
+                if *radius <= 0.0 {
+                    return Err(SimError::invalid(
+                        path,
+                        &format!("{key}.shape.radius"),
+                        "must be > 0",
+                    ));
+                }
+                Shape::Sphere { radius: *radius }
+            }
+            ShapeSpec::Plane { half } => Shape::Plane { half: *half },
+            ShapeSpec::Box { half } => Shape::Cuboid {
+                half: DVec3::from_array(*half),
+            },
+            ShapeSpec::Mesh { path: rel } => {
+                let Some(dir) = base_dir else {
+                    return Err(SimError::invalid(
+                        path,
+                        &format!("{key}.shape.path"),
+                        "meshes need a scene file on disk (built-in scenes cannot reference OBJ files)",
+                    ));
+                };
+                Shape::Mesh(Arc::new(load_obj(&dir.join(rel))?))
+            }
+        })
+    }
+}
+
+impl ObjectSpec {
+    /// The object `objects[i]` (`key`): its material looked up in `material_names`, then its
+    /// shape, its transform (non-degenerate) and its keyframes checked, in that order.
+    fn build(
+        &self,
+        key: &str,
+        material_names: &[String],
+        path: &Path,
+        base_dir: Option<&Path>,
+    ) -> Result<Object, SimError> {
+        let material = material_names
+            .iter()
+            .position(|n| *n == self.material)
+            .ok_or_else(|| {
+                SimError::invalid(
+                    path,
+                    &format!("{key}.material"),
+                    &format!(
+                        "`{}` is not defined under [materials] (have: {})",
+                        self.material,
+                        material_names.join(", ")
+                    ),
+                )
+            })?;
+        let shape = self.shape.build(key, path, base_dir)?;
+        let base = trs(
+            self.translate.unwrap_or([0.0; 3]),
+            self.rotate_deg.unwrap_or([0.0; 3]),
+            self.scale.unwrap_or([1.0; 3]),
+        );
+        if base.matrix3.determinant().abs() < 1e-12 {
+            return Err(SimError::invalid(
+                path,
+                &format!("{key}.scale"),
+                "must be non-zero in every axis",
+            ));
+        }
+        check_keys(&self.motion, path, &format!("{key}.motion"))?;
+        Ok(Object {
+            name: self.name.clone().unwrap_or_else(|| key.to_string()),
+            shape,
+            material,
+            base,
+            motion: self.motion.clone(),
+        })
+    }
+}
+
 impl Scene {
     /// Loads a scene file, or a built-in scene by name (`head`, `helmet`, `plant`, `sphere`).
     ///
@@ -562,158 +732,19 @@ impl Scene {
     pub fn from_toml(text: &str, path: &Path, base_dir: Option<&Path>) -> Result<Self, SimError> {
         let f: SceneFile = toml::from_str(text).map_err(|e| SimError::toml(path, text, e))?;
         let effects = Effects::parse(&f.effects, path)?;
-        let c = &f.camera;
-        if c.width == 0 || c.height == 0 {
-            return Err(SimError::invalid(
-                path,
-                "camera.width/height",
-                "must be at least 1",
-            ));
-        }
-        if !(c.fov_deg > 0.0 && c.fov_deg < 180.0) {
-            return Err(SimError::invalid(
-                path,
-                "camera.fov_deg",
-                "must be in (0, 180)",
-            ));
-        }
+        check_camera(&f.camera, path)?;
         let mut materials = Vec::new();
         let mut material_names = Vec::new();
         for (name, spec) in &f.materials {
-            let key = format!("materials.{name}");
-            let m = match spec.clone() {
-                MaterialSpec::Lambert { albedo, texture } => {
-                    check_color(albedo, path, &format!("{key}.albedo"))?;
-                    Material {
-                        albedo,
-                        texture,
-                        wrap: 0.0,
-                        f0: [0.0; 3],
-                        alpha: 1.0,
-                    }
-                }
-                MaterialSpec::Glossy {
-                    albedo,
-                    specular,
-                    roughness,
-                    texture,
-                } => {
-                    check_color(albedo, path, &format!("{key}.albedo"))?;
-                    check_color(specular, path, &format!("{key}.specular"))?;
-                    Material {
-                        albedo,
-                        texture,
-                        wrap: 0.0,
-                        f0: specular,
-                        alpha: roughness_alpha(roughness, path, &key)?,
-                    }
-                }
-                MaterialSpec::Mirror {
-                    color,
-                    roughness,
-                    albedo,
-                } => {
-                    check_color(color, path, &format!("{key}.color"))?;
-                    Material {
-                        albedo,
-                        texture: None,
-                        wrap: 0.0,
-                        f0: color,
-                        alpha: roughness_alpha(roughness, path, &key)?,
-                    }
-                }
-                MaterialSpec::Skin {
-                    albedo,
-                    wrap,
-                    specular,
-                    roughness,
-                    texture,
-                } => {
-                    check_color(albedo, path, &format!("{key}.albedo"))?;
-                    if !(0.0..=1.0).contains(&wrap) {
-                        return Err(SimError::invalid(
-                            path,
-                            &format!("{key}.wrap"),
-                            "must be in [0, 1]",
-                        ));
-                    }
-                    Material {
-                        albedo,
-                        texture,
-                        wrap,
-                        f0: [specular; 3],
-                        alpha: roughness_alpha(roughness, path, &key)?,
-                    }
-                }
-            };
-            materials.push(m);
+            materials.push(spec.build(path, &format!("materials.{name}"))?);
             material_names.push(name.clone());
         }
-        let mut objects = Vec::new();
-        for (i, o) in f.objects.iter().enumerate() {
-            let key = format!("objects[{i}]");
-            let material = material_names
-                .iter()
-                .position(|n| *n == o.material)
-                .ok_or_else(|| {
-                    SimError::invalid(
-                        path,
-                        &format!("{key}.material"),
-                        &format!(
-                            "`{}` is not defined under [materials] (have: {})",
-                            o.material,
-                            material_names.join(", ")
-                        ),
-                    )
-                })?;
-            let shape = match &o.shape {
-                ShapeSpec::Sphere { radius } => {
-                    if *radius <= 0.0 {
-                        return Err(SimError::invalid(
-                            path,
-                            &format!("{key}.shape.radius"),
-                            "must be > 0",
-                        ));
-                    }
-                    Shape::Sphere { radius: *radius }
-                }
-                ShapeSpec::Plane { half } => Shape::Plane { half: *half },
-                ShapeSpec::Box { half } => Shape::Cuboid {
-                    half: DVec3::from_array(*half),
-                },
-                ShapeSpec::Mesh { path: rel } => {
-                    let Some(dir) = base_dir else {
-                        return Err(SimError::invalid(
-                            path,
-                            &format!("{key}.shape.path"),
-                            "meshes need a scene file on disk (built-in scenes cannot reference OBJ files)",
-                        ));
-                    };
-                    Shape::Mesh(Arc::new(load_obj(&dir.join(rel))?))
-                }
-            };
-            let t = o;
-            let base = trs(
-                t.translate.unwrap_or([0.0; 3]),
-                t.rotate_deg.unwrap_or([0.0; 3]),
-                t.scale.unwrap_or([1.0; 3]),
-            );
-            if base.matrix3.determinant().abs() < 1e-12 {
-                return Err(SimError::invalid(
-                    path,
-                    &format!("{key}.scale"),
-                    "must be non-zero in every axis",
-                ));
-            }
-            check_keys(&o.motion, path, &format!("{key}.motion"))?;
-            objects.push(Object {
-                name: o.name.clone().unwrap_or_else(|| key.clone()),
-                shape,
-                material,
-                base,
-                motion: o.motion.clone(),
-            });
-        }
+        let objects = f
+            .objects
+            .iter()
+            .enumerate()
+            .map(|(i, o)| o.build(&format!("objects[{i}]"), &material_names, path, base_dir))
+            .collect::<Result<Vec<_>, _>>()?;
         if objects.is_empty() {
             return Err(SimError::invalid(
                 path,
