@@ -4,7 +4,7 @@
 use super::svg::{Plot, Series};
 use super::{mean, num, time_ms, Ctx, Section, Table, KNEE_TOLERANCE};
 use crate::envmap::EnvMap;
-use crate::factor::{Basis, BasisConfig, Factorization, Space};
+use crate::factor::{Basis, BasisConfig, Factorization, LsProblem, Space};
 use crate::fit::{fit, NmSettings, Solver};
 use crate::lights::{default_lights, LocalLight};
 use crate::method::{FitSettings, Fitter, DEFAULT_WIDTH_DEG, DEFAULT_W_MAX};
@@ -22,6 +22,9 @@ use crate::temporal::{smooth_sequence, weight_flicker, CausalFit, SmootherSettin
 use anyhow::Context;
 use rayon::prelude::*;
 use std::time::Instant;
+
+/// One plot series' points.
+type Points = Vec<(f64, f64)>;
 
 /// Working width of the fits (height is half), the method's default.
 const WORK: usize = crate::method::DEFAULT_WORK_WIDTH;
@@ -206,28 +209,36 @@ fn eval_stats(ctx: &Ctx, s: &EvalSettings) -> anyhow::Result<[f64; 3]> {
     Ok([mean(&v[0]), mean(&v[1]), mean(&v[2])])
 }
 
-/// 1. Budget (Fig. 10) and split (Fig. 9).
-///
-/// # Errors
-/// Evaluation errors.
-pub fn budget(ctx: &Ctx) -> anyhow::Result<Section> {
-    let mut sec = Section::new(
-        "1. Budget and SH/local split (paper Figs. 9, 10)",
-        "Fitted SH + local lights (exact solver, glossy objective, 12° lights, 64×32 working EM). Errors are means over the EMs; `relit` is `relume eval`'s fitted relative RMSE on the scene. `fit ms` = factorise + fit of one working-resolution EM (median), downsampling the source map excluded.",
-    );
-    let works = work_ems(ctx);
+/// A row of section 1's tables: budget, split `m+l`, EM/diffuse/glossy errors, relit error, fit ms.
+fn split_row(n: usize, o: usize, nl: usize, e: [f64; 3], relit: f64, ms: f64) -> Vec<String> {
+    vec![
+        n.to_string(),
+        format!("{}+{}", num_coeffs(o), nl),
+        num(e[0]),
+        num(e[1]),
+        num(e[2]),
+        num(relit),
+        num(ms),
+    ]
+}
+
+/// Error vs budget N at the paper's split, with a knee per error column, and its plot points.
+fn budget_sweep(
+    ctx: &Ctx,
+    works: &[EnvMap],
+    cols: &[&str],
+) -> anyhow::Result<(Table, [Points; 4])> {
     let ns: Vec<usize> = if ctx.quick {
         vec![10, 15, 20, 25]
     } else {
         (10..=25).collect()
     };
-    let cols = ["N", "split", "em", "diffuse", "glossy", "relit", "fit ms"];
     let mut t = Table::new(
         &format!(
             "Error vs budget N (paper's split: SH order with (o+1)² ≤ N/2). {}",
             ctx.caption()
         ),
-        &cols,
+        cols,
     );
     let mut pts: [Vec<(f64, f64)>; 4] = Default::default();
     for &n in &ns {
@@ -238,7 +249,7 @@ pub fn budget(ctx: &Ctx) -> anyhow::Result<Section> {
             n_lights: nl,
             ..FitSettings::default()
         });
-        let (e, _, _, ms) = fitter_stats(ctx, &fitter, &works);
+        let (e, _, _, ms) = fitter_stats(ctx, &fitter, works);
         let r = eval_stats(
             ctx,
             &EvalSettings {
@@ -246,15 +257,7 @@ pub fn budget(ctx: &Ctx) -> anyhow::Result<Section> {
                 ..EvalSettings::default()
             },
         )?;
-        t.push(vec![
-            n.to_string(),
-            format!("{}+{}", num_coeffs(o), nl),
-            num(e[0]),
-            num(e[1]),
-            num(e[2]),
-            num(r[2]),
-            num(ms),
-        ]);
+        t.push(split_row(n, o, nl, e, r[2], ms));
         for (i, v) in [e[0], e[1], e[2], r[2]].into_iter().enumerate() {
             pts[i].push((n as f64, v));
         }
@@ -262,20 +265,19 @@ pub fn budget(ctx: &Ctx) -> anyhow::Result<Section> {
     for c in ["em", "diffuse", "glossy", "relit"] {
         t.knee(c);
     }
-    sec.tables.push(t);
-    sec.plots.push(ctx.plot(
-        "budget",
-        spaces_plot("Error vs budget N", "N (photographs)", pts),
-    )?);
+    Ok((t, pts))
+}
 
-    // Split at N = 20.
+/// Every SH/local split at N = 20 (orders 0 to 3), then SH-only (16) and local-only (20) rows, and
+/// the plot points against the SH share.
+fn split_sweep(ctx: &Ctx, works: &[EnvMap], cols: &[&str]) -> anyhow::Result<(Table, [Points; 4])> {
     let n = 20;
     let mut t = Table::new(
         &format!(
             "Every SH/local split at N = 20, with SH-only and local-only. {}",
             ctx.caption()
         ),
-        &cols,
+        cols,
     );
     let mut pts: [Vec<(f64, f64)>; 4] = Default::default();
     let mut sh_lo = None;
@@ -286,7 +288,7 @@ pub fn budget(ctx: &Ctx) -> anyhow::Result<Section> {
             n_lights: nl,
             ..FitSettings::default()
         });
-        let (e, sh, lo, ms) = fitter_stats(ctx, &fitter, &works);
+        let (e, sh, lo, ms) = fitter_stats(ctx, &fitter, works);
         let r = eval_stats(
             ctx,
             &EvalSettings {
@@ -295,15 +297,7 @@ pub fn budget(ctx: &Ctx) -> anyhow::Result<Section> {
                 ..EvalSettings::default()
             },
         )?;
-        t.push(vec![
-            n.to_string(),
-            format!("{}+{}", num_coeffs(o), nl),
-            num(e[0]),
-            num(e[1]),
-            num(e[2]),
-            num(r[2]),
-            num(ms),
-        ]);
+        t.push(split_row(n, o, nl, e, r[2], ms));
         for (i, v) in [e[0], e[1], e[2], r[2]].into_iter().enumerate() {
             pts[i].push((num_coeffs(o) as f64, v));
         }
@@ -331,8 +325,14 @@ pub fn budget(ctx: &Ctx) -> anyhow::Result<Section> {
             "-".into(),
         ]);
     }
-    // The split rows all cost N = 20: name the best split per column instead of a knee.
-    for (ci, c) in ["em", "diffuse", "glossy", "relit"].iter().enumerate() {
+    Ok((t, pts))
+}
+
+/// The split rows all cost N = 20: a note naming the best split per error column (instead of a
+/// knee).
+fn best_split_notes(t: &Table) -> Vec<String> {
+    let mut notes = Vec::new();
+    for c in ["em", "diffuse", "glossy", "relit"] {
         let v = t.column(c);
         if let Some((i, _)) = v
             .iter()
@@ -340,14 +340,32 @@ pub fn budget(ctx: &Ctx) -> anyhow::Result<Section> {
             .filter(|(_, x)| x.is_finite())
             .min_by(|a, b| a.1.total_cmp(b.1))
         {
-            sec.notes
-                .push(format!("Best at N = 20 in `{c}`: {}.", t.rows[i][1]));
+            notes.push(format!("Best at N = 20 in `{c}`: {}.", t.rows[i][1]));
         }
-        let _ = ci;
     }
-    // Knee over the split rows (first column is N for all; label by split).
-    let split_tab = t.clone();
-    sec.tables.push(split_tab);
+    notes
+}
+
+/// 1. Budget (Fig. 10) and split (Fig. 9).
+///
+/// # Errors
+/// Evaluation errors.
+pub fn budget(ctx: &Ctx) -> anyhow::Result<Section> {
+    let mut sec = Section::new(
+        "1. Budget and SH/local split (paper Figs. 9, 10)",
+        "Fitted SH + local lights (exact solver, glossy objective, 12° lights, 64×32 working EM). Errors are means over the EMs; `relit` is `relume eval`'s fitted relative RMSE on the scene. `fit ms` = factorise + fit of one working-resolution EM (median), downsampling the source map excluded.",
+    );
+    let works = work_ems(ctx);
+    let cols = ["N", "split", "em", "diffuse", "glossy", "relit", "fit ms"];
+    let (t, pts) = budget_sweep(ctx, &works, &cols)?;
+    sec.tables.push(t);
+    sec.plots.push(ctx.plot(
+        "budget",
+        spaces_plot("Error vs budget N", "N (photographs)", pts),
+    )?);
+    let (t, pts) = split_sweep(ctx, &works, &cols)?;
+    sec.notes.extend(best_split_notes(&t));
+    sec.tables.push(t);
     sec.plots.push(ctx.plot(
         "split",
         spaces_plot(
@@ -360,28 +378,20 @@ pub fn budget(ctx: &Ctx) -> anyhow::Result<Section> {
     Ok(sec)
 }
 
-/// 2. Solver (Fig. 4): exact vs Nelder–Mead (PCA and EM objective).
-///
-/// # Errors
-/// None in practice (kept for uniformity).
-pub fn solver(ctx: &Ctx) -> anyhow::Result<Section> {
-    let mut sec = Section::new(
-        "2. Solver: exact vs Nelder–Mead (paper Fig. 4)",
-        "9 SH + 11 lights, objective in EM space (the paper's), 64×32 working EM. Error = relative EM-space error of the returned weights. Nelder–Mead from all ones with MATLAB defaults (tolX = tolF = 1e-4), capped at the given iteration count (the paper uses 600); `iters` = iterations actually run. Times include building the PCA objective (SVD).",
-    );
-    let works = work_ems(ctx);
-    let basis = Basis::new(FitSettings::default().basis_config(), WORK, WORK / 2);
+/// Nelder–Mead (PCA and EM objective) error, iterations and time per iteration cap on problem `p`,
+/// beside the exact solver's (`e_ex`, `t_ex`); plot points against the cap and against time.
+fn solver_cap_sweep(
+    ctx: &Ctx,
+    p: &LsProblem,
+    e_ex: f64,
+    t_ex: f64,
+) -> (Table, [Points; 3], [Points; 3]) {
     let its: Vec<usize> = if ctx.quick {
         vec![1, 10, 100, 600]
     } else {
         vec![1, 2, 5, 10, 20, 50, 100, 200, 400, 600]
     };
-    let f = basis.factorize(&works[0]);
-    let p = basis.problem(&f, Space::Em);
     let nm = NmSettings::default();
-    let ex = fit(&p, Solver::Exact, DEFAULT_W_MAX, nm);
-    let e_ex = p.relative_error(&ex.x);
-    let t_ex = time_ms(ctx.reps, || fit(&p, Solver::Exact, DEFAULT_W_MAX, nm));
     let mut t = Table::new(
         &format!(
             "EM `{}`: error vs iteration cap. {}",
@@ -409,9 +419,9 @@ pub fn solver(ctx: &Ctx) -> anyhow::Result<Section> {
             .into_iter()
             .enumerate()
         {
-            let r = fit(&p, solver, DEFAULT_W_MAX, s);
+            let r = fit(p, solver, DEFAULT_W_MAX, s);
             let e = p.relative_error(&r.x);
-            let ms = time_ms(ctx.reps, || fit(&p, solver, DEFAULT_W_MAX, s));
+            let ms = time_ms(ctx.reps, || fit(p, solver, DEFAULT_W_MAX, s));
             row.extend([num(e), r.iterations.to_string(), num(ms)]);
             pi[si].push((k as f64, e));
             pt[si].push((ms, e));
@@ -423,40 +433,29 @@ pub fn solver(ctx: &Ctx) -> anyhow::Result<Section> {
     }
     t.knee("NM-PCA err");
     t.knee("NM-EM err");
-    sec.tables.push(t);
-    let [a, b, c] = pi;
-    sec.plots.push(ctx.plot(
-        "solver_iterations",
-        plot(
-            "Error vs iterations",
-            "iteration cap",
-            "relative EM error",
-            true,
-            true,
-            vec![
-                series("NM, PCA objective", a),
-                series("NM, EM objective", b),
-                series("exact", c),
-            ],
-        ),
-    )?);
-    let [a, b, c] = pt;
-    sec.plots.push(ctx.plot(
-        "solver_time",
-        plot(
-            "Error vs time",
-            "fit time, ms",
-            "relative EM error",
-            true,
-            true,
-            vec![
-                series("NM, PCA objective", a),
-                series("NM, EM objective", b),
-                series("exact", c),
-            ],
-        ),
-    )?);
-    // Convergence history of the 600-iteration runs (each in its own objective).
+    (t, pi, pt)
+}
+
+/// Relative EM error of the three solvers against `x` (log-log), series in `[PCA, EM, exact]` order.
+fn solver_plot(title: &str, x: &str, pts: [Points; 3]) -> Plot {
+    let [a, b, c] = pts;
+    plot(
+        title,
+        x,
+        "relative EM error",
+        true,
+        true,
+        vec![
+            series("NM, PCA objective", a),
+            series("NM, EM objective", b),
+            series("exact", c),
+        ],
+    )
+}
+
+/// Convergence history of 600-iteration Nelder–Mead runs on `p` without early stop (each in its
+/// own objective).
+fn solver_history_plot(p: &LsProblem) -> Plot {
     let nm600 = NmSettings {
         max_iter: 600,
         tol_x: 0.0,
@@ -470,7 +469,7 @@ pub fn solver(ctx: &Ctx) -> anyhow::Result<Section> {
     .map(|(s, n)| {
         series(
             n,
-            fit(&p, s, DEFAULT_W_MAX, nm600)
+            fit(p, s, DEFAULT_W_MAX, nm600)
                 .history
                 .iter()
                 .enumerate()
@@ -479,19 +478,19 @@ pub fn solver(ctx: &Ctx) -> anyhow::Result<Section> {
         )
     })
     .collect();
-    sec.plots.push(ctx.plot(
-        "solver_history",
-        plot(
-            "Best objective per iteration (600 iterations, no early stop)",
-            "iteration",
-            "objective (own space)",
-            true,
-            true,
-            h,
-        ),
-    )?);
+    plot(
+        "Best objective per iteration (600 iterations, no early stop)",
+        "iteration",
+        "objective (own space)",
+        true,
+        true,
+        h,
+    )
+}
 
-    // Every EM at the paper's 600 iterations.
+/// Every EM with each solver at the paper's 600 iterations (default tolerances): error and time.
+fn solver_every_em(ctx: &Ctx, basis: &Basis, works: &[EnvMap]) -> Table {
+    let nm = NmSettings::default();
     let mut t = Table::new(
         &format!(
             "Every EM at 600 iterations (default tolerances). {}",
@@ -507,7 +506,7 @@ pub fn solver(ctx: &Ctx) -> anyhow::Result<Section> {
             "NM-EM ms",
         ],
     );
-    for ((name, _), w) in ctx.ems.iter().zip(&works) {
+    for ((name, _), w) in ctx.ems.iter().zip(works) {
         let f = basis.factorize(w);
         let p = basis.problem(&f, Space::Em);
         let mut row = vec![name.clone()];
@@ -520,25 +519,170 @@ pub fn solver(ctx: &Ctx) -> anyhow::Result<Section> {
         }
         t.push(row);
     }
-    sec.tables.push(t);
+    t
+}
+
+/// The note comparing the best Nelder–Mead error over all caps (table `caps`) with exact's.
+fn solver_best_note(caps: &Table, e_ex: f64) -> String {
     let nm_best = [1usize, 4]
         .iter()
         .map(|&c| {
-            sec.tables[0]
-                .column(&sec.tables[0].columns[c].clone())
+            caps.column(&caps.columns[c].clone())
                 .into_iter()
                 .fold(f64::INFINITY, f64::min)
         })
         .collect::<Vec<_>>();
-    sec.notes.push(format!(
+    format!(
         "Best Nelder–Mead error over all caps: PCA {} / EM {}, vs exact {} ({} within {:.0}% of exact).",
         num(nm_best[0]),
         num(nm_best[1]),
         num(e_ex),
         if nm_best.iter().any(|&b| b <= e_ex * (1.0 + KNEE_TOLERANCE)) { "at least one is" } else { "neither is" },
         KNEE_TOLERANCE * 100.0
-    ));
+    )
+}
+
+/// 2. Solver (Fig. 4): exact vs Nelder–Mead (PCA and EM objective).
+///
+/// # Errors
+/// None in practice (kept for uniformity).
+pub fn solver(ctx: &Ctx) -> anyhow::Result<Section> {
+    let mut sec = Section::new(
+        "2. Solver: exact vs Nelder–Mead (paper Fig. 4)",
+        "9 SH + 11 lights, objective in EM space (the paper's), 64×32 working EM. Error = relative EM-space error of the returned weights. Nelder–Mead from all ones with MATLAB defaults (tolX = tolF = 1e-4), capped at the given iteration count (the paper uses 600); `iters` = iterations actually run. Times include building the PCA objective (SVD).",
+    );
+    let works = work_ems(ctx);
+    let basis = Basis::new(FitSettings::default().basis_config(), WORK, WORK / 2);
+    let f = basis.factorize(&works[0]);
+    let p = basis.problem(&f, Space::Em);
+    let nm = NmSettings::default();
+    let ex = fit(&p, Solver::Exact, DEFAULT_W_MAX, nm);
+    let e_ex = p.relative_error(&ex.x);
+    let t_ex = time_ms(ctx.reps, || fit(&p, Solver::Exact, DEFAULT_W_MAX, nm));
+    let (t, pi, pt) = solver_cap_sweep(ctx, &p, e_ex, t_ex);
+    sec.tables.push(t);
+    sec.plots.push(ctx.plot(
+        "solver_iterations",
+        solver_plot("Error vs iterations", "iteration cap", pi),
+    )?);
+    sec.plots.push(ctx.plot(
+        "solver_time",
+        solver_plot("Error vs time", "fit time, ms", pt),
+    )?);
+    sec.plots
+        .push(ctx.plot("solver_history", solver_history_plot(&p))?);
+    sec.tables.push(solver_every_em(ctx, &basis, &works));
+    let note = solver_best_note(&sec.tables[0], e_ex);
+    sec.notes.push(note);
     Ok(sec)
+}
+
+/// Mean relative RMSE of images `a` against `b`, pair by pair.
+fn mean_rmse(a: &[Image], b: &[Image]) -> f64 {
+    mean(
+        &a.iter()
+            .zip(b)
+            .map(|(a, b)| relative_rmse(a, b))
+            .collect::<Vec<_>>(),
+    )
+}
+
+/// One working resolution of section 3, means over the EMs.
+struct ResolutionRow {
+    width: usize,
+    basis_ms: f64,
+    factorise_ms: f64,
+    fit_ms: f64,
+    glossy: f64,
+    relit_vs_gt: f64,
+}
+
+/// Builds the 9+11 basis at working width `w`, times its factorisation and exact glossy fit of
+/// every EM, and relights `rb`'s photographs with each fit: the row and the relit images.
+fn measure_resolution(
+    ctx: &Ctx,
+    rb: &RelitBasis,
+    lights: &[LocalLight],
+    gts: &[Image],
+    w: usize,
+) -> anyhow::Result<(ResolutionRow, Vec<Image>)> {
+    let t0 = Instant::now();
+    let basis = Basis::new(
+        BasisConfig {
+            sh_order: Some(2),
+            lights: lights.to_vec(),
+        },
+        w,
+        w / 2,
+    );
+    let basis_ms = t0.elapsed().as_secs_f64() * 1e3;
+    let mut fact = vec![];
+    let mut fitms = vec![];
+    let mut gl = vec![];
+    let mut gte = vec![];
+    let mut im = vec![];
+    for ((_, em), gt) in ctx.ems.iter().zip(gts) {
+        fact.push(time_ms(ctx.reps, || basis.factorize(em)));
+        let f = basis.factorize(em);
+        let p = basis.problem(&f, Space::Glossy);
+        fitms.push(time_ms(ctx.reps, || {
+            fit(&p, Solver::Exact, DEFAULT_W_MAX, NmSettings::default())
+        }));
+        let x = fit(&p, Solver::Exact, DEFAULT_W_MAX, NmSettings::default()).x;
+        gl.push(p.relative_error(&x));
+        let img = rb.image_with(&rb.photos, &rb.coefs(&f, &x))?;
+        gte.push(relative_rmse(&img, gt));
+        im.push(img);
+    }
+    let row = ResolutionRow {
+        width: w,
+        basis_ms,
+        factorise_ms: mean(&fact),
+        fit_ms: mean(&fitms),
+        glossy: mean(&gl),
+        relit_vs_gt: mean(&gte),
+    };
+    Ok((row, im))
+}
+
+/// The working-resolution table (relit images compared with the finest's), with its knee, and the
+/// plot points against factorisation time: `(vs finest, vs GT)`.
+fn resolution_table(
+    ctx: &Ctx,
+    rows: &[ResolutionRow],
+    imgs: &[Vec<Image>],
+) -> (Table, Points, Points) {
+    let finest = imgs.last().cloned().unwrap_or_default();
+    let mut t = Table::new(
+        &format!("Working resolution. {}", ctx.caption()),
+        &[
+            "working res",
+            "basis ms",
+            "factorise ms",
+            "fit ms",
+            "glossy",
+            "relit vs finest",
+            "relit vs GT",
+        ],
+    );
+    let mut p1 = vec![];
+    let mut p2 = vec![];
+    for (r, im) in rows.iter().zip(imgs) {
+        let d = mean_rmse(im, &finest);
+        t.push(vec![
+            format!("{}x{}", r.width, r.width / 2),
+            num(r.basis_ms),
+            num(r.factorise_ms),
+            num(r.fit_ms),
+            num(r.glossy),
+            num(d),
+            num(r.relit_vs_gt),
+        ]);
+        p1.push((r.factorise_ms, d));
+        p2.push((r.factorise_ms, r.relit_vs_gt));
+    }
+    t.knee("relit vs GT");
+    (t, p1, p2)
 }
 
 /// 3. EM working resolution: factorisation time vs error against the finest.
@@ -561,80 +705,11 @@ pub fn resolution(ctx: &Ctx) -> anyhow::Result<Section> {
     let mut rows = Vec::new();
     let mut imgs: Vec<Vec<Image>> = Vec::new();
     for &w in &widths {
-        let t0 = Instant::now();
-        let basis = Basis::new(
-            BasisConfig {
-                sh_order: Some(2),
-                lights: lights.clone(),
-            },
-            w,
-            w / 2,
-        );
-        let basis_ms = t0.elapsed().as_secs_f64() * 1e3;
-        let mut fact = vec![];
-        let mut fitms = vec![];
-        let mut gl = vec![];
-        let mut gte = vec![];
-        let mut im = vec![];
-        for ((_, em), gt) in ctx.ems.iter().zip(&gts) {
-            fact.push(time_ms(ctx.reps, || basis.factorize(em)));
-            let f = basis.factorize(em);
-            let p = basis.problem(&f, Space::Glossy);
-            fitms.push(time_ms(ctx.reps, || {
-                fit(&p, Solver::Exact, DEFAULT_W_MAX, NmSettings::default())
-            }));
-            let x = fit(&p, Solver::Exact, DEFAULT_W_MAX, NmSettings::default()).x;
-            gl.push(p.relative_error(&x));
-            let img = rb.image_with(&rb.photos, &rb.coefs(&f, &x))?;
-            gte.push(relative_rmse(&img, gt));
-            im.push(img);
-        }
-        rows.push((
-            w,
-            basis_ms,
-            mean(&fact),
-            mean(&fitms),
-            mean(&gl),
-            mean(&gte),
-        ));
+        let (row, im) = measure_resolution(ctx, &rb, &lights, &gts, w)?;
+        rows.push(row);
         imgs.push(im);
-        drop(basis);
     }
-    let finest = imgs.last().cloned().unwrap_or_default();
-    let mut t = Table::new(
-        &format!("Working resolution. {}", ctx.caption()),
-        &[
-            "working res",
-            "basis ms",
-            "factorise ms",
-            "fit ms",
-            "glossy",
-            "relit vs finest",
-            "relit vs GT",
-        ],
-    );
-    let mut p1 = vec![];
-    let mut p2 = vec![];
-    for ((w, b, fa, fi, gl, gte), im) in rows.iter().zip(&imgs) {
-        let d = mean(
-            &im.iter()
-                .zip(&finest)
-                .map(|(a, b)| relative_rmse(a, b))
-                .collect::<Vec<_>>(),
-        );
-        t.push(vec![
-            format!("{w}x{}", w / 2),
-            num(*b),
-            num(*fa),
-            num(*fi),
-            num(*gl),
-            num(d),
-            num(*gte),
-        ]);
-        p1.push((*fa, d));
-        p2.push((*fa, *gte));
-    }
-    t.knee("relit vs GT");
+    let (t, p1, p2) = resolution_table(ctx, &rows, &imgs);
     let within: Vec<&Vec<String>> = t
         .rows
         .iter()
@@ -667,16 +742,9 @@ pub fn resolution(ctx: &Ctx) -> anyhow::Result<Section> {
     Ok(sec)
 }
 
-/// 4. Local-light width and placement (Fig. 11).
-///
-/// # Errors
-/// Evaluation errors.
-pub fn lights(ctx: &Ctx) -> anyhow::Result<Section> {
-    let mut sec = Section::new(
-        "4. Local-light width and placement (paper Fig. 11)",
-        "9+11 at N = 20. Width: the Gaussian local lights' angular width, used both on the stage and in the fit (`relit` from `relume eval`). Placement: the hemisphere layout rotated about +Y by a few degrees (the stage shows, and the fit assumes, the rotated lights); `relit change` = relative RMSE between the relit images of the shifted and the unshifted layout.",
-    );
-    let works = work_ems(ctx);
+/// Error vs the local lights' width (on the stage and in the fit), with a knee per error column,
+/// and its plot points.
+fn light_width_sweep(ctx: &Ctx, works: &[EnvMap]) -> anyhow::Result<(Table, [Points; 4])> {
     let ws: Vec<f64> = if ctx.quick {
         vec![6.0, 12.0, 24.0]
     } else {
@@ -692,7 +760,7 @@ pub fn lights(ctx: &Ctx) -> anyhow::Result<Section> {
             width_deg: w,
             ..FitSettings::default()
         });
-        let (e, _, _, _) = fitter_stats(ctx, &fitter, &works);
+        let (e, _, _, _) = fitter_stats(ctx, &fitter, works);
         let r = eval_stats(
             ctx,
             &EvalSettings {
@@ -709,12 +777,24 @@ pub fn lights(ctx: &Ctx) -> anyhow::Result<Section> {
     for c in ["em", "diffuse", "glossy", "relit"] {
         t.knee(c);
     }
-    sec.tables.push(t);
-    sec.plots.push(ctx.plot(
-        "light_width",
-        spaces_plot("Error vs local-light width", "width, degrees", pts),
-    )?);
+    Ok((t, pts))
+}
 
+/// The default 11-light hemisphere layout rotated about +Y by `deg` degrees.
+fn shifted_lights(deg: f64) -> Vec<LocalLight> {
+    let rot = glam::DMat3::from_rotation_y(deg.to_radians());
+    default_lights(11, DEFAULT_WIDTH_DEG)
+        .into_iter()
+        .map(|mut l| {
+            l.dir = (rot * l.dir).normalize();
+            l
+        })
+        .collect()
+}
+
+/// Errors with the light layout shifted (shown on the stage and assumed by the fit), and the relit
+/// images' change against the unshifted layout; plot points `(vs GT, change)`.
+fn light_shift_sweep(ctx: &Ctx, works: &[EnvMap]) -> anyhow::Result<(Table, [Points; 2])> {
     let shifts: Vec<f64> = if ctx.quick {
         vec![0.0, 5.0]
     } else {
@@ -738,41 +818,22 @@ pub fn lights(ctx: &Ctx) -> anyhow::Result<Section> {
     let mut base: Vec<Image> = vec![];
     let mut pts: [Vec<(f64, f64)>; 2] = Default::default();
     for &s in &shifts {
-        let rot = glam::DMat3::from_rotation_y(s.to_radians());
-        let lights: Vec<LocalLight> = default_lights(11, DEFAULT_WIDTH_DEG)
-            .into_iter()
-            .map(|mut l| {
-                l.dir = (rot * l.dir).normalize();
-                l
-            })
-            .collect();
+        let lights = shifted_lights(s);
         let fitter = Fitter::new(FitSettings {
             lights: Some(lights.clone()),
             ..FitSettings::default()
         });
-        let (e, _, _, _) = fitter_stats(ctx, &fitter, &works);
+        let (e, _, _, _) = fitter_stats(ctx, &fitter, works);
         let rb = RelitBasis::new(ctx, Some(2), lights, WORK)?;
         let imgs: Vec<Image> = works
             .iter()
             .map(|m| rb.relit(m))
             .collect::<anyhow::Result<_>>()?;
-        let gte = mean(
-            &imgs
-                .iter()
-                .zip(&gts)
-                .map(|(a, b)| relative_rmse(a, b))
-                .collect::<Vec<_>>(),
-        );
+        let gte = mean_rmse(&imgs, &gts);
         if base.is_empty() {
             base = imgs.clone();
         }
-        let ch = mean(
-            &imgs
-                .iter()
-                .zip(&base)
-                .map(|(a, b)| relative_rmse(a, b))
-                .collect::<Vec<_>>(),
-        );
+        let ch = mean_rmse(&imgs, &base);
         t.push(vec![
             num(s),
             num(e[0]),
@@ -784,6 +845,26 @@ pub fn lights(ctx: &Ctx) -> anyhow::Result<Section> {
         pts[0].push((s, gte));
         pts[1].push((s, ch));
     }
+    Ok((t, pts))
+}
+
+/// 4. Local-light width and placement (Fig. 11).
+///
+/// # Errors
+/// Evaluation errors.
+pub fn lights(ctx: &Ctx) -> anyhow::Result<Section> {
+    let mut sec = Section::new(
+        "4. Local-light width and placement (paper Fig. 11)",
+        "9+11 at N = 20. Width: the Gaussian local lights' angular width, used both on the stage and in the fit (`relit` from `relume eval`). Placement: the hemisphere layout rotated about +Y by a few degrees (the stage shows, and the fit assumes, the rotated lights); `relit change` = relative RMSE between the relit images of the shifted and the unshifted layout.",
+    );
+    let works = work_ems(ctx);
+    let (t, pts) = light_width_sweep(ctx, &works)?;
+    sec.tables.push(t);
+    sec.plots.push(ctx.plot(
+        "light_width",
+        spaces_plot("Error vs local-light width", "width, degrees", pts),
+    )?);
+    let (t, pts) = light_shift_sweep(ctx, &works)?;
     sec.tables.push(t);
     let [a, b] = pts;
     sec.plots.push(ctx.plot(
@@ -1146,16 +1227,8 @@ pub fn temporal(ctx: &Ctx) -> anyhow::Result<Section> {
     Ok(sec)
 }
 
-/// 7. Throughput: relight vs triad, simulator cost by effect, pipeline fps by sink.
-///
-/// # Errors
-/// Capture or pipeline errors.
-pub fn throughput(ctx: &Ctx) -> anyhow::Result<Section> {
-    let (w, h, n) = kernel_size(ctx);
-    let mut sec = Section::new(
-        "7. Throughput",
-        "Relighting reads every basis photograph once, so its limit is memory bandwidth: it is compared with a STREAM-like triad `a = b + s·c` measured in the same run (bytes moved / time; arrays far larger than the caches in the full report). Simulator cost: rendering the scene's OLAT stack with each effect alone. Pipeline: `relume process` on a capture recorded by the simulator into a temporary directory.",
-    );
+/// A STREAM-like triad `a = b + s·c` over rayon chunks: (array length, median ms, GB/s moved).
+fn triad(ctx: &Ctx) -> (usize, f64, f64) {
     let len = if ctx.quick { 1 << 20 } else { 32 << 20 };
     let bv: Vec<f32> = (0..len).map(|i| (i % 97) as f32).collect();
     let cv: Vec<f32> = (0..len).map(|i| (i % 89) as f32).collect();
@@ -1171,8 +1244,14 @@ pub fn throughput(ctx: &Ctx) -> anyhow::Result<Section> {
                 }
             });
     });
-    let triad = (3 * len * 4) as f64 / (t_triad * 1e-3) / 1e9;
-    drop((av, bv, cv));
+    let gbps = (3 * len * 4) as f64 / (t_triad * 1e-3) / 1e9;
+    (len, t_triad, gbps)
+}
+
+/// The relight kernel on synthetic f32 and f16 photographs against the triad measured first.
+fn kernel_table(ctx: &Ctx) -> anyhow::Result<Table> {
+    let (w, h, n) = kernel_size(ctx);
+    let (len, t_triad, triad) = triad(ctx);
     let (sp, coefs) = synthetic(w, h, n);
     let sp16 = sp.to_f16()?;
     let mut out = vec![0.0f32; w * h * 3];
@@ -1202,14 +1281,12 @@ pub fn throughput(ctx: &Ctx) -> anyhow::Result<Section> {
             num(1e3 / ms),
         ]);
     }
-    sec.tables.push(t);
-    drop((sp, sp16, out));
+    Ok(t)
+}
 
-    // Simulator cost by effect.
-    let res = if ctx.quick { 12 } else { 32 };
-    let mut s0 = ctx.scene.clone();
-    s0.camera.width = res;
-    s0.camera.height = res;
+/// The simulator-cost configurations: no effect, each effect alone, and the scene's own list
+/// (motion off throughout).
+fn effect_configs(listed: Effects) -> [(&'static str, Effects); 6] {
     let none = Effects {
         noise: false,
         motion: false,
@@ -1218,9 +1295,9 @@ pub fn throughput(ctx: &Ctx) -> anyhow::Result<Section> {
     };
     let listed = Effects {
         motion: false,
-        ..ctx.scene.effects
+        ..listed
     };
-    let configs: [(&str, Effects); 6] = [
+    [
         ("none", none),
         (
             "shadows",
@@ -1252,7 +1329,15 @@ pub fn throughput(ctx: &Ctx) -> anyhow::Result<Section> {
             },
         ),
         ("the scene's list", listed),
-    ];
+    ]
+}
+
+/// Time to render the scene's OLAT stack at a small size with each effect configuration.
+fn simulator_cost_table(ctx: &Ctx) -> Table {
+    let res = if ctx.quick { 12 } else { 32 };
+    let mut s0 = ctx.scene.clone();
+    s0.camera.width = res;
+    s0.camera.height = res;
     let mut t = Table::new(
         &format!(
             "OLAT stack of `{}` at {res}×{res} px, {} LEDs. {}",
@@ -1263,7 +1348,7 @@ pub fn throughput(ctx: &Ctx) -> anyhow::Result<Section> {
         &["effects", "ms", "µs per LED·pixel", "vs none"],
     );
     let mut base = f64::NAN;
-    for (name, e) in configs {
+    for (name, e) in effect_configs(ctx.scene.effects) {
         let mut s = s0.clone();
         s.effects = e;
         s.interreflection.samples = 4;
@@ -1280,9 +1365,20 @@ pub fn throughput(ctx: &Ctx) -> anyhow::Result<Section> {
             num(ms / base),
         ]);
     }
-    sec.tables.push(t);
+    t
+}
 
-    // Pipeline fps by sink.
+/// 7. Throughput: relight vs triad, simulator cost by effect, pipeline fps by sink.
+///
+/// # Errors
+/// Capture or pipeline errors.
+pub fn throughput(ctx: &Ctx) -> anyhow::Result<Section> {
+    let mut sec = Section::new(
+        "7. Throughput",
+        "Relighting reads every basis photograph once, so its limit is memory bandwidth: it is compared with a STREAM-like triad `a = b + s·c` measured in the same run (bytes moved / time; arrays far larger than the caches in the full report). Simulator cost: rendering the scene's OLAT stack with each effect alone. Pipeline: `relume process` on a capture recorded by the simulator into a temporary directory.",
+    );
+    sec.tables.push(kernel_table(ctx)?);
+    sec.tables.push(simulator_cost_table(ctx));
     match pipeline_fps(ctx) {
         Ok(t) => sec.tables.push(t),
         Err(e) => sec.notes.push(format!("Pipeline fps not measured: {e:#}")),
