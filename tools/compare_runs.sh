@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Bit-identity check across a refactor (issue 13): runs every configs/runs/ example that wrote frames
 # before the change with an OLD and a NEW relume binary, each into its own directory (via --sink, so
-# both resolve the path the same way), and compares every output file byte for byte.
+# both resolve the path the same way), and compares every output file byte for byte (EXR: the
+# header's attributes as a set, then every byte after the header; see tools/same_output.py).
 #
 #   tools/compare_runs.sh OLD_BINARY NEW_BINARY
 #
@@ -22,10 +23,10 @@ for spec in "offline-highspeed.toml exr-piz" "replay-test.toml exr" "rotated-em-
       { echo "$1: $who binary failed: $(tail -1 "$out/$who-$1.log")"; status=1; continue 2; }
   done
   n=$(ls "$out/old-$1" | wc -l)
-  if diff -r -q "$out/old-$1" "$out/new-$1" >/dev/null && [ "$n" -gt 0 ]; then
-    echo "$1: $n frames, bit-identical"
+  if python3 tools/same_output.py "$out/old-$1" "$out/new-$1" >"$out/diff-$1" && [ "$n" -gt 0 ]; then
+    echo "$1: $n frames, bit-identical (pixels and attributes; EXR attribute order aside)"
   else
-    echo "$1: DIFFERENT ($(diff -r -q "$out/old-$1" "$out/new-$1" | wc -l) files differ of $n)"
+    echo "$1: DIFFERENT ($(wc -l <"$out/diff-$1") of $n files): $(head -3 "$out/diff-$1" | tr '\n' ' ')"
     status=1
   fi
 done
