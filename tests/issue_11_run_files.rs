@@ -27,13 +27,19 @@ fn readme_commands() -> Vec<Vec<String>> {
 }
 
 fn y4m_frames(bytes: &[u8]) -> usize {
-    bytes.windows(6).filter(|w| w == b"FRAME\n" || w == b"FRAME ").count()
+    bytes
+        .windows(6)
+        .filter(|w| w == b"FRAME\n" || w == b"FRAME ")
+        .count()
 }
 
 #[test]
 fn issue_11_every_run_file_writes_frames_after_the_readme_captures() {
     let cmds = readme_commands();
-    assert!(cmds.len() >= 2, "README gives the capture commands: {cmds:?}");
+    assert!(
+        cmds.len() >= 2,
+        "README gives the capture commands: {cmds:?}"
+    );
     // As on a fresh clone: the capture directories do not exist yet (capture refuses to overwrite).
     for args in &cmds {
         if let Some(i) = args.iter().position(|a| a == "--out") {
@@ -55,7 +61,12 @@ fn issue_11_every_run_file_writes_frames_after_the_readme_captures() {
         .collect();
     for (c, args) in children.into_iter().zip(&cmds) {
         let o = c.wait_with_output().unwrap();
-        assert!(o.status.success(), "relume {}: {}", args.join(" "), String::from_utf8_lossy(&o.stderr));
+        assert!(
+            o.status.success(),
+            "relume {}: {}",
+            args.join(" "),
+            String::from_utf8_lossy(&o.stderr)
+        );
     }
     let mut files: Vec<PathBuf> = std::fs::read_dir(repo().join("configs/runs"))
         .unwrap()
@@ -78,7 +89,11 @@ fn issue_11_every_run_file_writes_frames_after_the_readme_captures() {
         }
         let o = c.output().unwrap();
         let name = f.file_name().unwrap().to_string_lossy();
-        assert!(o.status.success(), "{name}: {}", String::from_utf8_lossy(&o.stderr));
+        assert!(
+            o.status.success(),
+            "{name}: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
         let written = if to_stdout {
             y4m_frames(&o.stdout) as u64
         } else {

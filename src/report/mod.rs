@@ -232,7 +232,7 @@ impl Ctx {
         s.effects.noise = false;
         photograph(
             &s,
-            &crate::sim::cli::ground_truth(&self.stage, &self.olat, em),
+            &crate::sim::render::ground_truth(&self.stage, &self.olat, em),
             u64::MAX,
         )
     }

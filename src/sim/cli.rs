@@ -10,11 +10,10 @@
 
 use crate::envmap::EnvMap;
 use crate::sim::capture::{write_capture, CaptureSpec};
-use crate::sim::conditions::{ConditionSet, SetSpec};
+use crate::sim::conditions::SetSpec;
 use crate::sim::image::Image;
-use crate::sim::render::{olat_mean_luminance, photograph, OlatStack, Renderer};
+use crate::sim::render::{olat_mean_luminance, Renderer};
 use crate::sim::scene::Scene;
-use crate::sim::stage::Stage;
 use crate::sim::SimError;
 use anyhow::Context;
 use serde::Serialize;
@@ -115,32 +114,7 @@ struct Timings {
     write: f64,
 }
 
-/// Photographs of a static scene under every condition of `set`: the OLAT stack rendered once, each
-/// photograph its pattern-weighted sum, then the camera response (noise stream = condition index).
-#[must_use]
-pub fn photographs(
-    scene: &Scene,
-    stage: &Stage,
-    set: &ConditionSet,
-    olat: &OlatStack,
-) -> Vec<Image> {
-    set.conditions
-        .iter()
-        .enumerate()
-        .map(|(i, c)| photograph(scene, &olat.weighted(&c.led_powers(stage)), i as u64))
-        .collect()
-}
-
-/// The ground truth under an EM: `Σ_j E_j OLAT_j` with `E_j` the EM integrated over LED `j`'s cell.
-#[must_use]
-pub fn ground_truth(stage: &Stage, olat: &OlatStack, env: &EnvMap) -> Image {
-    let e = stage.integrate_env(env);
-    let w: Vec<[f32; 3]> = e
-        .iter()
-        .map(|v| [v[0] as f32, v[1] as f32, v[2] as f32])
-        .collect();
-    olat.weighted(&w)
-}
+pub use crate::sim::render::{ground_truth, photographs};
 
 /// `relume simulate`: writes `photos/<condition>.exr`, optionally `olat/olat_NNN.exr` and
 /// `ground_truth.exr`, and `index.json` describing all of them.

@@ -161,7 +161,7 @@ pub fn evaluate(
     gt_scene.effects.noise = false;
     let gt = photograph(
         &gt_scene,
-        &crate::sim::cli::ground_truth(stage, olat, env),
+        &crate::sim::render::ground_truth(stage, olat, env),
         u64::MAX,
     );
     let work = env.downsample(s.work_width.max(2), (s.work_width / 2).max(1));

@@ -544,3 +544,34 @@ pub fn olat_mean_luminance(stack: &OlatStack) -> Vec<f64> {
     acc.iter_mut().for_each(|a| *a /= np);
     acc
 }
+
+/// Photographs of a static scene under every condition of `set`: the OLAT stack rendered once, each
+/// photograph its pattern-weighted sum, then the camera response (noise stream = condition index).
+#[must_use]
+pub fn photographs(
+    scene: &crate::sim::scene::Scene,
+    stage: &crate::stage::Stage,
+    set: &crate::stage::ConditionSet,
+    olat: &OlatStack,
+) -> Vec<crate::image::Image> {
+    set.conditions
+        .iter()
+        .enumerate()
+        .map(|(i, c)| photograph(scene, &olat.weighted(&c.led_powers(stage)), i as u64))
+        .collect()
+}
+
+/// The ground truth under an EM: `Σ_j E_j OLAT_j` with `E_j` the EM integrated over LED `j`'s cell.
+#[must_use]
+pub fn ground_truth(
+    stage: &crate::stage::Stage,
+    olat: &OlatStack,
+    env: &crate::envmap::EnvMap,
+) -> crate::image::Image {
+    let e = stage.integrate_env(env);
+    let w: Vec<[f32; 3]> = e
+        .iter()
+        .map(|v| [v[0] as f32, v[1] as f32, v[2] as f32])
+        .collect();
+    olat.weighted(&w)
+}
