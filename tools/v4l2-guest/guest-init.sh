@@ -1,0 +1,122 @@
+#!/bin/busybox sh
+# /init of the V4L2 test guest (see README.md): loads v4l2loopback, runs the scenarios, prints ONE
+# line `RELUME-V4L2-RESULT {json}` on the console and powers off. Settings come from /etc/relume.env
+# (written by run.sh): K (frames), PRIME, W, H, FPS, EXCL (exclusive_caps), FULL (`available` or
+# why not).
+/bin/busybox --install -s /bin
+export PATH=/bin
+mount -t proc proc /proc
+mount -t sysfs sys /sys
+mount -t devtmpfs dev /dev 2>/dev/null
+mount -t tmpfs tmp /tmp
+dmesg -n 1 2>/dev/null  # keep kernel messages off the console the result line goes to
+. /etc/relume.env
+export RUST_LOG=${RUST_LOG:-warn}
+LOG=/tmp/guest.log
+say() { echo "relume-guest: $*" | tee -a $LOG >/dev/console; }
+
+result() {
+    echo "RELUME-V4L2-RESULT $1" >/dev/console
+    sync
+    poweroff -f
+    sleep 30
+}
+
+# One JSON string from a file's last lines (quotes and backslashes escaped, newlines as \n).
+jstr() { tail -n "${2:-8}" "$1" 2>/dev/null | sed -e 's/\\/\\\\/g' -e 's/"/\\"/g' -e 's/\t/ /g' | tr -d '\r' | awk 'BEGIN{ORS="\\n"}{print}' | sed 's/^/"/;s/$/"/'; }
+# A tool's one JSON line (its last stdout line that starts with `{`), or null.
+jline() { l=$(grep '^{' "$1" 2>/dev/null | tail -n 1); [ -n "$l" ] && echo "$l" || echo null; }
+
+for m in mc videodev; do
+    insmod /lib/modules/$m.ko || result "{\"ok\":false,\"stage\":\"insmod $m\"}"
+done
+insmod /lib/modules/v4l2loopback.ko devices=2 max_buffers=8 exclusive_caps=$EXCL card_label=relume-in,relume-out \
+    || result "{\"ok\":false,\"stage\":\"insmod v4l2loopback\"}"
+n=0
+while [ ! -e /dev/video1 ] && [ $n -lt 50 ]; do sleep 0.1; n=$((n + 1)); done
+[ -e /dev/video1 ] || result "{\"ok\":false,\"stage\":\"no /dev/video0 and /dev/video1 after insmod\"}"
+say "v4l2loopback loaded: $(echo /dev/video*)"
+
+# Scenario 1: v4l2_feed writes the recording into /dev/video0, v4l2_grab reads it back from the same
+# device; the grabbed YUYV must be bit-exact what the sink encoded (/data/ref.yuyv, made on the host).
+basic() {
+    rm -f /tmp/ready0
+    v4l2_grab --device /dev/video0 --out /tmp/g0 --width $W --height $H --fps $FPS --buffers 4 \
+        --frames $((K + PRIME)) --open-timeout 60 --first-timeout 60 --idle-timeout 5 \
+        --ready-file /tmp/ready0 >/tmp/grab0.out 2>/tmp/grab0.err &
+    gpid=$!
+    v4l2_feed --recording /data/rec --device /dev/video0 --frames $K --prime $PRIME \
+        --wait-for /tmp/ready0 --wait-timeout 60 >/tmp/feed0.out 2>/tmp/feed0.err
+    frc=$?
+    wait $gpid
+    grc=$?
+    v4l2_check exact --grab /tmp/g0 --reference /data/ref.yuyv --width $W --height $H \
+        --frames $K --prime $PRIME >/tmp/check0.out 2>/tmp/check0.err
+    crc=$?
+    BASIC_OK=false
+    [ $frc = 0 ] && [ $grc = 0 ] && [ $crc = 0 ] && BASIC_OK=true
+    BASIC="{\"ok\":$BASIC_OK,\"feed\":$(jline /tmp/feed0.out),\"grab\":$(jline /tmp/grab0.out),\"check\":$(jline /tmp/check0.out)"
+    [ $BASIC_OK = true ] || BASIC="$BASIC,\"rc\":[$frc,$grc,$crc],\"stderr\":$(cat /tmp/feed0.err /tmp/grab0.err /tmp/check0.err > /tmp/e0; jstr /tmp/e0 12)"
+    BASIC="$BASIC}"
+}
+
+# Scenario 2: v4l2_feed → /dev/video0 → `relume process live.toml` (live V4L2 source, relight,
+# loopback sink) → /dev/video1 → v4l2_grab; the grab is compared with the same run done offline
+# on the host (/data/offline/*.png): PSNR ≥ 40 dB per frame, frames matched in order.
+full() {
+    if [ "$FULL" != available ]; then
+        FULL_JSON="\"not available\""
+        FULL_OK=true
+        return
+    fi
+    rm -f /tmp/go1
+    v4l2_grab --device /dev/video1 --out /tmp/g1 --width $W --height $H --fps $FPS --buffers 4 \
+        --open-timeout 240 --first-timeout 240 --idle-timeout 15 >/tmp/grab1.out 2>/tmp/grab1.err &
+    gpid=$!
+    v4l2_feed --recording /data/rec --device /dev/video0 --frames $K --prime $PRIME \
+        --wait-for /tmp/go1 --wait-timeout 240 >/tmp/feed1.out 2>/tmp/feed1.err &
+    fpid=$!
+    # A reader can set its format only once the writer has primed the device: wait for the
+    # driver's sysfs `format` (e.g. `YUYV:64x64@100`) before starting relume.
+    n=0
+    while [ $n -lt 600 ] && [ -z "$(cat /sys/devices/virtual/video4linux/video0/format 2>/dev/null)" ]; do
+        sleep 0.1; n=$((n + 1))
+    done
+    say "video0 format: $(cat /sys/devices/virtual/video4linux/video0/format 2>/dev/null)"
+    relume process /data/live.toml >/tmp/process.out 2>/tmp/process.err &
+    ppid=$!
+    # Start the feed once relume holds /dev/video0 open, plus a margin for it to start streaming.
+    n=0
+    while [ $n -lt 600 ] && kill -0 $ppid 2>/dev/null && ! ls -l /proc/$ppid/fd 2>/dev/null | grep -q video0; do
+        sleep 0.1; n=$((n + 1))
+    done
+    sleep 2
+    touch /tmp/go1
+    wait $fpid
+    frc=$?
+    # The stream has ended: let relume drain, then ask it to stop (SIGINT: a graceful stop).
+    n=0
+    while [ $n -lt 100 ] && kill -0 $ppid 2>/dev/null; do sleep 0.1; n=$((n + 1)); done
+    kill -INT $ppid 2>/dev/null
+    wait $ppid
+    prc=$?
+    wait $gpid
+    grc=$?
+    v4l2_check psnr --grab /tmp/g1 --offline /data/offline --min-db 40 >/tmp/check1.out 2>/tmp/check1.err
+    crc=$?
+    ACC=$(grep -h '^frames: input' /tmp/process.err /tmp/process.out | tail -n 1)
+    FULL_OK=false
+    [ $frc = 0 ] && [ $grc = 0 ] && [ $crc = 0 ] && [ -n "$ACC" ] && FULL_OK=true
+    FULL_JSON="{\"ok\":$FULL_OK,\"accounting\":\"$ACC\",\"process_rc\":$prc,\"feed\":$(jline /tmp/feed1.out),\"grab\":$(jline /tmp/grab1.out),\"check\":$(jline /tmp/check1.out)"
+    [ $FULL_OK = true ] || FULL_JSON="$FULL_JSON,\"rc\":[$frc,$prc,$grc,$crc],\"process_stderr\":$(jstr /tmp/process.err 12),\"stderr\":$(cat /tmp/feed1.err /tmp/grab1.err /tmp/check1.err > /tmp/e1; jstr /tmp/e1 12)"
+    FULL_JSON="$FULL_JSON}"
+}
+
+T0=$(cut -d' ' -f1 /proc/uptime)
+basic
+T1=$(cut -d' ' -f1 /proc/uptime)
+full
+T2=$(cut -d' ' -f1 /proc/uptime)
+OK=false
+[ "$BASIC_OK" = true ] && [ "$FULL_OK" = true ] && OK=true
+result "{\"ok\":$OK,\"kernel\":\"$(uname -r)\",\"exclusive_caps\":$EXCL,\"uptime_s\":[$T0,$T1,$T2],\"basic\":$BASIC,\"full\":$FULL_JSON}"
