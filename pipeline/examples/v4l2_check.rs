@@ -3,7 +3,7 @@
 //!
 //! ```text
 //! v4l2_check exact --grab DIR --reference REF.yuyv --width W --height H --frames K [--prime N]
-//! v4l2_check psnr  --grab DIR --offline PNGDIR [--min-db 40]
+//! v4l2_check psnr  --grab DIR (--offline PNGDIR | --reference REF.yuyv) [--prime N] [--min-db 40]
 //! ```
 //!
 //! `exact`: the grab holds every one of the K fed frames once, in order, each byte-for-byte the
@@ -14,7 +14,8 @@
 //! `psnr`: every grabbed frame (decoded to 8-bit sRGB) is matched to one frame of an offline run
 //! of the same job (`PNGDIR/frame.%06d.png`, encoded to YUYV as the sink would and decoded the
 //! same way), in increasing order, maximising the total PSNR; passes when every matched PSNR is at
-//! least `--min-db` and at least one frame was grabbed.
+//! least `--min-db` and at least one frame was grabbed. `--reference` takes the offline frames
+//! from a YUYV file instead; `--prime N` ignores grabbed frames with a driver sequence below N.
 
 #[path = "v4l2_util/mod.rs"]
 mod util;
@@ -26,7 +27,7 @@ fn main() {
     let a = util::Args::parse(
         "v4l2_check",
         "exact|psnr --grab DIR [--reference REF.yuyv --width W --height H --frames K --prime N] \
-         [--offline PNGDIR --min-db DB]",
+         [--offline PNGDIR | --reference REF.yuyv] [--min-db DB]",
         &[],
     );
     let r = match a.positional.first().map(String::as_str) {
@@ -135,15 +136,26 @@ fn exact(a: &util::Args) -> Result<(serde_json::Value, bool), String> {
 fn psnr(a: &util::Args) -> Result<(serde_json::Value, bool), String> {
     let (idx, data) = util::read_grab(Path::new(a.req("grab")))?;
     let min_db: f64 = a.num("min-db", 40.0);
-    let dir = Path::new(a.req("offline"));
-    let mut files: Vec<_> = std::fs::read_dir(dir)
-        .map_err(|e| format!("{}: {e}", dir.display()))?
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| p.extension().is_some_and(|x| x == "png"))
-        .collect();
-    files.sort();
+    let prime: u32 = a.num("prime", 0);
     let mut offline = Vec::new();
     let (mut yuyv, mut rgb) = (Vec::new(), Vec::new());
+    let mut files = Vec::new();
+    if let Some(rp) = a.opt("reference") {
+        // Frames as the sink encoded them (v4l2_feed --reference), decoded as the grab is.
+        let r = std::fs::read(rp).map_err(|e| format!("{rp}: {e}"))?;
+        for f in r.chunks_exact(idx.frame_bytes()) {
+            util::yuyv_to_rgb8(f, &mut rgb);
+            offline.push(rgb.clone());
+        }
+    } else {
+        let dir = Path::new(a.req("offline"));
+        files = std::fs::read_dir(dir)
+            .map_err(|e| format!("{}: {e}", dir.display()))?
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|p| p.extension().is_some_and(|x| x == "png"))
+            .collect();
+        files.sort();
+    }
     for p in &files {
         let img = image::open(p)
             .map_err(|e| format!("{}: {e}", p.display()))?
@@ -164,6 +176,7 @@ fn psnr(a: &util::Args) -> Result<(serde_json::Value, bool), String> {
         offline.push(rgb.clone());
     }
     let grabbed: Vec<Vec<u8>> = (0..idx.frames.len())
+        .filter(|&n| idx.frames[n].sequence >= prime)
         .map(|n| {
             let mut o = Vec::new();
             util::yuyv_to_rgb8(&data[n * idx.frame_bytes()..][..idx.frame_bytes()], &mut o);
@@ -177,11 +190,23 @@ fn psnr(a: &util::Args) -> Result<(serde_json::Value, bool), String> {
         return Ok((v, false));
     }
     // Monotone assignment grabbed i → offline m(i), m strictly increasing, maximising total PSNR.
+    // Grabbed i can only go to offline i ..= i + (o - g): only those PSNRs are computed.
+    let neg = f64::NEG_INFINITY;
     let p: Vec<Vec<f64>> = grabbed
         .iter()
-        .map(|x| offline.iter().map(|y| util::psnr8(x, y)).collect())
+        .enumerate()
+        .map(|(i, x)| {
+            (0..o)
+                .map(|j| {
+                    if j >= i && j <= i + (o - g) {
+                        util::psnr8(x, &offline[j])
+                    } else {
+                        neg
+                    }
+                })
+                .collect()
+        })
         .collect();
-    let neg = f64::NEG_INFINITY;
     // best[i][j]: best total for grabbed 0..=i with grabbed i matched to offline j.
     let mut best = vec![vec![neg; o]; g];
     let mut from = vec![vec![usize::MAX; o]; g];
@@ -209,13 +234,15 @@ fn psnr(a: &util::Args) -> Result<(serde_json::Value, bool), String> {
         m[i] = j;
         j = from[i][j];
     }
-    let per: Vec<f64> = (0..g).map(|i| (p[i][m[i]] * 100.0).round() / 100.0).collect();
+    let per: Vec<f64> = (0..g)
+        .map(|i| (p[i][m[i]] * 100.0).round() / 100.0)
+        .collect();
     let min = per.iter().copied().fold(f64::INFINITY, f64::min);
     let mean = per.iter().sum::<f64>() / g as f64;
     let ok = min >= min_db;
     Ok((
         json!({
-            "ok": ok, "grabbed": g, "offline": o, "min_db": min, "mean_db": (mean * 100.0).round() / 100.0,
+            "ok": ok, "grabbed": g, "offline": o, "offline_unmatched": o - g, "min_db": min, "mean_db": (mean * 100.0).round() / 100.0,
             "threshold_db": min_db, "matched_to": m, "psnr_db": per,
             "width": idx.width, "height": idx.height,
         }),

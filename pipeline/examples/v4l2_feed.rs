@@ -25,7 +25,8 @@ use std::io::Write;
 use std::path::Path;
 use std::time::{Duration, Instant};
 
-const USAGE: &str = "--recording DIR (--device /dev/videoN | --encode-only) [--frames K] [--fps F] \
+const USAGE: &str =
+    "--recording DIR (--device /dev/videoN | --encode-only) [--frames K] [--fps F] \
                      [--prime N --wait-for FILE [--wait-timeout S]] [--reference OUT.yuyv]";
 
 fn main() {
@@ -101,7 +102,9 @@ fn feed(a: &util::Args) -> Result<(), String> {
         let t = Instant::now();
         while !Path::new(f).exists() {
             if t.elapsed() > limit {
-                return Err(format!("{f} did not appear within {limit:?} (is the reader running?)"));
+                return Err(format!(
+                    "{f} did not appear within {limit:?} (is the reader running?)"
+                ));
             }
             std::thread::sleep(Duration::from_millis(5));
         }

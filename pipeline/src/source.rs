@@ -428,9 +428,39 @@ mod v4l2_capture {
         }
     }
 
+    const LUT_STEPS: usize = 4096;
+
+    /// `srgb_to_linear` at `LUT_STEPS + 1` points of [0, 1] (plus one guard entry).
+    fn linear_lut() -> &'static [f32] {
+        static LUT: std::sync::OnceLock<Vec<f32>> = std::sync::OnceLock::new();
+        LUT.get_or_init(|| {
+            let mut t: Vec<f32> = (0..=LUT_STEPS)
+                .map(|i| srgb_to_linear(i as f32 / LUT_STEPS as f32))
+                .collect();
+            t.push(1.0);
+            t
+        })
+    }
+
+    /// `srgb_to_linear(v.clamp(0, 1))` by linear interpolation in [`linear_lut`]: within 1e-6 of
+    /// the formula, far below f16 resolution, and several times faster than `powf` (which matters
+    /// at camera rates, and more in an emulated guest).
+    #[inline]
+    fn to_linear(lut: &[f32], v: f32) -> f32 {
+        // max/min rather than clamp: NaN goes to 0.
+        let x = v.max(0.0).min(1.0) * LUT_STEPS as f32;
+        let i = (x as usize).min(LUT_STEPS);
+        let f = x - i as f32;
+        lut[i] + f * (lut[i + 1] - lut[i])
+    }
+
     /// Converts a strided YUYV buffer (BT.709, limited range, sRGB transfer) into `out`, linear
     /// planar RGB of the layout's size. Every output pixel is written, or none (an error).
-    pub fn yuyv_to_linear(buf: &[u8], layout: YuyvLayout, out: &mut Frame) -> Result<(), YuyvError> {
+    pub fn yuyv_to_linear(
+        buf: &[u8],
+        layout: YuyvLayout,
+        out: &mut Frame,
+    ) -> Result<(), YuyvError> {
         layout.check(buf.len())?;
         let (w, h) = (layout.width, layout.height);
         if (out.width(), out.height()) != (w, h) || out.layout() != Layout::Planar {
@@ -440,6 +470,7 @@ mod v4l2_capture {
             });
         }
         let n = w * h;
+        let lut = linear_lut();
         let d = out.data_mut();
         for y in 0..h {
             let row = &buf[y * layout.stride..][..2 * w];
@@ -452,9 +483,9 @@ mod v4l2_capture {
                     let g = yy - 0.1873 * cb - 0.4681 * cr;
                     let b = yy + 1.8556 * cb;
                     let i = y * w + 2 * p + k;
-                    d[i] = half::f16::from_f32(srgb_to_linear(r.clamp(0.0, 1.0)));
-                    d[n + i] = half::f16::from_f32(srgb_to_linear(g.clamp(0.0, 1.0)));
-                    d[2 * n + i] = half::f16::from_f32(srgb_to_linear(b.clamp(0.0, 1.0)));
+                    d[i] = half::f16::from_f32(to_linear(lut, r));
+                    d[n + i] = half::f16::from_f32(to_linear(lut, g));
+                    d[2 * n + i] = half::f16::from_f32(to_linear(lut, b));
                 }
             }
         }
@@ -813,7 +844,8 @@ mod v4l2_capture {
         fn stride_padding_is_skipped() {
             let packed = convert(&frame_bytes(8, 0), YuyvLayout::packed(4, 2).unwrap()).unwrap();
             // 6 bytes of padding per row, filled with a bright value that must not show.
-            let padded = convert(&frame_bytes(14, 235), YuyvLayout::new(4, 2, 14).unwrap()).unwrap();
+            let padded =
+                convert(&frame_bytes(14, 235), YuyvLayout::new(4, 2, 14).unwrap()).unwrap();
             assert_eq!(packed, padded);
             // And the rows are the right ones: luma grows along x and then y.
             let g: Vec<f32> = (0..8).map(|i| padded.get(i % 4, i / 4)[1]).collect();
@@ -824,7 +856,12 @@ mod v4l2_capture {
         #[test]
         fn pack_removes_the_stride() {
             let mut out = Vec::new();
-            pack_yuyv(&frame_bytes(14, 7), YuyvLayout::new(4, 2, 14).unwrap(), &mut out).unwrap();
+            pack_yuyv(
+                &frame_bytes(14, 7),
+                YuyvLayout::new(4, 2, 14).unwrap(),
+                &mut out,
+            )
+            .unwrap();
             assert_eq!(out, frame_bytes(8, 0));
             // The last row needs no padding after it.
             let b = frame_bytes(14, 7);
@@ -860,7 +897,11 @@ mod v4l2_capture {
             assert_eq!(YuyvLayout::new(4, 0, 8).unwrap().min_bytes(), 0);
             let mut small = Frame::new(2, 2, Layout::Planar);
             assert!(matches!(
-                yuyv_to_linear(&frame_bytes(8, 0), YuyvLayout::packed(4, 2).unwrap(), &mut small),
+                yuyv_to_linear(
+                    &frame_bytes(8, 0),
+                    YuyvLayout::packed(4, 2).unwrap(),
+                    &mut small
+                ),
                 Err(YuyvError::OutputSize { .. })
             ));
         }
@@ -876,6 +917,20 @@ mod v4l2_capture {
             // BT.709 red: Y' = 63, Cb = 102, Cr = 240.
             let red = convert(&[63, 102, 63, 240], l).unwrap().get(0, 0);
             assert!(red[0] > 0.95 && red[1] < 0.01 && red[2] < 0.01, "{red:?}");
+        }
+
+        #[test]
+        fn the_linear_table_matches_the_formula() {
+            let lut = linear_lut();
+            let mut worst = 0.0f32;
+            for k in 0..=100_000 {
+                let v = k as f32 / 100_000.0;
+                worst = worst.max((to_linear(lut, v) - srgb_to_linear(v)).abs());
+            }
+            assert!(worst < 1e-6, "{worst}");
+            assert_eq!(to_linear(lut, -0.5), 0.0);
+            assert_eq!(to_linear(lut, 1.5), 1.0);
+            assert_eq!(to_linear(lut, f32::NAN), 0.0);
         }
 
         #[test]

@@ -60,7 +60,50 @@ basic() {
     BASIC="$BASIC}"
 }
 
-# Scenario 2: v4l2_feed → /dev/video0 → `relume process live.toml` (live V4L2 source, relight,
+# Scenario 2: a pass-through camera. v4l2_feed → /dev/video0 → v4l2_relay (the capture source's
+# YUYV → linear conversion, then the sink's linear → YUYV) → /dev/video1 → v4l2_grab; the grab must
+# match what was fed within rounding (PSNR ≥ 40 dB per frame), every frame, in order (not
+# bit-exact: f16 and the sRGB round trip move some codes by one). Each stage
+# starts the one upstream of it once it streams: feed primes video0, relay relays the priming frame
+# to video1, grab of video1 gets it and says ready, relay says ready, feed sends the frames.
+relay() {
+    rm -f /tmp/ready1 /tmp/ready2
+    v4l2_grab --device /dev/video1 --out /tmp/g2 --width $W --height $H --fps $FPS --buffers 4 \
+        --frames $((K + PRIME)) --open-timeout 60 --first-timeout 60 --idle-timeout 5 \
+        --ready-file /tmp/ready2 >/tmp/grab2.out 2>/tmp/grab2.err &
+    gpid=$!
+    # At RELAY_FPS (default 25): the relay converts every frame twice on an emulated CPU, and a
+    # loopback reader more than two frames behind skips ahead.
+    v4l2_feed --recording /data/rec --device /dev/video0 --frames $K --prime $PRIME --fps ${RELAY_FPS:-25} \
+        --wait-for /tmp/ready1 --wait-timeout 60 >/tmp/feed2.out 2>/tmp/feed2.err &
+    fpid=$!
+    n=0
+    while [ $n -lt 300 ] && [ -z "$(cat /sys/devices/virtual/video4linux/video0/format 2>/dev/null)" ]; do
+        sleep 0.1; n=$((n + 1))
+    done
+    v4l2_relay --from /dev/video0 --to /dev/video1 --width $W --height $H --fps $FPS --buffers 4 \
+        --frames $((K + PRIME)) --first-timeout 30 --idle-timeout 5 --wait-for /tmp/ready2 \
+        --ready-file /tmp/ready1 >/tmp/relay2.out 2>/tmp/relay2.err
+    rrc=$?
+    wait $fpid
+    frc=$?
+    wait $gpid
+    grc=$?
+    v4l2_check psnr --grab /tmp/g2 --reference /data/ref.yuyv --prime $PRIME --min-db 40 \
+        >/tmp/check2.out 2>/tmp/check2.err
+    crc=$?
+    v4l2_check exact --grab /tmp/g2 --reference /data/ref.yuyv --width $W --height $H \
+        --frames $K --prime $PRIME >/tmp/exact2.out 2>/dev/null
+    RELAY_OK=false
+    # Every frame must come through: the PSNR check matched all K of them.
+    [ $frc = 0 ] && [ $rrc = 0 ] && [ $grc = 0 ] && [ $crc = 0 ] \
+        && grep -q "\"grabbed\":$K," /tmp/check2.out && RELAY_OK=true
+    RELAY="{\"ok\":$RELAY_OK,\"feed\":$(jline /tmp/feed2.out),\"relay\":$(jline /tmp/relay2.out),\"grab\":$(jline /tmp/grab2.out),\"check\":$(jline /tmp/check2.out | sed -e 's/"matched_to":\[[^]]*\],//' -e 's/"psnr_db":\[[^]]*\],//'),\"bit_exact\":$(jline /tmp/exact2.out | sed -n 's/.*"bit_exact":\([0-9]*\).*/\1/p')"
+    [ $RELAY_OK = true ] || RELAY="$RELAY,\"rc\":[$frc,$rrc,$grc,$crc],\"stderr\":$(cat /tmp/feed2.err /tmp/relay2.err /tmp/grab2.err /tmp/check2.err > /tmp/e2; jstr /tmp/e2 12)"
+    RELAY="$RELAY}"
+}
+
+# Scenario 3: v4l2_feed → /dev/video0 → `relume process live.toml` (live V4L2 source, relight,
 # loopback sink) → /dev/video1 → v4l2_grab; the grab is compared with the same run done offline
 # on the host (/data/offline/*.png): PSNR ≥ 40 dB per frame, frames matched in order.
 full() {
@@ -115,8 +158,10 @@ full() {
 T0=$(cut -d' ' -f1 /proc/uptime)
 basic
 T1=$(cut -d' ' -f1 /proc/uptime)
-full
+relay
 T2=$(cut -d' ' -f1 /proc/uptime)
+full
+T3=$(cut -d' ' -f1 /proc/uptime)
 OK=false
-[ "$BASIC_OK" = true ] && [ "$FULL_OK" = true ] && OK=true
-result "{\"ok\":$OK,\"kernel\":\"$(uname -r)\",\"exclusive_caps\":$EXCL,\"uptime_s\":[$T0,$T1,$T2],\"basic\":$BASIC,\"full\":$FULL_JSON}"
+[ "$BASIC_OK" = true ] && [ "$RELAY_OK" = true ] && [ "$FULL_OK" = true ] && OK=true
+result "{\"ok\":$OK,\"kernel\":\"$(uname -r)\",\"exclusive_caps\":$EXCL,\"uptime_s\":[$T0,$T1,$T2,$T3],\"basic\":$BASIC,\"relay\":$RELAY,\"full\":$FULL_JSON}"

@@ -10,7 +10,7 @@
 # 1 = the guest ran and a check failed (or the project's own build failed).
 #
 # Environment: V4L2_GUEST_TIMEOUT (s, whole boot, default 300), V4L2_GUEST_FRAMES (default 210),
-# V4L2_GUEST_EXCLUSIVE_CAPS (0|1, default 0), V4L2_GUEST_WORK (work dir, default
+# V4L2_GUEST_EXCLUSIVE_CAPS (0|1, default 0), V4L2_GUEST_RELAY_FPS (pass-through scenario, default 25), V4L2_GUEST_WORK (work dir, default
 # target/v4l2-guest), V4L2_GUEST_KERNEL (e.g. 6.1.0-58-amd64; default: what linux-headers-amd64
 # depends on).
 set -uo pipefail
@@ -155,7 +155,7 @@ deps=$(grep "v4l2loopback.ko" "$MODDIR/modules.dep" | cut -d: -f2)
 for d in $deps; do
     case "$(basename "$d")" in mc.ko*|videodev.ko*) ;; *) fail "v4l2loopback depends on $d, which the guest does not load" ;; esac
 done
-for b in "$EX/v4l2_feed" "$EX/v4l2_grab" "$EX/v4l2_check" "$BIN/relume"; do
+for b in "$EX/v4l2_feed" "$EX/v4l2_grab" "$EX/v4l2_relay" "$EX/v4l2_check" "$BIN/relume"; do
     strip -o "$R/bin/$(basename "$b")" "$b" || cp "$b" "$R/bin/"
     ldd "$b" | grep -o '/[^ ]*' | while read -r lib; do
         mkdir -p "$R$(dirname "$lib")"; cp -L "$lib" "$R$lib"
@@ -171,6 +171,7 @@ W=$W
 H=$H
 FPS=$FPS
 EXCL=$EXCL
+RELAY_FPS=${V4L2_GUEST_RELAY_FPS:-25}
 FULL="$FULL"
 EOF
 (cd "$R" && find . | cpio -o -H newc --quiet | gzip -1) >"$WORK/initrd.gz" || fail "cpio failed"

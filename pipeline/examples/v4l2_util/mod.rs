@@ -32,7 +32,9 @@ impl Args {
                 if flags.contains(&k) {
                     fl.push(k.to_string());
                 } else {
-                    let v = it.next().unwrap_or_else(|| die(prog, &format!("--{k} needs a value")));
+                    let v = it
+                        .next()
+                        .unwrap_or_else(|| die(prog, &format!("--{k} needs a value")));
                     vals.insert(k.to_string(), v);
                 }
             } else {
@@ -208,10 +210,9 @@ impl GrabIndex {
 
 pub fn read_grab(dir: &std::path::Path) -> Result<(GrabIndex, Vec<u8>), String> {
     let ip = dir.join("index.json");
-    let idx: GrabIndex = serde_json::from_slice(
-        &std::fs::read(&ip).map_err(|e| format!("{}: {e}", ip.display()))?,
-    )
-    .map_err(|e| format!("{}: {e}", ip.display()))?;
+    let idx: GrabIndex =
+        serde_json::from_slice(&std::fs::read(&ip).map_err(|e| format!("{}: {e}", ip.display()))?)
+            .map_err(|e| format!("{}: {e}", ip.display()))?;
     let fp = dir.join("frames.yuyv");
     let data = std::fs::read(&fp).map_err(|e| format!("{}: {e}", fp.display()))?;
     if data.len() != idx.frames.len() * idx.frame_bytes() {
