@@ -30,16 +30,23 @@ jline() { l=$(grep '^{' "$1" 2>/dev/null | tail -n 1); [ -n "$l" ] && echo "$l" 
 for m in mc videodev; do
     insmod /lib/modules/$m.ko || result "{\"ok\":false,\"stage\":\"insmod $m\"}"
 done
-insmod /lib/modules/v4l2loopback.ko devices=2 max_buffers=8 exclusive_caps=$EXCL card_label=relume-in,relume-out \
-    || result "{\"ok\":false,\"stage\":\"insmod v4l2loopback\"}"
-n=0
-while [ ! -e /dev/video1 ] && [ $n -lt 50 ]; do sleep 0.1; n=$((n + 1)); done
-[ -e /dev/video1 ] || result "{\"ok\":false,\"stage\":\"no /dev/video0 and /dev/video1 after insmod\"}"
+# Each scenario gets freshly loaded devices: with exclusive_caps=1, v4l2loopback 0.12.7 never
+# announces the output capability again after a write()-based writer (the sink) has closed.
+load_loopback() {
+    rmmod v4l2loopback 2>/dev/null
+    insmod /lib/modules/v4l2loopback.ko devices=2 max_buffers=8 exclusive_caps=$EXCL card_label=relume-in,relume-out \
+        || result "{\"ok\":false,\"stage\":\"insmod v4l2loopback\"}"
+    n=0
+    while [ ! -e /dev/video1 ] && [ $n -lt 50 ]; do sleep 0.1; n=$((n + 1)); done
+    [ -e /dev/video1 ] || result "{\"ok\":false,\"stage\":\"no /dev/video0 and /dev/video1 after insmod\"}"
+}
+load_loopback
 say "v4l2loopback loaded: $(echo /dev/video*)"
 
 # Scenario 1: v4l2_feed writes the recording into /dev/video0, v4l2_grab reads it back from the same
 # device; the grabbed YUYV must be bit-exact what the sink encoded (/data/ref.yuyv, made on the host).
 basic() {
+    load_loopback
     rm -f /tmp/ready0
     v4l2_grab --device /dev/video0 --out /tmp/g0 --width $W --height $H --fps $FPS --buffers 4 \
         --frames $((K + PRIME)) --open-timeout 60 --first-timeout 60 --idle-timeout 5 \
@@ -56,7 +63,7 @@ basic() {
     BASIC_OK=false
     [ $frc = 0 ] && [ $grc = 0 ] && [ $crc = 0 ] && BASIC_OK=true
     BASIC="{\"ok\":$BASIC_OK,\"feed\":$(jline /tmp/feed0.out),\"grab\":$(jline /tmp/grab0.out),\"check\":$(jline /tmp/check0.out)"
-    [ $BASIC_OK = true ] || BASIC="$BASIC,\"rc\":[$frc,$grc,$crc],\"stderr\":$(cat /tmp/feed0.err /tmp/grab0.err /tmp/check0.err > /tmp/e0; jstr /tmp/e0 12)"
+    [ $BASIC_OK = true ] || BASIC="$BASIC,\"rc\":[$frc,$grc,$crc],\"stderr\":$(cat /tmp/feed0.err /tmp/grab0.err /tmp/check0.err | uniq -c > /tmp/e0; jstr /tmp/e0 12)"
     BASIC="$BASIC}"
 }
 
@@ -67,6 +74,7 @@ basic() {
 # starts the one upstream of it once it streams: feed primes video0, relay relays the priming frame
 # to video1, grab of video1 gets it and says ready, relay says ready, feed sends the frames.
 relay() {
+    load_loopback
     rm -f /tmp/ready1 /tmp/ready2
     v4l2_grab --device /dev/video1 --out /tmp/g2 --width $W --height $H --fps $FPS --buffers 4 \
         --frames $((K + PRIME)) --open-timeout 60 --first-timeout 60 --idle-timeout 5 \
@@ -98,8 +106,8 @@ relay() {
     # Every frame must come through: the PSNR check matched all K of them.
     [ $frc = 0 ] && [ $rrc = 0 ] && [ $grc = 0 ] && [ $crc = 0 ] \
         && grep -q "\"grabbed\":$K," /tmp/check2.out && RELAY_OK=true
-    RELAY="{\"ok\":$RELAY_OK,\"feed\":$(jline /tmp/feed2.out),\"relay\":$(jline /tmp/relay2.out),\"grab\":$(jline /tmp/grab2.out),\"check\":$(jline /tmp/check2.out | sed -e 's/"matched_to":\[[^]]*\],//' -e 's/"psnr_db":\[[^]]*\],//'),\"bit_exact\":$(jline /tmp/exact2.out | sed -n 's/.*"bit_exact":\([0-9]*\).*/\1/p')"
-    [ $RELAY_OK = true ] || RELAY="$RELAY,\"rc\":[$frc,$rrc,$grc,$crc],\"stderr\":$(cat /tmp/feed2.err /tmp/relay2.err /tmp/grab2.err /tmp/check2.err > /tmp/e2; jstr /tmp/e2 12)"
+    RELAY="{\"ok\":$RELAY_OK,\"feed\":$(jline /tmp/feed2.out),\"relay\":$(jline /tmp/relay2.out),\"grab\":$(jline /tmp/grab2.out),\"check\":$(jline /tmp/check2.out | sed -e 's/"matched_to":\[[^]]*\],//' -e 's/"psnr_db":\[[^]]*\],//'),\"bit_exact\":$(jline /tmp/exact2.out | sed -n 's/.*"bit_exact":\([0-9]*\).*/\1/p' | grep . || echo null)"
+    [ $RELAY_OK = true ] || RELAY="$RELAY,\"rc\":[$frc,$rrc,$grc,$crc],\"stderr\":$(cat /tmp/feed2.err /tmp/relay2.err /tmp/grab2.err /tmp/check2.err | uniq -c > /tmp/e2; jstr /tmp/e2 12)"
     RELAY="$RELAY}"
 }
 
@@ -112,6 +120,7 @@ full() {
         FULL_OK=true
         return
     fi
+    load_loopback
     rm -f /tmp/go1
     v4l2_grab --device /dev/video1 --out /tmp/g1 --width $W --height $H --fps $FPS --buffers 4 \
         --open-timeout 240 --first-timeout 240 --idle-timeout 15 >/tmp/grab1.out 2>/tmp/grab1.err &
@@ -151,14 +160,28 @@ full() {
     FULL_OK=false
     [ $frc = 0 ] && [ $grc = 0 ] && [ $crc = 0 ] && [ -n "$ACC" ] && FULL_OK=true
     FULL_JSON="{\"ok\":$FULL_OK,\"accounting\":\"$ACC\",\"process_rc\":$prc,\"feed\":$(jline /tmp/feed1.out),\"grab\":$(jline /tmp/grab1.out),\"check\":$(jline /tmp/check1.out)"
-    [ $FULL_OK = true ] || FULL_JSON="$FULL_JSON,\"rc\":[$frc,$prc,$grc,$crc],\"process_stderr\":$(jstr /tmp/process.err 12),\"stderr\":$(cat /tmp/feed1.err /tmp/grab1.err /tmp/check1.err > /tmp/e1; jstr /tmp/e1 12)"
+    [ $FULL_OK = true ] || FULL_JSON="$FULL_JSON,\"rc\":[$frc,$prc,$grc,$crc],\"process_stderr\":$(jstr /tmp/process.err 12),\"stderr\":$(cat /tmp/feed1.err /tmp/grab1.err /tmp/check1.err | uniq -c > /tmp/e1; jstr /tmp/e1 12)"
     FULL_JSON="$FULL_JSON}"
 }
 
+# A loopback reader more than two frames behind the writer skips ahead (the driver's sequence
+# numbers show it): on an emulated CPU a stall of 30 ms does that at 100 fps. A scenario that
+# failed only that way (frames missing, sequence gaps reported, nothing corrupted) runs again, up
+# to 3 times; the result says how many attempts it took.
+lagged() { # $1 = scenario's JSON: only missing frames that the driver says the reader skipped
+    echo "$1" | grep -q '"sequence_gaps":[1-9]' || return 1
+    echo "$1" | grep -q '"mismatched":[1-9]\|"duplicated":[1-9]\|"out_of_order":[1-9]\|"short_buffers":[1-9]\|"error":"' && return 1
+    echo "$1" | grep -q '"min_db":[0-3]\?[0-9]\.' && return 1
+    return 0
+}
 T0=$(cut -d' ' -f1 /proc/uptime)
-basic
+a=1; basic
+while [ $BASIC_OK != true ] && [ $a -lt 3 ] && lagged "$BASIC"; do say "basic: reader lagged, again"; a=$((a + 1)); basic; done
+BASIC="${BASIC%\}},\"attempts\":$a}"
 T1=$(cut -d' ' -f1 /proc/uptime)
-relay
+a=1; relay
+while [ $RELAY_OK != true ] && [ $a -lt 3 ] && lagged "$RELAY"; do say "relay: reader lagged, again"; a=$((a + 1)); relay; done
+RELAY="${RELAY%\}},\"attempts\":$a}"
 T2=$(cut -d' ' -f1 /proc/uptime)
 full
 T3=$(cut -d' ' -f1 /proc/uptime)
