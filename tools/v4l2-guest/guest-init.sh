@@ -11,7 +11,7 @@ mount -t devtmpfs dev /dev 2>/dev/null
 mount -t tmpfs tmp /tmp
 dmesg -n 1 2>/dev/null  # keep kernel messages off the console the result line goes to
 . /etc/relume.env
-export RUST_LOG=${RUST_LOG:-warn}
+export RUST_LOG=${RUST_LOG:-warn} NO_COLOR=1
 LOG=/tmp/guest.log
 say() { echo "relume-guest: $*" | tee -a $LOG >/dev/console; }
 
@@ -23,7 +23,7 @@ result() {
 }
 
 # One JSON string from a file's last lines (quotes and backslashes escaped, newlines as \n).
-jstr() { tail -n "${2:-8}" "$1" 2>/dev/null | sed -e 's/\\/\\\\/g' -e 's/"/\\"/g' -e 's/\t/ /g' | tr -d '\r' | awk 'BEGIN{ORS="\\n"}{print}' | sed 's/^/"/;s/$/"/'; }
+jstr() { tail -n "${2:-8}" "$1" 2>/dev/null | tr -d '\033' | sed -e 's/\\/\\\\/g' -e 's/"/\\"/g' -e 's/\t/ /g' | tr -d '\r' | awk 'BEGIN{ORS="\\n"}{print}' | sed 's/^/"/;s/$/"/'; }
 # A tool's one JSON line (its last stdout line that starts with `{`), or null.
 jline() { l=$(grep '^{' "$1" 2>/dev/null | tail -n 1); [ -n "$l" ] && echo "$l" || echo null; }
 
@@ -114,6 +114,7 @@ relay() {
 # Scenario 3: v4l2_feed → /dev/video0 → `relume process live.toml` (live V4L2 source, relight,
 # loopback sink) → /dev/video1 → v4l2_grab; the grab is compared with the same run done offline
 # on the host (/data/offline/*.png): PSNR ≥ 40 dB per frame, frames matched in order.
+# (relume is stopped with SIGINT 10 s after the feed ends, if its source has not ended it.)
 full() {
     if [ "$FULL" != available ]; then
         FULL_JSON="\"not available\""
@@ -152,6 +153,10 @@ full() {
     kill -INT $ppid 2>/dev/null
     wait $ppid
     prc=$?
+    # relume is done: the grab ends on its idle timeout, or never opened if relume wrote nothing.
+    n=0
+    while [ $n -lt 300 ] && kill -0 $gpid 2>/dev/null; do sleep 0.1; n=$((n + 1)); done
+    kill $gpid 2>/dev/null
     wait $gpid
     grc=$?
     v4l2_check psnr --grab /tmp/g1 --offline /data/offline --min-db 40 >/tmp/check1.out 2>/tmp/check1.err

@@ -10,8 +10,9 @@
 # 1 = the guest ran and a check failed (or the project's own build failed).
 #
 # Environment: V4L2_GUEST_TIMEOUT (s, whole boot, default 300), V4L2_GUEST_FRAMES (default 210),
-# V4L2_GUEST_EXCLUSIVE_CAPS (0|1, default 0), V4L2_GUEST_RELAY_FPS (pass-through scenario, default 25), V4L2_GUEST_WORK (work dir, default
-# target/v4l2-guest), V4L2_GUEST_KERNEL (e.g. 6.1.0-58-amd64; default: what linux-headers-amd64
+# V4L2_GUEST_PHASE (the live run's demux.phase, default signature), V4L2_GUEST_EXCLUSIVE_CAPS (0|1, default 0), V4L2_GUEST_RELAY_FPS (pass-through scenario, default 25), V4L2_GUEST_WORK (work dir, default
+# target/v4l2-guest), V4L2_GUEST_RELUME (a relume binary built with --features v4l2 to use instead
+# of building one), V4L2_GUEST_KERNEL (e.g. 6.1.0-58-amd64; default: what linux-headers-amd64
 # depends on).
 set -uo pipefail
 cd "$(dirname "$0")/../.."
@@ -24,6 +25,9 @@ TIMEOUT=${V4L2_GUEST_TIMEOUT:-300}
 K=${V4L2_GUEST_FRAMES:-210}
 EXCL=${V4L2_GUEST_EXCLUSIVE_CAPS:-0}
 W=64; H=64; FPS=100; PRIME=1
+# The demuxer's phase lock for the unlabelled live stream. `tracking` never locks on this 9+11
+# capture (offline from the recording too: 210 frames rejected, 0 steps); `signature` does.
+PHASE=${V4L2_GUEST_PHASE:-signature}
 
 skip() {
     echo
@@ -72,15 +76,19 @@ LOOP_KO=$(find_ko v4l2loopback)
 # --- 2. the project's binaries -----------------------------------------------------------------
 step "cargo build (examples, relume) with --features v4l2"
 cargo build --release --features v4l2 -p relume-pipeline --examples || fail "cargo build of the V4L2 examples failed"
-cargo build --release --features v4l2 || fail "cargo build of relume --features v4l2 failed"
 BIN=$ROOT/target/release
 EX=$BIN/examples
+RELUME=${V4L2_GUEST_RELUME:-}
+if [ -z "$RELUME" ]; then
+    cargo build --release --features v4l2 || fail "cargo build of relume --features v4l2 failed"
+    RELUME=$BIN/relume
+fi
 
 # --- 3. data made on the host ------------------------------------------------------------------
 step "recording, reference, offline run"
 rm -rf "$WORK"; mkdir -p "$WORK/data"
 sed -e "s/^width = .*/width = $W/" -e "s/^height = .*/height = $H/" configs/scenes/head.toml >"$WORK/head-$W.toml"
-"$BIN/relume" capture --scene "$WORK/head-$W.toml" --stage ls253 --conditions 9+11 --frames "$K" \
+"$RELUME" capture --scene "$WORK/head-$W.toml" --stage ls253 --conditions 9+11 --frames "$K" \
     --fps "$FPS" --tracking-period 21 --no-exr --out "$WORK/data/rec" >"$WORK/capture.log" 2>&1 \
     || { tail "$WORK/capture.log"; fail "relume capture failed"; }
 # The YUYV bytes the loopback sink sends for each frame: what the grab must get back.
@@ -103,7 +111,7 @@ stage = "ls253"
 conditions = "9+11"
 [demux]
 mode = "block"
-phase = "tracking"
+phase = "$PHASE"
 [output]
 sink = "$2"
 mode = "live"
@@ -111,7 +119,7 @@ EOF
 }
 live_toml /dev/video0 v4l2:/dev/video1 >"$WORK/data/live.toml"
 live_toml /dev/relume-probe-video "png:$WORK/probe" >"$WORK/probe.toml"
-timeout 60 "$BIN/relume" process "$WORK/probe.toml" >"$WORK/probe.log" 2>&1
+timeout 60 "$RELUME" process "$WORK/probe.toml" >"$WORK/probe.log" 2>&1
 if grep -q "relume-probe-video" "$WORK/probe.log"; then
     FULL=available
     cat >"$WORK/offline.toml" <<EOF
@@ -123,12 +131,12 @@ stage = "ls253"
 conditions = "9+11"
 [demux]
 mode = "block"
-phase = "tracking"
+phase = "$PHASE"
 [output]
 sink = "png:$WORK/data/offline"
 mode = "offline"
 EOF
-    "$BIN/relume" process "$WORK/offline.toml" >"$WORK/offline.log" 2>&1 \
+    "$RELUME" process "$WORK/offline.toml" >"$WORK/offline.log" 2>&1 \
         || { tail "$WORK/offline.log"; fail "the offline reference run failed"; }
 else
     FULL="not available: $( (grep -m1 'unknown field' "$WORK/probe.log" || grep -m1 -i 'error' "$WORK/probe.log") | tr -d '"`' | cut -c1-200)"
@@ -155,8 +163,9 @@ deps=$(grep "v4l2loopback.ko" "$MODDIR/modules.dep" | cut -d: -f2)
 for d in $deps; do
     case "$(basename "$d")" in mc.ko*|videodev.ko*) ;; *) fail "v4l2loopback depends on $d, which the guest does not load" ;; esac
 done
-for b in "$EX/v4l2_feed" "$EX/v4l2_grab" "$EX/v4l2_relay" "$EX/v4l2_check" "$BIN/relume"; do
-    strip -o "$R/bin/$(basename "$b")" "$b" || cp "$b" "$R/bin/"
+for b in "$EX/v4l2_feed" "$EX/v4l2_grab" "$EX/v4l2_relay" "$EX/v4l2_check" "$RELUME"; do
+    n=$(basename "$b"); [ "$b" = "$RELUME" ] && n=relume
+    strip -o "$R/bin/$n" "$b" || cp "$b" "$R/bin/$n"
     ldd "$b" | grep -o '/[^ ]*' | while read -r lib; do
         mkdir -p "$R$(dirname "$lib")"; cp -L "$lib" "$R$lib"
     done
