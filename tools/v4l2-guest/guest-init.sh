@@ -1,7 +1,7 @@
 #!/bin/busybox sh
 # /init of the V4L2 test guest (see README.md): loads v4l2loopback, runs the scenarios, prints ONE
 # line `RELUME-V4L2-RESULT {json}` on the console and powers off. Settings come from /etc/relume.env
-# (written by run.sh): K (frames), PRIME, W, H, FPS, EXCL (exclusive_caps), FULL (`available` or
+# (written by run.sh): K (frames), PRIME, W, H, FPS, RELAY_FPS, EXCL (exclusive_caps), FULL (`available` or
 # why not).
 /bin/busybox --install -s /bin
 export PATH=/bin
