@@ -447,8 +447,7 @@ mod v4l2_capture {
     /// at camera rates, and more in an emulated guest).
     #[inline]
     fn to_linear(lut: &[f32], v: f32) -> f32 {
-        // max/min rather than clamp: NaN goes to 0.
-        let x = v.max(0.0).min(1.0) * LUT_STEPS as f32;
+        let x = if v.is_nan() { 0.0 } else { v.clamp(0.0, 1.0) } * LUT_STEPS as f32;
         let i = (x as usize).min(LUT_STEPS);
         let f = x - i as f32;
         lut[i] + f * (lut[i + 1] - lut[i])
