@@ -161,7 +161,7 @@ full() {
     grc=$?
     v4l2_check psnr --grab /tmp/g1 --offline /data/offline --min-db 40 >/tmp/check1.out 2>/tmp/check1.err
     crc=$?
-    ACC=$(grep -h '^frames: input' /tmp/process.err /tmp/process.out | tail -n 1)
+    ACC=$(grep -h '^frames: ' /tmp/process.err /tmp/process.out | tail -n 1)
     FULL_OK=false
     [ $frc = 0 ] && [ $grc = 0 ] && [ $crc = 0 ] && [ -n "$ACC" ] && FULL_OK=true
     FULL_JSON="{\"ok\":$FULL_OK,\"accounting\":\"$ACC\",\"process_rc\":$prc,\"feed\":$(jline /tmp/feed1.out),\"grab\":$(jline /tmp/grab1.out),\"check\":$(jline /tmp/check1.out)"
