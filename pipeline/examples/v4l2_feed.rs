@@ -5,7 +5,8 @@
 //! ```text
 //! v4l2_feed --recording DIR --device /dev/video0 [--frames K] [--fps F]
 //!           [--prime N --wait-for FILE [--wait-timeout S]] [--reference OUT.yuyv]
-//! v4l2_feed --recording DIR --encode-only --reference OUT.yuyv [--frames K]
+//! v4l2_feed --recording DIR --encode-only [--reference OUT.yuyv] [--decoded-recording OUTDIR]
+//!           [--frames K]
 //! ```
 //!
 //! `--prime N` writes the first frame N times first (that fixes the device's format, so a reader
@@ -13,21 +14,42 @@
 //! before the K frames; the driver numbers the writes, so frame k has sequence N + k.
 //! `--reference` writes the YUYV bytes the sink encodes for the K frames, back to back: with
 //! `--encode-only` no device is needed (the host makes the expected bytes for the guest test).
+//! `--decoded-recording` writes a recording (fast form) of those bytes as the capture source
+//! decodes them (`yuyv_to_linear`): what a live run reading the device gets, for the offline run
+//! to compare the live run with.
 //! Prints one JSON line with what was written.
 
 #[path = "v4l2_util/mod.rs"]
 mod util;
 
 use relume_pipeline::image::{BufferPool, Image, Layout};
-use relume_pipeline::recording::{Recording, ReplayForm};
+use relume_pipeline::recording::{Recording, RecordingMeta, RecordingWriter, ReplayForm};
 use relume_pipeline::sink::{open_sink, Display8, Encode8, OutputFrame};
+#[cfg(feature = "v4l2")]
+use relume_pipeline::source::{yuyv_to_linear, YuyvLayout};
 use std::io::Write;
 use std::path::Path;
 use std::time::{Duration, Instant};
 
+/// Without the feature there is no capture decoder to model; `--decoded-recording` then fails.
+#[cfg(not(feature = "v4l2"))]
+#[derive(Clone, Copy)]
+struct YuyvLayout;
+#[cfg(not(feature = "v4l2"))]
+impl YuyvLayout {
+    fn packed(_: usize, _: usize) -> Result<Self, String> {
+        Ok(Self)
+    }
+}
+#[cfg(not(feature = "v4l2"))]
+fn yuyv_to_linear(_: &[u8], _: YuyvLayout, _: &mut Image<half::f16>) -> Result<(), String> {
+    Err("--decoded-recording needs --features v4l2".into())
+}
+
 const USAGE: &str =
     "--recording DIR (--device /dev/videoN | --encode-only) [--frames K] [--fps F] \
-                     [--prime N --wait-for FILE [--wait-timeout S]] [--reference OUT.yuyv]";
+                     [--prime N --wait-for FILE [--wait-timeout S]] [--reference OUT.yuyv] \
+                     [--decoded-recording OUTDIR]";
 
 fn main() {
     let a = util::Args::parse("v4l2_feed", USAGE, &["encode-only"]);
@@ -64,6 +86,27 @@ fn feed(a: &util::Args) -> Result<(), String> {
         )),
         None => None,
     };
+    // The frames as a camera source decodes what the sink sent: the input of a live run.
+    let mut decoded = match a.opt("decoded-recording") {
+        Some(d) => Some(
+            RecordingWriter::create(
+                d,
+                RecordingMeta {
+                    width: m.width,
+                    height: m.height,
+                    fps: m.fps,
+                    conditions: m.conditions.iter().map(|c| c.name.clone()).collect(),
+                    tracking_period: m.tracking_period,
+                    write_exr: false,
+                    write_fast: true,
+                },
+            )
+            .map_err(|e| format!("{d}: {e}"))?,
+        ),
+        None => None,
+    };
+    let yuyv_layout = YuyvLayout::packed(w, h)?;
+    let mut dec = Image::<half::f16>::new(w, h, Layout::Planar);
     let (mut rgb, mut yuyv) = (Vec::new(), Vec::new());
     let mut sink = if encode_only {
         None
@@ -118,9 +161,16 @@ fn feed(a: &util::Args) -> Result<(), String> {
     let mut late_frames = 0u64;
     for i in 0..k {
         load(i, &mut img)?;
-        if let Some(r) = reference.as_mut() {
+        if reference.is_some() || decoded.is_some() {
             util::encode_like_sink(&enc, &img, &mut rgb, &mut yuyv);
+        }
+        if let Some(r) = reference.as_mut() {
             r.write_all(&yuyv).map_err(|e| e.to_string())?;
+        }
+        if let Some(d) = decoded.as_mut() {
+            yuyv_to_linear(&yuyv, yuyv_layout, &mut dec).map_err(|e| e.to_string())?;
+            let meta = rec.frame_meta(i).ok_or("frame meta")?;
+            d.push(&meta, &dec).map_err(|e| e.to_string())?;
         }
         if sink.is_some() {
             let now = Instant::now();
@@ -144,6 +194,9 @@ fn feed(a: &util::Args) -> Result<(), String> {
     }
     if let Some(mut r) = reference {
         r.flush().map_err(|e| e.to_string())?;
+    }
+    if let Some(d) = decoded {
+        d.finish().map_err(|e| e.to_string())?;
     }
     println!(
         "{}",

@@ -113,7 +113,8 @@ relay() {
 
 # Scenario 3: v4l2_feed → /dev/video0 → `relume process live.toml` (live V4L2 source, relight,
 # loopback sink) → /dev/video1 → v4l2_grab; the grab is compared with the same run done offline
-# on the host (/data/offline/*.png): PSNR ≥ 40 dB per frame, frames matched in order.
+# on the host from the frames as the device delivered them (/data/offline/*.png): PSNR ≥ 40 dB per
+# frame, frames matched in order; and, for the record, with the run from the original recording.
 # (relume is stopped with SIGINT 10 s after the feed ends, if its source has not ended it.)
 full() {
     if [ "$FULL" != available ]; then
@@ -126,7 +127,7 @@ full() {
     v4l2_grab --device /dev/video1 --out /tmp/g1 --width $W --height $H --fps $FPS --buffers 4 \
         --open-timeout 240 --first-timeout 240 --idle-timeout 15 >/tmp/grab1.out 2>/tmp/grab1.err &
     gpid=$!
-    v4l2_feed --recording /data/rec --device /dev/video0 --frames $K --prime $PRIME \
+    v4l2_feed --recording /data/rec --device /dev/video0 --frames $K --prime $PRIME --fps ${FULL_FPS:-$FPS} \
         --wait-for /tmp/go1 --wait-timeout 240 >/tmp/feed1.out 2>/tmp/feed1.err &
     fpid=$!
     # A reader can set its format only once the writer has primed the device: wait for the
@@ -161,10 +162,11 @@ full() {
     grc=$?
     v4l2_check psnr --grab /tmp/g1 --offline /data/offline --min-db 40 >/tmp/check1.out 2>/tmp/check1.err
     crc=$?
+    v4l2_check psnr --grab /tmp/g1 --offline /data/offline-original --min-db 0 >/tmp/check1o.out 2>/dev/null
     ACC=$(grep -h '^frames: ' /tmp/process.err /tmp/process.out | tail -n 1)
     FULL_OK=false
     [ $frc = 0 ] && [ $grc = 0 ] && [ $crc = 0 ] && [ -n "$ACC" ] && FULL_OK=true
-    FULL_JSON="{\"ok\":$FULL_OK,\"accounting\":\"$ACC\",\"process_rc\":$prc,\"feed\":$(jline /tmp/feed1.out),\"grab\":$(jline /tmp/grab1.out),\"check\":$(jline /tmp/check1.out)"
+    FULL_JSON="{\"ok\":$FULL_OK,\"accounting\":\"$ACC\",\"process_rc\":$prc,\"feed\":$(jline /tmp/feed1.out),\"grab\":$(jline /tmp/grab1.out),\"check\":$(jline /tmp/check1.out),\"vs_original_recording\":$(jline /tmp/check1o.out | sed -e 's/"matched_to":\[[^]]*\],//')"
     [ $FULL_OK = true ] || FULL_JSON="$FULL_JSON,\"rc\":[$frc,$prc,$grc,$crc],\"process_stderr\":$(jstr /tmp/process.err 12),\"stderr\":$(cat /tmp/feed1.err /tmp/grab1.err /tmp/check1.err | uniq -c > /tmp/e1; jstr /tmp/e1 12)"
     FULL_JSON="$FULL_JSON}"
 }

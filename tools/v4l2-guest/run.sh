@@ -10,7 +10,8 @@
 # 1 = the guest ran and a check failed (or the project's own build failed).
 #
 # Environment: V4L2_GUEST_TIMEOUT (s, whole boot, default 300), V4L2_GUEST_FRAMES (default 210),
-# V4L2_GUEST_PHASE (the live run's demux.phase, default signature), V4L2_GUEST_EXCLUSIVE_CAPS (0|1, default 0), V4L2_GUEST_RELAY_FPS (pass-through scenario, default 25), V4L2_GUEST_WORK (work dir, default
+# V4L2_GUEST_PHASE (the live run's demux.phase, default signature), V4L2_GUEST_EXCLUSIVE_CAPS (0|1, default 0), V4L2_GUEST_RELAY_FPS (pass-through scenario, default 25),
+# V4L2_GUEST_FULL_FPS (the rate the full scenario is fed at, default the capture's 100), V4L2_GUEST_WORK (work dir, default
 # target/v4l2-guest), V4L2_GUEST_RELUME (a relume binary built with --features v4l2 to use instead
 # of building one), V4L2_GUEST_KERNEL (e.g. 6.1.0-58-amd64; default: what linux-headers-amd64
 # depends on).
@@ -92,8 +93,10 @@ sed -e "s/^width = .*/width = $W/" -e "s/^height = .*/height = $H/" configs/scen
     --fps "$FPS" --tracking-period 21 --no-exr --out "$WORK/data/rec" >"$WORK/capture.log" 2>&1 \
     || { tail "$WORK/capture.log"; fail "relume capture failed"; }
 # The YUYV bytes the loopback sink sends for each frame: what the grab must get back.
+# And those bytes as the capture source decodes them: the frames a live run reading the device
+# gets (8-bit, chroma shared by pixel pairs), recorded for the offline run to start from.
 "$EX/v4l2_feed" --recording "$WORK/data/rec" --encode-only --frames "$K" --reference "$WORK/data/ref.yuyv" \
-    >/dev/null || fail "v4l2_feed --encode-only failed"
+    --decoded-recording "$WORK/decoded" >/dev/null || fail "v4l2_feed --encode-only failed"
 
 # The live run (the planned [source] device syntax) and, from the recording, the same run offline.
 live_toml() { # $1 = device, $2 = sink
@@ -122,9 +125,13 @@ live_toml /dev/relume-probe-video "png:$WORK/probe" >"$WORK/probe.toml"
 timeout 60 "$RELUME" process "$WORK/probe.toml" >"$WORK/probe.log" 2>&1
 if grep -q "relume-probe-video" "$WORK/probe.log"; then
     FULL=available
+    # The same run offline, from the recording as the device delivered it (the gate, PSNR >= 40 dB)
+    # and from the original linear recording (reported: 8-bit YUYV input costs ~40 dB by itself).
+    for which in decoded original; do
+    if [ $which = decoded ]; then src=$WORK/decoded; out=$WORK/data/offline; else src=$WORK/data/rec; out=$WORK/data/offline-original; fi
     cat >"$WORK/offline.toml" <<EOF
 [source]
-recording = "$WORK/data/rec"
+recording = "$src"
 strip_labels = true
 [basis]
 stage = "ls253"
@@ -133,11 +140,12 @@ conditions = "9+11"
 mode = "block"
 phase = "$PHASE"
 [output]
-sink = "png:$WORK/data/offline"
+sink = "png:$out"
 mode = "offline"
 EOF
-    "$RELUME" process "$WORK/offline.toml" >"$WORK/offline.log" 2>&1 \
-        || { tail "$WORK/offline.log"; fail "the offline reference run failed"; }
+    "$RELUME" process "$WORK/offline.toml" >"$WORK/offline-$which.log" 2>&1 \
+        || { tail "$WORK/offline-$which.log"; fail "the offline reference run ($which) failed"; }
+    done
 else
     FULL="not available: $( (grep -m1 'unknown field' "$WORK/probe.log" || grep -m1 -i 'error' "$WORK/probe.log") | tr -d '"`' | cut -c1-200)"
 fi
@@ -181,6 +189,7 @@ H=$H
 FPS=$FPS
 EXCL=$EXCL
 RELAY_FPS=${V4L2_GUEST_RELAY_FPS:-25}
+FULL_FPS=${V4L2_GUEST_FULL_FPS:-$FPS}
 FULL="$FULL"
 EOF
 (cd "$R" && find . | cpio -o -H newc --quiet | gzip -1) >"$WORK/initrd.gz" || fail "cpio failed"
