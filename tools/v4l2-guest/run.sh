@@ -26,6 +26,7 @@ TIMEOUT=${V4L2_GUEST_TIMEOUT:-300}
 K=${V4L2_GUEST_FRAMES:-210}
 EXCL=${V4L2_GUEST_EXCLUSIVE_CAPS:-0}
 W=64; H=64; FPS=100; PRIME=1
+mkdir -p "$ROOT/target"  # logs go there before cargo has made it (a fresh clone)
 # The demuxer's phase lock for the unlabelled live stream. `tracking` never locks on this 9+11
 # capture (offline from the recording too: 210 frames rejected, 0 steps); `signature` does.
 PHASE=${V4L2_GUEST_PHASE:-signature}
