@@ -78,7 +78,7 @@ LOOP_KO=$(find_ko v4l2loopback)
 # --- 2. the project's binaries -----------------------------------------------------------------
 step "cargo build (examples, relume) with --features v4l2"
 cargo build --release --features v4l2 -p relume-pipeline --examples || fail "cargo build of the V4L2 examples failed"
-BIN=$ROOT/target/release
+BIN=${CARGO_TARGET_DIR:-$ROOT/target}/release
 EX=$BIN/examples
 RELUME=${V4L2_GUEST_RELUME:-}
 if [ -z "$RELUME" ]; then
