@@ -27,6 +27,7 @@ fn issue_13_every_closed_choice_names_key_value_and_choices() {
         ("demux", "mode", &["block", "sliding"]),
         ("demux", "policy", &["skip", "reuse"]),
         ("demux", "phase", &["labels", "tracking", "signature"]),
+        ("demux", "gaps", &["index-and-time", "index"]),
         ("fit", "objective", &["em", "diffuse", "glossy"]),
         ("fit", "temporal", &["none", "causal", "smoother"]),
         ("output", "mode", &["offline", "live"]),

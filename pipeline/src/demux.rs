@@ -96,6 +96,11 @@ pub struct DemuxConfig {
     pub max_reuse_cycles: u32,
     /// Luminance is averaged over every `luminance_stride`-th pixel in x and y (phase lock only).
     pub luminance_stride: usize,
+    /// Whether a timestamp jump larger than the indices explain counts as a gap (it always counts
+    /// as a timestamp anomaly). True for a camera with a hardware clock and for recordings; false
+    /// where timestamps are taken when a frame is *written* (v4l2loopback stamps each `write()`),
+    /// so a late writer would look like lost frames and break the lock.
+    pub gaps_from_timestamps: bool,
 }
 
 impl DemuxConfig {
@@ -110,6 +115,7 @@ impl DemuxConfig {
             phase: PhaseSource::Labels,
             max_reuse_cycles: 1,
             luminance_stride: 4,
+            gaps_from_timestamps: true,
         }
     }
 
@@ -518,8 +524,12 @@ impl Demuxer {
                     self.stats.timestamp_anomalies += 1;
                     debug!(frame = i, dt, "demux: timestamp disagrees with index");
                 }
-                if di > 1 || by_time > di {
-                    let missing = (di - 1).max(by_time.saturating_sub(1));
+                if di > 1 || (self.cfg.gaps_from_timestamps && by_time > di) {
+                    let missing = if self.cfg.gaps_from_timestamps {
+                        (di - 1).max(by_time.saturating_sub(1))
+                    } else {
+                        di - 1
+                    };
                     self.stats.gaps += 1;
                     self.stats.missing_frames += missing;
                     gap = true;

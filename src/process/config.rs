@@ -98,6 +98,19 @@ choice!(
 );
 
 choice!(
+    /// `[demux] gaps`: what reveals a lost frame.
+    GapsCfg {
+        /// An index jump, or a timestamp jump larger than the indices explain (a camera with a
+        /// hardware clock, a recording).
+        #[default]
+        IndexAndTime,
+        /// Only an index jump (the driver's sequence number): for sources whose timestamps are
+        /// taken when a frame is written, such as a v4l2loopback device fed by software.
+        Index,
+    }
+);
+
+choice!(
     /// `[source] form`: which copy of a recording to replay.
     FormCfg {
         /// The fast file when present, else the EXR frames.
@@ -113,8 +126,9 @@ choice!(
 choice!(
     /// `[source] pixel_format`: what a V4L2 camera delivers.
     PixelFormat {
-        /// Packed 4:2:2 Y'CbCr, 8 bits (BT.709, limited range, sRGB transfer).
+        /// Packed 4:2:2 Y'CbCr, 8 bits (BT.709, limited range, sRGB transfer); also `"YUYV"`.
         #[default]
+        #[serde(alias = "YUYV")]
         Yuyv,
     }
 );
@@ -208,6 +222,9 @@ pub struct SourceCfg {
     pub tracking_period: Option<u32>,
     /// Device: stop after this many frames (default: until stopped).
     pub frames: Option<u64>,
+    /// Device: a camera that delivers no frame for this many seconds ends the stream, and the run
+    /// finishes normally (default: wait for ever; stop with Ctrl-C).
+    pub timeout_s: Option<f64>,
     /// Recording: faults injected into the replay, to test a setup's phase lock and drop
     /// handling (`[source.faults]`).
     #[serde(default)]
@@ -277,6 +294,7 @@ pub struct DeviceSpec {
     pub buffers: u32,
     pub tracking_period: Option<u32>,
     pub frames: Option<u64>,
+    pub timeout: Option<std::time::Duration>,
 }
 
 /// How frames become time steps.
@@ -291,6 +309,8 @@ pub struct DemuxCfg {
     pub phase: PhaseCfg,
     #[serde(default = "one")]
     pub max_reuse_cycles: u32,
+    #[serde(default)]
+    pub gaps: GapsCfg,
 }
 
 fn one() -> u32 {
@@ -304,6 +324,7 @@ impl Default for DemuxCfg {
             policy: GapCfg::default(),
             phase: PhaseCfg::default(),
             max_reuse_cycles: 1,
+            gaps: GapsCfg::default(),
         }
     }
 }
@@ -618,6 +639,7 @@ impl RunFile {
                 buffers: s.buffers.unwrap_or(4),
                 tracking_period: s.tracking_period,
                 frames: s.frames,
+                timeout: s.timeout_s.map(std::time::Duration::from_secs_f64),
             }),
             _ => panic!("source_spec on an unvalidated run file"),
         }
@@ -726,6 +748,7 @@ impl RunFile {
                     ("source.buffers", s.buffers.is_some()),
                     ("source.tracking_period", s.tracking_period.is_some()),
                     ("source.frames", s.frames.is_some()),
+                    ("source.timeout_s", s.timeout_s.is_some()),
                 ];
                 if let Some((k, _)) = device_keys.iter().find(|(_, set)| *set) {
                     return bad(k, "(with source.recording)".into(), "only with source.device (a recording's manifest gives it)");
@@ -759,6 +782,11 @@ impl RunFile {
                 if let Some(b) = s.buffers {
                     if !(2..=32).contains(&b) {
                         return bad("source.buffers", b.to_string(), "2..=32");
+                    }
+                }
+                if let Some(t) = s.timeout_s {
+                    if !(t.is_finite() && t > 0.0 && t <= 3600.0) {
+                        return bad("source.timeout_s", t.to_string(), "seconds, 0 < t <= 3600");
                     }
                 }
                 if s.frames == Some(0) {

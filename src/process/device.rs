@@ -14,21 +14,19 @@ use relume_pipeline::source::Source;
 #[cfg(feature = "v4l2")]
 pub(super) fn open(d: &DeviceSpec, conditions: usize) -> Result<Box<dyn Source>> {
     use relume_pipeline::image::BufferPool;
-    use relume_pipeline::source::V4l2Source;
-    let src = V4l2Source::open(
-        &d.device,
-        d.width,
-        d.height,
-        d.fps,
-        BufferPool::new(4 * conditions + 8),
-    )?;
-    Ok(match d.frames {
-        Some(k) => Box::new(Limit {
-            inner: src,
-            left: k,
-        }),
-        None => Box::new(src),
-    })
+    use relume_pipeline::source::{V4l2Config, V4l2Source};
+    let config = V4l2Config {
+        buffers: d.buffers,
+        timeout: d.timeout,
+        ..V4l2Config::new(d.width, d.height, d.fps)
+    };
+    let src = V4l2Source::open_with(&d.device, &config, BufferPool::new(4 * conditions + 8))?;
+    Ok(Box::new(Camera {
+        inner: src,
+        left: d.frames,
+        timeout: d.timeout,
+        last: std::time::Instant::now(),
+    }))
 }
 
 #[cfg(not(feature = "v4l2"))]
@@ -39,15 +37,18 @@ pub(super) fn open(d: &DeviceSpec, _conditions: usize) -> Result<Box<dyn Source>
     )
 }
 
-/// A source that ends after `left` frames.
+/// A camera as a run's source: ends after `left` frames, or when no frame has arrived for
+/// `timeout` (the performance is over: the run finishes normally, with its summary).
 #[cfg(feature = "v4l2")]
-struct Limit<S> {
+struct Camera<S> {
     inner: S,
-    left: u64,
+    left: Option<u64>,
+    timeout: Option<std::time::Duration>,
+    last: std::time::Instant,
 }
 
 #[cfg(feature = "v4l2")]
-impl<S: Source> Source for Limit<S> {
+impl<S: Source> Source for Camera<S> {
     fn info(&self) -> relume_pipeline::source::SourceInfo {
         self.inner.info()
     }
@@ -57,10 +58,20 @@ impl<S: Source> Source for Limit<S> {
         Option<(relume_pipeline::FrameMeta, relume_pipeline::Frame)>,
         relume_pipeline::source::SourceError,
     > {
-        if self.left == 0 {
+        if self.left == Some(0) {
             return Ok(None);
         }
-        self.left -= 1;
-        self.inner.next_frame()
+        match self.inner.next_frame() {
+            Ok(Some(f)) => {
+                self.left = self.left.map(|k| k - 1);
+                self.last = std::time::Instant::now();
+                Ok(Some(f))
+            }
+            Err(_) if self.timeout.is_some_and(|t| self.last.elapsed() >= t) => {
+                tracing::info!("camera: no frame for the timeout, end of stream");
+                Ok(None)
+            }
+            other => other,
+        }
     }
 }

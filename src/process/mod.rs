@@ -14,7 +14,7 @@ pub mod processor;
 pub mod track;
 
 pub use config::{
-    Assembly, BasisCfg, DemuxCfg, DeviceSpec, EnvCfg, FitCfg, FormCfg, GapCfg, OutputCfg, PhaseCfg,
+    Assembly, BasisCfg, DemuxCfg, DeviceSpec, EnvCfg, FitCfg, FormCfg, GapCfg, GapsCfg, OutputCfg, PhaseCfg,
     PixelFormat, RunFile, RunFileError, RunModeCfg, SequenceEntry, SourceCfg, SourceSpec, Temporal,
 };
 pub use plan::{CaptureBasis, RunPlan, Schedule};

@@ -281,6 +281,7 @@ fn demux_config(
     demux.mode = DemuxMode::from(run.demux.mode);
     demux.policy = run.demux.policy.into();
     demux.max_reuse_cycles = run.demux.max_reuse_cycles;
+    demux.gaps_from_timestamps = run.demux.gaps == super::config::GapsCfg::IndexAndTime;
     let brightness = slot_brightness(cb, stage, &demux);
     demux.phase = match run.demux.phase {
         PhaseCfg::Labels => PhaseSource::Labels,

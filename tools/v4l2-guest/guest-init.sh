@@ -152,6 +152,10 @@ full() {
     n=0
     while [ $n -lt 100 ] && kill -0 $ppid 2>/dev/null; do sleep 0.1; n=$((n + 1)); done
     kill -INT $ppid 2>/dev/null
+    # A source blocked in a dequeue sees the stop only when its timeout fires: give it that long.
+    n=0
+    while [ $n -lt 400 ] && kill -0 $ppid 2>/dev/null; do sleep 0.1; n=$((n + 1)); done
+    kill -KILL $ppid 2>/dev/null
     wait $ppid
     prc=$?
     # relume is done: the grab ends on its idle timeout, or never opened if relume wrote nothing.
@@ -165,7 +169,7 @@ full() {
     v4l2_check psnr --grab /tmp/g1 --offline /data/offline-original --min-db 0 >/tmp/check1o.out 2>/dev/null
     ACC=$(grep -h '^frames: ' /tmp/process.err /tmp/process.out | tail -n 1)
     FULL_OK=false
-    [ $frc = 0 ] && [ $grc = 0 ] && [ $crc = 0 ] && [ -n "$ACC" ] && FULL_OK=true
+    [ $frc = 0 ] && [ $prc = 0 ] && [ $grc = 0 ] && [ $crc = 0 ] && [ -n "$ACC" ] && FULL_OK=true
     FULL_JSON="{\"ok\":$FULL_OK,\"accounting\":\"$ACC\",\"process_rc\":$prc,\"feed\":$(jline /tmp/feed1.out),\"grab\":$(jline /tmp/grab1.out),\"check\":$(jline /tmp/check1.out),\"vs_original_recording\":$(jline /tmp/check1o.out | sed -e 's/"matched_to":\[[^]]*\],//')"
     [ $FULL_OK = true ] || FULL_JSON="$FULL_JSON,\"rc\":[$frc,$prc,$grc,$crc],\"process_stderr\":$(jstr /tmp/process.err 12),\"stderr\":$(cat /tmp/feed1.err /tmp/grab1.err /tmp/check1.err | uniq -c > /tmp/e1; jstr /tmp/e1 12)"
     FULL_JSON="$FULL_JSON}"

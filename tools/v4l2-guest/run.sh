@@ -29,7 +29,7 @@ W=64; H=64; FPS=100; PRIME=1
 mkdir -p "$ROOT/target"  # logs go there before cargo has made it (a fresh clone)
 # The demuxer's phase lock for the unlabelled live stream. `tracking` never locks on this 9+11
 # capture (offline from the recording too: 210 frames rejected, 0 steps); `signature` does.
-PHASE=${V4L2_GUEST_PHASE:-signature}
+PHASE=${V4L2_GUEST_PHASE:-tracking}
 
 skip() {
     echo
@@ -110,12 +110,16 @@ height = $H
 fps = $FPS
 buffers = 4
 tracking_period = 21
+frames = $K
+timeout_s = 30
 [basis]
 stage = "ls253"
 conditions = "9+11"
 [demux]
 mode = "block"
 phase = "$PHASE"
+# v4l2loopback stamps a frame when it is written: only the driver's sequence reveals a lost frame.
+gaps = "index"
 [output]
 sink = "$2"
 mode = "live"
