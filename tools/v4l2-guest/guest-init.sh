@@ -168,9 +168,13 @@ full() {
     crc=$?
     v4l2_check psnr --grab /tmp/g1 --offline /data/offline-original --min-db 0 >/tmp/check1o.out 2>/dev/null
     ACC=$(grep -h '^frames: ' /tmp/process.err /tmp/process.out | tail -n 1)
+    # Every frame relume wrote reached the reader: its summary's `N out` is the grab's count.
+    OUT=$(grep -h -m1 '^steps: *[0-9]* out' /tmp/process.err /tmp/process.out | sed -e 's/^steps: *\([0-9]*\) out.*/\1/')
+    GOT=$(grep -o '"frames":[0-9]*' /tmp/grab1.out | head -n 1 | cut -d: -f2)
     FULL_OK=false
-    [ $frc = 0 ] && [ $prc = 0 ] && [ $grc = 0 ] && [ $crc = 0 ] && [ -n "$ACC" ] && FULL_OK=true
-    FULL_JSON="{\"ok\":$FULL_OK,\"accounting\":\"$ACC\",\"process_rc\":$prc,\"feed\":$(jline /tmp/feed1.out),\"grab\":$(jline /tmp/grab1.out),\"check\":$(jline /tmp/check1.out),\"vs_original_recording\":$(jline /tmp/check1o.out | sed -e 's/"matched_to":\[[^]]*\],//')"
+    [ $frc = 0 ] && [ $prc = 0 ] && [ $grc = 0 ] && [ $crc = 0 ] && [ -n "$ACC" ] && [ -n "$OUT" ] \
+        && [ "$OUT" -gt 0 ] && [ "$OUT" = "$GOT" ] && FULL_OK=true
+    FULL_JSON="{\"ok\":$FULL_OK,\"accounting\":\"$ACC\",\"relume_out\":\"$OUT\",\"grabbed\":\"$GOT\",\"process_rc\":$prc,\"feed\":$(jline /tmp/feed1.out),\"grab\":$(jline /tmp/grab1.out),\"check\":$(jline /tmp/check1.out),\"vs_original_recording\":$(jline /tmp/check1o.out | sed -e 's/"matched_to":\[[^]]*\],//')"
     [ $FULL_OK = true ] || FULL_JSON="$FULL_JSON,\"rc\":[$frc,$prc,$grc,$crc],\"process_stderr\":$(jstr /tmp/process.err 12),\"stderr\":$(cat /tmp/feed1.err /tmp/grab1.err /tmp/check1.err | uniq -c > /tmp/e1; jstr /tmp/e1 12)"
     FULL_JSON="$FULL_JSON}"
 }

@@ -10,7 +10,7 @@
 # 1 = the guest ran and a check failed (or the project's own build failed).
 #
 # Environment: V4L2_GUEST_TIMEOUT (s, whole boot, default 300), V4L2_GUEST_FRAMES (default 210),
-# V4L2_GUEST_PHASE (the live run's demux.phase, default signature), V4L2_GUEST_EXCLUSIVE_CAPS (0|1, default 0), V4L2_GUEST_RELAY_FPS (pass-through scenario, default 25),
+# V4L2_GUEST_PHASE (the live run's demux.phase, default tracking), V4L2_GUEST_EXCLUSIVE_CAPS (0|1, default 0), V4L2_GUEST_RELAY_FPS (pass-through scenario, default 25),
 # V4L2_GUEST_FULL_FPS (the rate the full scenario is fed at, default the capture's 100), V4L2_GUEST_WORK (work dir, default
 # target/v4l2-guest), V4L2_GUEST_RELUME (a relume binary built with --features v4l2 to use instead
 # of building one), V4L2_GUEST_KERNEL (e.g. 6.1.0-58-amd64; default: what linux-headers-amd64
