@@ -17,6 +17,7 @@ pub struct StageMetrics {
     name: &'static str,
     items: AtomicU64,
     busy_ns: AtomicU64,
+    max_ns: AtomicU64,
 }
 
 impl StageMetrics {
@@ -25,6 +26,7 @@ impl StageMetrics {
             name,
             items: AtomicU64::new(0),
             busy_ns: AtomicU64::new(0),
+            max_ns: AtomicU64::new(0),
         }
     }
     /// Adds one item that took `d`.
@@ -32,6 +34,8 @@ impl StageMetrics {
         self.items.fetch_add(1, Ordering::Relaxed);
         self.busy_ns
             .fetch_add(d.as_nanos() as u64, Ordering::Relaxed);
+        self.max_ns
+            .fetch_max(d.as_nanos() as u64, Ordering::Relaxed);
     }
     /// Times `f` as one item.
     pub fn time<R>(&self, f: impl FnOnce() -> R) -> R {
@@ -189,6 +193,7 @@ impl Metrics {
                 } else {
                     0.0
                 },
+                max_ms: s.max_ns.load(Ordering::Relaxed) as f64 * 1e-6,
             }
         };
         let queue = |q: &QueueMetrics| QueueSummary {
@@ -240,6 +245,8 @@ pub struct StageSummary {
     pub mean_ms: f64,
     /// Busy time / (wall time × threads).
     pub utilisation: f64,
+    /// Longest time of one item, ms.
+    pub max_ms: f64,
 }
 
 /// One queue in a [`MetricsSummary`].

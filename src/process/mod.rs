@@ -14,8 +14,9 @@ pub mod processor;
 pub mod track;
 
 pub use config::{
-    Assembly, BasisCfg, DemuxCfg, DeviceSpec, EnvCfg, FitCfg, FormCfg, GapCfg, GapsCfg, OutputCfg, PhaseCfg,
-    PixelFormat, RunFile, RunFileError, RunModeCfg, SequenceEntry, SourceCfg, SourceSpec, Temporal,
+    Assembly, BasisCfg, DemuxCfg, DeviceSpec, EnvCfg, FitCfg, FormCfg, GapCfg, GapsCfg, OutputCfg,
+    PhaseCfg, PixelFormat, RunFile, RunFileError, RunModeCfg, SequenceEntry, SourceCfg, SourceSpec,
+    Temporal,
 };
 pub use plan::{CaptureBasis, RunPlan, Schedule};
 pub use processor::{FrameHook, LiveControls, RelumeProcessor, StepReport};
