@@ -519,14 +519,32 @@ fn key_at(text: &str, offset: usize) -> Option<String> {
     None
 }
 
+/// The error for a value out of range or inconsistent with another key.
+fn value_err(
+    path: &Path,
+    key: &'static str,
+    value: String,
+    allowed: &str,
+) -> Result<(), RunFileError> {
+    Err(RunFileError::Value {
+        path: path.into(),
+        key,
+        value,
+        allowed: allowed.into(),
+    })
+}
+
+/// Makes a relative path relative to `base` (the run file's directory).
+fn resolve(base: &Path, p: &mut PathBuf) {
+    if p.is_relative() {
+        *p = base.join(&*p);
+    }
+}
+
 /// Resolves a sink's relative file or directory against the run file's directory (not stdout, not
 /// a device).
 fn resolve_sink(s: &mut SinkSpec, base: &Path) {
-    let fix = |p: &mut PathBuf| {
-        if p.is_relative() {
-            *p = base.join(&*p);
-        }
-    };
+    let fix = |p: &mut PathBuf| resolve(base, p);
     match s {
         SinkSpec::Exr { dir, .. } | SinkSpec::Png { dir, .. } => fix(dir),
         SinkSpec::Y4m { path, .. } if path.as_os_str() != "-" => fix(path),
@@ -563,11 +581,7 @@ impl RunFile {
     }
 
     fn resolve_paths(&mut self, base: &Path) {
-        let fix = |p: &mut PathBuf| {
-            if p.is_relative() {
-                *p = base.join(&*p);
-            }
-        };
+        let fix = |p: &mut PathBuf| resolve(base, p);
         if let Some(p) = &mut self.source.recording {
             fix(p);
         }
@@ -650,14 +664,7 @@ impl RunFile {
     /// # Errors
     /// The first bad value, with its key and what is allowed.
     pub fn validate(&self, path: &Path) -> Result<(), RunFileError> {
-        let bad = |key: &'static str, value: String, allowed: &str| {
-            Err(RunFileError::Value {
-                path: path.into(),
-                key,
-                value,
-                allowed: allowed.into(),
-            })
-        };
+        let bad = |key, value, allowed: &str| value_err(path, key, value, allowed);
         self.validate_source(path)?;
         let f = &self.fit;
         if !(f.lambda >= 0.0 && f.lambda.is_finite()) {
@@ -716,14 +723,7 @@ impl RunFile {
 
     fn validate_source(&self, path: &Path) -> Result<(), RunFileError> {
         let s = &self.source;
-        let bad = |key: &'static str, value: String, allowed: &str| {
-            Err(RunFileError::Value {
-                path: path.into(),
-                key,
-                value,
-                allowed: allowed.into(),
-            })
-        };
+        let bad = |key, value, allowed: &str| value_err(path, key, value, allowed);
         match (&s.recording, &s.device) {
             (None, None) => {
                 return bad(
@@ -799,14 +799,7 @@ impl RunFile {
 
     fn validate_env(&self, path: &Path) -> Result<(), RunFileError> {
         let e = &self.env;
-        let bad = |key: &'static str, value: String, allowed: &str| {
-            Err(RunFileError::Value {
-                path: path.into(),
-                key,
-                value,
-                allowed: allowed.into(),
-            })
-        };
+        let bad = |key, value, allowed: &str| value_err(path, key, value, allowed);
         if !e.sequence.is_empty() && e.file.is_some() {
             return bad(
                 "env.file",

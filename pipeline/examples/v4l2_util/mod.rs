@@ -82,46 +82,8 @@ pub fn die(prog: &str, msg: &str) -> ! {
     std::process::exit(2)
 }
 
-/// BT.709 full-range Y'CbCr of sRGB-encoded values in [0, 1] — the loopback sink's formula.
-fn ycbcr(r: f32, g: f32, b: f32) -> (f32, f32, f32) {
-    let y = 0.2126 * r + 0.7152 * g + 0.0722 * b;
-    let cb = (b - y) / 1.8556 + 0.5;
-    let cr = (r - y) / 1.5748 + 0.5;
-    (y, cb, cr)
-}
-
-/// 8-bit sRGB (interleaved) → YUYV exactly as `relume_pipeline::sink::V4l2LoopbackSink` writes it
-/// (BT.709, limited range, chroma averaged over each pixel pair).
-// Keep in step with `v4l2_out` in pipeline/src/sink.rs; the guest test's bit-exact comparison
-// fails loudly if the two ever differ.
-pub fn rgb8_to_yuyv(rgb: &[u8], out: &mut Vec<u8>) {
-    out.clear();
-    let lim = |y: f32, c: bool| -> u8 {
-        if c {
-            (16.0 + 224.0 * y + 0.5).clamp(0.0, 255.0) as u8
-        } else {
-            (16.0 + 219.0 * y + 0.5).clamp(0.0, 255.0) as u8
-        }
-    };
-    for px in rgb.chunks_exact(6) {
-        let a = ycbcr(
-            px[0] as f32 / 255.0,
-            px[1] as f32 / 255.0,
-            px[2] as f32 / 255.0,
-        );
-        let b = ycbcr(
-            px[3] as f32 / 255.0,
-            px[4] as f32 / 255.0,
-            px[5] as f32 / 255.0,
-        );
-        out.extend_from_slice(&[
-            lim(a.0, false),
-            lim(0.5 * (a.1 + b.1), true),
-            lim(b.0, false),
-            lim(0.5 * (a.2 + b.2), true),
-        ]);
-    }
-}
+/// 8-bit sRGB (interleaved) → YUYV exactly as the loopback sink writes it (the sink's own encoder).
+pub use relume_pipeline::sink::rgb8_to_yuyv;
 
 /// A linear image → the YUYV bytes the loopback sink writes for it.
 pub fn encode_like_sink(enc: &Encode8, img: &Image<f32>, rgb: &mut Vec<u8>, out: &mut Vec<u8>) {

@@ -24,7 +24,7 @@ mod y4m;
 
 pub use self::exr::{rec709_chromaticities, ExrCompression, ExrSequenceSink};
 pub use collect::{CollectSink, Collected};
-pub use display::{srgb_encode, Display8, Encode8, ToneMap};
+pub use display::{rgb8_to_yuyv, srgb_encode, Display8, Encode8, ToneMap};
 pub use png::PngSequenceSink;
 pub use spec::{SinkSpec, SINK_SPEC_FORMS};
 #[cfg(feature = "v4l2")]

@@ -5,15 +5,6 @@ use super::{Display8, Encode8, OutputFrame, Sink, SinkError};
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
-/// BT.709 full-range Y'CbCr of sRGB-encoded values in [0, 1].
-#[inline]
-fn ycbcr(r: f32, g: f32, b: f32) -> (f32, f32, f32) {
-    let y = 0.2126 * r + 0.7152 * g + 0.0722 * b;
-    let cb = (b - y) / 1.8556 + 0.5;
-    let cr = (r - y) / 1.5748 + 0.5;
-    (y, cb, cr)
-}
-
 use v4l::video::Output;
 
 /// Writes frames to a v4l2loopback device (`/dev/videoN` opened as an output).
@@ -112,32 +103,7 @@ impl Sink for V4l2LoopbackSink {
             Some(_) => {}
         }
         self.display.to_rgb8(f.image, &mut self.rgb);
-        self.yuyv.clear();
-        let lim = |y: f32, c: bool| -> u8 {
-            if c {
-                (16.0 + 224.0 * y + 0.5).clamp(0.0, 255.0) as u8
-            } else {
-                (16.0 + 219.0 * y + 0.5).clamp(0.0, 255.0) as u8
-            }
-        };
-        for px in self.rgb.chunks_exact(6) {
-            let a = ycbcr(
-                px[0] as f32 / 255.0,
-                px[1] as f32 / 255.0,
-                px[2] as f32 / 255.0,
-            );
-            let b = ycbcr(
-                px[3] as f32 / 255.0,
-                px[4] as f32 / 255.0,
-                px[5] as f32 / 255.0,
-            );
-            self.yuyv.extend_from_slice(&[
-                lim(a.0, false),
-                lim(0.5 * (a.1 + b.1), true),
-                lim(b.0, false),
-                lim(0.5 * (a.2 + b.2), true),
-            ]);
-        }
+        super::rgb8_to_yuyv(&self.rgb, &mut self.yuyv);
         let device = self.device.clone();
         self.file
             .as_mut()
