@@ -78,7 +78,10 @@ fn issue_11_every_run_file_writes_frames_after_the_readme_captures() {
     for f in &files {
         let text = std::fs::read_to_string(f).unwrap();
         if text.contains("device = ") {
-            // A camera run: streamed through real V4L2 devices by tools/v4l2-guest (CI).
+            // A camera run (live-camera.toml) needs a camera: `issue_13_run_file_typed` checks it
+            // parses, and tools/v4l2-guest (CI) streams a run file of the same form (a `device`
+            // source, tracking lock, live mode, loopback sink) through real v4l2loopback devices,
+            // at 64×64 with block demux, which the emulated CPU can relight.
             continue;
         }
         let to_stdout = text.contains("sink = \"y4m:-\"");
