@@ -9,15 +9,11 @@ use std::path::PathBuf;
 
 fn env_path(name: &str) -> PathBuf {
     let here = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
-    [
-        here.join("tests/data/envmaps"),
-        here.join("../shared/envmaps"),
-        PathBuf::from("/work/shared/envmaps"),
-    ]
-    .into_iter()
-    .map(|d| d.join(format!("{name}.exr")))
-    .find(|p| p.exists())
-    .expect("shared EM")
+    // The repository's copies of the shared maps (provenance in tests/data/envmaps/README.md): a
+    // fresh clone has no ../shared beside it (issue 14).
+    let p = here.join("tests/data/envmaps/valid").join(format!("{name}.exr"));
+    assert!(p.exists(), "{} is missing from the repository", p.display());
+    p
 }
 
 #[test]

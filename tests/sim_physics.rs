@@ -183,15 +183,15 @@ fn lambert_sphere_under_order2_sh_em_matches_ramamoorthi_hanrahan() {
 
 fn envmap_paths() -> Vec<PathBuf> {
     let here = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
-    for dir in [
-        here.join("tests/data/envmaps"),
-        here.join("../shared/envmaps"),
-        PathBuf::from("/work/shared/envmaps"),
-    ] {
+    // The repository's copies of the shared maps (provenance in tests/data/envmaps/README.md): a
+    // fresh clone has no ../shared beside it (issue 14). `forest_dwab.exr` is the same map as
+    // `forest.exr` in another codec, so it is left out: the five maps of ../shared/envmaps.
+    for dir in [here.join("tests/data/envmaps/valid")] {
         let mut v: Vec<PathBuf> = std::fs::read_dir(&dir)
             .map(|it| {
                 it.filter_map(|e| e.ok().map(|e| e.path()))
                     .filter(|p| p.extension().is_some_and(|x| x == "exr"))
+                    .filter(|p| !p.to_string_lossy().ends_with("_dwab.exr"))
                     .collect()
             })
             .unwrap_or_default();
@@ -200,7 +200,7 @@ fn envmap_paths() -> Vec<PathBuf> {
             return v;
         }
     }
-    panic!("no shared EMs found (tests/data/envmaps, ../shared/envmaps, /work/shared/envmaps)");
+    panic!("no EMs found in tests/data/envmaps/valid");
 }
 
 /// SH-only relighting of `scene` under `env` with order 2 versus the ground truth: relative RMSE.
