@@ -1,8 +1,9 @@
 //! The control page in headless Chromium (driven over WebDriver by `chromedriver`): it loads,
 //! shows frames pushed over the WebSocket, a slider move changes the frames that follow (seen both
 //! in the page's own image and in the server's), and a screenshot is saved as
-//! `target/control-screenshot.png`. Skips with a printed reason when chromium or chromedriver is
-//! absent (CI installs Debian's `chromium` and `chromium-driver`).
+//! `target/control-screenshot.png`. It needs Debian's `chromium` and `chromium-driver`, which a fresh
+//! machine lacks, so it is `#[ignore]`d in the README's test command; `.ci/run` installs them, says
+//! so, and runs it with `--ignored`, where a missing browser is a failure, never a pass (issue 14).
 
 mod control_util;
 
@@ -108,11 +109,12 @@ return s / n;
 "#;
 
 #[test]
+#[ignore = "needs chromium + chromium-driver (apt-get install -y chromium chromium-driver); .ci/run runs it with --ignored"]
 fn a_slider_on_the_page_changes_the_frames_that_follow() {
-    if !Path::new(CHROMIUM).exists() || !Path::new(DRIVER).exists() {
-        println!("SKIPPED: {CHROMIUM} or {DRIVER} is absent (apt-get install -y chromium chromium-driver)");
-        return;
-    }
+    assert!(
+        Path::new(CHROMIUM).exists() && Path::new(DRIVER).exists(),
+        "{CHROMIUM} or {DRIVER} is absent (apt-get install -y chromium chromium-driver)"
+    );
     let st = state();
     let _fake = FakePipeline::start(st.clone());
     let srv = serve("127.0.0.1:0".parse().unwrap(), st.clone(), None).unwrap();
