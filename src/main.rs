@@ -249,10 +249,21 @@ enum Cmd {
     },
 }
 
+/// The most local lights `relume fit` takes.
+const MAX_LOCAL_LIGHTS: usize = 512;
+
 fn settings(a: &FitArgs) -> Result<FitSettings> {
     let (solver, objective) = (a.solver, a.objective);
     if a.sh_order > 8 {
         bail!("--sh-order {}: allowed range is 0..=8", a.sh_order);
+    }
+    // One light per photograph: a light stage has a few hundred LEDs (ls253: 253), and the fit's
+    // memory grows with the square of the lights times the working pixels.
+    if a.local_lights > MAX_LOCAL_LIGHTS {
+        bail!(
+            "--local-lights {}: allowed range is 0..={MAX_LOCAL_LIGHTS} (one photograph per light)",
+            a.local_lights
+        );
     }
     if !(a.width_deg > 0.0 && a.width_deg <= 180.0) {
         bail!("--width-deg {}: allowed range is (0, 180]", a.width_deg);

@@ -11,7 +11,9 @@ fn env_path(name: &str) -> PathBuf {
     let here = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
     // The repository's copies of the shared maps (provenance in tests/data/envmaps/README.md): a
     // fresh clone has no ../shared beside it (issue 14).
-    let p = here.join("tests/data/envmaps/valid").join(format!("{name}.exr"));
+    let p = here
+        .join("tests/data/envmaps/valid")
+        .join(format!("{name}.exr"));
     assert!(p.exists(), "{} is missing from the repository", p.display());
     p
 }

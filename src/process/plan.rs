@@ -65,6 +65,12 @@ impl CaptureBasis {
                 ConditionKind::Olat { .. } => bail!("condition set `{}` holds OLAT conditions: relight from an SH + local-light set", set.name),
             }
         }
+        if nsh == 0 && light_power.is_empty() {
+            bail!(
+                "condition set `{}` has no SH and no local-light conditions: a relighting basis needs SH patterns or at least one local light",
+                set.name
+            );
+        }
         if nsh > 0 && !conditions.contains(&Condition::Sh(0)) {
             bail!(
                 "condition set `{}` has SH conditions but no Y_00 (uniform) pattern",
