@@ -45,10 +45,13 @@ pub struct RotationKey {
     pub angle_deg: Option<f64>,
 }
 
-/// Keyframed orientations of the EM, interpolated by slerp along the shortest arc.
+/// Keyframed orientations of the EM, interpolated by slerp along the shortest arc, or a constant
+/// spin about +Y (computed in closed form: no keys, so any rate and any length of run is O(1)).
 #[derive(Clone, Debug)]
 pub struct RotationTrack {
     keys: Vec<(f64, UnitQuaternion<f64>)>,
+    /// A constant turn about +Y, degrees per second (`keys` unused then).
+    spin_deg_per_s: Option<f64>,
 }
 
 /// `R = Ry(yaw) Rx(pitch) Rz(roll)`, angles in degrees.
@@ -80,6 +83,7 @@ impl RotationTrack {
     #[must_use]
     pub fn fixed(q: UnitQuaternion<f64>) -> Self {
         Self {
+            spin_deg_per_s: None,
             keys: vec![(0.0, q)],
         }
     }
@@ -133,27 +137,36 @@ impl RotationTrack {
             }
             out.push((k.t, q));
         }
-        Ok(Self { keys: out })
+        Ok(Self {
+            keys: out,
+            spin_deg_per_s: None,
+        })
     }
 
-    /// A constant-speed turn about +Y: `deg_per_s` degrees per second.
+    /// A constant-speed turn about +Y: `deg_per_s` degrees per second, `Ry(deg_per_s · t)`, for
+    /// any `t` (issue 14: it used to make a key every 90° of the whole run, so a fast spin over a
+    /// long span asked for billions of keys).
     #[must_use]
-    pub fn spin_y(deg_per_s: f64, duration: f64) -> Self {
-        // keys every 90 degrees so slerp follows the full turn
-        let total = deg_per_s * duration;
-        let steps = ((total.abs() / 90.0).ceil() as usize).max(1);
-        let keys = (0..=steps)
-            .map(|i| {
-                let t = duration * i as f64 / steps as f64;
-                (t, euler_deg(deg_per_s * t, 0.0, 0.0))
-            })
-            .collect();
-        Self { keys }
+    pub fn spin(deg_per_s: f64) -> Self {
+        Self {
+            keys: vec![(0.0, UnitQuaternion::identity())],
+            spin_deg_per_s: Some(deg_per_s),
+        }
+    }
+
+    /// [`RotationTrack::spin`] (the duration is no longer needed).
+    #[must_use]
+    pub fn spin_y(deg_per_s: f64, _duration: f64) -> Self {
+        Self::spin(deg_per_s)
     }
 
     /// The orientation at time `t` (held before the first and after the last key).
     #[must_use]
     pub fn at(&self, t: f64) -> UnitQuaternion<f64> {
+        if let Some(r) = self.spin_deg_per_s {
+            // Reduced to one turn first, so a long run keeps full precision in the angle.
+            return euler_deg((r * t) % 360.0, 0.0, 0.0);
+        }
         let k = &self.keys;
         if t <= k[0].0 || k.len() == 1 {
             return k[0].1;

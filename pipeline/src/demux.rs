@@ -531,7 +531,7 @@ impl Demuxer {
                         di - 1
                     };
                     self.stats.gaps += 1;
-                    self.stats.missing_frames += missing;
+                    self.stats.missing_frames = self.stats.missing_frames.saturating_add(missing);
                     gap = true;
                     info!(frame = i, missing, "demux: gap in the stream");
                 }

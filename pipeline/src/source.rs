@@ -129,8 +129,12 @@ impl Source for ReplaySource {
         self.pos += 1;
         if self.realtime {
             let (t0, ts0) = *self.start.get_or_insert((Instant::now(), meta.timestamp));
-            let due = t0 + Duration::from_secs_f64((meta.timestamp - ts0).max(0.0));
-            if let Some(wait) = due.checked_duration_since(Instant::now()) {
+            // A timestamp span beyond what a Duration or an Instant holds (a broken manifest)
+            // is not waited for (issue 14: `from_secs_f64` panicked on it).
+            let due = Duration::try_from_secs_f64((meta.timestamp - ts0).max(0.0))
+                .ok()
+                .and_then(|d| t0.checked_add(d));
+            if let Some(wait) = due.and_then(|due| due.checked_duration_since(Instant::now())) {
                 std::thread::sleep(wait);
             }
         }

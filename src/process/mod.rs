@@ -54,7 +54,9 @@ impl RunOutcome {
     #[must_use]
     pub fn why_no_output(&self) -> Option<String> {
         let s = &self.summary;
-        if s.output_frames > 0 {
+        // Steps an earlier run already wrote (`resume`) count as written: a rerun of a complete
+        // run has nothing to do, and succeeds.
+        if s.output_frames + s.step_skips.resumed > 0 {
             return None;
         }
         let d = &s.demux;

@@ -24,6 +24,10 @@ use std::sync::Mutex;
 /// worker still needs.
 pub const KEEP_POINTS: usize = 8192;
 
+/// Time steps the whole-sequence smoother solves at once (about an hour at 1000 fps in block steps
+/// of 21 frames, ~170 000; each point holds a small normal matrix and a factorisation).
+pub const MAX_SMOOTHER_POINTS: usize = 1 << 20;
+
 /// The causal chain: the filter's state and its newest points (`first` is the grid index of
 /// `points[0]`).
 struct Chain {
@@ -120,11 +124,24 @@ impl WeightTrack {
     /// The grid point for time `t` (extending the causal chain in time order when needed; new
     /// points use the extra `yaw`, degrees about +Y, if given).
     pub fn at(&self, t: f64, yaw: Option<f64>) -> TrackPoint {
-        let k = (((t - self.t0) / self.dt).round().max(0.0)) as usize;
+        // Grid index of `t`, capped so that index arithmetic cannot overflow on absurd times.
+        let k = (((t - self.t0) / self.dt).round().max(0.0) as usize).min(1 << 48);
         if let Some(p) = &self.precomputed {
             return p[k.min(p.len() - 1)].clone();
         }
         let mut g = self.causal.lock().unwrap_or_else(|e| e.into_inner());
+        if k > g.len() + KEEP_POINTS {
+            // A jump far past the chain (a gap of hours in the stream's timestamps, or a broken
+            // manifest): the chain restarts at `k` from the filter's last state, instead of
+            // fitting every grid point in between (issue 14: that was an unbounded loop).
+            tracing::warn!(
+                from = g.len(),
+                to = k,
+                "weight track: time jump, causal chain restarted"
+            );
+            g.points.clear();
+            g.first = k;
+        }
         while g.len() <= k {
             let tk = self.t0 + g.len() as f64 * self.dt;
             let (f, q, i) = self.factorize_at(tk, yaw);
@@ -178,7 +195,7 @@ pub fn weight_track(
     let track = if !run.env.rotation.is_empty() {
         RotationTrack::new(&run.env.rotation).context("env.rotation")?
     } else if let Some(s) = run.env.spin_deg_per_s {
-        RotationTrack::spin_y(s, duration.unwrap_or(3600.0).max(dt))
+        RotationTrack::spin(s)
     } else {
         RotationTrack::fixed(UnitQuaternion::identity())
     };
@@ -206,6 +223,14 @@ pub fn weight_track(
     if run.fit.temporal == Temporal::Smoother {
         let dur = duration
             .context("fit.temporal = smoother needs a source of known length (a recording)")?;
+        // The smoother holds every grid point of the sequence at once (issue 14: the length came
+        // from manifest timestamps unchecked, so a huge span asked for an unbounded allocation).
+        let n = dur / dt + 1.0;
+        if !(n.is_finite() && n <= MAX_SMOOTHER_POINTS as f64) {
+            bail!(
+                "fit.temporal = smoother: the recording spans {dur} s, {n:.0} time steps of {dt} s; the smoother solves at most {MAX_SMOOTHER_POINTS} at once (use temporal = \"causal\", or split the capture)"
+            );
+        }
         wt.precomputed = Some(smoothed_grid(&wt, dur, lambda));
     }
     Ok(wt)
