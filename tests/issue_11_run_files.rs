@@ -101,7 +101,9 @@ fn issue_11_every_run_file_writes_frames_after_the_readme_captures() {
             y4m_frames(&o.stdout) as u64
         } else {
             let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
-            v["output_frames"].as_u64().unwrap()
+            // A run file with `resume = true` skips the frames an earlier run of it wrote: those
+            // are written too.
+            v["output_frames"].as_u64().unwrap() + v["step_skips"]["resumed"].as_u64().unwrap()
         };
         assert!(written > 0, "{name}: no frame written");
         ran += 1;
