@@ -10,7 +10,7 @@ use std::path::PathBuf;
 fn env_path(name: &str) -> PathBuf {
     let here = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
     // The repository's copies of the shared maps (provenance in tests/data/envmaps/README.md): a
-    // fresh clone has no ../shared beside it (issue 14).
+    // fresh clone has only the repository (issue 14).
     let p = here
         .join("tests/data/envmaps/valid")
         .join(format!("{name}.exr"));

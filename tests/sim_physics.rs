@@ -184,8 +184,8 @@ fn lambert_sphere_under_order2_sh_em_matches_ramamoorthi_hanrahan() {
 fn envmap_paths() -> Vec<PathBuf> {
     let here = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
     // The repository's copies of the shared maps (provenance in tests/data/envmaps/README.md): a
-    // fresh clone has no ../shared beside it (issue 14). `forest_dwab.exr` is the same map as
-    // `forest.exr` in another codec, so it is left out: the five maps of ../shared/envmaps.
+    // fresh clone has only the repository (issue 14). `forest_dwab.exr` is the same map as
+    // `forest.exr` in another codec, so it is left out: the five distinct shared maps.
     for dir in [here.join("tests/data/envmaps/valid")] {
         let mut v: Vec<PathBuf> = std::fs::read_dir(&dir)
             .map(|it| {
