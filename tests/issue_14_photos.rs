@@ -3,41 +3,14 @@
 //! uniform photographs only (an assertion in `factor.rs`) and `--work-width 0`/`1` (an assertion on
 //! the working resolution) are errors naming the file, the photograph and the allowed values.
 
+mod photos_util;
+use photos_util::relume;
 use relume::photos::{load_dir, PhotosError};
 use std::path::{Path, PathBuf};
-use std::process::Command;
-
-fn relume(args: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_relume"))
-        .args(args)
-        .output()
-        .unwrap()
-}
 
 /// A small simulated photograph directory (4 SH + 6 local lights at 16×16 px) in `d`.
 fn simulated_photos(d: &Path) -> PathBuf {
-    let scene = d.join("small.toml");
-    let text = std::fs::read_to_string(
-        Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/scenes/sphere.toml"),
-    )
-    .unwrap()
-    .replace("width = 256", "width = 16")
-    .replace("height = 256", "height = 16");
-    std::fs::write(&scene, text).unwrap();
-    let photos = d.join("photos");
-    let o = relume(&[
-        "simulate",
-        "--scene",
-        scene.to_str().unwrap(),
-        "--stage",
-        "ls156",
-        "--conditions",
-        "4+6",
-        "--out",
-        photos.to_str().unwrap(),
-    ]);
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    photos
+    photos_util::simulated_photos(d, 16)
 }
 
 /// Rewrites `index.json` of `photos` with `edit` applied to its JSON.

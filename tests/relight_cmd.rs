@@ -1,40 +1,14 @@
 //! `relume relight`: basis photographs written by `relume simulate` relit against an EM, with edits
 //! from the command line and from an edit file.
 
+mod photos_util;
+use photos_util::relume;
 use std::path::Path;
-use std::process::Command;
-
-fn relume(args: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_relume"))
-        .args(args)
-        .output()
-        .unwrap()
-}
 
 #[test]
 fn relight_from_a_simulated_photo_directory_with_edits() {
     let d = tempfile::tempdir().unwrap();
-    let scene = d.path().join("small.toml");
-    let text = std::fs::read_to_string(
-        Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/scenes/sphere.toml"),
-    )
-    .unwrap()
-    .replace("width = 256", "width = 24")
-    .replace("height = 256", "height = 24");
-    std::fs::write(&scene, text).unwrap();
-    let photos = d.path().join("photos");
-    let o = relume(&[
-        "simulate",
-        "--scene",
-        scene.to_str().unwrap(),
-        "--stage",
-        "ls156",
-        "--conditions",
-        "4+6",
-        "--out",
-        photos.to_str().unwrap(),
-    ]);
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let photos = photos_util::simulated_photos(d.path(), 24);
     let env = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/envmaps/valid/forest.exr");
     let run = |name: &str, extra: &[&str]| -> Vec<u8> {
         let out = d.path().join(name);
