@@ -249,6 +249,15 @@ enum Cmd {
     },
 }
 
+/// `--work-width`: the working resolution's width (height = width / 2), as `relume fit` and
+/// `relume eval` take it.
+fn check_work_width(w: usize) -> Result<()> {
+    if !(2..=4096).contains(&w) || w % 2 != 0 {
+        bail!("--work-width {w}: allowed: even numbers in 2..=4096");
+    }
+    Ok(())
+}
+
 /// The most local lights `relume fit` takes.
 const MAX_LOCAL_LIGHTS: usize = 512;
 
@@ -271,12 +280,7 @@ fn settings(a: &FitArgs) -> Result<FitSettings> {
     if !(a.w_max > 0.0 && a.w_max.is_finite()) {
         bail!("--w-max {}: must be positive and finite", a.w_max);
     }
-    if !(2..=4096).contains(&a.work_width) || a.work_width % 2 != 0 {
-        bail!(
-            "--work-width {}: allowed: even numbers in 2..=4096",
-            a.work_width
-        );
-    }
+    check_work_width(a.work_width)?;
     let lights = match &a.lights {
         Some(p) => Some(relume::lights::load_lights(p)?),
         None => None,
@@ -529,13 +533,51 @@ fn cmd_relight(
     Ok(())
 }
 
-fn main() -> Result<()> {
+/// Exit status when the output could not be written (a sink or disk fault during a run).
+const EXIT_FAULT: u8 = 1;
+/// Exit status for every error in the command line or in an input (file, run file, scene,
+/// photographs, EM, recording); clap uses the same status for usage errors.
+const EXIT_INPUT: u8 = 2;
+
+/// The exit status of a failed command: [`EXIT_FAULT`] when writing the output failed,
+/// [`EXIT_INPUT`] for everything else (README "Exit status").
+fn exit_status(e: &anyhow::Error) -> u8 {
+    use relume_pipeline::run::RunError;
+    let output_fault = e.chain().any(|c| {
+        matches!(c.downcast_ref::<RunError>(), Some(RunError::Sink { .. }))
+            || c.downcast_ref::<std::io::Error>().is_some_and(|io| {
+                matches!(
+                    io.kind(),
+                    std::io::ErrorKind::StorageFull | std::io::ErrorKind::WriteZero
+                )
+            })
+    });
+    if output_fault {
+        EXIT_FAULT
+    } else {
+        EXIT_INPUT
+    }
+}
+
+fn main() -> std::process::ExitCode {
     tracing_subscriber::fmt()
         .with_env_filter(tracing_subscriber::EnvFilter::from_default_env())
         .with_writer(std::io::stderr)
         .init();
     let cli = Cli::parse();
-    match cli.cmd {
+    match run(cli.cmd) {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("Error: {e:#}");
+            std::process::ExitCode::from(exit_status(&e))
+        }
+    }
+}
+
+/// Runs one subcommand.
+// long-fn: one arm per subcommand, each only moving the parsed flags into its job's settings.
+fn run(cmd: Cmd) -> Result<()> {
+    match cmd {
         Cmd::Fit {
             env,
             non_finite,
@@ -630,6 +672,16 @@ fn main() -> Result<()> {
             png,
             json,
         } => {
+            check_work_width(work_width)?;
+            if budget == 0 || budget > MAX_LOCAL_LIGHTS {
+                bail!("--budget {budget}: allowed range is 1..={MAX_LOCAL_LIGHTS}");
+            }
+            if let Some(o) = sh_order.filter(|&o| o > 8) {
+                bail!("--sh-order {o}: allowed range is 0..=8");
+            }
+            if !(width_deg > 0.0 && width_deg <= 180.0) {
+                bail!("--width-deg {width_deg}: allowed range is (0, 180]");
+            }
             let settings = relume::sim::eval::EvalSettings {
                 budget,
                 sh_order,

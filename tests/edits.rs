@@ -268,6 +268,20 @@ fn narrowing_approaches_a_narrower_gaussian() {
         "default narrow model must beat the unedited baseline: {} vs {e_base}",
         results[0]
     );
+    // The paper's ratio model also moves toward the narrower light (it is an approximation of
+    // it, so it must at least beat doing nothing) ...
+    assert!(
+        results[1] < e_base,
+        "the paper's ratio model must beat the unedited baseline: {} vs {e_base}",
+        results[1]
+    );
+    // ... and the default is the default because it is the closer of the two.
+    assert!(
+        results[0] < results[1],
+        "the default (low-frequency split) must beat the ratio model: {} vs {}",
+        results[0],
+        results[1]
+    );
 }
 
 #[test]

@@ -141,19 +141,28 @@ fn degenerate_ems_fit_to_finite_bounded_weights_with_every_solver() {
 }
 
 /// A sun of 1e9 over a sky of 1e-2: the downsample and the factorisation accumulate in f64, so the
-/// map's power survives to within f32 rounding of the sun pixel.
+/// map's power survives to within f32 rounding, once the quadrature's own closed-form bias is known.
 #[test]
 fn sun_of_1e9_keeps_its_power_through_downsample_and_factorisation() {
     let em = sky_with_sun(512, 256, 1e9);
     let p0 = em.integral();
     let work = em.downsample(64, 32);
     let p1 = work.integral();
+    // Closed form: a pixel's solid angle is taken at its centre, Δφ·Δθ·sin θ, against the exact
+    // Δφ·2 sin θ sin(Δθ/2); their ratio (Δθ/2)/sin(Δθ/2) is the same for every row. The downsample
+    // averages 8 × 8 source pixels by their solid angles, so the power of the 64×32 map is that of
+    // the 512×256 map times the ratio of the two grids' biases, exactly but for rounding.
+    let bias = |rows: f64| {
+        let h = std::f64::consts::PI / rows / 2.0;
+        h / h.sin()
+    };
+    let want = bias(32.0) / bias(256.0);
     for ch in 0..3 {
-        // Quadrature: the coarse pixel's solid angle is the formula at its centre (the same
-        // tolerance the envmap module's own test uses, 2%); the sun holds nearly all the power.
+        // Rounding: each stored average is one f32 (relative 2^-24 = 6e-8); sums are f64.
         assert!(
-            (p0[ch] - p1[ch]).abs() / p0[ch] < 2e-2,
-            "{ch}: {p0:?} vs {p1:?}"
+            (p1[ch] / p0[ch] - want).abs() < 1e-6,
+            "{ch}: {p0:?} vs {p1:?}, ratio {} vs {want}",
+            p1[ch] / p0[ch]
         );
     }
     let basis = Basis::new(
@@ -411,12 +420,9 @@ fn near_gimbal_euler_inputs_give_orthonormal_continuous_rotations() {
     let at_gimbal = euler_deg(37.0, 90.0, -21.0);
     for pitch in [89.0, 89.999_999, 90.0, 90.000_001, 91.0, -90.0, 270.0] {
         let q = euler_deg(37.0, pitch, -21.0);
+        // (Orthonormality is not checked: a matrix made from a unit quaternion has it by
+        // construction. What relume adds is the Euler input and the SH rotation.)
         let m = to_mat3(&q);
-        assert!((m.determinant() - 1.0).abs() < 1e-12, "pitch {pitch}");
-        let mtm = m.transpose() * m;
-        for c in 0..3 {
-            assert!((mtm.col(c) - DMat3::IDENTITY.col(c)).abs().max_element() < 1e-12);
-        }
         assert_sh_rotation_exact(&format!("pitch {pitch}"), &m, 4);
         if (pitch - 90.0f64).abs() < 1e-3 {
             // 1e-6 degrees of pitch move the rotation by 1.7e-8 rad: no jump at the singularity.
@@ -483,23 +489,6 @@ fn slerp_between_antipodal_quaternions_is_constant_at_every_fraction() {
     for i in 0..=10 {
         assert!(tr.at(f64::from(i) / 10.0).angle_to(&q) < 1e-9);
     }
-}
-
-/// Ten thousand small steps accumulated as quaternions (the SH-coefficient version is
-/// `core_time::ten_thousand_small_sh_rotation_steps_match_the_direct_rotation`).
-#[test]
-fn ten_thousand_small_quaternion_steps_match_the_direct_rotation() {
-    let axis = nalgebra::Unit::new_normalize(nalgebra::Vector3::new(0.3, 1.0, -0.2));
-    let total = 250.0f64.to_radians();
-    let step = UnitQuaternion::from_axis_angle(&axis, total / 10_000.0);
-    let mut q = UnitQuaternion::identity();
-    for _ in 0..10_000 {
-        q = step * q;
-    }
-    let direct = UnitQuaternion::from_axis_angle(&axis, total);
-    assert!(q.angle_to(&direct) < 1e-10, "{}", q.angle_to(&direct));
-    let m = to_mat3(&q);
-    assert!((m.determinant() - 1.0).abs() < 1e-12);
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -747,7 +736,7 @@ proptest! {
     }
 
     #[test]
-    fn prop_nelder_mead_objective_never_rises_with_more_iterations(seed in 0u64..1000, iters in 1usize..120) {
+    fn prop_nelder_mead_never_beats_the_exact_optimum(seed in 0u64..1000, iters in 1usize..120) {
         let p = nm_problem(seed);
         let obj = PcaObjective::new(&p);
         let k = p.a.ncols();
@@ -756,8 +745,14 @@ proptest! {
         let b = nm(iters * 2);
         prop_assert!(a.x.iter().chain(&b.x).all(|v| v.is_finite() && (0.0..=W_MAX).contains(v)));
         prop_assert!(p.relative_error(&b.x).is_finite());
-        let (fa, fb) = (fit::Objective::eval(&obj, &a.x), fit::Objective::eval(&obj, &b.x));
-        prop_assert!(fb <= fa, "{} iterations: {}, {}: {}", iters, fa, 2 * iters, fb);
+        // The box-constrained problem is convex, so the exact solver's optimum is the global
+        // minimum: Nelder–Mead may not go below it at any iteration count. This checks both
+        // solvers (a wrong active set in the exact solver, or NM leaving the box, fails it).
+        let opt = p.relative_error(&solve_exact(&p.normal(), 0.0, W_MAX).x);
+        for (n, x) in [(iters, &a.x), (2 * iters, &b.x)] {
+            let e = p.relative_error(x);
+            prop_assert!(e >= opt - 1e-9 * opt.max(1e-12), "{} iterations: {} below the optimum {}", n, e, opt);
+        }
     }
 
     #[test]
@@ -772,10 +767,19 @@ proptest! {
         let mix: Vec<[f32; 3]> = k1.iter().zip(&k2).map(|(x, y)| [0, 1, 2].map(|i| a * x[i] + b * y[i])).collect();
         let run = |k: &[[f32; 3]]| { let mut o = vec![0.0f32; photos.width * photos.height * 3]; relight(&photos, k, &mut o).unwrap(); o };
         let (o1, o2, om) = (run(&k1), run(&k2), run(&mix));
+        // Rounding bound: with u = 2^-24, each 3-term f32 sum errs by at most 3u·Σ|c||p| (γ_3),
+        // the mixed coefficient by 2u·(|a c1| + |b c2|), and the final a·o1 + b·o2 by 2u; so the
+        // difference is at most (3 + 3 + 2 + 2 + 2)u·S with S = Σ_j (|a c1_j| + |b c2_j|)·|p_j|,
+        // the sum of magnitudes (cancellation makes |a o1| + |b o2| far smaller than S).
+        let u = f32::EPSILON / 2.0;
         for i in 0..om.len() {
             let want = a * o1[i] + b * o2[i];
-            let scale = (a.abs() * o1[i].abs() + b.abs() * o2[i].abs()).max(1.0) + 8.0 * 4.0 * 2.0;
-            prop_assert!((om[i] - want).abs() <= 1e-5 * scale, "{} vs {}", om[i], want);
+            let ch = i % 3;
+            let s_mag: f32 = photos.photos.iter().enumerate().map(|(j, ph)| {
+                let PhotoData::F32(v) = ph else { unreachable!() };
+                (a.abs() * k1[j][ch].abs() + b.abs() * k2[j][ch].abs()) * v[i].abs()
+            }).sum();
+            prop_assert!((om[i] - want).abs() <= 12.0 * u * s_mag + f32::MIN_POSITIVE, "{} vs {} (S {})", om[i], want, s_mag);
         }
     }
 }

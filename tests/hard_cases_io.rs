@@ -89,7 +89,8 @@ fn tiny_em_files_load_or_name_the_aspect_ratio() {
             let p = dir.path().join(format!("m{w}x{h}_{half}.exr"));
             emio::write_exr(&p, &m, half).unwrap();
             match emio::load(&p, &LoadOptions::default()) {
-                Ok((got, _)) => assert_eq!(got, m, "{w}x{h}"),
+                Ok((got, _)) if w == 2 * h => assert_eq!(got, m, "{w}x{h}"),
+                Ok(_) => panic!("{w}x{h} is not 2:1 and must be refused"),
                 Err(EnvError::AspectRatio {
                     width: 1,
                     height: 1,

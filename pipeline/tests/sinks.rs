@@ -175,7 +175,12 @@ fn y4m_output_has_the_right_structure_and_decodes() {
             format!("YUV4MPEG2 W32 H18 F25:1 Ip A1:1 {tag} XCOLORRANGE=FULL")
         );
         assert_eq!(data.len(), header_end + 1 + 7 * (6 + bytes));
-        if have("ffprobe") {
+        // Decoded by an independent reader; a missing ffprobe fails the test, never skips it.
+        assert!(
+            have("ffprobe"),
+            "ffprobe is not on PATH: install Debian's ffmpeg package (.ci/run does)"
+        );
+        {
             let out = Command::new("ffprobe")
                 .args([
                     "-v",
@@ -198,8 +203,6 @@ fn y4m_output_has_the_right_structure_and_decodes() {
             );
             let text = String::from_utf8_lossy(&out.stdout);
             assert_eq!(text.trim(), "32,18,7", "ffprobe says {text}");
-        } else {
-            println!("skipping the ffprobe decode check: ffprobe is not on PATH");
         }
     }
     // 4:2:0 needs even sizes.

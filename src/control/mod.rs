@@ -582,9 +582,10 @@ pub fn state_for_run(
     let mut st = ControlState::new(controls, &set.lights, set.sh_order.is_some(), initial);
     let em = match (&run.env.file, run.env.sequence.first()) {
         (Some(p), _) | (None, Some(crate::process::SequenceEntry { file: p, .. })) => {
+            // The run's own EM or an error: never another map's thumbnail.
             crate::envmap::io::load(p, &Default::default())
                 .map(|(m, _)| m)
-                .unwrap_or_else(|_| crate::method::procedural_em(256))
+                .map_err(|e| anyhow::anyhow!("the run's EM {}: {e}", p.display()))?
         }
         _ => crate::method::procedural_em(256),
     };

@@ -198,6 +198,9 @@ pub struct ControlState {
     rate: Mutex<VecDeque<(Instant, u64)>>,
     /// Edit requests accepted (HTTP and WebSocket).
     pub edit_requests: AtomicU64,
+    /// Offered frames that were downsampled for the preview (at most one per
+    /// [`PREVIEW_INTERVAL`]; every other offer returns at once).
+    pub previews_made: AtomicU64,
 }
 
 impl std::fmt::Debug for ControlState {
@@ -238,6 +241,7 @@ impl ControlState {
             summary: Mutex::new(None),
             rate: Mutex::new(VecDeque::new()),
             edit_requests: AtomicU64::new(0),
+            previews_made: AtomicU64::new(0),
         }
     }
 
@@ -383,6 +387,7 @@ impl ControlState {
             }
             *last = Some(now);
         }
+        self.previews_made.fetch_add(1, Ordering::Relaxed);
         let f = Arc::new(self.downsample(step, img));
         if let Ok(mut slot) = self.preview.try_lock() {
             if slot.as_ref().is_none_or(|p| p.step <= step) {

@@ -43,6 +43,45 @@ pub struct CaptureSpec {
     pub write_fast: bool,
 }
 
+/// The most frames one capture may have: about 2.8 hours at 1000 fps. Longer performances are
+/// recorded as several captures.
+pub const MAX_CAPTURE_FRAMES: u64 = 10_000_000;
+
+/// The fastest camera a capture may simulate, frames per second.
+pub const MAX_CAPTURE_FPS: f64 = 100_000.0;
+
+impl CaptureSpec {
+    /// Checks the frame count, frame rate, start time and dropped frames against their ranges.
+    ///
+    /// # Errors
+    /// A message naming the flag, its value and the allowed range.
+    pub fn validate(&self) -> Result<(), SimError> {
+        let bad = |m: String| Err(SimError::Other(m));
+        if self.frames > MAX_CAPTURE_FRAMES {
+            return bad(format!(
+                "--frames {}: allowed range is 0..={MAX_CAPTURE_FRAMES} (record a longer performance as several captures)",
+                self.frames
+            ));
+        }
+        if !(self.fps > 0.0 && self.fps <= MAX_CAPTURE_FPS) {
+            return bad(format!(
+                "--fps {}: allowed range is (0, {MAX_CAPTURE_FPS}]",
+                self.fps
+            ));
+        }
+        if !self.t0.is_finite() {
+            return bad(format!("start time {}: must be finite", self.t0));
+        }
+        if let Some(&k) = self.drop.iter().find(|&&k| k >= self.frames.max(1)) {
+            return bad(format!(
+                "--drop {k}: allowed range is 0..{} (a frame of the capture)",
+                self.frames
+            ));
+        }
+        Ok(())
+    }
+}
+
 impl Default for CaptureSpec {
     fn default() -> Self {
         Self {
@@ -128,6 +167,7 @@ pub fn write_capture(
             set.name
         )));
     }
+    spec.validate()?;
     let meta = RecordingMeta {
         width: scene.camera.width as u32,
         height: scene.camera.height as u32,

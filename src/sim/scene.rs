@@ -532,14 +532,20 @@ fn check_color(c: [f64; 3], path: &Path, key: &str) -> Result<(), SimError> {
     Ok(())
 }
 
-/// The camera's size at least 1×1 and its field of view in (0°, 180°).
+/// The largest camera side a scene may ask for: an 8K frame. Rendering cost and memory grow with
+/// the pixel count times the LEDs, so a larger value is refused before any work starts.
+pub const MAX_CAMERA_SIDE: usize = 8192;
+
+/// The camera's size in 1..=[`MAX_CAMERA_SIDE`] per side and its field of view in (0°, 180°).
 fn check_camera(c: &Camera, path: &Path) -> Result<(), SimError> {
-    if c.width == 0 || c.height == 0 {
-        return Err(SimError::invalid(
-            path,
-            "camera.width/height",
-            "must be at least 1",
-        ));
+    for (key, v) in [("camera.width", c.width), ("camera.height", c.height)] {
+        if !(1..=MAX_CAMERA_SIDE).contains(&v) {
+            return Err(SimError::invalid(
+                path,
+                key,
+                &format!("{v}: allowed range is 1..={MAX_CAMERA_SIDE} pixels"),
+            ));
+        }
     }
     if !(c.fov_deg > 0.0 && c.fov_deg < 180.0) {
         return Err(SimError::invalid(

@@ -34,6 +34,10 @@ use glam::DVec3;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
+/// The most local lights (layout plus explicit lobes) a condition set may have: one photograph
+/// each, the same bound as `relume fit --local-lights`.
+pub const MAX_SET_LIGHTS: usize = 512;
+
 /// Built-in condition sets, embedded: `(name, TOML)`.
 pub const BUILTIN_SETS: [(&str, &str); 8] = [
     (
@@ -224,6 +228,17 @@ impl SetSpec {
             .unwrap_or(crate::method::DEFAULT_WIDTH_DEG);
         if !(width > 0.0 && width.is_finite()) {
             return Err(SimError::invalid(path, "local_width_deg", "must be > 0"));
+        }
+        if f.local_lights + f.lobes.len() > MAX_SET_LIGHTS {
+            return Err(SimError::invalid(
+                path,
+                "local_lights",
+                &format!(
+                    "{} local lights + {} lobes: allowed at most {MAX_SET_LIGHTS} in all (one photograph each)",
+                    f.local_lights,
+                    f.lobes.len()
+                ),
+            ));
         }
         let mut lights: Vec<LocalLight> = hemisphere_layout(f.local_lights)
             .into_iter()

@@ -33,6 +33,11 @@ use serde::Deserialize;
 use std::f64::consts::PI;
 use std::path::{Path, PathBuf};
 
+/// The most LEDs a stage may have. Real light stages have a few hundred to about two thousand
+/// (ls253 has 253); every simulated photograph costs one shading pass per LED, so a larger count
+/// is refused before any work starts.
+pub const MAX_LEDS: usize = 4096;
+
 /// Width of the lat-long grid on which cell solid angles are measured.
 pub const CELL_GRID_W: usize = 1024;
 /// Height of the lat-long grid on which cell solid angles are measured.
@@ -230,11 +235,11 @@ impl Stage {
         let y_min = f.min_elevation_deg.map_or(-1.0, |e| e.to_radians().sin());
         let dirs = match f.layout {
             LayoutSpec::Fibonacci { count } => {
-                if count == 0 {
+                if !(1..=MAX_LEDS).contains(&count) {
                     return Err(SimError::invalid(
                         path,
                         "layout.count",
-                        "must be at least 1",
+                        &format!("{count}: allowed range is 1..={MAX_LEDS} LEDs"),
                     ));
                 }
                 fibonacci_dirs(count, y_min)

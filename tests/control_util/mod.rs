@@ -9,9 +9,11 @@ use relume::lights::LocalLight;
 use relume::process::{LiveControls, StepReport};
 use relume_pipeline::image::{Image, Layout};
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicBool, Ordering};
+use relume::control::serve;
+use relume::process::{build_and_run, Overrides, RunFile};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 /// The stage and condition set of every test recording.
 pub const STAGE: &str = "ls156";
@@ -205,4 +207,126 @@ pub fn rss_kib() -> u64 {
                 .and_then(|l| l.split_whitespace().nth(1)?.parse().ok())
         })
         .unwrap_or(0)
+}
+
+// ---------------------------------------------------------------------------------------------
+// The server under load (tests/control_load.rs, benches/control_cost.rs).
+
+/// Who talks to the control server during a run.
+#[derive(Clone, Copy, PartialEq, Debug)]
+pub enum Client {
+    NoServer,
+    Idle,
+    Flood,
+}
+
+/// What one run measured.
+pub struct Measured {
+    pub fps: f64,
+    pub relight_ms: f64,
+    pub frames: u64,
+    pub requests: u64,
+}
+
+/// One offline run of `rec` with `client` attached (none, an idle page, or a flood of edits over
+/// HTTP and WebSocket); asserts that no frame was dropped or skipped and the accounting holds.
+pub fn measure(dir: &std::path::Path, rec: &std::path::Path, client: Client, tag: &str) -> Measured {
+    let out = dir.join(tag);
+    let rf = run_file(dir, rec, &out);
+    let run = RunFile::load(&rf).unwrap();
+    let controls = Arc::new(LiveControls::default());
+    let ov = Overrides {
+        controls: Some(controls.clone()),
+        ..Default::default()
+    };
+    let st: Arc<ControlState> =
+        Arc::new(relume::control::state_for_run(&run, &ov, controls.clone()).unwrap());
+    let srv = (client != Client::NoServer)
+        .then(|| serve("127.0.0.1:0".parse().unwrap(), st.clone(), None).unwrap());
+    let done = Arc::new(AtomicBool::new(false));
+    let requests = Arc::new(AtomicU64::new(0));
+    let mut clients = Vec::new();
+    if let Some(srv) = &srv {
+        let (a, t) = (srv.addr(), srv.token().to_owned());
+        // an idle page: a WebSocket that only receives
+        let d = done.clone();
+        clients.push(std::thread::spawn(move || {
+            let (mut ws, _) = tungstenite::connect(format!("ws://{a}/ws?token={t}")).unwrap();
+            if let tungstenite::stream::MaybeTlsStream::Plain(s) = ws.get_ref() {
+                s.set_read_timeout(Some(Duration::from_millis(100)))
+                    .unwrap();
+            }
+            while !d.load(Ordering::Relaxed) {
+                let _ = ws.read();
+            }
+        }));
+        if client == Client::Flood {
+            let t = srv.token().to_owned();
+            for k in 0..2 {
+                let (d, n, t) = (done.clone(), requests.clone(), t.clone());
+                clients.push(std::thread::spawn(move || {
+                    let ag = agent();
+                    let url = format!("http://{a}/api/edits");
+                    let mut i = 0u64;
+                    while !d.load(Ordering::Relaxed) {
+                        let s = (i % 100) as f64 / 50.0;
+                        let body = if i.is_multiple_of(7) {
+                            r#"{"edits": ["light=L1:scale=oops"]}"#.to_owned()
+                        } else {
+                            format!(
+                                r#"{{"edits": ["light=L{}:scale={s}", "sh:scale=1.1"]}}"#,
+                                (i + k) % 6
+                            )
+                        };
+                        let (code, _) = post_with(&ag, &url, Some(&t), &body);
+                        assert!(code == 200 || code == 400);
+                        n.fetch_add(1, Ordering::Relaxed);
+                        i += 1;
+                    }
+                }));
+            }
+            // and a WebSocket client sending edits as fast as it can
+            let (d, n, t) = (done.clone(), requests.clone(), t.clone());
+            clients.push(std::thread::spawn(move || {
+                let (mut ws, _) = tungstenite::connect(format!("ws://{a}/ws?token={t}")).unwrap();
+                let mut i = 0u64;
+                while !d.load(Ordering::Relaxed) {
+                    let msg = format!(
+                        r#"{{"type":"edits","edits":["light=L{}:scale={}"]}}"#,
+                        i % 6,
+                        (i % 10) as f64 / 5.0
+                    );
+                    if ws.send(tungstenite::Message::Text(msg.into())).is_err() {
+                        break;
+                    }
+                    let _ = ws.read(); // an ack, a status or a frame
+                    n.fetch_add(1, Ordering::Relaxed);
+                    i += 1;
+                }
+            }));
+        }
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    let t0 = Instant::now();
+    let outcome = build_and_run(run, &rf, &ov, Default::default()).unwrap();
+    let wall = t0.elapsed().as_secs_f64();
+    done.store(true, Ordering::Relaxed);
+    for c in clients {
+        c.join().unwrap();
+    }
+    let s = &outcome.summary;
+    s.check_accounting().unwrap();
+    assert_eq!(s.dropped_frames, 0, "{client:?}: no frame dropped");
+    assert_eq!(s.skipped_steps, 0, "{client:?}: no step skipped");
+    assert_eq!(
+        s.output_frames, s.time_steps,
+        "{client:?}: every step written"
+    );
+    drop(srv);
+    Measured {
+        fps: s.output_frames as f64 / wall,
+        relight_ms: s.metrics.stage("relight").map_or(0.0, |r| r.mean_ms),
+        frames: s.output_frames,
+        requests: requests.load(Ordering::Relaxed),
+    }
 }
