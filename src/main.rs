@@ -559,6 +559,22 @@ fn exit_status(e: &anyhow::Error) -> u8 {
     }
 }
 
+/// The error and its causes on one line, each cause once: many errors already print their
+/// source in their own message, so a cause whose text is already there is not repeated.
+fn error_text(e: &anyhow::Error) -> String {
+    let mut out = String::new();
+    for c in e.chain() {
+        let t = c.to_string();
+        if !out.contains(&t) {
+            if !out.is_empty() {
+                out.push_str(": ");
+            }
+            out.push_str(&t);
+        }
+    }
+    out
+}
+
 fn main() -> std::process::ExitCode {
     tracing_subscriber::fmt()
         .with_env_filter(tracing_subscriber::EnvFilter::from_default_env())
@@ -568,7 +584,7 @@ fn main() -> std::process::ExitCode {
     match run(cli.cmd) {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("Error: {e:#}");
+            eprintln!("Error: {}", error_text(&e));
             std::process::ExitCode::from(exit_status(&e))
         }
     }

@@ -59,6 +59,10 @@ impl RunOutcome {
         if s.output_frames + s.step_skips.resumed > 0 {
             return None;
         }
+        // Stopped (SIGINT, SIGTERM, the control page) before the first step: what was asked.
+        if s.stopped_early {
+            return None;
+        }
         let d = &s.demux;
         Some(if s.input_frames == 0 {
             "the source delivered no frame".into()

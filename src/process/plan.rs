@@ -199,6 +199,12 @@ impl RunPlan {
             Err(e) => {
                 if let Some(s) = e.summary() {
                     eprintln!("{}", super::summary_table(s));
+                    // The books of a failed run must balance too (every frame read is in one
+                    // bucket, every step written or skipped).
+                    match s.check_accounting() {
+                        Ok(()) => eprintln!("accounting of the run so far: balanced"),
+                        Err(a) => eprintln!("accounting of the run so far: {a}"),
+                    }
                 }
                 return Err(e.into());
             }
