@@ -252,8 +252,9 @@ enum Cmd {
 /// `--work-width`: the working resolution's width (height = width / 2), as `relume fit` and
 /// `relume eval` take it.
 fn check_work_width(w: usize) -> Result<()> {
-    if !(2..=4096).contains(&w) || w % 2 != 0 {
-        bail!("--work-width {w}: allowed: even numbers in 2..=4096");
+    let max = relume::method::MAX_WORK_WIDTH;
+    if !(2..=max).contains(&w) || w % 2 != 0 {
+        bail!("--work-width {w}: allowed: even numbers in 2..={max}");
     }
     Ok(())
 }

@@ -11,6 +11,9 @@ use std::time::Instant;
 
 /// Default working resolution for fitting (width; height is half).
 pub const DEFAULT_WORK_WIDTH: usize = 64;
+/// The widest working resolution: the prefilter matrices grow with the working pixels (at 1024,
+/// 2.7 GB and about 30 s for one `relume fit` on a 2-core machine; at 4096 they would need 43 GB).
+pub const MAX_WORK_WIDTH: usize = 1024;
 /// Default angular width of the local lights, degrees.
 pub const DEFAULT_WIDTH_DEG: f64 = 12.0;
 /// Default upper bound of the weights.

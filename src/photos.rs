@@ -52,7 +52,7 @@ pub enum PhotosError {
     #[error("{path}: the photographs are all uniform; a basis needs SH photographs (kind `sh`) or at least one local-light photograph (kind `local`)")]
     NoShOrLights { path: PathBuf },
     /// `relume relight --work-width` outside what `relume fit` accepts.
-    #[error("--work-width {work_width}: allowed: even numbers in 2..=4096")]
+    #[error("--work-width {work_width}: allowed: even numbers in 2..={}", crate::method::MAX_WORK_WIDTH)]
     WorkWidth { work_width: usize },
 }
 
@@ -331,12 +331,13 @@ pub fn load_dir(dir: &Path) -> Result<PhotoBasis, PhotosError> {
     })
 }
 
-/// Checks `relume relight --work-width` as `relume fit` does: an even number in `2..=4096`.
+/// Checks `relume relight --work-width` as `relume fit` does: an even number in
+/// `2..=`[`MAX_WORK_WIDTH`](crate::method::MAX_WORK_WIDTH).
 ///
 /// # Errors
 /// [`PhotosError::WorkWidth`] otherwise.
 pub fn check_work_width(work_width: usize) -> Result<(), PhotosError> {
-    if !(2..=4096).contains(&work_width) || work_width % 2 != 0 {
+    if !(2..=crate::method::MAX_WORK_WIDTH).contains(&work_width) || work_width % 2 != 0 {
         return Err(PhotosError::WorkWidth { work_width });
     }
     Ok(())

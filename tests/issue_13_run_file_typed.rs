@@ -58,7 +58,7 @@ fn issue_13_every_range_names_key_value_and_range() {
     let cases: &[(&str, &str, &str, &str)] = &[
         ("fit", "lambda", "-1.0", "finite, >= 0"),
         ("fit", "w_max", "0.0", "> 0"),
-        ("fit", "work_width", "3", "even, 2..=4096"),
+        ("fit", "work_width", "3", "even, 2..=1024"),
         ("output", "workers", "0", "1..=256"),
         ("output", "queue", "5000", "1..=4096"),
         ("output", "exposure", "nan", "finite"),

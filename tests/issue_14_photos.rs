@@ -130,7 +130,7 @@ fn issue_14_uniform_only_index_names_the_file_and_what_a_basis_needs() {
         out.to_str().unwrap(),
     ]);
     let stderr = String::from_utf8_lossy(&o.stderr);
-    assert!(!o.status.success());
+    assert_eq!(o.status.code(), Some(2), "an input error exits 2: {stderr}");
     assert!(!stderr.contains("panicked"), "{stderr}");
     assert!(stderr.contains("a basis needs SH photographs"), "{stderr}");
 }
@@ -155,17 +155,17 @@ fn issue_14_relight_work_width_is_checked_as_fit_checks_it() {
         ]);
         (o, out)
     };
-    for w in ["0", "1", "3", "4098"] {
+    for w in ["0", "1", "3", "2048", "4098"] {
         let (o, out) = run(w);
         let stderr = String::from_utf8_lossy(&o.stderr);
-        assert!(!o.status.success(), "--work-width {w} succeeded");
+        assert_eq!(o.status.code(), Some(2), "--work-width {w}: an input error");
         assert!(!stderr.contains("panicked"), "{stderr}");
-        let want = format!("--work-width {w}: allowed: even numbers in 2..=4096");
+        let want = format!("--work-width {w}: allowed: even numbers in 2..=1024");
         assert!(stderr.contains(&want), "{stderr}");
         assert!(!out.exists());
         // `relume fit` says the same of the same flag.
         let f = relume(&["fit", "--env", env.to_str().unwrap(), "--work-width", w]);
-        assert!(!f.status.success());
+        assert_eq!(f.status.code(), Some(2));
         assert!(String::from_utf8_lossy(&f.stderr).contains(&want));
     }
     let (o, out) = run("8");

@@ -65,7 +65,7 @@ fn process(
     rec: &std::path::Path,
     extra: &str,
     temporal: &str,
-) -> (bool, String) {
+) -> (Option<i32>, String) {
     let run = dir.join("run.toml");
     std::fs::write(
         &run,
@@ -81,7 +81,7 @@ fn process(
         .output()
         .unwrap();
     (
-        o.status.success(),
+        o.status.code(),
         String::from_utf8_lossy(&o.stderr).into_owned(),
     )
 }
@@ -90,8 +90,8 @@ fn process(
 fn issue_14_the_smoother_refuses_an_unbounded_grid_by_name() {
     let dir = tempfile::tempdir().unwrap();
     let rec = recording(dir.path(), 1e12);
-    let (ok, err) = process(dir.path(), &rec, "", "smoother");
-    assert!(!ok);
+    let (code, err) = process(dir.path(), &rec, "", "smoother");
+    assert_eq!(code, Some(2), "an input error exits 2: {err}");
     assert!(
         err.contains("smoother") && err.contains("at most") && err.contains("causal"),
         "{err}"
@@ -109,7 +109,7 @@ fn issue_14_a_paced_replay_of_a_span_beyond_any_duration_does_not_panic() {
     // fitting every grid point up to it. The run completes: the first cycle is written.
     let dir = tempfile::tempdir().unwrap();
     let rec = recording(dir.path(), 1e300);
-    let (ok, err) = process(dir.path(), &rec, "realtime = true\n", "causal");
-    assert!(ok, "{err}");
+    let (code, err) = process(dir.path(), &rec, "realtime = true\n", "causal");
+    assert_eq!(code, Some(0), "{err}");
     assert!(err.contains("frames: 40 in"), "{err}");
 }

@@ -72,7 +72,12 @@ fn block_replay_to_y4m_decodes_with_ffprobe_and_counts_match() {
     assert_eq!(s.input_frames, 4 * n as u64);
     assert_eq!(s.time_steps, 4, "block mode: one step per complete cycle");
     assert_eq!(s.output_frames, s.time_steps - s.skipped_steps);
-    if have("ffprobe") {
+    // An independent decoder; missing, it fails the test (CI installs it), never skips it.
+    assert!(
+        have("ffprobe"),
+        "ffprobe is not on PATH: install Debian's ffmpeg package (.ci/run does)"
+    );
+    {
         let o = Command::new("ffprobe")
             .args([
                 "-v",
@@ -93,8 +98,6 @@ fn block_replay_to_y4m_decodes_with_ffprobe_and_counts_match() {
             .parse()
             .expect("ffprobe frame count");
         assert_eq!(count, s.output_frames);
-    } else {
-        eprintln!("ffprobe not on PATH: skipped the decode check (CI installs ffmpeg)");
     }
 }
 
@@ -141,7 +144,11 @@ fn sliding_replay_to_exr_reads_back_with_attributes_and_exrheader() {
         let px = &img.layer_data[0].channel_data.list[0].sample_data;
         assert!(px.values_as_f32().all(|v| v.is_finite()));
     }
-    if have("exrheader") {
+    assert!(
+        have("exrheader"),
+        "exrheader is not on PATH: install Debian's openexr package (.ci/run does)"
+    );
+    {
         let o = Command::new("exrheader").arg(&files[0]).output().unwrap();
         assert!(
             o.status.success(),
@@ -153,8 +160,6 @@ fn sliding_replay_to_exr_reads_back_with_attributes_and_exrheader() {
             text.contains("framesPerSecond") && text.contains("chromaticities"),
             "{text}"
         );
-    } else {
-        eprintln!("exrheader not on PATH: skipped the OpenEXR check (CI installs openexr)");
     }
 }
 
@@ -320,4 +325,36 @@ fn fixed_yaw_composes_with_spin_and_keys() {
     assert_eq!(yaw_only.rotation, yaw_and_spin.rotation);
     assert_eq!(yaw_only.weights, yaw_and_spin.weights);
     assert_ne!(yaw_and_spin.rotation, spin_only.rotation);
+    // Rotation keys (yaw 30° at t = 0 to 90° at t = 1, both about +Y): the fixed yaw adds to
+    // them, so at every t the track is the plain yaw 40° + the keys' yaw at t (30° + 60°·t).
+    let key = |t: f64, yaw: f64| relume::motion::RotationKey {
+        t,
+        yaw_deg: Some(yaw),
+        euler_deg: None,
+        quaternion: None,
+        axis: None,
+        angle_deg: None,
+    };
+    let keyed = |t: f64| {
+        let run = RunFile {
+            env: EnvCfg {
+                yaw_deg: 40.0,
+                rotation: vec![key(0.0, 30.0), key(1.0, 90.0)],
+                ..Default::default()
+            },
+            ..Default::default()
+        };
+        weight_track(&run, &cb, 0.1, 0.0, Some(1.0)).unwrap().at(t, None)
+    };
+    for t in [0.0, 0.5, 1.0] {
+        let got = keyed(t).rotation;
+        let want = track(EnvCfg {
+            yaw_deg: 40.0 + 30.0 + 60.0 * t,
+            ..Default::default()
+        })
+        .rotation;
+        // The same rotation (a quaternion and its negation are one rotation).
+        let dot: f64 = got.iter().zip(&want).map(|(a, b)| a * b).sum();
+        assert!((dot.abs() - 1.0).abs() < 1e-9, "t {t}: {got:?} vs {want:?}");
+    }
 }

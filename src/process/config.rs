@@ -673,8 +673,9 @@ impl RunFile {
         if !(f.w_max > 0.0 && f.w_max.is_finite()) {
             return bad("fit.w_max", f.w_max.to_string(), "finite, > 0");
         }
-        if !(2..=4096).contains(&f.work_width) || f.work_width % 2 != 0 {
-            return bad("fit.work_width", f.work_width.to_string(), "even, 2..=4096");
+        let max = crate::method::MAX_WORK_WIDTH;
+        if !(2..=max).contains(&f.work_width) || f.work_width % 2 != 0 {
+            return bad("fit.work_width", f.work_width.to_string(), &format!("even, 2..={max}"));
         }
         let o = &self.output;
         if !(1..=256).contains(&o.workers) {
