@@ -181,6 +181,82 @@ fn lambert_sphere_under_order2_sh_em_matches_ramamoorthi_hanrahan() {
     assert!(mean < 0.002 && max_err < 0.008, "mean {mean} max {max_err}");
 }
 
+/// The diffuse sphere's SH-only error in closed form, per map: (the stage's model, the continuous
+/// Ramamoorthi–Hanrahan truncation error), over the sphere's normals as the camera sees them.
+///
+/// On the stage, the ground truth's irradiance at normal n is E(n) = Σ_j P_j max(0, n·d_j), with
+/// P_j the EM integrated over LED j's cell, and the SH-only relight's is
+/// E₂(n) = Σ_j L₂(d_j) Ω_j max(0, n·d_j), with L₂ the order-2 projection of the map (the SH
+/// photographs are the OLAT images weighted by Y_k(d_j) Ω_j). Albedo and 1/π cancel in the ratio.
+/// The continuous version replaces the LEDs by the map's own pixels and the clamped cosine of E₂ by
+/// its order-2 truncation K₂(μ) = Σ_{l≤2} Â_l (2l+1)/(4π) P_l(μ).
+fn sh_only_error_closed_form(
+    stage: &relume::sim::stage::Stage,
+    env: &EnvMap,
+    normals: &[Option<DVec3>],
+) -> (f64, f64) {
+    let c = project(env, 2);
+    let l2 = |d: DVec3| {
+        let mut y = vec![0.0; 9];
+        eval_basis(2, d, &mut y);
+        let mut v = [0.0f64; 3];
+        for (k, yk) in y.iter().enumerate() {
+            for ch in 0..3 {
+                v[ch] += c[k][ch] * yk;
+            }
+        }
+        v
+    };
+    let p = stage.integrate_env(env);
+    let leds: Vec<(DVec3, [f64; 3], [f64; 3])> = stage
+        .dirs
+        .iter()
+        .zip(&p)
+        .zip(&stage.solid_angles)
+        .map(|((d, pj), o)| (*d, *pj, l2(*d).map(|v| v * o)))
+        .collect();
+    let coarse = env.downsample(128, 64);
+    let (w, h) = (coarse.width(), coarse.height());
+    let pixels: Vec<(DVec3, [f64; 3])> = (0..h)
+        .flat_map(|r| (0..w).map(move |c| (r, c)))
+        .map(|(r, c)| {
+            let o = coarse.solid_angle(r);
+            (relume::envmap::pixel_dir(w, h, r, c), coarse.get(r, c).map(|v| f64::from(v) * o))
+        })
+        .collect();
+    let pi = std::f64::consts::PI;
+    let a = [pi, 2.0 * pi / 3.0, pi / 4.0];
+    let k2 = |mu: f64| {
+        let p = [1.0, mu, 0.5 * (3.0 * mu * mu - 1.0)];
+        (0..3).map(|l| a[l] * (2 * l + 1) as f64 / (4.0 * pi) * p[l]).sum::<f64>()
+    };
+    let (mut num, mut den, mut cnum, mut cden) = (0.0, 0.0, 0.0, 0.0);
+    for n in normals.iter().flatten() {
+        let (mut e, mut e2, mut ce, mut ce2) = ([0.0; 3], [0.0; 3], [0.0; 3], [0.0; 3]);
+        for (d, pj, qj) in &leds {
+            let cos = n.dot(*d).max(0.0);
+            for ch in 0..3 {
+                e[ch] += pj[ch] * cos;
+                e2[ch] += qj[ch] * cos;
+            }
+        }
+        for (d, l) in &pixels {
+            let mu = n.dot(*d);
+            for ch in 0..3 {
+                ce[ch] += l[ch] * mu.max(0.0);
+                ce2[ch] += l[ch] * k2(mu);
+            }
+        }
+        for ch in 0..3 {
+            num += (e2[ch] - e[ch]).powi(2);
+            den += e[ch] * e[ch];
+            cnum += (ce2[ch] - ce[ch]).powi(2);
+            cden += ce[ch] * ce[ch];
+        }
+    }
+    ((num / den).sqrt(), (cnum / cden).sqrt())
+}
+
 fn envmap_paths() -> Vec<PathBuf> {
     let here = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
     // The repository's copies of the shared maps (provenance in tests/data/envmaps/README.md): a
@@ -238,35 +314,33 @@ fn sh_only_error(scene: &Scene, env: &EnvMap) -> f64 {
     relative_rmse(&relit, &ground_truth(&stage, &olat, env))
 }
 
-/// Measured (64×64, 253 LEDs, EMs at 256×128): diffuse sphere forest 0.035, interior 0.048, city
-/// 0.072, studio 0.100, sunrise 0.331; helmet 0.82–0.95. The sphere's error is the order-2
-/// truncation of the clamped cosine itself (the analytic RH irradiance differs from the exact
-/// irradiance by the same amounts: sunrise's low sun puts ~6–9 % of its peak as ringing on the dark
-/// side, which dominates a sky-lit image), so "a few percent" holds for the soft EMs only.
+/// The SH-only relight of a diffuse sphere (64×64, 253 LEDs, EMs at 256×128) equals its closed
+/// form on the stage (`sh_only_error_closed_form`): forest 0.035, interior 0.048, city 0.072,
+/// studio 0.100, sunrise 0.331. That error is the order-2 truncation of the clamped cosine (the
+/// continuous Ramamoorthi–Hanrahan figure, printed beside it: sunrise's low sun puts its ringing on
+/// the sphere's dark side) plus the stage's 253 cells. A near-mirror helmet is far worse.
 #[test]
-fn order2_sh_relights_a_diffuse_sphere_within_a_few_percent_but_not_a_mirror() {
+fn order2_sh_relights_a_diffuse_sphere_to_its_closed_form_error_but_not_a_mirror() {
     let mut sphere = Scene::load("sphere").unwrap();
     let mut helmet = Scene::load("helmet").unwrap();
     for s in [&mut sphere, &mut helmet] {
         s.camera.width = 64;
         s.camera.height = 64;
     }
-    // Upper bounds for the diffuse sphere per EM (about 10 % above the measured values).
-    let bound = |name: &str| match name {
-        "forest" => 0.04,
-        "interior" => 0.055,
-        "city" => 0.08,
-        "studio" => 0.11,
-        "sunrise" => 0.37,
-        _ => 0.1,
-    };
+    let stage = load_stage("ls253").unwrap();
+    let normals = sphere_normals(&Renderer::new(&sphere, &stage, 0.0), 64);
     for p in envmap_paths() {
         let name = p.file_stem().unwrap().to_string_lossy().to_string();
         let env = load_env(&p).unwrap().downsample(256, 128);
         let es = sh_only_error(&sphere, &env);
         let eh = sh_only_error(&helmet, &env);
-        println!("{name}: SH order 2 relative RMSE: diffuse sphere {es:.4}, helmet {eh:.4}");
-        assert!(es < bound(&name), "{name}: diffuse sphere {es}");
+        let (model, cf) = sh_only_error_closed_form(&stage, &env, &normals);
+        println!("{name}: SH order 2 relative RMSE: diffuse sphere {es:.4} (closed form on the stage {model:.4}, continuous RH truncation {cf:.4}), helmet {eh:.4}");
+        // The simulator against the closed form of the same stage: the renderer shades each pixel
+        // at its centre normal too, in f32, so they agree to f32 accumulation over 253 LEDs
+        // (253 · 2^-24 ≈ 2e-5 relative per pixel), far inside 1e-3.
+        assert!((es - model).abs() <= 1e-3 * model.max(1e-3), "{name}: diffuse sphere {es} vs closed form {model}");
+
         assert!(
             eh > 0.5 && eh > 2.5 * es,
             "{name}: near mirror {eh} vs diffuse {es}"
