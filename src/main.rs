@@ -356,8 +356,20 @@ fn run_fit(em: &EnvMap, name: &str, a: &FitArgs, extra: Option<serde_json::Value
 }
 
 /// `relume demo`: every stage of the product on built-in inputs.
+/// The demo's performance: at least one cycle of its 20 conditions (9 + 11), at most a minute at
+/// its 240 fps (each frame of the moving head is rendered).
+const DEMO_FRAMES: std::ops::RangeInclusive<u64> = 20..=14_400;
+
 fn demo(out: &std::path::Path, frames: u64, fit: &FitArgs) -> Result<()> {
     use relume::sim::{capture, cli as simcli, conditions::SetSpec, scene::Scene};
+    if !DEMO_FRAMES.contains(&frames) {
+        bail!(
+            "--frames {frames}: allowed range is {}..={} (one cycle of the 20 conditions to a minute at 240 fps)",
+            DEMO_FRAMES.start(),
+            DEMO_FRAMES.end()
+        );
+    }
+    settings(fit)?;
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     // 1. The fit table on the built-in EM.
     let em = procedural_em(512);
@@ -612,15 +624,20 @@ fn run(cmd: Cmd) -> Result<()> {
             time,
             olat,
             env,
-        } => relume::sim::cli::run_simulate(&relume::sim::cli::SimulateArgs {
-            scene,
-            stage,
-            conditions,
-            out,
-            time,
-            write_olat: olat,
-            env,
-        }),
+        } => {
+            if !time.is_finite() {
+                bail!("--time {time}: must be a finite scene time, seconds");
+            }
+            relume::sim::cli::run_simulate(&relume::sim::cli::SimulateArgs {
+                scene,
+                stage,
+                conditions,
+                out,
+                time,
+                write_olat: olat,
+                env,
+            })
+        }
         Cmd::Capture {
             subject:
                 SubjectArgs {

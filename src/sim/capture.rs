@@ -50,6 +50,9 @@ pub const MAX_CAPTURE_FRAMES: u64 = 10_000_000;
 /// The fastest camera a capture may simulate, frames per second.
 pub const MAX_CAPTURE_FPS: f64 = 100_000.0;
 
+/// The slowest: one frame in a thousand seconds.
+pub const MIN_CAPTURE_FPS: f64 = 1e-3;
+
 impl CaptureSpec {
     /// Checks the frame count, frame rate, start time and dropped frames against their ranges.
     ///
@@ -63,9 +66,9 @@ impl CaptureSpec {
                 self.frames
             ));
         }
-        if !(self.fps > 0.0 && self.fps <= MAX_CAPTURE_FPS) {
+        if !(MIN_CAPTURE_FPS..=MAX_CAPTURE_FPS).contains(&self.fps) {
             return bad(format!(
-                "--fps {}: allowed range is (0, {MAX_CAPTURE_FPS}]",
+                "--fps {:?}: allowed range is {MIN_CAPTURE_FPS}..={MAX_CAPTURE_FPS}",
                 self.fps
             ));
         }
@@ -168,6 +171,14 @@ pub fn write_capture(
         )));
     }
     spec.validate()?;
+    let n = set.conditions.len() as u32;
+    if let Some(t) = spec.tracking_period.filter(|&t| t < 2 || (t - 1) % n != 0) {
+        return Err(SimError::Other(format!(
+            "--tracking-period {t}: T − 1 must be a positive multiple of the {n} conditions of `{}` (e.g. {})",
+            set.name,
+            n + 1
+        )));
+    }
     let meta = RecordingMeta {
         width: scene.camera.width as u32,
         height: scene.camera.height as u32,
