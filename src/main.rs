@@ -98,6 +98,12 @@ struct ProcessArgs {
     /// (repeatable; see README "Lighting edits").
     #[arg(long = "edit")]
     edits: Vec<String>,
+    /// Run one chunk of a plan made by `relume plan` (with --chunk).
+    #[arg(long, requires = "chunk")]
+    plan: Option<PathBuf>,
+    /// The chunk of --plan to run (0..K-1; with Slurm: $SLURM_ARRAY_TASK_ID).
+    #[arg(long, requires = "plan")]
+    chunk: Option<usize>,
 }
 
 impl ProcessArgs {
@@ -130,6 +136,25 @@ enum Cmd {
     /// Relight a capture (a recording or a camera) against an EM over time and stream it to a
     /// sink (the main job).
     Process(ProcessArgs),
+    /// Split a recorded run into K chunks for a cluster (`--chunks K --out PLAN/`), or check
+    /// the chunks' merged output (`--verify PLAN/`). See README "Running on a cluster (Slurm)".
+    Plan {
+        /// The run file (not with --verify).
+        #[arg(required_unless_present = "verify", conflicts_with = "verify")]
+        run: Option<PathBuf>,
+        /// Number of chunks K.
+        #[arg(long, requires = "run")]
+        chunks: Option<usize>,
+        /// The plan directory to write.
+        #[arg(long, requires = "run")]
+        out: Option<PathBuf>,
+        /// Frames of demuxer warm-up to try first (default: a few schedule periods).
+        #[arg(long)]
+        warmup: Option<u64>,
+        /// Check a plan's chunks: every step once, the summed accounting; print reruns.
+        #[arg(long, value_name = "PLAN")]
+        verify: Option<PathBuf>,
+    },
     /// Simulate a subject on a light stage: OLAT stack, condition photographs, ground truth.
     Simulate {
         #[command(flatten)]
@@ -475,10 +500,15 @@ fn cmd_process(p: &ProcessArgs) -> Result<()> {
     if let Some(addr) = &p.control {
         return relume::control::run_with_control(&p.run, p.overrides(), addr);
     }
-    let file = relume::process::RunFile::load(&p.run)?;
     let stop = relume_pipeline::run::StopFlag::new();
     stop.install_signal_handlers()
         .context("installing SIGINT/SIGTERM handlers")?;
+    if let (Some(plan), Some(i)) = (&p.plan, p.chunk) {
+        let r = relume::process::chunk::run_chunk(&p.run, plan, i, &p.overrides(), stop)?;
+        eprintln!("chunk {i}: {:?}", r.steps);
+        return Ok(());
+    }
+    let file = relume::process::RunFile::load(&p.run)?;
     let out = relume::process::build_and_run(file, &p.run, &p.overrides(), stop)?;
     // The summary first, so the numbers the checks below use are on screen.
     if p.json {
@@ -489,6 +519,46 @@ fn cmd_process(p: &ProcessArgs) -> Result<()> {
     out.summary.check_accounting().context("run accounting")?;
     if let Some(why) = out.why_no_output() {
         bail!("{}: no frame written: {why}", p.run.display());
+    }
+    Ok(())
+}
+
+/// `relume plan`: make a plan, or verify one (non-zero exit when anything is missing).
+fn cmd_plan(
+    run: Option<PathBuf>,
+    chunks: Option<usize>,
+    out: Option<PathBuf>,
+    warmup: Option<u64>,
+    verify: Option<PathBuf>,
+) -> Result<()> {
+    use relume::process::chunk;
+    if let Some(dir) = verify {
+        let v = chunk::verify_plan(&dir)?;
+        print!("{}", v.report(&dir));
+        if !v.ok() {
+            bail!("{}: plan not complete", dir.display());
+        }
+        return Ok(());
+    }
+    let (Some(run), Some(k), Some(out)) = (run, chunks, out) else {
+        bail!("relume plan RUN.toml --chunks K --out PLAN/  (or: relume plan --verify PLAN/)");
+    };
+    let opts = chunk::PlanOptions { chunks: k, warmup };
+    let plan = chunk::make_plan(&run, &relume::process::Overrides::default(), &opts, &out)?;
+    let t = &plan.totals;
+    eprintln!(
+        "{}: {} chunks over {} steps ({} frames, {} track points)",
+        out.display(),
+        plan.chunks.len(),
+        t.time_steps,
+        t.input_frames,
+        plan.track.points
+    );
+    for c in &plan.chunks {
+        eprintln!(
+            "  chunk {}: steps {}..{}, frames {}..{} (warm-up {}, tail {})",
+            c.index, c.steps[0], c.steps[1], c.frames[0], c.frames[1], c.warmup, c.tail
+        );
     }
     Ok(())
 }
@@ -542,6 +612,13 @@ fn main() -> Result<()> {
             fit,
         } => cmd_fit(&env, non_finite, &fit),
         Cmd::Process(p) => cmd_process(&p),
+        Cmd::Plan {
+            run,
+            chunks,
+            out,
+            warmup,
+            verify,
+        } => cmd_plan(run, chunks, out, warmup, verify),
         Cmd::Simulate {
             subject:
                 SubjectArgs {

@@ -72,6 +72,8 @@ impl<S: Source + ?Sized> Source for Box<S> {
 pub struct ReplaySource {
     rec: Arc<Recording>,
     pos: usize,
+    /// One past the last position replayed (the recording's length unless [`Self::range`]).
+    end: usize,
     form: ReplayForm,
     realtime: bool,
     start: Option<(Instant, f64)>,
@@ -83,6 +85,7 @@ impl ReplaySource {
     /// Replays `rec` from its first frame, reading buffers from `pool`.
     pub fn new(rec: Arc<Recording>, form: ReplayForm, pool: BufferPool<half::f16>) -> Self {
         Self {
+            end: rec.len(),
             rec,
             pos: 0,
             form,
@@ -95,6 +98,13 @@ impl ReplaySource {
     /// Paces frames by their timestamps (first frame at once).
     pub fn realtime(mut self, on: bool) -> Self {
         self.realtime = on;
+        self
+    }
+    /// Replays only the frames at positions `start..end` of the recording (one chunk of a
+    /// sequence split across machines); positions past the end are clamped.
+    pub fn range(mut self, start: usize, end: usize) -> Self {
+        self.end = end.min(self.rec.len());
+        self.pos = start.min(self.end);
         self
     }
     /// Yields every frame as `Label::Unknown`, as a camera would (to exercise the phase lock).
@@ -122,7 +132,7 @@ impl Source for ReplaySource {
     }
 
     fn next_frame(&mut self) -> Result<Option<(FrameMeta, Frame)>, SourceError> {
-        if self.pos >= self.rec.len() {
+        if self.pos >= self.end {
             return Ok(None);
         }
         let (mut meta, frame) = self.rec.read_frame(self.pos, self.form, &self.pool)?;

@@ -7,6 +7,7 @@
 //! the EM alone, so it is computed on a fixed time grid in time order, whatever order the relight
 //! workers finish in.
 
+pub mod chunk;
 pub mod config;
 mod device;
 pub mod plan;

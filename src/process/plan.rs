@@ -112,6 +112,68 @@ pub struct RunPlan {
     config: RunConfig,
 }
 
+/// What a run is wired from, before its weight track, processor and sink exist: the run file
+/// (overrides applied), the capture basis, the demuxer's configuration and the
+/// time grid of the weight track. `relume plan` uses it to dry-run the demuxer.
+pub(crate) struct Wiring {
+    pub run: RunFile,
+    pub cb: CaptureBasis,
+    pub demux: DemuxConfig,
+    /// Grid spacing, first grid point and the source's length (a recording) of the weight track.
+    pub dt: f64,
+    pub t0: f64,
+    pub duration: Option<f64>,
+    /// Output (step) rate.
+    pub out_fps: f64,
+}
+
+/// A run built differently from the run file alone: one chunk of a plan (`relume plan`).
+#[derive(Default)]
+pub(crate) struct Custom<'a> {
+    /// Replay only these recording positions.
+    pub range: Option<(usize, usize)>,
+    /// The weight track, instead of fitting one.
+    pub track: Option<Box<dyn FnOnce(&Wiring) -> Result<super::WeightTrack> + 'a>>,
+    /// Wraps the sink the run file names.
+    pub sink: Option<Box<dyn FnOnce(Box<dyn Sink>) -> Box<dyn Sink> + 'a>>,
+}
+
+/// Applies the overrides, loads the stage and the condition set, opens the source (only the
+/// positions `range` of a recording, if given) and builds the demuxer's configuration.
+pub(crate) fn wire(
+    mut run: RunFile,
+    path: &Path,
+    ov: &Overrides,
+    range: Option<(usize, usize)>,
+) -> Result<(Wiring, Box<dyn Source>)> {
+    run.apply(ov, path)?;
+    let stage = load_stage(&run.basis.stage)?;
+    let set = SetSpec::load(&run.basis.conditions)?.build(&stage);
+    let cb = CaptureBasis::new(&stage, set)?;
+    let (source, schedule) = open_source(&run, &cb, range)?;
+    let demux = demux_config(&run, &cb, &stage, &schedule)?;
+    let period = demux.period() as f64;
+    let fps = schedule.fps;
+    let block = run.demux.mode == Assembly::Block;
+    let dt = if block { period / fps } else { 1.0 / fps };
+    let (first_t, last_t) = schedule.span.unwrap_or((0.0, 0.0));
+    // A block step's timestamp is the centre of its frames; a sliding step's the centre of the
+    // newest cycle. Grid points sit at those centres.
+    let t0 = first_t + (period - 1.0) / (2.0 * fps);
+    let duration = schedule.span.map(|_| last_t - first_t + dt);
+    let out_fps = if block { fps / period } else { fps };
+    let w = Wiring {
+        run,
+        cb,
+        demux,
+        dt,
+        t0,
+        duration,
+        out_fps,
+    };
+    Ok((w, source))
+}
+
 impl RunPlan {
     /// Validates `run` (with the overrides applied), loads the stage, the condition set, the EM
     /// track and the edits, and opens the source and the sink.
@@ -119,28 +181,27 @@ impl RunPlan {
     /// # Errors
     /// Bad inputs, a mismatch between the recording and the named condition set, a device or a
     /// sink that cannot be opened.
-    pub fn build(mut run: RunFile, path: &Path, ov: &Overrides) -> Result<Self> {
-        run.apply(ov, path)?;
-        let stage = load_stage(&run.basis.stage)?;
-        let set = SetSpec::load(&run.basis.conditions)?.build(&stage);
-        let cb = CaptureBasis::new(&stage, set)?;
-        let n = cb.set.conditions.len();
-        let (source, schedule) = open_source(&run, &cb)?;
-        let demux = demux_config(&run, &cb, &stage, &schedule)?;
-        let period = demux.period() as f64;
-        let fps = schedule.fps;
-        let block = run.demux.mode == Assembly::Block;
-        let dt = if block { period / fps } else { 1.0 / fps };
-        let (first_t, last_t) = schedule.span.unwrap_or((0.0, 0.0));
-        // A block step's timestamp is the centre of its frames; a sliding step's the centre of the
-        // newest cycle. Grid points sit at those centres.
-        let t0 = first_t + (period - 1.0) / (2.0 * fps);
-        let duration = schedule.span.map(|_| last_t - first_t + dt);
-        let track = weight_track(&run, &cb, dt, t0, duration)?;
-        let edits = super::edit_track(&run, path, ov, &cb)?;
+    pub fn build(run: RunFile, path: &Path, ov: &Overrides) -> Result<Self> {
+        Self::build_with(run, path, ov, Custom::default())
+    }
+
+    /// [`RunPlan::build`], with the parts `custom` replaces.
+    pub(crate) fn build_with(
+        run: RunFile,
+        path: &Path,
+        ov: &Overrides,
+        custom: Custom<'_>,
+    ) -> Result<Self> {
+        let (w, source) = wire(run, path, ov, custom.range)?;
+        let track = match custom.track {
+            Some(f) => f(&w)?,
+            None => weight_track(&w.run, &w.cb, w.dt, w.t0, w.duration)?,
+        };
+        let (run, cb) = (&w.run, &w.cb);
+        let edits = super::edit_track(run, path, ov, cb)?;
         let processor = Arc::new(RelumeProcessor {
             track,
-            conditions: n,
+            conditions: cb.set.conditions.len(),
             plan: cb.plan.clone(),
             lights: cb.set.lights.clone(),
             edits,
@@ -151,10 +212,13 @@ impl RunPlan {
             tonemap: run.output.tone_map.unwrap_or_default(),
             exposure: run.output.exposure,
         };
-        let out_fps = if block { fps / period } else { fps };
         let sink =
-            relume_pipeline::sink::open(&run.output.sink, out_fps, display, run.output.resume)
+            relume_pipeline::sink::open(&run.output.sink, w.out_fps, display, run.output.resume)
                 .with_context(|| format!("[output] sink = \"{}\"", run.output.sink))?;
+        let sink = match custom.sink {
+            Some(f) => f(sink),
+            None => sink,
+        };
         let config = RunConfig {
             mode: run.output.mode.into(),
             workers: run.output.workers,
@@ -164,7 +228,7 @@ impl RunPlan {
         };
         Ok(Self {
             source,
-            demux,
+            demux: w.demux,
             processor,
             sink,
             config,
@@ -210,8 +274,13 @@ impl RunPlan {
     }
 }
 
-/// Opens the run's source and tells its schedule.
-fn open_source(run: &RunFile, cb: &CaptureBasis) -> Result<(Box<dyn Source>, Schedule)> {
+/// Opens the run's source (only the recording positions `range`, if given) and tells its
+/// schedule (always the whole recording's).
+fn open_source(
+    run: &RunFile,
+    cb: &CaptureBasis,
+    range: Option<(usize, usize)>,
+) -> Result<(Box<dyn Source>, Schedule)> {
     let n = cb.set.conditions.len();
     match run.source_spec() {
         SourceSpec::Recording {
@@ -249,6 +318,10 @@ fn open_source(run: &RunFile, cb: &CaptureBasis) -> Result<(Box<dyn Source>, Sch
             let source = ReplaySource::new(rec.clone(), form, BufferPool::new(4 * n + 8))
                 .realtime(realtime)
                 .strip_labels(strip_labels);
+            let source = match range {
+                Some((a, b)) => source.range(a, b),
+                None => source,
+            };
             let source: Box<dyn Source> = if faults.is_empty() {
                 Box::new(source)
             } else {
@@ -264,6 +337,9 @@ fn open_source(run: &RunFile, cb: &CaptureBasis) -> Result<(Box<dyn Source>, Sch
             ))
         }
         SourceSpec::Device(d) => {
+            if range.is_some() {
+                bail!("a plan's chunks replay a recording; [source] names a camera");
+            }
             let schedule = Schedule {
                 fps: d.fps,
                 tracking_period: d.tracking_period,

@@ -188,6 +188,62 @@ pub fn weight_track(
     t0: f64,
     duration: Option<f64>,
 ) -> Result<WeightTrack> {
+    let (mut wt, lambda) = unfitted(run, cb, dt, t0)?;
+    if run.fit.temporal == Temporal::Smoother {
+        let dur = duration
+            .context("fit.temporal = smoother needs a source of known length (a recording)")?;
+        // The smoother holds every grid point of the sequence at once (issue 14: the length came
+        // from manifest timestamps unchecked, so a huge span asked for an unbounded allocation).
+        let n = dur / dt + 1.0;
+        if !(n.is_finite() && n <= MAX_SMOOTHER_POINTS as f64) {
+            bail!(
+                "fit.temporal = smoother: the recording spans {dur} s, {n:.0} time steps of {dt} s; the smoother solves at most {MAX_SMOOTHER_POINTS} at once (use temporal = \"causal\", or split the capture)"
+            );
+        }
+        wt.precomputed = Some(smoothed_grid(&wt, dur, lambda));
+    }
+    Ok(wt)
+}
+
+/// A track whose grid points are given (a plan's, `relume plan`): nothing is fitted, and a step
+/// gets exactly the point the plan computed for its time.
+///
+/// # Errors
+/// Loading EM files, bad rotation keys; an empty grid.
+pub(crate) fn replay_track(
+    run: &RunFile,
+    cb: &CaptureBasis,
+    dt: f64,
+    t0: f64,
+    points: Vec<TrackPoint>,
+) -> Result<WeightTrack> {
+    if points.is_empty() {
+        bail!("the plan's weight track has no grid point");
+    }
+    let (mut wt, _) = unfitted(run, cb, dt, t0)?;
+    wt.precomputed = Some(points);
+    Ok(wt)
+}
+
+impl WeightTrack {
+    /// Every grid point a run over a recording of length `duration` can ask for: the smoother's
+    /// grid as solved, or the causal chain walked in time order from the first point (as a run
+    /// extends it; one spare point past the end).
+    #[must_use]
+    pub fn grid(&self, duration: f64) -> Vec<TrackPoint> {
+        if let Some(p) = &self.precomputed {
+            return p.clone();
+        }
+        let n = ((duration / self.dt).ceil().max(0.0) as usize).saturating_add(2);
+        (0..n)
+            .map(|k| self.at(self.t0 + k as f64 * self.dt, None))
+            .collect()
+    }
+}
+
+/// The track of a run before any fit: the EM over time, the basis, the causal filter's settings;
+/// with the temporal weight λ the run uses.
+fn unfitted(run: &RunFile, cb: &CaptureBasis, dt: f64, t0: f64) -> Result<(WeightTrack, f64)> {
     let w = run.fit.work_width;
     let basis = Basis::new(cb.fit_basis.clone(), w, w / 2);
     // The fixed yaw composes with whichever motion the run names (keys, spin or none).
@@ -205,7 +261,7 @@ pub fn weight_track(
     } else {
         run.fit.lambda
     };
-    let mut wt = WeightTrack {
+    let wt = WeightTrack {
         dt,
         t0,
         basis,
@@ -220,20 +276,7 @@ pub fn weight_track(
         }),
         precomputed: None,
     };
-    if run.fit.temporal == Temporal::Smoother {
-        let dur = duration
-            .context("fit.temporal = smoother needs a source of known length (a recording)")?;
-        // The smoother holds every grid point of the sequence at once (issue 14: the length came
-        // from manifest timestamps unchecked, so a huge span asked for an unbounded allocation).
-        let n = dur / dt + 1.0;
-        if !(n.is_finite() && n <= MAX_SMOOTHER_POINTS as f64) {
-            bail!(
-                "fit.temporal = smoother: the recording spans {dur} s, {n:.0} time steps of {dt} s; the smoother solves at most {MAX_SMOOTHER_POINTS} at once (use temporal = \"causal\", or split the capture)"
-            );
-        }
-        wt.precomputed = Some(smoothed_grid(&wt, dur, lambda));
-    }
-    Ok(wt)
+    Ok((wt, lambda))
 }
 
 /// Loads the run's EM (or EM sequence) and prepares it for rotated factorisation.
