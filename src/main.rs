@@ -120,6 +120,26 @@ impl ProcessArgs {
     }
 }
 
+/// `relume plan`: make a plan of chunks, or verify one.
+#[derive(clap::Args)]
+struct PlanArgs {
+    /// The run file (not with --verify).
+    #[arg(required_unless_present = "verify", conflicts_with = "verify")]
+    run: Option<PathBuf>,
+    /// Number of chunks K.
+    #[arg(long, requires = "run")]
+    chunks: Option<usize>,
+    /// The plan directory to write.
+    #[arg(long, requires = "run")]
+    out: Option<PathBuf>,
+    /// Frames of demuxer warm-up to try first (default: a few schedule periods).
+    #[arg(long)]
+    warmup: Option<u64>,
+    /// Check a plan's chunks: every step once, the summed accounting; print reruns.
+    #[arg(long, value_name = "PLAN")]
+    verify: Option<PathBuf>,
+}
+
 #[derive(Subcommand)]
 enum Cmd {
     /// Factorise an EM into SH + local lights and fit the combination weights.
@@ -138,23 +158,7 @@ enum Cmd {
     Process(ProcessArgs),
     /// Split a recorded run into K chunks for a cluster (`--chunks K --out PLAN/`), or check
     /// the chunks' merged output (`--verify PLAN/`). See README "Running on a cluster (Slurm)".
-    Plan {
-        /// The run file (not with --verify).
-        #[arg(required_unless_present = "verify", conflicts_with = "verify")]
-        run: Option<PathBuf>,
-        /// Number of chunks K.
-        #[arg(long, requires = "run")]
-        chunks: Option<usize>,
-        /// The plan directory to write.
-        #[arg(long, requires = "run")]
-        out: Option<PathBuf>,
-        /// Frames of demuxer warm-up to try first (default: a few schedule periods).
-        #[arg(long)]
-        warmup: Option<u64>,
-        /// Check a plan's chunks: every step once, the summed accounting; print reruns.
-        #[arg(long, value_name = "PLAN")]
-        verify: Option<PathBuf>,
-    },
+    Plan(PlanArgs),
     /// Simulate a subject on a light stage: OLAT stack, condition photographs, ground truth.
     Simulate {
         #[command(flatten)]
@@ -524,14 +528,15 @@ fn cmd_process(p: &ProcessArgs) -> Result<()> {
 }
 
 /// `relume plan`: make a plan, or verify one (non-zero exit when anything is missing).
-fn cmd_plan(
-    run: Option<PathBuf>,
-    chunks: Option<usize>,
-    out: Option<PathBuf>,
-    warmup: Option<u64>,
-    verify: Option<PathBuf>,
-) -> Result<()> {
+fn cmd_plan(a: PlanArgs) -> Result<()> {
     use relume::process::chunk;
+    let PlanArgs {
+        run,
+        chunks,
+        out,
+        warmup,
+        verify,
+    } = a;
     if let Some(dir) = verify {
         let v = chunk::verify_plan(&dir)?;
         print!("{}", v.report(&dir));
@@ -599,6 +604,7 @@ fn cmd_relight(
     Ok(())
 }
 
+// long-fn: one match arm per subcommand, each only unpacking its arguments.
 fn main() -> Result<()> {
     tracing_subscriber::fmt()
         .with_env_filter(tracing_subscriber::EnvFilter::from_default_env())
@@ -612,13 +618,7 @@ fn main() -> Result<()> {
             fit,
         } => cmd_fit(&env, non_finite, &fit),
         Cmd::Process(p) => cmd_process(&p),
-        Cmd::Plan {
-            run,
-            chunks,
-            out,
-            warmup,
-            verify,
-        } => cmd_plan(run, chunks, out, warmup, verify),
+        Cmd::Plan(a) => cmd_plan(a),
         Cmd::Simulate {
             subject:
                 SubjectArgs {

@@ -173,8 +173,13 @@ impl Planner<'_> {
                 bail!("chunk {i}: replaying the whole recording does not reproduce steps {s0}..{s1}: the demux is not deterministic on this source");
             }
             tracing::info!(chunk = i, warm, tail, "plan: chunk needs more warm-up");
-            warm = warm.saturating_mul(2);
-            tail = tail.saturating_mul(2);
+            // The warm-up first (the phase lock and the sliding window look back); the tail
+            // (phase confirmation after the last frame) once the warm-up reaches the start.
+            if start > 0 {
+                warm = warm.saturating_mul(2);
+            } else {
+                tail = tail.saturating_mul(2);
+            }
         }
     }
 }
