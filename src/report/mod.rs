@@ -4,7 +4,8 @@
 //! Sections (paper figures in brackets): budget and SH/local split [Figs. 9, 10], solver [Fig. 4],
 //! EM working resolution, local-light width and placement [Fig. 11], precision of the basis
 //! photographs, temporal regularisation, throughput (relight kernel against a STREAM-like triad,
-//! simulator cost per effect, end-to-end pipeline fps).
+//! simulator cost per effect, end-to-end pipeline fps), and the cost of a chunked run on a
+//! cluster ([`cluster`]).
 //!
 //! Conventions: every timing is the median of `repeats` runs (after one warm-up); errors are
 //! relative (`‖approx − ref‖ / ‖ref‖`) in the space named by the column; the **knee** of a curve is
@@ -13,6 +14,7 @@
 //! (default light layout), otherwise from [`sections::RelitBasis`], which uses the same core path
 //! (condition set on the stage → photographs from the OLAT stack → factorise, fit, plan, relight).
 
+pub mod cluster;
 pub mod sections;
 pub mod svg;
 
@@ -362,7 +364,7 @@ pub fn run_report(args: &ReportArgs) -> anyhow::Result<ReportSummary> {
     };
     let mut sections = Vec::new();
     type SectionFn = fn(&Ctx) -> anyhow::Result<Section>;
-    let all: [(&str, SectionFn); 7] = [
+    let all: [(&str, SectionFn); 8] = [
         ("budget", sections::budget),
         ("solver", sections::solver),
         ("resolution", sections::resolution),
@@ -370,6 +372,7 @@ pub fn run_report(args: &ReportArgs) -> anyhow::Result<ReportSummary> {
         ("precision", sections::precision),
         ("temporal", sections::temporal),
         ("throughput", sections::throughput),
+        ("cluster", cluster::cluster_cost),
     ];
     for (name, f) in all {
         let t = Instant::now();
