@@ -51,6 +51,7 @@ fn report_has_every_section_table_and_plot() {
         "5. Precision",
         "6. Temporal",
         "7. Throughput",
+        "8. Cost on a cluster",
     ];
     assert_eq!(s.sections.len(), headings.len());
     for h in headings {
@@ -235,4 +236,19 @@ fn full_report() {
     let out = Path::new(env!("CARGO_MANIFEST_DIR")).join("target/report-full");
     let s = run_report(&ReportArgs { out, quick: false }).unwrap();
     eprintln!("full report: {:.1} s -> {}", s.seconds, s.report.display());
+}
+
+#[test]
+fn cluster_cost_section_gives_node_hours_for_both_sizes() {
+    // Issue 16: the cost model, chunked against one run, at the two sizes of the mode.
+    let (_d, s) = quick();
+    let t = &section(s, "8.").tables[0];
+    assert_eq!(t.rows.len(), 2, "two sizes");
+    for col in ["single fps", "chunked fps", "chunked frames / node-hour", "node-hours, 1 h at 1000 fps"] {
+        assert!(finite_nonneg(t, col).iter().all(|&x| x > 0.0), "{col}");
+    }
+    // node-hours = 3.6 M frames / frames per node-hour (the definition; 4-digit cells).
+    for (fph, nh) in t.column("chunked frames / node-hour").iter().zip(t.column("node-hours, 1 h at 1000 fps")) {
+        assert!((fph * nh / 3.6e6 - 1.0).abs() < 2e-3, "{fph} {nh}");
+    }
 }

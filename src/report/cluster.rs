@@ -2,7 +2,7 @@
 //! (`relume plan` + `relume process --plan --chunk`) against one `relume process` run on the same
 //! machine, at 256² and 1080p, and what an hour of capture at 1000 fps costs in node-hours.
 
-use super::{num, Ctx, Section, Table};
+use super::{median, num, Ctx, Section, Table};
 use crate::process::chunk::{make_plan, run_chunk, PlanOptions};
 use crate::process::{build_and_run, Overrides, RunFile};
 use half::f16;
@@ -114,17 +114,26 @@ pub fn cluster_cost(ctx: &Ctx) -> anyhow::Result<Section> {
         .map_or(0, |d| d.as_nanos());
     let dir = std::env::temp_dir().join(format!("relume-cluster-{}-{nanos}", std::process::id()));
     std::fs::create_dir_all(&dir)?;
+    let reps = if ctx.quick { 1 } else { 3 };
     let mut t = Table::new(
-        "Frames per node-hour: one run against a chunked run",
+        &format!(
+            "Frames per node-hour: one run against a chunked run. {}",
+            ctx.machine.line(reps)
+        ),
         &["size", "frames", "single fps", "chunked fps", "chunked frames / node-hour", "node-hours, 1 h at 1000 fps", "plan ms / track point", "plan hours, 1 h at 1000 fps (sliding / block)"],
     );
     for &(w, h, frames) in sizes {
-        let r = measure(&dir, w, h, frames);
-        let _ = std::fs::remove_dir_all(&dir);
-        std::fs::create_dir_all(&dir)?;
-        let c = r?;
-        let (single, chunked, read) = (c.single_fps, c.chunked_fps, c.frames_read);
-        let per_point = c.plan_s / c.track_points as f64;
+        let mut runs = Vec::new();
+        for _ in 0..reps {
+            let r = measure(&dir, w, h, frames);
+            let _ = std::fs::remove_dir_all(&dir);
+            std::fs::create_dir_all(&dir)?;
+            runs.push(r?);
+        }
+        let med = |f: &dyn Fn(&ClusterCost) -> f64| median(&mut runs.iter().map(f).collect::<Vec<_>>());
+        let (single, chunked) = (med(&|c| c.single_fps), med(&|c| c.chunked_fps));
+        let per_point = med(&|c| c.plan_s / c.track_points as f64);
+        let read = runs[0].frames_read;
         t.push(vec![
             format!("{w}×{h}"),
             format!("{frames} ({read} read)"),
