@@ -98,7 +98,9 @@ fn assert_same_frames(a: &Path, b: &Path, what: &str) -> usize {
 
 fn records(plan: &Path, k: usize) -> Vec<ChunkRecord> {
     (0..k)
-        .map(|i| serde_json::from_slice(&std::fs::read(chunk::record_path(plan, i)).unwrap()).unwrap())
+        .map(|i| {
+            serde_json::from_slice(&std::fs::read(chunk::record_path(plan, i)).unwrap()).unwrap()
+        })
         .collect()
 }
 
@@ -130,18 +132,44 @@ fn chunked_equals_single(
     assert!(r.iter().all(|r| r.status == ChunkStatus::Complete));
     let sum = |f: &dyn Fn(&ChunkRecord) -> u64| r.iter().map(f).sum::<u64>();
     assert_eq!(sum(&|r| r.steps.time_steps), s.time_steps, "K = {k}: steps");
-    assert_eq!(sum(&|r| r.steps.written + r.steps.resumed), s.output_frames, "K = {k}: written");
-    assert_eq!(sum(&|r| r.steps.skipped), s.skipped_steps, "K = {k}: skipped");
-    assert_eq!(sum(&|r| r.frames.owned[1] - r.frames.owned[0]), plan.recording_frames);
+    assert_eq!(
+        sum(&|r| r.steps.written + r.steps.resumed),
+        s.output_frames,
+        "K = {k}: written"
+    );
+    assert_eq!(
+        sum(&|r| r.steps.skipped),
+        s.skipped_steps,
+        "K = {k}: skipped"
+    );
+    assert_eq!(
+        sum(&|r| r.frames.owned[1] - r.frames.owned[0]),
+        plan.recording_frames
+    );
     let t = &plan.totals;
     assert_eq!(
-        (t.input_frames, t.used_frames, t.dropped_frames, t.rejected_frames),
-        (s.input_frames, s.used_frames, s.dropped_frames, s.rejected_frames),
+        (
+            t.input_frames,
+            t.used_frames,
+            t.dropped_frames,
+            t.rejected_frames
+        ),
+        (
+            s.input_frames,
+            s.used_frames,
+            s.dropped_frames,
+            s.rejected_frames
+        ),
         "K = {k}: the plan's frame accounting is the single run's"
     );
     for r in &r {
         let f = &r.frames;
-        assert_eq!(f.read, f.used + f.dropped + f.rejected, "chunk {}: frames balance", r.chunk);
+        assert_eq!(
+            f.read,
+            f.used + f.dropped + f.rejected,
+            "chunk {}: frames balance",
+            r.chunk
+        );
     }
     plan
 }
@@ -167,11 +195,20 @@ fn chunked_runs_k_1_2_4_7_equal_one_run_and_the_plan_is_deterministic() {
     }
     // Deterministic: the same input gives the same plan bytes.
     let again = d.join("plan-again");
-    chunk::make_plan(&run, &sink(&d.join("out-k4")), &PlanOptions { chunks: 4, warmup: None }, &again)
-        .unwrap();
+    chunk::make_plan(
+        &run,
+        &sink(&d.join("out-k4")),
+        &PlanOptions {
+            chunks: 4,
+            warmup: None,
+        },
+        &again,
+    )
+    .unwrap();
     for f in ["plan.json", "track.bin"] {
         assert!(
-            std::fs::read(again.join(f)).unwrap() == std::fs::read(d.join("plan-k4").join(f)).unwrap(),
+            std::fs::read(again.join(f)).unwrap()
+                == std::fs::read(d.join("plan-k4").join(f)).unwrap(),
             "{f} differs between two plans of the same input"
         );
     }
@@ -183,10 +220,16 @@ fn chunked_runs_k_1_2_4_7_equal_one_run_and_the_plan_is_deterministic() {
         let f = plan.sink_dir.join(format!("{}.{g:06}.exr", plan.sink_name));
         std::fs::remove_file(f).unwrap();
     }
-    assert!(!chunk::verify_plan(&plan_dir).unwrap().ok(), "missing files are found");
+    assert!(
+        !chunk::verify_plan(&plan_dir).unwrap().ok(),
+        "missing files are found"
+    );
     let ov = sink(&d.join("out-k4"));
     let r = chunk::run_chunk(&run, &plan_dir, 2, &ov, StopFlag::new()).unwrap();
-    assert_eq!((r.steps.written, r.steps.resumed), (2, r.steps.time_steps - 2));
+    assert_eq!(
+        (r.steps.written, r.steps.resumed),
+        (2, r.steps.time_steps - 2)
+    );
     let r = chunk::run_chunk(&run, &plan_dir, 2, &ov, StopFlag::new()).unwrap();
     assert_eq!((r.steps.written, r.steps.resumed), (0, r.steps.time_steps));
     assert!(chunk::verify_plan(&plan_dir).unwrap().ok());
@@ -201,14 +244,24 @@ fn chunks_of_an_unlabelled_stream_with_a_lost_frame_equal_one_run() {
     let d = tempfile::tempdir().unwrap();
     let d = d.path();
     capture(&d.join("rec"), 22 * u64::from(PERIOD));
-    let run = run_file(d, "faults.toml", "[source.faults]\ndrop = [120]\nduplicate = [40]\n");
+    let run = run_file(
+        d,
+        "faults.toml",
+        "[source.faults]\ndrop = [120]\nduplicate = [40]\n",
+    );
     let single = d.join("single");
     let s = single_run(&run, &single);
-    assert!(s.skipped_steps > 0 || s.rejected_frames > 0, "the fault shows: {s}");
+    assert!(
+        s.skipped_steps > 0 || s.rejected_frames > 0,
+        "the fault shows: {s}"
+    );
     let mut grown = 0;
     for k in [2, 7] {
         let plan = chunked_equals_single(d, &run, k, Some(1), &single, &s);
         grown += plan.chunks.iter().filter(|c| c.warmup > 1).count();
     }
-    assert!(grown > 0, "some chunk needed more than 1 frame of warm-up (the planner grew it)");
+    assert!(
+        grown > 0,
+        "some chunk needed more than 1 frame of warm-up (the planner grew it)"
+    );
 }

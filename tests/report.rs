@@ -244,11 +244,20 @@ fn cluster_cost_section_gives_node_hours_for_both_sizes() {
     let (_d, s) = quick();
     let t = &section(s, "8.").tables[0];
     assert_eq!(t.rows.len(), 2, "two sizes");
-    for col in ["single fps", "chunked fps", "chunked frames / node-hour", "node-hours, 1 h at 1000 fps"] {
+    for col in [
+        "single fps",
+        "chunked fps",
+        "chunked frames / node-hour",
+        "node-hours, 1 h at 1000 fps",
+    ] {
         assert!(finite_nonneg(t, col).iter().all(|&x| x > 0.0), "{col}");
     }
     // node-hours = 3.6 M frames / frames per node-hour (the definition; 4-digit cells).
-    for (fph, nh) in t.column("chunked frames / node-hour").iter().zip(t.column("node-hours, 1 h at 1000 fps")) {
+    for (fph, nh) in t
+        .column("chunked frames / node-hour")
+        .iter()
+        .zip(t.column("node-hours, 1 h at 1000 fps"))
+    {
         assert!((fph * nh / 3.6e6 - 1.0).abs() < 2e-3, "{fph} {nh}");
     }
 }

@@ -127,15 +127,20 @@ pub(crate) struct Wiring {
     pub out_fps: f64,
 }
 
+/// Makes a run's weight track from its wiring.
+pub(crate) type TrackFn<'a> = Box<dyn FnOnce(&Wiring) -> Result<super::WeightTrack> + 'a>;
+/// Wraps a run's sink.
+pub(crate) type SinkFn<'a> = Box<dyn FnOnce(Box<dyn Sink>) -> Box<dyn Sink> + 'a>;
+
 /// A run built differently from the run file alone: one chunk of a plan (`relume plan`).
 #[derive(Default)]
 pub(crate) struct Custom<'a> {
     /// Replay only these recording positions.
     pub range: Option<(usize, usize)>,
     /// The weight track, instead of fitting one.
-    pub track: Option<Box<dyn FnOnce(&Wiring) -> Result<super::WeightTrack> + 'a>>,
+    pub track: Option<TrackFn<'a>>,
     /// Wraps the sink the run file names.
-    pub sink: Option<Box<dyn FnOnce(Box<dyn Sink>) -> Box<dyn Sink> + 'a>>,
+    pub sink: Option<SinkFn<'a>>,
 }
 
 /// Applies the overrides, loads the stage and the condition set, opens the source (only the

@@ -37,7 +37,14 @@ fn record(dir: &Path, w: usize, h: usize, frames: u64, names: Vec<String>) -> an
             *v = f16::from_f32(((i as u64 * 7 + k * 13) % 1000) as f32 / 1000.0);
         }
         let label = schedule_label(k % 21, 20, Some(21));
-        wr.push(&FrameMeta { index: k, timestamp: k as f64 / fps, label }, &img)?;
+        wr.push(
+            &FrameMeta {
+                index: k,
+                timestamp: k as f64 / fps,
+                label,
+            },
+            &img,
+        )?;
     }
     wr.finish()?;
     Ok(())
@@ -70,7 +77,12 @@ pub fn measure(dir: &Path, w: usize, h: usize, frames: u64) -> anyhow::Result<Cl
     let rf = dir.join(format!("run-{w}x{h}.toml"));
     std::fs::write(&rf, format!("[source]\nrecording = {rec:?}\nform = \"fast\"\n[basis]\nstage = \"ls253\"\nconditions = \"9+11\"\n[demux]\nmode = \"sliding\"\n[env]\nspin_deg_per_s = 30.0\n[fit]\ntemporal = \"causal\"\n[output]\nsink = \"exr:{}\"\nworkers = 2\nqueue = 8\n", dir.join(format!("single-{w}x{h}")).display()))?;
     let t = Instant::now();
-    let o = build_and_run(RunFile::load(&rf)?, &rf, &Overrides::default(), StopFlag::new())?;
+    let o = build_and_run(
+        RunFile::load(&rf)?,
+        &rf,
+        &Overrides::default(),
+        StopFlag::new(),
+    )?;
     let single = o.summary.output_frames as f64 / t.elapsed().as_secs_f64();
     let ov = Overrides {
         sink: Some(format!("exr:{}", dir.join(format!("chunked-{w}x{h}")).display()).parse()?),
@@ -78,7 +90,15 @@ pub fn measure(dir: &Path, w: usize, h: usize, frames: u64) -> anyhow::Result<Cl
     };
     let plan_dir = dir.join(format!("plan-{w}x{h}"));
     let t = Instant::now();
-    let plan = make_plan(&rf, &ov, &PlanOptions { chunks: 2, warmup: None }, &plan_dir)?;
+    let plan = make_plan(
+        &rf,
+        &ov,
+        &PlanOptions {
+            chunks: 2,
+            warmup: None,
+        },
+        &plan_dir,
+    )?;
     let plan_s = t.elapsed().as_secs_f64();
     let t = Instant::now();
     for i in 0..plan.chunks.len() {
@@ -120,7 +140,16 @@ pub fn cluster_cost(ctx: &Ctx) -> anyhow::Result<Section> {
             "Frames per node-hour: one run against a chunked run. {}",
             ctx.machine.line(reps)
         ),
-        &["size", "frames", "single fps", "chunked fps", "chunked frames / node-hour", "node-hours, 1 h at 1000 fps", "plan ms / track point", "plan hours, 1 h at 1000 fps (sliding / block)"],
+        &[
+            "size",
+            "frames",
+            "single fps",
+            "chunked fps",
+            "chunked frames / node-hour",
+            "node-hours, 1 h at 1000 fps",
+            "plan ms / track point",
+            "plan hours, 1 h at 1000 fps (sliding / block)",
+        ],
     );
     for &(w, h, frames) in sizes {
         let mut runs = Vec::new();
@@ -130,7 +159,8 @@ pub fn cluster_cost(ctx: &Ctx) -> anyhow::Result<Section> {
             std::fs::create_dir_all(&dir)?;
             runs.push(r?);
         }
-        let med = |f: &dyn Fn(&ClusterCost) -> f64| median(&mut runs.iter().map(f).collect::<Vec<_>>());
+        let med =
+            |f: &dyn Fn(&ClusterCost) -> f64| median(&mut runs.iter().map(f).collect::<Vec<_>>());
         let (single, chunked) = (med(&|c| c.single_fps), med(&|c| c.chunked_fps));
         let per_point = med(&|c| c.plan_s / c.track_points as f64);
         let read = runs[0].frames_read;
@@ -142,13 +172,19 @@ pub fn cluster_cost(ctx: &Ctx) -> anyhow::Result<Section> {
             num(chunked * 3600.0),
             num(HOUR_AT_1000 / (chunked * 3600.0)),
             num(per_point * 1e3),
-            format!("{} / {}", num(per_point * HOUR_AT_1000 / 3600.0), num(per_point * HOUR_AT_1000 / 21.0 / 3600.0)),
+            format!(
+                "{} / {}",
+                num(per_point * HOUR_AT_1000 / 3600.0),
+                num(per_point * HOUR_AT_1000 / 21.0 / 3600.0)
+            ),
         ]);
     }
     let _ = std::fs::remove_dir_all(&dir);
     sec.tables.push(t);
     if ctx.quick {
-        sec.notes.push("Quick report: 32² and 64² only; the full report measures 256² and 1080p.".into());
+        sec.notes.push(
+            "Quick report: 32² and 64² only; the full report measures 256² and 1080p.".into(),
+        );
     }
     Ok(sec)
 }

@@ -79,7 +79,13 @@ fn key(ev: &DemuxEvent) -> (u64, StepKey) {
             fnv(&mut h, u64::MAX);
             fnv(&mut h, u64::from(*fresh));
             fnv(&mut h, *reason as u64);
-            (*step, StepKey { fp: h, frames: None })
+            (
+                *step,
+                StepKey {
+                    fp: h,
+                    frames: None,
+                },
+            )
         }
     }
 }
@@ -138,7 +144,10 @@ impl Planner<'_> {
             .filter_map(|g| self.full.steps[g as usize].frames)
             .collect();
         let pos = |i: u64| self.index.partition_point(|&x| x < i) as u64;
-        let (p_lo, p_hi) = match (used.iter().map(|u| u.0).min(), used.iter().map(|u| u.1).max()) {
+        let (p_lo, p_hi) = match (
+            used.iter().map(|u| u.0).min(),
+            used.iter().map(|u| u.1).max(),
+        ) {
             (Some(lo), Some(hi)) => (pos(lo), (pos(hi) + 1).min(m)),
             _ => (0, m), // only skipped steps: read everything (rare; correct by construction)
         };

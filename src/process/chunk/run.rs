@@ -81,7 +81,11 @@ fn load_track(dir: &Path, plan: &PlanFile) -> Result<Vec<TrackPoint>> {
         plan.track.digest
     );
     let points = track_io::decode(&path, &b)?;
-    ensure!(points.len() as u64 == plan.track.points, "{}: point count", path.display());
+    ensure!(
+        points.len() as u64 == plan.track.points,
+        "{}: point count",
+        path.display()
+    );
     Ok(points)
 }
 
@@ -164,7 +168,9 @@ fn execute(
         crate::process::SourceSpec::Recording { dir, .. } => dir,
         crate::process::SourceSpec::Device(_) => bail!("a plan's chunks replay a recording"),
     };
-    let m = relume_pipeline::recording::Recording::open(&dir)?.manifest().clone();
+    let m = relume_pipeline::recording::Recording::open(&dir)?
+        .manifest()
+        .clone();
     let size = (m.width as usize, m.height as usize);
     let done = on_disk(plan, c, size);
     rec.steps.resumed = done.len() as u64;
@@ -186,7 +192,10 @@ fn execute(
     let custom = Custom {
         range: Some((c.frames[0] as usize, c.frames[1] as usize)),
         track: Some(Box::new(move |w| {
-            ensure!(w.run.output.mode == RunModeCfg::Offline, "a chunk runs in mode = \"offline\"");
+            ensure!(
+                w.run.output.mode == RunModeCfg::Offline,
+                "a chunk runs in mode = \"offline\""
+            );
             ensure!(
                 w.run.output.sink.to_string() == sink_spec,
                 "[output] sink = \"{}\", the plan writes \"{sink_spec}\"",

@@ -16,9 +16,9 @@ const MAGIC: &[u8; 12] = b"RELUMETRACK1";
 /// Points of different lengths (one track never has them).
 #[must_use]
 pub fn encode(points: &[TrackPoint]) -> Vec<u8> {
-    let (nw, nsh, ne) = points
-        .first()
-        .map_or((0, 0, 0), |p| (p.weights.len(), p.sh.len(), p.energies.len()));
+    let (nw, nsh, ne) = points.first().map_or((0, 0, 0), |p| {
+        (p.weights.len(), p.sh.len(), p.energies.len())
+    });
     let mut b = Vec::with_capacity(44 + points.len() * 8 * (6 + nw + 3 * (nsh + ne)));
     b.extend_from_slice(MAGIC);
     for n in [points.len(), nw, nsh, ne] {
@@ -56,7 +56,9 @@ pub fn decode(path: &Path, b: &[u8]) -> Result<Vec<crate::process::TrackPoint>, 
     let [n, nw, nsh, ne] = [0, 1, 2, 3].map(|k| word(12 + 8 * k) as usize);
     let per = 6 + nw + 3 * (nsh + ne);
     if n.checked_mul(per * 8).and_then(|x| x.checked_add(44)) != Some(b.len()) {
-        return Err(bad("track file length does not match its counts (truncated?)"));
+        return Err(bad(
+            "track file length does not match its counts (truncated?)",
+        ));
     }
     let mut pos = 44;
     let mut next = || {

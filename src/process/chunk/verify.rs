@@ -104,7 +104,15 @@ impl Verification {
                 plan_dir.display()
             );
         }
-        let _ = writeln!(o, "{}", if self.ok() { "plan verified: OK" } else { "plan verified: FAILED" });
+        let _ = writeln!(
+            o,
+            "{}",
+            if self.ok() {
+                "plan verified: OK"
+            } else {
+                "plan verified: FAILED"
+            }
+        );
         o
     }
 }
@@ -150,17 +158,15 @@ pub fn verify_plan(plan_dir: &Path) -> Result<Verification> {
             continue;
         };
         match serde_json::from_slice::<ChunkRecord>(&b) {
-            Err(e) => v.failed.push((c.index, format!("{}: unreadable: {e}", p.display()))),
+            Err(e) => v
+                .failed
+                .push((c.index, format!("{}: unreadable: {e}", p.display()))),
             Ok(r) if r.plan_digest != plan_digest => v
                 .failed
                 .push((c.index, "record of another plan (stale)".into())),
             Ok(r) if r.status != ChunkStatus::Complete => v.failed.push((
                 c.index,
-                format!(
-                    "{:?}: {}",
-                    r.status,
-                    r.error.clone().unwrap_or_default()
-                ),
+                format!("{:?}: {}", r.status, r.error.clone().unwrap_or_default()),
             )),
             Ok(r) => records.push(r),
         }
@@ -170,12 +176,18 @@ pub fn verify_plan(plan_dir: &Path) -> Result<Verification> {
     let mut next = 0;
     for c in &plan.chunks {
         if c.steps[0] != next {
-            v.broken.push(format!("chunk {} starts at step {}, expected {next}", c.index, c.steps[0]));
+            v.broken.push(format!(
+                "chunk {} starts at step {}, expected {next}",
+                c.index, c.steps[0]
+            ));
         }
         next = c.steps[1];
     }
     if next != t.time_steps {
-        v.broken.push(format!("the chunks end at step {next}, the sequence has {}", t.time_steps));
+        v.broken.push(format!(
+            "the chunks end at step {next}, the sequence has {}",
+            t.time_steps
+        ));
     }
     let skipped: BTreeSet<u64> = plan.skipped_steps.iter().copied().collect();
     let files = files_on_disk(&plan);
@@ -213,11 +225,17 @@ fn check_sums(plan: &PlanFile, records: &[ChunkRecord], v: &mut Verification) {
     for r in records {
         let s = &r.steps;
         if s.written + s.resumed + s.skipped != s.time_steps {
-            v.broken.push(format!("chunk {}: {} + {} + {} != {} steps", r.chunk, s.written, s.resumed, s.skipped, s.time_steps));
+            v.broken.push(format!(
+                "chunk {}: {} + {} + {} != {} steps",
+                r.chunk, s.written, s.resumed, s.skipped, s.time_steps
+            ));
         }
         let f = &r.frames;
         if f.read != f.used + f.dropped + f.rejected {
-            v.broken.push(format!("chunk {}: frames {} != {} + {} + {}", r.chunk, f.read, f.used, f.dropped, f.rejected));
+            v.broken.push(format!(
+                "chunk {}: frames {} != {} + {} + {}",
+                r.chunk, f.read, f.used, f.dropped, f.rejected
+            ));
         }
     }
     if complete {
@@ -228,7 +246,8 @@ fn check_sums(plan: &PlanFile, records: &[ChunkRecord], v: &mut Verification) {
             ("owned frames", owned, plan.recording_frames),
         ] {
             if got != want {
-                v.broken.push(format!("summed {name} {got} != the sequence's {want}"));
+                v.broken
+                    .push(format!("summed {name} {got} != the sequence's {want}"));
             }
         }
     }
