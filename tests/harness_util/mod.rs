@@ -149,6 +149,7 @@ impl Fixture {
             ("fit", c(v(&["fit", "--env", &s(&self.em_exr), "--work-width", "32"]))),
             ("fit-hdr", c(v(&["fit", "--env", &s(&self.em_hdr), "--work-width", "16", "--json"]))),
             ("process", c(v(&["process", &s(&run)]))),
+            ("plan", c(v(&["plan", &s(&run), "--chunks", "3", "--out", &s(&dir.join("plan"))]))),
             ("simulate", c(v(&["simulate", "--scene", &s(&self.scene), "--stage", &s(&self.stage), "--conditions", &s(&self.conditions), "--out", &out]))),
             ("capture", c(v(&["capture", "--scene", &s(&self.scene), "--stage", "ls156", "--conditions", "4+6", "--out", &out, "--frames", "12", "--no-exr"]))),
             ("relight", c(v(&["relight", "--photos", &s(&self.photos), "--env", &s(&self.em_exr), "--out", &s(&dir.join("o.exr")), "--edit-file", &s(&self.edits)]))),
@@ -484,7 +485,8 @@ pub fn mutate_bytes(b: &[u8], r: &mut Rng) -> (Vec<u8>, String) {
 fn flag_pool(family: &str) -> &'static [&'static str] {
     match family {
         "fit" | "fit-hdr" => &["--sh-order", "--local-lights", "--width-deg", "--w-max", "--max-iter", "--work-width", "--solver", "--objective", "--non-finite", "--env", "--lights"],
-        "process" => &["--sink", "--mode", "--lambda", "--temporal", "--edit", "--control"],
+        "process" => &["--sink", "--mode", "--lambda", "--temporal", "--edit", "--control", "--plan", "--chunk"],
+        "plan" => &["--chunks", "--warmup", "--out", "--verify"],
         "simulate" => &["--time", "--scene", "--stage", "--conditions", "--env", "--out"],
         "capture" => &["--frames", "--fps", "--tracking-period", "--drop", "--scene", "--stage", "--conditions"],
         "relight" => &["--w-max", "--work-width", "--exposure", "--objective", "--edit", "--png", "--photos", "--env"],
@@ -509,8 +511,12 @@ fn flag_value(flag: &str, fx: &Fixture, r: &mut Rng) -> String {
         "--stage" => &["ls156", "ls253", "ls0", "/dev/null", "/"],
         "--conditions" => &["9+11", "4+6", "olat", "uniform", "0+0", "400+400", "sh9", "/dev/null"],
         "--drop" => &["0", "1,1,1", "18446744073709551615", "-1", "x", "0,5,39"],
-        "--env" | "--lights" | "--photos" => &["/nonexistent", "/dev/null", "/", ""],
-        "--png" | "--out" => &["/nonexistent/dir/x.png", "/", "", "out.png"],
+        "--env" | "--lights" | "--photos" | "--verify" => &["/nonexistent", "/dev/null", "/", ""],
+        // a plan folder is written into (chunk-i.json): never one outside the case's folder
+        "--plan" => &["/nonexistent", "/dev/null", "", "."],
+        // Output paths stay inside the case's folder (the harness runs as root in CI): a missing
+        // parent, the empty path, a relative file, the case folder itself and an existing file.
+        "--png" | "--out" => &["/nonexistent/dir/x.png", "", "out.png", ".", "run.toml"],
         _ => &[],
     };
     if !text.is_empty() && !(matches!(flag, "--env") && r.chance(0.2)) {
@@ -597,7 +603,7 @@ pub fn generate(fx: &Fixture, seed: u64, i: usize) -> Case {
         (Target::Flag, ""),
         (Target::Flag, ""),
         (Target::RunFile, "process"),
-        (Target::RunFile, "process"),
+        (Target::RunFile, "plan"),
         (Target::RunEdits, "process"),
         (Target::Scene, "simulate"),
         (Target::Scene, "eval"),
@@ -611,7 +617,7 @@ pub fn generate(fx: &Fixture, seed: u64, i: usize) -> Case {
         (Target::EmExr, "fit"),
         (Target::EmHdr, "fit-hdr"),
         (Target::Manifest, "process"),
-        (Target::Manifest, "process"),
+        (Target::Manifest, "plan"),
         (Target::FrameFile, "process"),
         (Target::FastFile, "process"),
         (Target::MissingFrames, "process"),

@@ -243,6 +243,16 @@ pub fn make_plan(
     let track = weight_track(&w.run, &w.cb, w.dt, w.t0, w.duration)?;
     let points = track.grid(w.duration.unwrap_or(0.0));
     let tb = track_io::encode(&points);
+    // A plan goes into a new folder or over an earlier plan, never into a folder of other files
+    // (`--out /` or a run's output folder would get track.bin and plan.json among them).
+    if let Ok(mut entries) = std::fs::read_dir(out) {
+        if entries.next().is_some() && !out.join("plan.json").exists() {
+            bail!(
+                "--out {}: the folder exists and holds files but no plan.json; give a new folder (or an earlier plan's)",
+                out.display()
+            );
+        }
+    }
     std::fs::create_dir_all(out).with_context(|| format!("{}", out.display()))?;
     write_atomic(&out.join("track.bin"), &tb)?;
     let period = w.demux.period() as u64;
