@@ -1,9 +1,13 @@
 //! Benchmark: the relight kernel at 1920x1080, N = 20, against a STREAM-like triad measured in the
-//! same run (bytes moved per second), for f32 and f16 basis photographs. Prints medians and ratios.
+//! same run and on the same thread count (bytes moved per second), for f32, f16 and u16 basis
+//! photographs (interleaved) and the pipeline's planar f16 frames, on 1 thread and on all threads.
+//! Each line prints the frame time, the bytes the kernel must move, the bandwidth-bound frame
+//! time those bytes take at the triad's rate, and the ratio. Issue 15's goal: ≥ 0.85 of the triad.
 //! Run: `cargo bench --bench relight`.
 
+use half::f16;
 use rayon::prelude::*;
-use relume::relight::relight;
+use relume::relight::{relight, relight_photo_at_a_time, relight_planar_f16, relight_u16};
 use std::time::Instant;
 
 fn median(mut v: Vec<f64>) -> f64 {
@@ -24,17 +28,15 @@ fn time<F: FnMut()>(reps: usize, mut f: F) -> f64 {
     )
 }
 
-fn main() {
-    let (w, h, n) = (1920usize, 1080usize, 20usize);
-    let samples = w * h * 3;
-    let reps = 15;
-    // STREAM-like triad a = b + s*c over arrays far larger than the caches (3 x 128 MiB).
+/// STREAM-like triad a = b + s*c over arrays far larger than the caches (3 x 128 MiB); bytes/s
+/// counted as STREAM does (3 arrays, no write-allocate).
+fn triad(reps: usize) -> f64 {
     let len = 32 << 20;
     let b: Vec<f32> = (0..len).map(|i| (i % 97) as f32).collect();
     let c: Vec<f32> = (0..len).map(|i| (i % 89) as f32).collect();
     let mut a = vec![0.0f32; len];
     let chunk = 1 << 16;
-    let t_triad = time(reps, || {
+    let t = time(reps, || {
         a.par_chunks_mut(chunk)
             .zip(b.par_chunks(chunk))
             .zip(c.par_chunks(chunk))
@@ -44,29 +46,106 @@ fn main() {
                 }
             })
     });
-    let triad_bw = (3 * len * 4) as f64 / t_triad;
+    (3 * len * 4) as f64 / t
+}
+
+fn main() {
+    let (w, h, n) = (1920usize, 1080usize, 20usize);
+    let samples = w * h * 3;
+    let reps = 15;
     let (photos32, coefs) = relume::relight::synthetic_basis(w, h, n);
     let photos16 = photos32.to_f16().expect("in range");
+    let u16s: Vec<Vec<u16>> = (0..n)
+        .map(|k| (0..samples).map(|i| ((i * 7 + k * 13) % 1000) as u16 * 60).collect())
+        .collect();
+    let u16_refs: Vec<&[u16]> = u16s.iter().map(Vec::as_slice).collect();
+    let so = vec![(1.0f32 / 60000.0, 0.0f32); n];
+    let planar: Vec<Vec<f16>> = match &photos16.photos[..] {
+        ps => ps
+            .iter()
+            .map(|p| match p {
+                relume::relight::PhotoData::F16(v) => v.clone(),
+                relume::relight::PhotoData::F32(_) => unreachable!(),
+            })
+            .collect(),
+    };
+    let planar_refs: Vec<&[f16]> = planar.iter().map(Vec::as_slice).collect();
     let mut out = vec![0.0f32; samples];
     println!(
-        "machine: {} threads (rayon), {}",
+        "machine: {} threads, {}, SIMD kernel: {}; 1920x1080, N = {n}",
         rayon::current_num_threads(),
-        std::env::consts::ARCH
+        std::env::consts::ARCH,
+        relume::relight::kernel::simd_available()
     );
-    println!("triad: {:.2} GB/s (median of {reps})", triad_bw / 1e9);
-    let mut t32 = 0.0;
-    for (name, p) in [("f32", &photos32), ("f16", &photos16)] {
-        let t = time(reps, || relight(p, &coefs, &mut out).expect("relight"));
-        let bytes = (p.bytes() + samples * 4) as f64;
-        if name == "f32" {
-            t32 = t;
-        }
-        println!(
-            "relight {name}: {:.2} ms/frame, {:.2} GB/s = {:.2} of triad; frame time {:.2} of the f32 path",
-            t * 1e3,
-            bytes / t / 1e9,
-            bytes / t / triad_bw,
-            t / t32
-        );
+    let all = rayon::current_num_threads();
+    for threads in [1, all] {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .expect("pool");
+        pool.install(|| {
+            let bw = triad(reps);
+            println!(
+                "[{threads} thread(s)] triad: {:.2} GB/s (median of {reps})",
+                bw / 1e9
+            );
+            let out_bytes = samples * 4;
+            let mut cases: Vec<(&str, usize, f64)> = Vec::new();
+            let t = time(reps, || relight(&photos32, &coefs, &mut out).expect("relight"));
+            cases.push(("f32", photos32.bytes(), t));
+            let t = time(reps, || relight_photo_at_a_time(&photos32, &coefs, &mut out));
+            cases.push(("f32, previous kernel (baseline)", photos32.bytes(), t));
+            let t = time(reps, || relight(&photos16, &coefs, &mut out).expect("relight"));
+            cases.push(("f16", photos16.bytes(), t));
+            let t = time(reps, || relight_photo_at_a_time(&photos16, &coefs, &mut out));
+            cases.push(("f16, previous kernel (baseline)", photos16.bytes(), t));
+            let t = time(reps, || {
+                relight_u16(&u16_refs, &so, &coefs, &mut out).expect("relight")
+            });
+            cases.push(("u16", n * samples * 2, t));
+            let t = time(reps, || {
+                relight_planar_f16(&planar_refs, &coefs, w * h, &mut out).expect("relight")
+            });
+            cases.push(("f16 planar (pipeline)", n * samples * 2, t));
+            if let Some(t) = numpy_peer(threads) {
+                cases.push(("numpy tensordot f32 (peer)", photos32.bytes(), t));
+            }
+            for (name, in_bytes, t) in cases {
+                let bytes = (in_bytes + out_bytes) as f64;
+                println!(
+                    "  relight {name}: {:.2} ms/frame; moves {:.0} MB, bound at the triad {:.2} ms; {:.2} GB/s = {:.2} of triad",
+                    t * 1e3,
+                    bytes / 1e6,
+                    bytes / bw * 1e3,
+                    bytes / t / 1e9,
+                    bytes / t / bw,
+                );
+            }
+        });
     }
+}
+
+/// The numpy peer of issue 15 (`np.tensordot(w, imgs, 1)` over N f32 photographs), median of 7,
+/// on `threads` BLAS threads; `None` when python3 with numpy is not installed.
+fn numpy_peer(threads: usize) -> Option<f64> {
+    let script = "import numpy as np, time\n\
+imgs = (np.arange(20*1080*1920*3, dtype=np.float32) % 1000 / 1000).reshape(20, 1080, 1920, 3)\n\
+w = np.linspace(0.1, 1, 20).astype(np.float32)\n\
+np.tensordot(w, imgs, 1)\n\
+ts = []\n\
+for _ in range(7):\n    t = time.perf_counter(); np.tensordot(w, imgs, 1); ts.append(time.perf_counter() - t)\n\
+print(sorted(ts)[3])\n";
+    let t = threads.to_string();
+    let out = std::process::Command::new("python3")
+        .arg("-c")
+        .arg(script)
+        .env("OMP_NUM_THREADS", &t)
+        .env("OPENBLAS_NUM_THREADS", &t)
+        .env("MKL_NUM_THREADS", &t)
+        .output()
+        .ok()?;
+    if !out.status.success() {
+        return None;
+    }
+    String::from_utf8(out.stdout).ok()?.trim().parse().ok()
 }

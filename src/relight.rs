@@ -128,10 +128,30 @@ impl BasisPhotos {
     }
 }
 
-/// Pixels per work item of the parallel kernel (fits the output chunk and one input chunk in L2).
+pub mod kernel;
+
+use kernel::{rgb_pattern, weighted_sum, Pattern, PATTERN};
+
+/// Pixels per work item of the mixed-precision fallback (fits the output chunk and one input
+/// chunk in L2).
 const CHUNK_PIXELS: usize = 4096;
 
-/// `out = Σ_k coefs[k] ⊙ photos[k]` (per channel), data-parallel over pixel chunks.
+fn check_counts(photos: usize, coefs: usize, out: usize, expected: usize) -> Result<(), RelightError> {
+    if coefs != photos {
+        return Err(RelightError::CountMismatch { photos, coefs });
+    }
+    if out != expected {
+        return Err(RelightError::SizeMismatch {
+            index: usize::MAX,
+            got: out,
+            expected,
+        });
+    }
+    Ok(())
+}
+
+/// `out = Σ_k coefs[k] ⊙ photos[k]` (per channel), data-parallel over pixel spans with the
+/// register-blocked kernel ([`kernel`]) when every photograph has the same precision.
 ///
 /// # Errors
 /// Size or count mismatches.
@@ -141,20 +161,43 @@ pub fn relight(
     out: &mut [f32],
 ) -> Result<(), RelightError> {
     photos.validate()?;
-    if coefs.len() != photos.photos.len() {
-        return Err(RelightError::CountMismatch {
-            photos: photos.photos.len(),
-            coefs: coefs.len(),
-        });
-    }
     let expected = photos.width * photos.height * 3;
-    if out.len() != expected {
-        return Err(RelightError::SizeMismatch {
-            index: usize::MAX,
-            got: out.len(),
-            expected,
-        });
+    check_counts(photos.photos.len(), coefs.len(), out.len(), expected)?;
+    let pats: Vec<Pattern> = coefs.iter().map(|c| rgb_pattern(*c)).collect();
+    let zero = [0.0; PATTERN];
+    let f32s: Option<Vec<&[f32]>> = photos
+        .photos
+        .iter()
+        .map(|p| match p {
+            PhotoData::F32(v) => Some(v.as_slice()),
+            PhotoData::F16(_) => None,
+        })
+        .collect();
+    if let Some(xs) = f32s {
+        weighted_sum(&xs, &pats, &zero, out);
+        return Ok(());
     }
+    let f16s: Option<Vec<&[f16]>> = photos
+        .photos
+        .iter()
+        .map(|p| match p {
+            PhotoData::F16(v) => Some(v.as_slice()),
+            PhotoData::F32(_) => None,
+        })
+        .collect();
+    if let Some(xs) = f16s {
+        weighted_sum(&xs, &pats, &zero, out);
+        return Ok(());
+    }
+    relight_photo_at_a_time(photos, coefs, out);
+    Ok(())
+}
+
+/// The kernel before issue 15, kept for mixed f32/f16 bases and as the benchmarks' baseline: one
+/// photograph at a time is added into an L2-sized output chunk (each output sample is loaded and
+/// stored N times, the inputs are read in short runs one after another). No size checks: `out`
+/// must hold `width·height·3` samples.
+pub fn relight_photo_at_a_time(photos: &BasisPhotos, coefs: &[[f32; 3]], out: &mut [f32]) {
     let chunk = CHUNK_PIXELS * 3;
     out.par_chunks_mut(chunk).enumerate().for_each_init(
         || vec![0.0f32; chunk],
@@ -172,6 +215,49 @@ pub fn relight(
             }
         },
     );
+}
+
+/// `out = Σ_k coefs[k] ⊙ (offset_k + scale_k · q_k)` for interleaved RGB 16-bit integer
+/// photographs `q_k` (a camera's raw 16-bit output) with a per-photograph scale and offset. The
+/// scale is folded into the coefficient and the offsets into one constant, so the kernel is the
+/// same one pass as for f16.
+///
+/// # Errors
+/// Count or size mismatches.
+pub fn relight_u16(
+    photos: &[&[u16]],
+    scale_offset: &[(f32, f32)],
+    coefs: &[[f32; 3]],
+    out: &mut [f32],
+) -> Result<(), RelightError> {
+    check_counts(photos.len(), coefs.len(), out.len(), out.len())?;
+    if scale_offset.len() != photos.len() {
+        return Err(RelightError::CountMismatch {
+            photos: photos.len(),
+            coefs: scale_offset.len(),
+        });
+    }
+    for (index, p) in photos.iter().enumerate() {
+        if p.len() != out.len() {
+            return Err(RelightError::SizeMismatch {
+                index,
+                got: p.len(),
+                expected: out.len(),
+            });
+        }
+    }
+    let mut bias = [0.0f32; 3];
+    let pats: Vec<Pattern> = coefs
+        .iter()
+        .zip(scale_offset)
+        .map(|(c, (s, o))| {
+            for ch in 0..3 {
+                bias[ch] += c[ch] * o;
+            }
+            rgb_pattern([c[0] * s, c[1] * s, c[2] * s])
+        })
+        .collect();
+    weighted_sum(photos, &pats, &rgb_pattern(bias), out);
     Ok(())
 }
 
@@ -209,22 +295,15 @@ pub fn relight_planar_f16(
             expected: plane * 3,
         });
     }
-    let chunk = CHUNK_PIXELS * 3;
+    let zero = [0.0; PATTERN];
     for ch in 0..3 {
         let o_plane = &mut out[ch * plane..(ch + 1) * plane];
-        o_plane.par_chunks_mut(chunk).enumerate().for_each_init(
-            || vec![0.0f32; chunk],
-            |scratch, (ci, o)| {
-                let start = ch * plane + ci * chunk;
-                o.iter_mut().for_each(|v| *v = 0.0);
-                for (x, c) in inputs.iter().zip(coefs) {
-                    let k = c[ch];
-                    if k != 0.0 {
-                        accumulate_f16(o, &x[start..start + o.len()], &[k, k, k], scratch);
-                    }
-                }
-            },
-        );
+        let xs: Vec<&[f16]> = inputs
+            .iter()
+            .map(|x| &x[ch * plane..(ch + 1) * plane])
+            .collect();
+        let pats: Vec<Pattern> = coefs.iter().map(|c| [c[ch]; PATTERN]).collect();
+        weighted_sum(&xs, &pats, &zero, o_plane);
     }
     Ok(())
 }
