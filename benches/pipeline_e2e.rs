@@ -1,7 +1,11 @@
 //! Benchmark: end-to-end `relume process` at 1920x1080, N = 20 (9 SH + 11 local lights), f16 basis
 //! frames replayed from the fast form of a recording, sliding and block demux, to the Y4M and EXR
-//! sinks: output fps and where the time goes per stage. Run: `cargo bench --bench pipeline_e2e`
-//! (writes a ~1 GB recording into a temporary directory; set RELUME_BENCH_CYCLES to change it).
+//! sinks (Y4M 4:4:4, Y4M 4:2:0, EXR half ZIP): output fps, where the time goes per stage, and the
+//! bandwidth bound: the bytes one output frame moves (relight reads N planar f16 frames and writes
+//! an f32 frame, the sink reads it, the source writes the new frame) at the triad's rate measured
+//! in the same run. Issue 15's goals: ≥ 60 fps sliding → Y4M 4:2:0, ≥ 30 fps sliding → EXR.
+//! Run: `cargo bench --bench pipeline_e2e` (writes a ~1 GB recording into a temporary directory;
+//! set RELUME_BENCH_CYCLES to change it, RELUME_BENCH_SINKS=y4m420,exr to choose sinks).
 
 use half::f16;
 use relume::process::{build_and_run, Overrides, RunFile};
@@ -53,15 +57,26 @@ fn main() {
         .unwrap();
     }
     wr.finish().unwrap();
+    let triad = triad_bw();
+    let plane = (w * h) as f64;
+    // Per output frame in sliding mode: N f16 frames read, one f32 frame written by relight and
+    // read by the sink, one f16 frame written by the source (sink output not counted).
+    let bytes = n as f64 * plane * 6.0 + 2.0 * plane * 12.0 + plane * 6.0;
     println!(
-        "machine: {} threads, 1920x1080, N = {n}, {} frames from the fast form",
+        "machine: {} threads, 1920x1080, N = {n}, {} frames from the fast form; triad {:.2} GB/s; \
+         sliding moves {:.0} MB per output frame: bandwidth bound {:.1} fps",
         rayon::current_num_threads(),
-        cycles * n
+        cycles * n,
+        triad / 1e9,
+        bytes / 1e6,
+        triad / bytes
     );
+    let sinks = std::env::var("RELUME_BENCH_SINKS").unwrap_or_else(|_| "y4m,y4m420,exr".into());
     for mode in ["sliding", "block"] {
-        for sink in ["y4m", "exr"] {
+        for sink in sinks.split(',') {
             let out = match sink {
                 "y4m" => format!("y4m:{}", dir.path().join("o.y4m").display()),
+                "y4m420" => format!("y4m420:{}", dir.path().join("o.y4m").display()),
                 _ => format!("exr:{}", dir.path().join(format!("exr-{mode}")).display()),
             };
             let rf = dir.path().join("run.toml");
@@ -88,12 +103,39 @@ fn main() {
                 })
                 .collect();
             println!(
-                "{mode:>7} -> {sink}: {} steps, output {:.1} fps, input {:.1} fps | {}",
+                "{mode:>7} -> {sink}: {} steps, output {:.1} fps, input {:.1} fps, latency p99 {:.0} ms | {}",
                 s.output_frames,
                 m.output_fps,
                 m.input_fps,
+                m.latency.p99_ms,
                 stages.join(", ")
             );
         }
     }
+}
+
+/// STREAM-like triad bandwidth (bytes/s, 3 arrays of 64 MiB, no write-allocate counted), median
+/// of 7, on rayon's pool.
+fn triad_bw() -> f64 {
+    use rayon::prelude::*;
+    let len = 16 << 20;
+    let b: Vec<f32> = (0..len).map(|i| (i % 97) as f32).collect();
+    let c: Vec<f32> = (0..len).map(|i| (i % 89) as f32).collect();
+    let mut a = vec![0.0f32; len];
+    let mut ts: Vec<f64> = (0..8)
+        .map(|_| {
+            let t = std::time::Instant::now();
+            a.par_chunks_mut(1 << 16)
+                .zip(b.par_chunks(1 << 16))
+                .zip(c.par_chunks(1 << 16))
+                .for_each(|((a, b), c)| {
+                    for i in 0..a.len() {
+                        a[i] = b[i] + 1.5 * c[i];
+                    }
+                });
+            t.elapsed().as_secs_f64()
+        })
+        .collect();
+    ts.sort_by(f64::total_cmp);
+    (3 * len * 4) as f64 / ts[4]
 }

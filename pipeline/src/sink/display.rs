@@ -147,10 +147,10 @@ fn ycbcr(r: f32, g: f32, b: f32) -> (f32, f32, f32) {
     (y, cb, cr)
 }
 
-/// 8-bit sRGB (interleaved) → YUYV as the V4L2 loopback sink writes it (BT.709, limited range,
-/// chroma averaged over each pixel pair). `out` is cleared first.
-pub fn rgb8_to_yuyv(rgb: &[u8], out: &mut Vec<u8>) {
-    out.clear();
+/// One YUYV macropixel (BT.709, limited range, chroma averaged over the pair) of two 8-bit sRGB
+/// pixels `px = [r0, g0, b0, r1, g1, b1]`.
+#[inline]
+pub(super) fn yuyv_pair(px: &[u8]) -> [u8; 4] {
     let lim = |y: f32, c: bool| -> u8 {
         if c {
             (16.0 + 224.0 * y + 0.5).clamp(0.0, 255.0) as u8
@@ -158,22 +158,29 @@ pub fn rgb8_to_yuyv(rgb: &[u8], out: &mut Vec<u8>) {
             (16.0 + 219.0 * y + 0.5).clamp(0.0, 255.0) as u8
         }
     };
+    let a = ycbcr(
+        px[0] as f32 / 255.0,
+        px[1] as f32 / 255.0,
+        px[2] as f32 / 255.0,
+    );
+    let b = ycbcr(
+        px[3] as f32 / 255.0,
+        px[4] as f32 / 255.0,
+        px[5] as f32 / 255.0,
+    );
+    [
+        lim(a.0, false),
+        lim(0.5 * (a.1 + b.1), true),
+        lim(b.0, false),
+        lim(0.5 * (a.2 + b.2), true),
+    ]
+}
+
+/// 8-bit sRGB (interleaved) → YUYV as the V4L2 loopback sink writes it (BT.709, limited range,
+/// chroma averaged over each pixel pair). `out` is cleared first.
+pub fn rgb8_to_yuyv(rgb: &[u8], out: &mut Vec<u8>) {
+    out.clear();
     for px in rgb.chunks_exact(6) {
-        let a = ycbcr(
-            px[0] as f32 / 255.0,
-            px[1] as f32 / 255.0,
-            px[2] as f32 / 255.0,
-        );
-        let b = ycbcr(
-            px[3] as f32 / 255.0,
-            px[4] as f32 / 255.0,
-            px[5] as f32 / 255.0,
-        );
-        out.extend_from_slice(&[
-            lim(a.0, false),
-            lim(0.5 * (a.1 + b.1), true),
-            lim(b.0, false),
-            lim(0.5 * (a.2 + b.2), true),
-        ]);
+        out.extend_from_slice(&yuyv_pair(px));
     }
 }

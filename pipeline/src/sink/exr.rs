@@ -11,7 +11,8 @@ use std::path::{Path, PathBuf};
 /// EXR compression choice.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize)]
 pub enum ExrCompression {
-    /// ZIP, 16 scan lines per block (default).
+    /// ZIP, 16 scan lines per block (default): blocks deflated in parallel at zlib level 1
+    /// (`exr_zip.rs`).
     #[default]
     Zip,
     /// PIZ wavelet, good for noisy images.
@@ -110,6 +111,28 @@ impl Sink for ExrSequenceSink {
             },
             ExrCompression::None => Encoding::UNCOMPRESSED,
         };
+        if self.compression == ExrCompression::Zip {
+            let channels = ["B", "G", "R"]
+                .into_iter()
+                .map(|n| ChannelDescription::named(n, SampleType::F16))
+                .collect();
+            let mut header = exr::meta::header::Header::new(Text::from(""), (w, h), channels)
+                .with_encoding(
+                    Compression::ZIP16,
+                    exr::meta::BlockDescription::ScanLines,
+                    LineOrder::Increasing,
+                )
+                .with_attributes(attrs);
+            header.shared_attributes.chromaticities = Some(rec709_chromaticities());
+            let step = f.step;
+            return write_file(&path, |file| {
+                super::exr_zip::write(file, header, img).map_err(|source| SinkError::Exr {
+                    path: path.clone(),
+                    step,
+                    source,
+                })
+            });
+        }
         let layer = Layer::new((w, h), attrs, encoding, pixels);
         let mut image = exr::image::Image::from_layer(layer);
         image.attributes.chromaticities = Some(rec709_chromaticities());

@@ -10,17 +10,20 @@
 //! ([`ToneMap`], `exposure` in stops).
 //!
 //! Where frames go is a [`SinkSpec`] (parsed once from `exr:DIR`, `png:DIR`, `y4m:FILE`, …) that
-//! [`open`] turns into a sink; [`open_sink`] does both. One file per sink: `exr`, `png`, `y4m`,
-//! `v4l2`, `collect`; `display` holds the 8-bit display transform and `spec` the spec grammar.
+//! [`open`] turns into a sink; [`open_sink`] does both. One file per sink: `exr` (its parallel ZIP writer in `exr_zip`), `png`, `y4m`,
+//! `v4l2`, `collect`; `display` holds the 8-bit display transform, `ycbcr` the one-pass row-parallel Y'CbCr
+//! encode of the Y4M and V4L2 sinks, and `spec` the spec grammar.
 
 mod collect;
 mod display;
 mod exr;
+mod exr_zip;
 mod png;
 mod spec;
 #[cfg(feature = "v4l2")]
 mod v4l2;
 mod y4m;
+mod ycbcr;
 
 pub use self::exr::{rec709_chromaticities, ExrCompression, ExrSequenceSink};
 pub use collect::{CollectSink, Collected};

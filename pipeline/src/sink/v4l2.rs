@@ -14,7 +14,6 @@ pub struct V4l2LoopbackSink {
     file: Option<std::fs::File>,
     display: Encode8,
     size: Option<(usize, usize)>,
-    rgb: Vec<u8>,
     yuyv: Vec<u8>,
 }
 
@@ -51,7 +50,6 @@ impl V4l2LoopbackSink {
             file: None,
             display: Encode8::new(display),
             size: None,
-            rgb: Vec::new(),
             yuyv: Vec::new(),
         })
     }
@@ -102,8 +100,7 @@ impl Sink for V4l2LoopbackSink {
             }
             Some(_) => {}
         }
-        self.display.to_rgb8(f.image, &mut self.rgb);
-        super::rgb8_to_yuyv(&self.rgb, &mut self.yuyv);
+        super::ycbcr::yuyv(&self.display, f.image, &mut self.yuyv);
         let device = self.device.clone();
         self.file
             .as_mut()

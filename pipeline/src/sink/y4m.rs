@@ -1,5 +1,5 @@
 //! The YUV4MPEG2 sink: full-range BT.709 Y'CbCr (4:4:4 or 4:2:0) to a file or stdout, after the
-//! display transform, flushed per frame so a write error is reported at the frame it hits.
+//! display transform (one row-parallel pass, `ycbcr.rs`), flushed per frame so a write error is reported at the frame it hits.
 
 use super::{check_fps, Display8, Encode8, OutputFrame, Sink, SinkError};
 use crate::image::Image;
@@ -17,72 +17,12 @@ pub enum Y4mChroma {
     C420Jpeg,
 }
 
-/// Full-range BT.709 Y'CbCr of one 8-bit sRGB pixel, fixed point (within 1 code of the float
-/// formula).
-#[inline]
-fn ycbcr8(r: u8, g: u8, b: u8) -> (u8, i32, i32) {
-    let (r, g, b) = (r as i32, g as i32, b as i32);
-    let y = (54 * r + 183 * g + 19 * b + 128) >> 8;
-    let cb = ((b - y) * 138 + 128) >> 8;
-    let cr = ((r - y) * 163 + 128) >> 8;
-    (y.clamp(0, 255) as u8, cb, cr)
-}
-
-#[inline]
-fn chroma8(c: i32) -> u8 {
-    (c + 128).clamp(0, 255) as u8
-}
-
-/// Converts one frame to Y'CbCr planes (full range, BT.709) after the display transform.
-fn to_ycbcr_planes(
-    display: &Encode8,
-    img: &Image<f32>,
-    chroma: Y4mChroma,
-    rgb: &mut Vec<u8>,
-    out: &mut Vec<u8>,
-) {
-    display.to_rgb8(img, rgb);
-    let (w, h) = (img.width(), img.height());
-    out.clear();
-    let px = |i: usize| ycbcr8(rgb[3 * i], rgb[3 * i + 1], rgb[3 * i + 2]);
+/// Converts one frame to Y'CbCr planes (full range, BT.709) after the display transform, in one
+/// row-parallel pass ([`super::ycbcr`]).
+fn to_ycbcr_planes(display: &Encode8, img: &Image<f32>, chroma: Y4mChroma, out: &mut Vec<u8>) {
     match chroma {
-        Y4mChroma::C444 => {
-            out.resize(w * h * 3, 0);
-            let (yp, rest) = out.split_at_mut(w * h);
-            let (cbp, crp) = rest.split_at_mut(w * h);
-            for (i, ((y, cb), cr)) in yp
-                .iter_mut()
-                .zip(cbp.iter_mut())
-                .zip(crp.iter_mut())
-                .enumerate()
-            {
-                let (py, pb, pr) = px(i);
-                *y = py;
-                *cb = chroma8(pb);
-                *cr = chroma8(pr);
-            }
-        }
-        Y4mChroma::C420Jpeg => {
-            let (cw, ch) = (w / 2, h / 2);
-            out.resize(w * h + 2 * cw * ch, 0);
-            let (yp, rest) = out.split_at_mut(w * h);
-            let (cbp, crp) = rest.split_at_mut(cw * ch);
-            for (i, y) in yp.iter_mut().enumerate() {
-                *y = px(i).0;
-            }
-            for cy in 0..ch {
-                for cx in 0..cw {
-                    let (mut cb, mut cr) = (0, 0);
-                    for (dx, dy) in [(0, 0), (1, 0), (0, 1), (1, 1)] {
-                        let (_, b, r) = px((2 * cy + dy) * w + 2 * cx + dx);
-                        cb += b;
-                        cr += r;
-                    }
-                    cbp[cy * cw + cx] = chroma8((cb + 2) >> 2);
-                    crp[cy * cw + cx] = chroma8((cr + 2) >> 2);
-                }
-            }
-        }
+        Y4mChroma::C444 => super::ycbcr::planes_444(display, img, out),
+        Y4mChroma::C420Jpeg => super::ycbcr::planes_420(display, img, out),
     }
 }
 
@@ -95,7 +35,6 @@ pub struct Y4mSink {
     chroma: Y4mChroma,
     display: Encode8,
     size: Option<(usize, usize)>,
-    rgb: Vec<u8>,
     planes: Vec<u8>,
 }
 
@@ -136,7 +75,6 @@ impl Y4mSink {
             chroma,
             display: Encode8::new(display),
             size: None,
-            rgb: Vec::new(),
             planes: Vec::new(),
         }
     }
@@ -180,13 +118,7 @@ impl Sink for Y4mSink {
             }
             Some(_) => {}
         }
-        to_ycbcr_planes(
-            &self.display,
-            f.image,
-            self.chroma,
-            &mut self.rgb,
-            &mut self.planes,
-        );
+        to_ycbcr_planes(&self.display, f.image, self.chroma, &mut self.planes);
         // Flushed per frame: a write error (a full disk, a closed pipe) is reported at the frame it
         // hits, and a frame counted as written has left the buffer.
         self.out

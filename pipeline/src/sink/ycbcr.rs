@@ -1,0 +1,203 @@
+//! The 8-bit sinks' one-pass encode (issue 15): linear f32 frame → exposure, tone map, sRGB →
+//! Y'CbCr 4:4:4 / 4:2:0 planes (Y4M) or YUYV 4:2:2 (V4L2), row by row (row pairs for 4:2:0) on
+//! rayon's pool, without a full-frame 8-bit RGB intermediate. Each row's RGB lives in a
+//! per-thread scratch row of `3·width` bytes (in L1), so the frame is read once and the planes
+//! written once.
+//!
+//! The arithmetic is the sinks' own (the sRGB lookup of [`Encode8`], the fixed-point BT.709
+//! full-range matrix of the Y4M sink, the float limited-range formula of the YUYV sink), so the
+//! output is byte-identical to the two-pass encode it replaces; the unit tests check that.
+
+use super::display::Encode8;
+use crate::image::{Image, Layout};
+use rayon::prelude::*;
+
+/// Full-range BT.709 Y'CbCr of one 8-bit sRGB pixel, fixed point (within 1 code of the float
+/// formula): `Y'` and the signed chroma (add 128 for the code).
+#[inline]
+pub(super) fn ycbcr8(r: u8, g: u8, b: u8) -> (u8, i32, i32) {
+    let (r, g, b) = (r as i32, g as i32, b as i32);
+    let y = (54 * r + 183 * g + 19 * b + 128) >> 8;
+    let cb = ((b - y) * 138 + 128) >> 8;
+    let cr = ((r - y) * 163 + 128) >> 8;
+    (y.clamp(0, 255) as u8, cb, cr)
+}
+
+#[inline]
+pub(super) fn chroma8(c: i32) -> u8 {
+    (c + 128).clamp(0, 255) as u8
+}
+
+/// 8-bit sRGB of row `y` of `img` into `rgb` (`3·width`, interleaved).
+fn rgb_row(enc: &Encode8, img: &Image<f32>, y: usize, rgb: &mut [u8]) {
+    let w = img.width();
+    let d = img.data();
+    match img.layout() {
+        Layout::Interleaved => {
+            for (o, &v) in rgb.iter_mut().zip(&d[3 * w * y..3 * w * (y + 1)]) {
+                *o = enc.encode(v);
+            }
+        }
+        Layout::Planar => {
+            let n = img.pixels();
+            let r = &d[w * y..w * (y + 1)];
+            let g = &d[n + w * y..n + w * (y + 1)];
+            let b = &d[2 * n + w * y..2 * n + w * (y + 1)];
+            for (((o, &r), &g), &b) in rgb.chunks_exact_mut(3).zip(r).zip(g).zip(b) {
+                o[0] = enc.encode(r);
+                o[1] = enc.encode(g);
+                o[2] = enc.encode(b);
+            }
+        }
+    }
+}
+
+/// Full-range BT.709 Y'CbCr 4:4:4 planes (`Y`, `Cb`, `Cr`, each `w·h`) into `out`.
+pub(super) fn planes_444(enc: &Encode8, img: &Image<f32>, out: &mut Vec<u8>) {
+    let (w, h) = (img.width(), img.height());
+    out.resize(3 * w * h, 0);
+    let (yp, rest) = out.split_at_mut(w * h);
+    let (cbp, crp) = rest.split_at_mut(w * h);
+    yp.par_chunks_mut(w)
+        .zip(cbp.par_chunks_mut(w))
+        .zip(crp.par_chunks_mut(w))
+        .enumerate()
+        .for_each_init(
+            || vec![0u8; 3 * w],
+            |rgb, (row, ((y, cb), cr))| {
+                rgb_row(enc, img, row, rgb);
+                for (i, px) in rgb.chunks_exact(3).enumerate() {
+                    let (py, pb, pr) = ycbcr8(px[0], px[1], px[2]);
+                    y[i] = py;
+                    cb[i] = chroma8(pb);
+                    cr[i] = chroma8(pr);
+                }
+            },
+        );
+}
+
+/// Full-range BT.709 Y'CbCr 4:2:0 planes (`Y` `w·h`, then `Cb`, `Cr` each `w/2·h/2`, chroma the
+/// rounded mean of each 2×2 block) into `out`. Width and height must be even.
+pub(super) fn planes_420(enc: &Encode8, img: &Image<f32>, out: &mut Vec<u8>) {
+    let (w, h) = (img.width(), img.height());
+    let (cw, ch) = (w / 2, h / 2);
+    out.resize(w * h + 2 * cw * ch, 0);
+    let (yp, rest) = out.split_at_mut(w * h);
+    let (cbp, crp) = rest.split_at_mut(cw * ch);
+    yp.par_chunks_mut(2 * w)
+        .zip(cbp.par_chunks_mut(cw))
+        .zip(crp.par_chunks_mut(cw))
+        .enumerate()
+        .for_each_init(
+            || (vec![0u8; 3 * w], vec![0u8; 3 * w], vec![0i32; 2 * cw]),
+            |(top, bottom, acc), (pair, ((y, cb), cr))| {
+                rgb_row(enc, img, 2 * pair, top);
+                rgb_row(enc, img, 2 * pair + 1, bottom);
+                acc.fill(0);
+                let (y0, y1) = y.split_at_mut(w);
+                for (rgb, yrow) in [(&*top, y0), (&*bottom, y1)] {
+                    for (i, px) in rgb.chunks_exact(3).enumerate() {
+                        let (py, pb, pr) = ycbcr8(px[0], px[1], px[2]);
+                        yrow[i] = py;
+                        acc[2 * (i / 2)] += pb;
+                        acc[2 * (i / 2) + 1] += pr;
+                    }
+                }
+                for (cx, a) in acc.chunks_exact(2).enumerate() {
+                    cb[cx] = chroma8((a[0] + 2) >> 2);
+                    cr[cx] = chroma8((a[1] + 2) >> 2);
+                }
+            },
+        );
+}
+
+/// BT.709 limited-range YUYV (chroma averaged over each pixel pair) of the display-encoded frame
+/// into `out` (`2·w·h` bytes). The width must be even.
+#[cfg_attr(not(feature = "v4l2"), allow(dead_code))]
+pub(super) fn yuyv(enc: &Encode8, img: &Image<f32>, out: &mut Vec<u8>) {
+    let (w, h) = (img.width(), img.height());
+    out.resize(2 * w * h, 0);
+    out.par_chunks_mut(2 * w).enumerate().for_each_init(
+        || vec![0u8; 3 * w],
+        |rgb, (row, o)| {
+            rgb_row(enc, img, row, rgb);
+            for (px, q) in rgb.chunks_exact(6).zip(o.chunks_exact_mut(4)) {
+                q.copy_from_slice(&super::display::yuyv_pair(px));
+            }
+        },
+    );
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::sink::Display8;
+
+    fn frame(w: usize, h: usize, layout: Layout) -> Image<f32> {
+        let mut img = Image::new(w, h, layout);
+        for y in 0..h {
+            for x in 0..w {
+                let t = (x * 7 + y * 13) as f32;
+                img.set(x, y, [(t * 0.011).sin().abs() * 1.3, (t * 0.003) % 1.1, 0.02 * (x % 50) as f32]);
+            }
+        }
+        img
+    }
+
+    /// The two-pass encode the sinks used before issue 15 (8-bit RGB frame, then the matrix).
+    fn two_pass_420(enc: &Encode8, img: &Image<f32>) -> Vec<u8> {
+        let mut rgb = Vec::new();
+        enc.to_rgb8(img, &mut rgb);
+        let (w, h) = (img.width(), img.height());
+        let px = |i: usize| ycbcr8(rgb[3 * i], rgb[3 * i + 1], rgb[3 * i + 2]);
+        let mut out: Vec<u8> = (0..w * h).map(|i| px(i).0).collect();
+        let (mut cbs, mut crs) = (Vec::new(), Vec::new());
+        for cy in 0..h / 2 {
+            for cx in 0..w / 2 {
+                let (mut cb, mut cr) = (0, 0);
+                for (dx, dy) in [(0, 0), (1, 0), (0, 1), (1, 1)] {
+                    let (_, b, r) = px((2 * cy + dy) * w + 2 * cx + dx);
+                    cb += b;
+                    cr += r;
+                }
+                cbs.push(chroma8((cb + 2) >> 2));
+                crs.push(chroma8((cr + 2) >> 2));
+            }
+        }
+        out.extend(cbs);
+        out.extend(crs);
+        out
+    }
+
+    #[test]
+    fn one_pass_encodes_are_byte_identical_to_the_two_pass_encodes() {
+        for tonemap in [crate::sink::ToneMap::Clamp, crate::sink::ToneMap::Reinhard] {
+            let enc = Encode8::new(Display8 {
+                tonemap,
+                exposure: 0.5,
+            });
+            for layout in [Layout::Planar, Layout::Interleaved] {
+                let img = frame(38, 12, layout);
+                let mut rgb = Vec::new();
+                enc.to_rgb8(&img, &mut rgb);
+                let mut got = Vec::new();
+                planes_420(&enc, &img, &mut got);
+                assert_eq!(got, two_pass_420(&enc, &img), "4:2:0 {layout:?}");
+                planes_444(&enc, &img, &mut got);
+                let want: Vec<u8> = (0..3)
+                    .flat_map(|c| {
+                        rgb.chunks_exact(3).map(move |p| {
+                            let (y, b, r) = ycbcr8(p[0], p[1], p[2]);
+                            [y, chroma8(b), chroma8(r)][c]
+                        })
+                    })
+                    .collect();
+                assert_eq!(got, want, "4:4:4 {layout:?}");
+                let mut want = Vec::new();
+                crate::sink::rgb8_to_yuyv(&rgb, &mut want);
+                yuyv(&enc, &img, &mut got);
+                assert_eq!(got, want, "YUYV {layout:?}");
+            }
+        }
+    }
+}
