@@ -71,6 +71,7 @@ fn main() {
         bytes / 1e6,
         triad / bytes
     );
+    sinks_alone(w, h, dir.path());
     let sinks = std::env::var("RELUME_BENCH_SINKS").unwrap_or_else(|_| "y4m,y4m420,exr".into());
     for mode in ["sliding", "block"] {
         for sink in sinks.split(',') {
@@ -138,4 +139,65 @@ fn triad_bw() -> f64 {
         .collect();
     ts.sort_by(f64::total_cmp);
     (3 * len * 4) as f64 / ts[4]
+}
+
+fn median_ms(mut f: impl FnMut()) -> f64 {
+    f();
+    let mut ts: Vec<f64> = (0..7)
+        .map(|_| {
+            let t = std::time::Instant::now();
+            f();
+            t.elapsed().as_secs_f64() * 1e3
+        })
+        .collect();
+    ts.sort_by(f64::total_cmp);
+    ts[3]
+}
+
+/// Each sink writing one 1080p frame alone (all threads free), median of 7, beside the exr
+/// crate's own ZIP writer (level 4, per-pixel closure) as the baseline, with the file sizes.
+fn sinks_alone(w: usize, h: usize, dir: &std::path::Path) {
+    use relume_pipeline::sink::{open_sink, Display8, OutputFrame};
+    let mut img: Image<f32> = Image::new(w, h, Layout::Planar);
+    for (i, v) in img.data_mut().iter_mut().enumerate() {
+        *v = ((i * 7) % 1000) as f32 / 1000.0 * (1.0 + (i % 13) as f32 * 0.01);
+    }
+    let frame = OutputFrame {
+        step: 0,
+        sequence: 0,
+        timestamp: 0.0,
+        image: &img,
+        attributes: &[],
+    };
+    let mut line = Vec::new();
+    for spec in ["y4m", "y4m420", "exr"] {
+        let target = match spec {
+            "exr" => format!("exr:{}", dir.join("alone").display()),
+            s => format!("{s}:{}", dir.join("alone.y4m").display()),
+        };
+        let mut sink = open_sink(&target, 30.0, Display8::default(), false).unwrap();
+        line.push(format!(
+            "{spec} {:.1} ms",
+            median_ms(|| sink.write(&frame).unwrap())
+        ));
+    }
+    let ours = std::fs::metadata(dir.join("alone/relit.000000.exr")).map_or(0, |m| m.len());
+    let base = dir.join("crate-zip.exr");
+    let crate_ms = median_ms(|| {
+        use exr::prelude::*;
+        let px = SpecificChannels::rgb(|p: Vec2<usize>| {
+            let [r, g, b] = img.get(p.x(), p.y());
+            (f16::from_f32(r), f16::from_f32(g), f16::from_f32(b))
+        });
+        let layer = Layer::new((w, h), LayerAttributes::default(), Encoding::SMALL_LOSSLESS, px);
+        exr::image::Image::from_layer(layer).write().to_file(&base).unwrap();
+    });
+    let theirs = std::fs::metadata(&base).map_or(0, |m| m.len());
+    println!(
+        "sinks alone, one 1080p frame: {} | baseline: exr crate ZIP writer {crate_ms:.1} ms; EXR size ours {:.1} MB vs crate {:.1} MB ({:.2}x)",
+        line.join(", "),
+        ours as f64 / 1e6,
+        theirs as f64 / 1e6,
+        ours as f64 / theirs.max(1) as f64
+    );
 }

@@ -3,7 +3,11 @@
 //!
 //! Stages update lock-free counters while the run goes (the latency samples sit behind a mutex
 //! the sink stage takes once per written frame); [`Metrics::summary`] turns them into a
-//! [`MetricsSummary`] (serde `Serialize`, and `Display` as a table).
+//! [`MetricsSummary`] (serde `Serialize`, and `Display` as a table). While a run goes, `live`
+//! logs a [`LiveSnapshot`] of the last second and keeps it in a [`MetricsHandle`].
+
+mod live;
+pub use live::{report_every, LiveQueue, LiveSnapshot, LiveStage, MetricsHandle};
 
 use serde::Serialize;
 use std::fmt;
@@ -52,6 +56,8 @@ pub struct QueueMetrics {
     name: &'static str,
     capacity: usize,
     high_water: AtomicUsize,
+    /// The depth last seen (live metrics).
+    depth: AtomicUsize,
 }
 
 impl QueueMetrics {
@@ -60,11 +66,13 @@ impl QueueMetrics {
             name,
             capacity,
             high_water: AtomicUsize::new(0),
+            depth: AtomicUsize::new(0),
         }
     }
     /// Records a depth seen.
     pub fn observe(&self, depth: usize) {
         self.high_water.fetch_max(depth, Ordering::Relaxed);
+        self.depth.store(depth, Ordering::Relaxed);
     }
 }
 

@@ -30,9 +30,10 @@
 //! * **Pause vs stop**: `RelumeProcessor::process` sleeps while paused without looking at the stop
 //!   flag, so [`run_with_control`] runs a watcher thread that releases the pause on a stop.
 //!
-//! Not wired: the runtime's `Metrics` are not shared out of `relume_pipeline::run::run` while it
-//! runs, so per-stage times and queue depths reach [`state::ControlState::set_metrics`] only with
-//! the run's summary at the end, and `fps` is estimated from the step counter.
+//! * **Metrics**: the run publishes its metrics through `LiveControls::metrics` (a
+//!   `relume_pipeline::metrics::MetricsHandle`): the status's `metrics` is the run so far and
+//!   `live` the last second (per-stage ms, queue depths, fps, latency p99), refreshed once a
+//!   second; `fps` is still estimated from the step counter.
 
 pub mod state;
 

@@ -528,7 +528,9 @@ impl ControlState {
                 .metrics
                 .lock()
                 .unwrap_or_else(|e| e.into_inner())
-                .clone(),
+                .clone()
+                .or_else(|| self.controls.metrics.summary()),
+            live: self.controls.metrics.latest(),
             finished: summary.is_some(),
             output_frames: summary.as_ref().map(|s| s.output_frames),
             dropped_frames: summary.as_ref().map(|s| s.dropped_frames),
@@ -567,8 +569,10 @@ pub struct Status {
     pub lights: Vec<LightInfo>,
     pub has_sh: bool,
     pub preview_step: Option<u64>,
-    /// Per-stage times and queue high-water marks (`null` until the pipeline reports them).
+    /// Per-stage times and queue high-water marks of the run so far (`null` before it starts).
     pub metrics: Option<MetricsSummary>,
+    /// The last second of the running pipeline (issue 15; `null` in the first second).
+    pub live: Option<relume_pipeline::metrics::LiveSnapshot>,
     pub finished: bool,
     pub output_frames: Option<u64>,
     pub dropped_frames: Option<u64>,

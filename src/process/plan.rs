@@ -161,6 +161,7 @@ impl RunPlan {
             queue_capacity: run.output.queue,
             output_layout: Layout::Planar,
             stop: StopFlag::new(),
+            metrics: processor.controls.metrics.clone(),
         };
         Ok(Self {
             source,

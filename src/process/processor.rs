@@ -28,6 +28,8 @@ pub struct LiveControls {
     pub yaw_override: std::sync::RwLock<Option<f64>>,
     /// Called with every relit frame (e.g. a preview); must be cheap (it runs on a worker).
     pub on_frame: std::sync::RwLock<Option<FrameHook>>,
+    /// The running pipeline's metrics (whole run and the last second), for status reports.
+    pub metrics: relume_pipeline::metrics::MetricsHandle,
 }
 
 /// A per-frame callback: step number and the relit image.

@@ -60,6 +60,9 @@ pub struct RunConfig {
     pub output_layout: Layout,
     /// Stop request.
     pub stop: StopFlag,
+    /// Where the running metrics can be read (the run attaches to it and publishes a snapshot of
+    /// the last second there, and logs it, once a second).
+    pub metrics: crate::metrics::MetricsHandle,
 }
 
 impl Default for RunConfig {
@@ -70,6 +73,7 @@ impl Default for RunConfig {
             queue_capacity: 4,
             output_layout: Layout::Planar,
             stop: StopFlag::new(),
+            metrics: Default::default(),
         }
     }
 }

@@ -148,8 +148,21 @@ pub fn run(
         );
     }
     let (sh, tx, results) = Shared::new(&config, processor, out_size, completed, period);
+    config.metrics.attach(sh.metrics.clone(), config.workers);
     let (src, disp, workers, mut snk) = std::thread::scope(|scope| {
         let sh = &sh;
+        // Live metrics once a second until the sink stage is done (issue 15).
+        let (live_done, live_rx) = crossbeam_channel::bounded::<()>(0);
+        let (handle, n) = (&config.metrics, config.workers);
+        let live = scope.spawn(move || {
+            crate::metrics::report_every(
+                std::time::Duration::from_secs(1),
+                &sh.metrics,
+                n,
+                handle,
+                &live_rx,
+            )
+        });
         let frames = tx.frames;
         let src = scope.spawn(move || source_stage::source_stage(sh, source, frames));
         let (work, res) = (tx.work, tx.results.clone());
@@ -162,6 +175,8 @@ pub fn run(
             .collect();
         drop(tx.results);
         let snk = sink_stage::sink_stage(sh, sink.as_mut(), results);
+        drop(live_done);
+        join(live);
         let workers = workers
             .into_iter()
             .map(join)
