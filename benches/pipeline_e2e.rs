@@ -181,7 +181,7 @@ fn sinks_alone(w: usize, h: usize, dir: &std::path::Path) {
             median_ms(|| sink.write(&frame).unwrap())
         ));
     }
-    let ours = std::fs::metadata(dir.join("alone/relit.000000.exr")).map_or(0, |m| m.len());
+    let ours = std::fs::metadata(dir.join("alone/frame.000000.exr")).map_or(0, |m| m.len());
     let base = dir.join("crate-zip.exr");
     let crate_ms = median_ms(|| {
         use exr::prelude::*;

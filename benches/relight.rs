@@ -49,6 +49,67 @@ fn triad(reps: usize) -> f64 {
     (3 * len * 4) as f64 / t
 }
 
+/// Issue 15's reduced relight for 4:2:0 outputs: the full path (relight the planar RGB frame,
+/// then the Y4M sink's 4:2:0 encode) against the detail form (relight luma + block means fused
+/// with the encode), time per output frame on all threads, and the detail form's error against
+/// the full path on a scene with colour edges inside the 2×2 blocks and chromatic coefficients.
+fn four_two_zero(w: usize, h: usize, n: usize, coefs: &[[f32; 3]], bw: f64) {
+    use relume::relight::ycc::{detail_bytes, relight_encode_420, to_detail_form, DetailPhoto};
+    use relume_pipeline::sink::{to_ycbcr_planes, Display8, Encode8, Y4mChroma};
+    let plane = w * h;
+    let photos: Vec<Vec<f16>> = (0..n)
+        .map(|k| {
+            let mut p = vec![f16::ZERO; 3 * plane];
+            for y in 0..h {
+                for x in 0..w {
+                    let region = ((x + 1) / 37 + (y + 1) / 29 + k) % 3;
+                    let shade = 0.5 + 0.4 * ((x as f32 * 0.01 + k as f32).sin() * (y as f32 * 0.013).cos());
+                    let col = [[0.9, 0.3, 0.2], [0.2, 0.8, 0.3], [0.3, 0.4, 0.9]][region];
+                    for c in 0..3 {
+                        p[c * plane + y * w + x] = f16::from_f32(col[c] * shade);
+                    }
+                }
+            }
+            p
+        })
+        .collect();
+    let enc = Encode8::new(Display8::default());
+    let inputs: Vec<&[f16]> = photos.iter().map(Vec::as_slice).collect();
+    let mut full = relume_pipeline::Image::<f32>::new(w, h, relume_pipeline::Layout::Planar);
+    let mut want = Vec::new();
+    let t_full = time(9, || {
+        relight_planar_f16(&inputs, coefs, plane, full.data_mut()).expect("relight");
+        to_ycbcr_planes(&enc, &full, Y4mChroma::C420Jpeg, &mut want);
+    });
+    let mut forms = vec![DetailPhoto::default(); n];
+    let t_conv = time(9, || to_detail_form(&photos[0], w, h, &mut forms[0]));
+    for (p, f) in photos.iter().zip(forms.iter_mut()) {
+        to_detail_form(p, w, h, f);
+    }
+    let refs: Vec<&DetailPhoto> = forms.iter().collect();
+    let mut got = Vec::new();
+    let t_detail = time(9, || relight_encode_420(&refs, coefs, &enc, &mut got));
+    let full_bytes = (n * plane * 6 + plane * 12 * 2) as f64;
+    let detail = detail_bytes(&refs) as f64;
+    // Error of the detail form's 8-bit planes against the full path's.
+    let psnr = |a: &[u8], b: &[u8]| {
+        let mse = a.iter().zip(b).map(|(x, y)| (f64::from(*x) - f64::from(*y)).powi(2)).sum::<f64>()
+            / a.len() as f64;
+        10.0 * (255.0f64 * 255.0 / mse.max(1e-12)).log10()
+    };
+    let max = got.iter().zip(&want).map(|(a, b)| a.abs_diff(*b)).max().unwrap_or(0);
+    println!(
+        "  4:2:0 output, full path (relight RGB + encode): {:.2} ms/frame ({:.0} fps), moves {:.0} MB, bound {:.2} ms",
+        t_full * 1e3, 1.0 / t_full, full_bytes / 1e6, full_bytes / bw * 1e3
+    );
+    println!(
+        "  4:2:0 output, detail form fused (relight luma + block means + encode): {:.2} ms/frame ({:.0} fps), reads {:.0} MB, bound {:.2} ms; + {:.2} ms per arriving frame to convert; \
+         error vs full path: Y' PSNR {:.1} dB, Cb/Cr PSNR {:.1} dB, max {} codes",
+        t_detail * 1e3, 1.0 / t_detail, detail / 1e6, detail / bw * 1e3, t_conv * 1e3,
+        psnr(&got[..plane], &want[..plane]), psnr(&got[plane..], &want[plane..]), max
+    );
+}
+
 fn main() {
     let (w, h, n) = (1920usize, 1080usize, 20usize);
     let samples = w * h * 3;
@@ -120,6 +181,9 @@ fn main() {
                     bytes / t / 1e9,
                     bytes / t / bw,
                 );
+            }
+            if threads == all {
+                four_two_zero(w, h, n, &coefs, bw);
             }
         });
     }

@@ -32,7 +32,8 @@ pub use png::PngSequenceSink;
 pub use spec::{SinkSpec, SINK_SPEC_FORMS};
 #[cfg(feature = "v4l2")]
 pub use v4l2::V4l2LoopbackSink;
-pub use y4m::{Y4mChroma, Y4mSink};
+pub use y4m::{to_ycbcr_planes, Y4mChroma, Y4mSink};
+pub use ycbcr::encode_420_band;
 
 use crate::image::Image;
 use crate::util::write_atomic;

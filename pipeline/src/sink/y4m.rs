@@ -18,8 +18,8 @@ pub enum Y4mChroma {
 }
 
 /// Converts one frame to Y'CbCr planes (full range, BT.709) after the display transform, in one
-/// row-parallel pass ([`super::ycbcr`]).
-fn to_ycbcr_planes(display: &Encode8, img: &Image<f32>, chroma: Y4mChroma, out: &mut Vec<u8>) {
+/// row-parallel pass (the sink's own encode; public for benchmarks and error measurements).
+pub fn to_ycbcr_planes(display: &Encode8, img: &Image<f32>, chroma: Y4mChroma, out: &mut Vec<u8>) {
     match chroma {
         Y4mChroma::C444 => super::ycbcr::planes_444(display, img, out),
         Y4mChroma::C420Jpeg => super::ycbcr::planes_420(display, img, out),

@@ -201,3 +201,51 @@ mod tests {
         }
     }
 }
+
+/// One band of a 4:2:0 frame from the luma-detail form (issue 15's reduced relight): `detail` is
+/// `2·rows × w` linear luma at full resolution, `low` the `rows × w/2` linear R, G, B block means
+/// of the relit frame. Each pixel's linear RGB is its block's mean colour plus the pixel's luma
+/// detail (`detail − block mean of detail`, the same for the three channels), which is exact where
+/// the block's chroma is constant; then the display transform and the Y4M sink's full-range
+/// BT.709 4:2:0 encode (the same arithmetic as [`planes_420`]) into `y` (`2·rows × w`), `cb`, `cr`
+/// (`rows × w/2`). `w` must be even.
+pub fn encode_420_band(
+    enc: &Encode8,
+    w: usize,
+    detail: &[f32],
+    low: [&[f32]; 3],
+    y: &mut [u8],
+    cb: &mut [u8],
+    cr: &mut [u8],
+) {
+    let cw = w / 2;
+    let rows = cb.len() / cw.max(1);
+    for r in 0..rows {
+        let (d0, d1) = (
+            &detail[2 * r * w..(2 * r + 1) * w],
+            &detail[(2 * r + 1) * w..(2 * r + 2) * w],
+        );
+        let (ya, yb) = y[2 * r * w..(2 * r + 2) * w].split_at_mut(w);
+        for cx in 0..cw {
+            let i = r * cw + cx;
+            let (mr, mg, mb) = (low[0][i], low[1][i], low[2][i]);
+            let (a, b, c, d) = (d0[2 * cx], d0[2 * cx + 1], d1[2 * cx], d1[2 * cx + 1]);
+            let mean = 0.25 * (a + b + c + d);
+            let (mut sb, mut sr) = (0i32, 0i32);
+            let mut px = |dv: f32| {
+                let o = dv - mean;
+                let (py, pb, pr) =
+                    ycbcr8(enc.encode(mr + o), enc.encode(mg + o), enc.encode(mb + o));
+                sb += pb;
+                sr += pr;
+                py
+            };
+            ya[2 * cx] = px(a);
+            ya[2 * cx + 1] = px(b);
+            yb[2 * cx] = px(c);
+            yb[2 * cx + 1] = px(d);
+            cb[i] = chroma8((sb + 2) >> 2);
+            cr[i] = chroma8((sr + 2) >> 2);
+        }
+    }
+}
