@@ -479,7 +479,18 @@ fn cmd_process(p: &ProcessArgs) -> Result<()> {
     let stop = relume_pipeline::run::StopFlag::new();
     stop.install_signal_handlers()
         .context("installing SIGINT/SIGTERM handlers")?;
-    let out = relume::process::build_and_run(file, &p.run, &p.overrides(), stop)?;
+    // Issue 15: a progress bar on a terminal for offline runs, fed by the run's live metrics.
+    let mut ov = p.overrides();
+    let progress = (file.output.mode == relume::process::config::RunModeCfg::Offline)
+        .then(|| {
+            let controls = ov.controls.get_or_insert_with(Default::default).clone();
+            let total = relume::process::progress::total_frames(&file);
+            relume::process::progress::RunProgress::start(controls.metrics.clone(), total)
+        })
+        .flatten();
+    let out = relume::process::build_and_run(file, &p.run, &ov, stop);
+    drop(progress);
+    let out = out?;
     // The summary first, so the numbers the checks below use are on screen.
     if p.json {
         println!("{}", serde_json::to_string(&out.summary)?);

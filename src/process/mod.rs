@@ -11,6 +11,7 @@ pub mod config;
 mod device;
 pub mod plan;
 pub mod processor;
+pub mod progress;
 pub mod track;
 
 pub use config::{
