@@ -227,6 +227,14 @@ fn resolution_lights_precision_temporal_throughput_tables() {
     for w in pipe.column("written") {
         assert!(w >= 1.0);
     }
+    // Issue 15: the accuracy-cost table (every configuration, at least one on the Pareto front)
+    // and its plot.
+    let ac = th.tables.get(3).expect("accuracy-cost table");
+    assert_eq!(ac.rows.len(), 5, "{:?}", ac.rows);
+    finite_nonneg(ac, "fps");
+    finite_nonneg(ac, "error (codes RMS)");
+    assert!(ac.rows.iter().any(|r| r[3] == "yes"));
+    assert!(th.plots.iter().any(|p| p.contains("accuracy_cost")));
 }
 
 #[test]

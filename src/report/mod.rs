@@ -13,6 +13,7 @@
 //! (default light layout), otherwise from [`sections::RelitBasis`], which uses the same core path
 //! (condition set on the stage → photographs from the OLAT stack → factorise, fit, plan, relight).
 
+pub mod pareto;
 pub mod sections;
 pub mod svg;
 

@@ -1383,6 +1383,14 @@ pub fn throughput(ctx: &Ctx) -> anyhow::Result<Section> {
         Ok(t) => sec.tables.push(t),
         Err(e) => sec.notes.push(format!("Pipeline fps not measured: {e:#}")),
     }
+    // Issue 15: what accuracy costs in time (src/report/pareto.rs).
+    match super::pareto::section_parts(ctx) {
+        Ok((t, plot)) => {
+            sec.tables.push(t);
+            sec.plots.push(plot);
+        }
+        Err(e) => sec.notes.push(format!("Accuracy-cost plot not measured: {e:#}")),
+    }
     Ok(sec)
 }
 
