@@ -189,9 +189,17 @@ fn sinks_alone(w: usize, h: usize, dir: &std::path::Path) {
         enc.to_rgb8(&img, &mut rgb);
         planes.clear();
         let px = |i: usize| {
-            let (r, g, b) = (rgb[3 * i] as i32, rgb[3 * i + 1] as i32, rgb[3 * i + 2] as i32);
+            let (r, g, b) = (
+                rgb[3 * i] as i32,
+                rgb[3 * i + 1] as i32,
+                rgb[3 * i + 2] as i32,
+            );
             let y = (54 * r + 183 * g + 19 * b + 128) >> 8;
-            (y.clamp(0, 255) as u8, ((b - y) * 138 + 128) >> 8, ((r - y) * 163 + 128) >> 8)
+            (
+                y.clamp(0, 255) as u8,
+                ((b - y) * 138 + 128) >> 8,
+                ((r - y) * 163 + 128) >> 8,
+            )
         };
         planes.extend((0..w * h).map(|i| px(i).0));
         for cy in 0..h / 2 {
@@ -216,8 +224,16 @@ fn sinks_alone(w: usize, h: usize, dir: &std::path::Path) {
             let [r, g, b] = img.get(p.x(), p.y());
             (f16::from_f32(r), f16::from_f32(g), f16::from_f32(b))
         });
-        let layer = Layer::new((w, h), LayerAttributes::default(), Encoding::SMALL_LOSSLESS, px);
-        exr::image::Image::from_layer(layer).write().to_file(&base).unwrap();
+        let layer = Layer::new(
+            (w, h),
+            LayerAttributes::default(),
+            Encoding::SMALL_LOSSLESS,
+            px,
+        );
+        exr::image::Image::from_layer(layer)
+            .write()
+            .to_file(&base)
+            .unwrap();
     });
     let theirs = std::fs::metadata(&base).map_or(0, |m| m.len());
     println!(

@@ -63,7 +63,8 @@ fn four_two_zero(w: usize, h: usize, n: usize, coefs: &[[f32; 3]], bw: f64) {
             for y in 0..h {
                 for x in 0..w {
                     let region = ((x + 1) / 37 + (y + 1) / 29 + k) % 3;
-                    let shade = 0.5 + 0.4 * ((x as f32 * 0.01 + k as f32).sin() * (y as f32 * 0.013).cos());
+                    let shade =
+                        0.5 + 0.4 * ((x as f32 * 0.01 + k as f32).sin() * (y as f32 * 0.013).cos());
                     let col = [[0.9, 0.3, 0.2], [0.2, 0.8, 0.3], [0.3, 0.4, 0.9]][region];
                     for c in 0..3 {
                         p[c * plane + y * w + x] = f16::from_f32(col[c] * shade);
@@ -93,11 +94,20 @@ fn four_two_zero(w: usize, h: usize, n: usize, coefs: &[[f32; 3]], bw: f64) {
     let detail = detail_bytes(&refs) as f64;
     // Error of the detail form's 8-bit planes against the full path's.
     let psnr = |a: &[u8], b: &[u8]| {
-        let mse = a.iter().zip(b).map(|(x, y)| (f64::from(*x) - f64::from(*y)).powi(2)).sum::<f64>()
+        let mse = a
+            .iter()
+            .zip(b)
+            .map(|(x, y)| (f64::from(*x) - f64::from(*y)).powi(2))
+            .sum::<f64>()
             / a.len() as f64;
         10.0 * (255.0f64 * 255.0 / mse.max(1e-12)).log10()
     };
-    let max = got.iter().zip(&want).map(|(a, b)| a.abs_diff(*b)).max().unwrap_or(0);
+    let max = got
+        .iter()
+        .zip(&want)
+        .map(|(a, b)| a.abs_diff(*b))
+        .max()
+        .unwrap_or(0);
     println!(
         "  4:2:0 output, full path (relight RGB + encode): {:.2} ms/frame ({:.0} fps), moves {:.0} MB, bound {:.2} ms",
         t_full * 1e3, 1.0 / t_full, full_bytes / 1e6, full_bytes / bw * 1e3
@@ -117,7 +127,11 @@ fn main() {
     let (photos32, coefs) = relume::relight::synthetic_basis(w, h, n);
     let photos16 = photos32.to_f16().expect("in range");
     let u16s: Vec<Vec<u16>> = (0..n)
-        .map(|k| (0..samples).map(|i| ((i * 7 + k * 13) % 1000) as u16 * 60).collect())
+        .map(|k| {
+            (0..samples)
+                .map(|i| ((i * 7 + k * 13) % 1000) as u16 * 60)
+                .collect()
+        })
         .collect();
     let u16_refs: Vec<&[u16]> = u16s.iter().map(Vec::as_slice).collect();
     let so = vec![(1.0f32 / 60000.0, 0.0f32); n];

@@ -129,6 +129,7 @@ impl BasisPhotos {
 }
 
 pub mod kernel;
+pub mod ycc;
 
 use kernel::{rgb_pattern, weighted_sum, Pattern, PATTERN};
 
@@ -136,7 +137,12 @@ use kernel::{rgb_pattern, weighted_sum, Pattern, PATTERN};
 /// chunk in L2).
 const CHUNK_PIXELS: usize = 4096;
 
-fn check_counts(photos: usize, coefs: usize, out: usize, expected: usize) -> Result<(), RelightError> {
+fn check_counts(
+    photos: usize,
+    coefs: usize,
+    out: usize,
+    expected: usize,
+) -> Result<(), RelightError> {
     if coefs != photos {
         return Err(RelightError::CountMismatch { photos, coefs });
     }

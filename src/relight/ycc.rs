@@ -134,7 +134,11 @@ pub fn relight_encode_420(
                     enc,
                     w,
                     detail,
-                    [&lows[..n], &lows[BAND * cw..BAND * cw + n], &lows[2 * BAND * cw..2 * BAND * cw + n]],
+                    [
+                        &lows[..n],
+                        &lows[BAND * cw..BAND * cw + n],
+                        &lows[2 * BAND * cw..2 * BAND * cw + n],
+                    ],
                     y,
                     cb,
                     cr,
@@ -146,7 +150,10 @@ pub fn relight_encode_420(
 /// Bytes one [`relight_encode_420`] reads (the photographs in the detail form).
 #[must_use]
 pub fn detail_bytes(photos: &[&DetailPhoto]) -> usize {
-    photos.iter().map(|p| 2 * (p.luma.len() + p.low.len())).sum()
+    photos
+        .iter()
+        .map(|p| 2 * (p.luma.len() + p.low.len()))
+        .sum()
 }
 
 #[cfg(test)]
@@ -201,7 +208,12 @@ mod tests {
         // darkest relit sample here (≈ 0.1 linear: ≈ 430 codes per unit), is < 0.5 code; with the
         // 8-bit rounding on either side that is at most 1 code, and 2 leaves room for the
         // fixed-point chroma rounding of a 2×2 mean.
-        let max = got.iter().zip(&want).map(|(a, b)| a.abs_diff(*b)).max().unwrap();
+        let max = got
+            .iter()
+            .zip(&want)
+            .map(|(a, b)| a.abs_diff(*b))
+            .max()
+            .unwrap();
         assert!(max <= 2, "max code difference {max}");
     }
 }

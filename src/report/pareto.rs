@@ -30,9 +30,9 @@ pub struct ParetoPoint {
 pub fn front(points: &[ParetoPoint]) -> Vec<usize> {
     let dominated = |i: usize| {
         let p = &points[i];
-        points.iter().any(|q| {
-            q.error <= p.error && q.fps >= p.fps && (q.error < p.error || q.fps > p.fps)
-        })
+        points
+            .iter()
+            .any(|q| q.error <= p.error && q.fps >= p.fps && (q.error < p.error || q.fps > p.fps))
     };
     let mut f: Vec<usize> = (0..points.len()).filter(|&i| !dominated(i)).collect();
     f.sort_by(|&a, &b| points[a].fps.total_cmp(&points[b].fps));
@@ -142,7 +142,12 @@ pub fn accuracy_cost(ctx: &Ctx, w: usize, h: usize) -> anyhow::Result<Vec<Pareto
     };
     let p16 = p32.to_f16()?;
     let q: Vec<Vec<u16>> = (0..n)
-        .map(|k| inter(k).iter().map(|&v| (v / 1.5 * 65535.0).round() as u16).collect())
+        .map(|k| {
+            inter(k)
+                .iter()
+                .map(|&v| (v / 1.5 * 65535.0).round() as u16)
+                .collect()
+        })
         .collect();
     let qrefs: Vec<&[u16]> = q.iter().map(Vec::as_slice).collect();
     let so = vec![(1.5f32 / 65535.0, 0.0f32); n];

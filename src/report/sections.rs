@@ -1389,7 +1389,9 @@ pub fn throughput(ctx: &Ctx) -> anyhow::Result<Section> {
             sec.tables.push(t);
             sec.plots.push(plot);
         }
-        Err(e) => sec.notes.push(format!("Accuracy-cost plot not measured: {e:#}")),
+        Err(e) => sec
+            .notes
+            .push(format!("Accuracy-cost plot not measured: {e:#}")),
     }
     Ok(sec)
 }

@@ -237,7 +237,10 @@ mod tests {
         assert!((b.stages[3].mean_ms - 30.0).abs() < 1e-9);
         assert_eq!(b.latency_frames, 1);
         assert!((b.latency_p99_ms - 90.0).abs() < 1e-9);
-        assert_eq!(b.queues[1].depth, 1, "depth is the latest, not the high-water mark");
+        assert_eq!(
+            b.queues[1].depth, 1,
+            "depth is the latest, not the high-water mark"
+        );
         assert_eq!(m.summary(2).queue("work").unwrap().high_water, 3);
     }
 

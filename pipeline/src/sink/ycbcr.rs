@@ -138,7 +138,15 @@ mod tests {
         for y in 0..h {
             for x in 0..w {
                 let t = (x * 7 + y * 13) as f32;
-                img.set(x, y, [(t * 0.011).sin().abs() * 1.3, (t * 0.003) % 1.1, 0.02 * (x % 50) as f32]);
+                img.set(
+                    x,
+                    y,
+                    [
+                        (t * 0.011).sin().abs() * 1.3,
+                        (t * 0.003) % 1.1,
+                        0.02 * (x % 50) as f32,
+                    ],
+                );
             }
         }
         img
