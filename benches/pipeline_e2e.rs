@@ -1,7 +1,11 @@
 //! Benchmark: end-to-end `relume process` at 1920x1080, N = 20 (9 SH + 11 local lights), f16 basis
 //! frames replayed from the fast form of a recording, sliding and block demux, to the Y4M and EXR
-//! sinks: output fps and where the time goes per stage. Run: `cargo bench --bench pipeline_e2e`
-//! (writes a ~1 GB recording into a temporary directory; set RELUME_BENCH_CYCLES to change it).
+//! sinks (Y4M 4:4:4, Y4M 4:2:0, EXR half ZIP): output fps, where the time goes per stage, and the
+//! bandwidth bound: the bytes one output frame moves (relight reads N planar f16 frames and writes
+//! an f32 frame, the sink reads it, the source writes the new frame) at the triad's rate measured
+//! in the same run. Issue 15's goals: ≥ 60 fps sliding → Y4M 4:2:0, ≥ 30 fps sliding → EXR.
+//! Run: `cargo bench --bench pipeline_e2e` (writes a ~1 GB recording into a temporary directory;
+//! set RELUME_BENCH_CYCLES to change it, RELUME_BENCH_SINKS=y4m420,exr to choose sinks).
 
 use half::f16;
 use relume::process::{build_and_run, Overrides, RunFile};
@@ -53,15 +57,27 @@ fn main() {
         .unwrap();
     }
     wr.finish().unwrap();
+    let triad = triad_bw();
+    let plane = (w * h) as f64;
+    // Per output frame in sliding mode: N f16 frames read, one f32 frame written by relight and
+    // read by the sink, one f16 frame written by the source (sink output not counted).
+    let bytes = n as f64 * plane * 6.0 + 2.0 * plane * 12.0 + plane * 6.0;
     println!(
-        "machine: {} threads, 1920x1080, N = {n}, {} frames from the fast form",
+        "machine: {} threads, 1920x1080, N = {n}, {} frames from the fast form; triad {:.2} GB/s; \
+         sliding moves {:.0} MB per output frame: bandwidth bound {:.1} fps",
         rayon::current_num_threads(),
-        cycles * n
+        cycles * n,
+        triad / 1e9,
+        bytes / 1e6,
+        triad / bytes
     );
+    sinks_alone(w, h, dir.path());
+    let sinks = std::env::var("RELUME_BENCH_SINKS").unwrap_or_else(|_| "y4m,y4m420,exr".into());
     for mode in ["sliding", "block"] {
-        for sink in ["y4m", "exr"] {
+        for sink in sinks.split(',') {
             let out = match sink {
                 "y4m" => format!("y4m:{}", dir.path().join("o.y4m").display()),
+                "y4m420" => format!("y4m420:{}", dir.path().join("o.y4m").display()),
                 _ => format!("exr:{}", dir.path().join(format!("exr-{mode}")).display()),
             };
             let rf = dir.path().join("run.toml");
@@ -88,12 +104,143 @@ fn main() {
                 })
                 .collect();
             println!(
-                "{mode:>7} -> {sink}: {} steps, output {:.1} fps, input {:.1} fps | {}",
+                "{mode:>7} -> {sink}: {} steps, output {:.1} fps, input {:.1} fps, latency p99 {:.0} ms | {}",
                 s.output_frames,
                 m.output_fps,
                 m.input_fps,
+                m.latency.p99_ms,
                 stages.join(", ")
             );
         }
     }
+}
+
+/// STREAM-like triad bandwidth (bytes/s, 3 arrays of 64 MiB, no write-allocate counted), median
+/// of 7, on rayon's pool.
+fn triad_bw() -> f64 {
+    use rayon::prelude::*;
+    let len = 16 << 20;
+    let b: Vec<f32> = (0..len).map(|i| (i % 97) as f32).collect();
+    let c: Vec<f32> = (0..len).map(|i| (i % 89) as f32).collect();
+    let mut a = vec![0.0f32; len];
+    let mut ts: Vec<f64> = (0..8)
+        .map(|_| {
+            let t = std::time::Instant::now();
+            a.par_chunks_mut(1 << 16)
+                .zip(b.par_chunks(1 << 16))
+                .zip(c.par_chunks(1 << 16))
+                .for_each(|((a, b), c)| {
+                    for i in 0..a.len() {
+                        a[i] = b[i] + 1.5 * c[i];
+                    }
+                });
+            t.elapsed().as_secs_f64()
+        })
+        .collect();
+    ts.sort_by(f64::total_cmp);
+    (3 * len * 4) as f64 / ts[4]
+}
+
+fn median_ms(mut f: impl FnMut()) -> f64 {
+    f();
+    let mut ts: Vec<f64> = (0..7)
+        .map(|_| {
+            let t = std::time::Instant::now();
+            f();
+            t.elapsed().as_secs_f64() * 1e3
+        })
+        .collect();
+    ts.sort_by(f64::total_cmp);
+    ts[3]
+}
+
+/// Each sink writing one 1080p frame alone (all threads free), median of 7, beside the exr
+/// crate's own ZIP writer (level 4, per-pixel closure) as the baseline, with the file sizes.
+fn sinks_alone(w: usize, h: usize, dir: &std::path::Path) {
+    use relume_pipeline::sink::{open_sink, Display8, OutputFrame};
+    let mut img: Image<f32> = Image::new(w, h, Layout::Planar);
+    for (i, v) in img.data_mut().iter_mut().enumerate() {
+        *v = ((i * 7) % 1000) as f32 / 1000.0 * (1.0 + (i % 13) as f32 * 0.01);
+    }
+    let frame = OutputFrame {
+        step: 0,
+        sequence: 0,
+        timestamp: 0.0,
+        image: &img,
+        attributes: &[],
+    };
+    let mut line = Vec::new();
+    for spec in ["y4m", "y4m420", "exr"] {
+        let target = match spec {
+            "exr" => format!("exr:{}", dir.join("alone").display()),
+            s => format!("{s}:{}", dir.join("alone.y4m").display()),
+        };
+        let mut sink = open_sink(&target, 30.0, Display8::default(), false).unwrap();
+        line.push(format!(
+            "{spec} {:.1} ms",
+            median_ms(|| sink.write(&frame).unwrap())
+        ));
+    }
+    // Baseline for the 8-bit sinks: the two-pass 4:2:0 encode the Y4M sink used before issue 15
+    // (a full-frame 8-bit RGB buffer, then the matrix and the chroma average on one thread).
+    let enc = relume_pipeline::sink::Encode8::new(Display8::default());
+    let (mut rgb, mut planes) = (Vec::new(), Vec::new());
+    let two_pass = median_ms(|| {
+        enc.to_rgb8(&img, &mut rgb);
+        planes.clear();
+        let px = |i: usize| {
+            let (r, g, b) = (
+                rgb[3 * i] as i32,
+                rgb[3 * i + 1] as i32,
+                rgb[3 * i + 2] as i32,
+            );
+            let y = (54 * r + 183 * g + 19 * b + 128) >> 8;
+            (
+                y.clamp(0, 255) as u8,
+                ((b - y) * 138 + 128) >> 8,
+                ((r - y) * 163 + 128) >> 8,
+            )
+        };
+        planes.extend((0..w * h).map(|i| px(i).0));
+        for cy in 0..h / 2 {
+            for cx in 0..w / 2 {
+                let (mut cb, mut cr) = (0, 0);
+                for (dx, dy) in [(0, 0), (1, 0), (0, 1), (1, 1)] {
+                    let (_, b, r) = px((2 * cy + dy) * w + 2 * cx + dx);
+                    cb += b;
+                    cr += r;
+                }
+                planes.push(((cb + 2) >> 2).clamp(-128, 127) as u8);
+                planes.push(((cr + 2) >> 2).clamp(-128, 127) as u8);
+            }
+        }
+    });
+    line.push(format!("baseline: two-pass y4m420 encode {two_pass:.1} ms"));
+    let ours = std::fs::metadata(dir.join("alone/frame.000000.exr")).map_or(0, |m| m.len());
+    let base = dir.join("crate-zip.exr");
+    let crate_ms = median_ms(|| {
+        use exr::prelude::*;
+        let px = SpecificChannels::rgb(|p: Vec2<usize>| {
+            let [r, g, b] = img.get(p.x(), p.y());
+            (f16::from_f32(r), f16::from_f32(g), f16::from_f32(b))
+        });
+        let layer = Layer::new(
+            (w, h),
+            LayerAttributes::default(),
+            Encoding::SMALL_LOSSLESS,
+            px,
+        );
+        exr::image::Image::from_layer(layer)
+            .write()
+            .to_file(&base)
+            .unwrap();
+    });
+    let theirs = std::fs::metadata(&base).map_or(0, |m| m.len());
+    println!(
+        "sinks alone, one 1080p frame: {} | baseline: exr crate ZIP writer {crate_ms:.1} ms; EXR size ours {:.1} MB vs crate {:.1} MB ({:.2}x)",
+        line.join(", "),
+        ours as f64 / 1e6,
+        theirs as f64 / 1e6,
+        ours as f64 / theirs.max(1) as f64
+    );
 }

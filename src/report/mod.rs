@@ -15,6 +15,7 @@
 //! (condition set on the stage → photographs from the OLAT stack → factorise, fit, plan, relight).
 
 pub mod cluster;
+pub mod pareto;
 pub mod sections;
 pub mod svg;
 
