@@ -10,6 +10,7 @@ pub mod edits;
 pub mod envmap;
 pub mod factor;
 pub mod fit;
+pub mod fit_joint;
 pub mod image;
 pub mod lights;
 pub mod method;

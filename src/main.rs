@@ -228,6 +228,13 @@ enum Cmd {
         objective: Space,
         #[arg(long, default_value_t = relume::method::DEFAULT_WORK_WIDTH)]
         work_width: usize,
+        /// The fit of the combination: joint (default), paper (the paper's 12-weight fit), projected.
+        #[arg(long, value_enum, default_value_t = relume::fit_joint::FitKind::Joint)]
+        fit: relume::fit_joint::FitKind,
+        /// Photograph through the stated camera sensor (12-bit, full well 10000 e-, read noise
+        /// 10 e-, all-on frame at 80% of full well, fixed seed).
+        #[arg(long)]
+        noise: bool,
         /// Where to write the side-by-side PNG.
         #[arg(long)]
         png: Option<PathBuf>,
@@ -627,6 +634,8 @@ fn main() -> Result<()> {
             width_deg,
             objective,
             work_width,
+            fit,
+            noise,
             png,
             json,
         } => {
@@ -636,6 +645,9 @@ fn main() -> Result<()> {
                 width_deg,
                 work_width,
                 objective,
+                fit,
+                noise: noise.then(relume::sim::render::SensorNoise::default),
+                ..Default::default()
             };
             relume::sim::cli::run_eval(&relume::sim::cli::EvalArgs {
                 scene,

@@ -240,8 +240,10 @@ pub struct EvalArgs {
     pub png: Option<PathBuf>,
 }
 
-/// `relume eval`: prints relative RMSE and PSNR of SH-only, local-only and fitted relighting against
-/// the ground truth (`relit.sh_only|local_only|fitted.{rmse,psnr}` in JSON) and writes the PNG.
+/// `relume eval`: prints relative RMSE and PSNR of every relighting against the ground truth
+/// (`relit.<row>.{rmse,psnr}` in JSON: `sh_only`, `local_only`, `paper`, `fitted` — the selected fit
+/// —, `joint` and the ceilings `oracle`, `sh_only_oracle`, `local_only_oracle`) and writes the PNG
+/// (labelled panels: SH only | local only | paper fit | default fit | ceiling | ground truth).
 ///
 /// # Errors
 /// Loading inputs, an impossible budget, or writing the PNG.
@@ -253,32 +255,52 @@ pub fn run_eval(args: &EvalArgs) -> anyhow::Result<()> {
     let (report, imgs) = crate::sim::eval::evaluate(&scene, &stage, &olat, &env, &args.settings)?;
     if let Some(png) = &args.png {
         let m = imgs.ground_truth.mean_luminance().max(1e-12) as f32;
-        Image::write_png_row(
-            &[
-                &imgs.sh_only,
-                &imgs.local_only,
-                &imgs.fitted,
-                &imgs.ground_truth,
-            ],
-            0.25 / m,
-            png,
-        )?;
+        let panels = imgs.panels();
+        let labelled: Vec<Image> = panels
+            .iter()
+            .map(|(l, i)| crate::sim::label::labelled(i, l, 0.25 / m))
+            .collect();
+        let refs: Vec<&Image> = labelled.iter().collect();
+        Image::write_png_row(&refs, 0.25 / m, png)?;
     }
     if args.json {
         println!("{}", serde_json::to_string_pretty(&report)?);
     } else {
-        let r = &report.relit;
-        println!(
-            "{} on {} ({} LEDs), budget {}:",
-            report.scene, report.stage, report.leds, report.budget
-        );
-        for (name, s) in [
-            ("sh_only", &r.sh_only),
-            ("local_only", &r.local_only),
-            ("fitted", &r.fitted),
-        ] {
-            println!("  {name:<10} rmse {:.4}  psnr {:6.2} dB", s.rmse, s.psnr);
-        }
+        print!("{}", eval_table(&report));
     }
     Ok(())
+}
+
+/// The text table of an evaluation: each basis's rows and its ceiling.
+#[must_use]
+pub fn eval_table(report: &crate::sim::eval::EvalReport) -> String {
+    use std::fmt::Write;
+    let r = &report.relit;
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "{} on {} ({} LEDs), budget {}{}:",
+        report.scene,
+        report.stage,
+        report.leds,
+        report.budget,
+        if report.noise.is_some() {
+            ", camera noise (12-bit, 10000 e- full well, 10 e- read, all-on at 80%)"
+        } else {
+            ", noise-free"
+        }
+    );
+    let fitted = format!("fitted ({})", report.fit);
+    for (name, sc) in [
+        ("sh_only", &r.sh_only),
+        ("sh_only ceiling", &r.sh_only_oracle),
+        ("local_only", &r.local_only),
+        ("local_only ceiling", &r.local_only_oracle),
+        ("paper fit", &r.paper),
+        (fitted.as_str(), &r.fitted),
+        ("combination ceiling", &r.oracle),
+    ] {
+        let _ = writeln!(s, "  {name:<20} rmse {:.4}  psnr {:6.2} dB", sc.rmse, sc.psnr);
+    }
+    s
 }

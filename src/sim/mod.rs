@@ -17,6 +17,7 @@ pub mod capture;
 pub mod cli;
 pub mod eval;
 pub mod geometry;
+pub mod label;
 pub mod obj;
 pub mod render;
 pub mod rng;

@@ -575,3 +575,72 @@ pub fn ground_truth(
         .collect();
     olat.weighted(&w)
 }
+
+/// A camera sensor at stated figures (issue 17): shot noise on the collected electrons, Gaussian
+/// read noise, saturation at the full well, and an ADC of `bits` over the full well. The exposure is
+/// fixed for every photograph of a capture: the all-on frame's brightest pixel reaches
+/// `all_on_fill` of the full well. Deterministic (`seed`, the photograph's key, the pixel).
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
+pub struct SensorNoise {
+    /// ADC bits (12: a high-speed sensor).
+    pub bits: u32,
+    /// Full-well capacity, electrons.
+    pub full_well: f64,
+    /// Read noise, electrons (standard deviation).
+    pub read_e: f64,
+    /// Fraction of the full well the all-on frame's brightest pixel reaches.
+    pub all_on_fill: f64,
+    /// Seed of the noise streams.
+    pub seed: u64,
+}
+
+impl Default for SensorNoise {
+    fn default() -> Self {
+        Self {
+            bits: 12,
+            full_well: 10_000.0,
+            read_e: 10.0,
+            all_on_fill: 0.8,
+            seed: 17,
+        }
+    }
+}
+
+impl SensorNoise {
+    /// Electrons per unit of image value, so that `all_on`'s brightest channel reaches the fill.
+    #[must_use]
+    pub fn gain(&self, all_on: &Image) -> f64 {
+        let peak = all_on.data.iter().flatten().fold(0.0f32, |a, &b| a.max(b));
+        if peak > 0.0 {
+            self.all_on_fill * self.full_well / f64::from(peak)
+        } else {
+            1.0
+        }
+    }
+
+    /// The photograph as this sensor records it at `gain` electrons per unit (noise stream `key`).
+    /// Values are black-level corrected (read noise can make them negative), clipped at the full
+    /// well and quantised to the ADC step.
+    #[must_use]
+    pub fn apply(&self, img: &Image, gain: f64, key: u64) -> Image {
+        let step = self.full_well / f64::from(1u32 << self.bits.min(31));
+        let width = img.width.max(1);
+        let mut data = img.data.clone();
+        data.par_chunks_mut(width).enumerate().for_each(|(y, row)| {
+            for (x, p) in row.iter_mut().enumerate() {
+                let mut rng = Rng::new(hash(&[self.seed, key, (y * width + x) as u64]));
+                for v in p.iter_mut() {
+                    let el = (f64::from(*v) * gain).max(0.0);
+                    let noisy = el + el.sqrt() * rng.normal() + self.read_e * rng.normal();
+                    let q = (noisy.min(self.full_well) / step).round() * step;
+                    *v = (q / gain) as f32;
+                }
+            }
+        });
+        Image {
+            width: img.width,
+            height: img.height,
+            data,
+        }
+    }
+}
