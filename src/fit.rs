@@ -129,9 +129,39 @@ fn jacobi_scale(q: &Quadratic) -> (DMatrix<f64>, DVector<f64>, Vec<f64>) {
     (gs, bs, d)
 }
 
+/// Why a fit could not be computed.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum FitError {
+    /// The normal equations hold a NaN or an infinity (e.g. an EM with non-finite pixels).
+    #[error("the fit's problem is not finite: {entries} non-finite entries in the normal equations")]
+    NonFinite {
+        /// How many entries of `G` and `b` are not finite.
+        entries: usize,
+    },
+}
+
+/// [`solve_exact`], failing with [`FitError::NonFinite`] instead of returning the clamped starting
+/// point when the problem is not finite.
+///
+/// # Errors
+/// A non-finite entry in `q.g` or `q.b`.
+pub fn try_solve_exact(q: &Quadratic, lo: f64, hi: f64) -> Result<FitResult, FitError> {
+    let entries = q
+        .g
+        .iter()
+        .chain(q.b.iter())
+        .filter(|v| !v.is_finite())
+        .count();
+    if entries > 0 {
+        return Err(FitError::NonFinite { entries });
+    }
+    Ok(solve_exact(q, lo, hi))
+}
+
 /// Exact minimiser of `‖W^½(Ax − y)‖²` over `lo ≤ x_i ≤ hi` (a box-constrained convex QP), by a
 /// primal active-set method. Returns a KKT point; for a rank-deficient problem, one of the optima.
-/// Non-finite inputs give the starting point clamped (all ones), never NaN.
+/// Non-finite inputs give the starting point clamped (all ones), never NaN, and a warning in the
+/// log; callers that must know use [`try_solve_exact`].
 #[must_use]
 pub fn solve_exact(q: &Quadratic, lo: f64, hi: f64) -> FitResult {
     let k = q.g.nrows();
@@ -147,6 +177,7 @@ pub fn solve_exact(q: &Quadratic, lo: f64, hi: f64) -> FitResult {
     }
     let finite = q.g.iter().all(|v| v.is_finite()) && q.b.iter().all(|v| v.is_finite());
     if !finite {
+        tracing::warn!("fit: non-finite normal equations; returning the clamped starting point");
         return FitResult {
             x: vec![1.0f64.clamp(lo, hi); k],
             iterations: 0,
