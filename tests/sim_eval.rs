@@ -1,9 +1,10 @@
-//! `relume eval`: SH-only, local-only and fitted relighting of simulated subjects at one budget
-//! against the dense-stage ground truth, with the core's factor/fit/relight.
+//! `relume eval`: SH-only, local-only, the paper's fit, the default (joint) fit and each basis's
+//! ceiling on simulated subjects at one budget against the dense-stage ground truth, noise-free and
+//! with the stated camera sensor.
 
 use relume::sim::cli::{load_env, load_stage, run_eval, EvalArgs};
-use relume::sim::eval::{evaluate, EvalSettings};
-use relume::sim::render::Renderer;
+use relume::sim::eval::{evaluate, EvalReport, EvalSettings};
+use relume::sim::render::{Renderer, SensorNoise};
 use relume::sim::scene::Scene;
 use std::path::PathBuf;
 
@@ -19,50 +20,104 @@ fn env_path(name: &str) -> PathBuf {
 }
 
 #[test]
-/// The paper's claim (fitted below both) is measured and printed; it does not hold on this head
-/// under every map (see the README table), so the test asserts what does hold in general: the
-/// fitted combination is never the worst of the three on average over the shared maps.
-fn fitted_combination_is_never_the_worst_on_the_head() {
-    let stage = load_stage("ls156").unwrap();
-    let mut head = Scene::load("head").unwrap();
-    head.camera.width = 64;
-    head.camera.height = 64;
-    let olat = Renderer::new(&head, &stage, 0.0).render_olat();
-    let (mut f_sum, mut s_sum, mut l_sum) = (0.0, 0.0, 0.0);
-    for em in ["city", "forest", "interior", "studio", "sunrise"] {
-        let env = load_env(&env_path(em)).unwrap();
-        let (r, imgs) = evaluate(&head, &stage, &olat, &env, &EvalSettings::default()).unwrap();
-        let v = serde_json::to_value(&r).unwrap();
-        for m in ["sh_only", "local_only", "fitted"] {
-            assert!(v["relit"][m]["rmse"].is_f64() && v["relit"][m]["psnr"].is_f64());
+/// Issue 17's comparison on the 4 built-in scenes × 5 shared maps at N = 20 (128², ls253),
+/// noise-free and with the stated camera sensor. Asserted:
+/// - mathematics: no fit beats its basis's ceiling (the ceiling is the least-squares optimum over
+///   the same photographs), and each ceiling is below its basis's fits on every pair;
+/// - the issue's direction where it is met: the default (joint) fit's geometric mean is below
+///   SH-only's and below the paper fit's, with and without noise.
+/// Not asserted because not met (measured, see the README): geo-mean ≤ 0.165, beating SH-only on
+/// ≥ 15/20 (noise-free) and ≥ 17/20 (noise), within 1.25× of the ceiling.
+fn default_fit_against_baselines_and_ceilings_on_20_pairs() {
+    let s0 = EvalSettings::default();
+    let s1 = EvalSettings {
+        noise: Some(SensorNoise::default()),
+        ..EvalSettings::default()
+    };
+    let r = sweep(&[s0, s1]);
+    for (label, r) in [("noise-free", &r[0]), ("camera noise", &r[1])] {
+        print(label, r);
+        for x in r.iter() {
+            let t = &x.relit;
+            // f32 relighting: relative rounding far below 1e-6 of the error.
+            let tol = 1.0 - 1e-6;
+            for fit in [&t.fitted, &t.paper, &t.joint] {
+                assert!(fit.rmse >= t.oracle.rmse * tol, "{label}: a fit beat the ceiling");
+            }
+            assert!(t.sh_only.rmse >= t.sh_only_oracle.rmse * tol);
+            assert!(t.local_only.rmse >= t.local_only_oracle.rmse * tol);
+            assert_eq!(x.fit, "joint");
         }
-        let x = &r.relit;
-        println!(
-            "head/{em}: rmse sh_only {:.4} local_only {:.4} fitted {:.4} | psnr {:.1} {:.1} {:.1}",
-            x.sh_only.rmse,
-            x.local_only.rmse,
-            x.fitted.rmse,
-            x.sh_only.psnr,
-            x.local_only.psnr,
-            x.fitted.psnr
-        );
-        assert_eq!(x.fitted.sh_order, Some(2));
-        assert_eq!(x.fitted.local_lights, 11);
-        assert_eq!(x.sh_only.sh_order, Some(3));
-        assert_eq!(imgs.ground_truth.width, 64);
-        f_sum += x.fitted.rmse;
-        s_sum += x.sh_only.rmse;
-        l_sum += x.local_only.rmse;
+        let rs = rows(r);
+        let geo_of = |n: &str| geo(&rs.iter().find(|(k, _)| *k == n).unwrap().1);
+        let (j, sh, paper) = (geo_of("joint"), geo_of("sh_only"), geo_of("paper"));
+        assert!(j < sh && j < paper, "{label}: joint {j} sh_only {sh} paper {paper}");
     }
-    println!("mean over EMs: fitted {f_sum:.4} sh_only {s_sum:.4} local_only {l_sum:.4}");
-    assert!(
-        f_sum < s_sum.max(l_sum),
-        "mean over EMs: fitted {f_sum} sh {s_sum} local {l_sum}"
-    );
+}
+
+const SCENES: [&str; 4] = ["head", "helmet", "plant", "sphere"];
+const MAPS: [&str; 5] = ["city", "forest", "interior", "studio", "sunrise"];
+
+/// Every (scene, map) report at 128² on ls253 for each settings.
+fn sweep(settings: &[EvalSettings]) -> Vec<Vec<EvalReport>> {
+    let stage = load_stage("ls253").unwrap();
+    let envs: Vec<_> = MAPS.iter().map(|m| load_env(&env_path(m)).unwrap()).collect();
+    let mut out = vec![Vec::new(); settings.len()];
+    for name in SCENES {
+        let mut scene = Scene::load(name).unwrap();
+        scene.camera.width = 128;
+        scene.camera.height = 128;
+        let olat = Renderer::new(&scene, &stage, 0.0).render_olat();
+        for env in &envs {
+            for (o, s) in out.iter_mut().zip(settings) {
+                o.push(evaluate(&scene, &stage, &olat, env, s).unwrap().0);
+            }
+        }
+    }
+    out
+}
+
+fn geo(v: &[f64]) -> f64 {
+    (v.iter().map(|x| x.ln()).sum::<f64>() / v.len() as f64).exp()
+}
+
+fn rows(r: &[EvalReport]) -> Vec<(&'static str, Vec<f64>)> {
+    let pick = |f: fn(&EvalReport) -> f64| r.iter().map(f).collect::<Vec<f64>>();
+    vec![
+        ("sh_only", pick(|x| x.relit.sh_only.rmse)),
+        ("local_only", pick(|x| x.relit.local_only.rmse)),
+        ("paper", pick(|x| x.relit.paper.rmse)),
+        ("joint", pick(|x| x.relit.joint.rmse)),
+        ("oracle", pick(|x| x.relit.oracle.rmse)),
+        ("sh_only_oracle", pick(|x| x.relit.sh_only_oracle.rmse)),
+        ("local_only_oracle", pick(|x| x.relit.local_only_oracle.rmse)),
+    ]
+}
+
+fn print(label: &str, r: &[EvalReport]) {
+    let rs = rows(r);
+    let sh = rs[0].1.clone();
+    println!("== {label}");
+    for (n, v) in &rs {
+        let beats = v.iter().zip(&sh).filter(|(a, b)| a < b).count();
+        println!("  {n:<18} geo {:.4}  beats sh_only {beats}/20", geo(v));
+    }
+    for (i, x) in r.iter().enumerate() {
+        println!(
+            "  {:<7} {:<9} sh {:.4} local {:.4} paper {:.4} joint {:.4} oracle {:.4}",
+            SCENES[i / 5],
+            MAPS[i % 5],
+            x.relit.sh_only.rmse,
+            x.relit.local_only.rmse,
+            x.relit.paper.rmse,
+            x.relit.joint.rmse,
+            x.relit.oracle.rmse
+        );
+    }
 }
 
 #[test]
-fn run_eval_writes_the_four_panel_png() {
+fn run_eval_writes_the_six_labelled_panels_png() {
     let dir = tempfile::tempdir().unwrap();
     let png = dir.path().join("eval.png");
     let scene_file = dir.path().join("small.toml");
@@ -86,7 +141,7 @@ fn run_eval_writes_the_four_panel_png() {
     };
     run_eval(&args).unwrap();
     let img = image::open(&png).unwrap();
-    assert_eq!((img.width(), img.height()), (4 * 32, 24));
+    assert_eq!((img.width(), img.height()), (6 * 32, 24), "six labelled panels");
 }
 
 #[test]
