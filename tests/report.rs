@@ -42,6 +42,12 @@ fn finite_nonneg(t: &Table, col: &str) -> Vec<f64> {
 #[test]
 fn report_has_every_section_table_and_plot() {
     let (_d, s) = quick();
+    check_report(s);
+}
+
+/// The structure every report (quick or full) must have: the seven sections, valid linked plots,
+/// complete tables that name the machine, knees that are rows.
+fn check_report(s: &ReportSummary) {
     let md = std::fs::read_to_string(&s.report).unwrap();
     let headings = [
         "1. Budget",
@@ -128,6 +134,22 @@ fn budget_and_split_tables() {
     for c in ["em", "diffuse", "glossy", "relit"] {
         finite_nonneg(split, c);
     }
+    // The ceilings (issue 17): a basis's least-squares combination of its photographs against the
+    // ground truth bounds every fit of that basis on every EM, hence in the mean; 4 significant
+    // digits per cell (1e-3 relative slack).
+    assert_eq!(sec.tables.len(), 4, "budget, split, ceilings noise-free and with noise");
+    for t in &sec.tables[2..] {
+        assert_eq!(t.column("N"), [10.0, 15.0, 20.0, 25.0]);
+        let le = |a: &str, b: &str| {
+            for (x, y) in finite_nonneg(t, a).iter().zip(&finite_nonneg(t, b)) {
+                assert!(*x <= y * (1.0 + 1e-3) + 1e-9, "{a} {x} > {b} {y} in {}", t.title);
+            }
+        };
+        le("ceiling", "default fit");
+        le("ceiling", "paper fit");
+        le("sh_only ceiling", "sh_only");
+        le("local_only ceiling", "local_only");
+    }
 }
 
 #[test]
@@ -165,9 +187,18 @@ fn resolution_lights_precision_temporal_throughput_tables() {
     let res = &section(s, "3.").tables[0];
     let labels: Vec<&str> = res.rows.iter().map(|r| r[0].as_str()).collect();
     assert_eq!(labels, ["16x8", "32x16", "64x32", "128x64"]);
+    // Triangle inequality: ‖a − f‖ ≤ ‖a − g‖ + ‖g − f‖ with ‖f‖ ≥ ‖g‖(1 − e_f), so a resolution's
+    // relit change against the finest is at most (e_a + e_f)/(1 − e_f) in the GT-relative errors
+    // e; cells carry 4 significant digits (1e-3 relative slack).
     let d = finite_nonneg(res, "relit vs finest");
-    assert!(d.last().unwrap().abs() < 1e-12, "the finest against itself");
-    finite_nonneg(res, "relit vs GT");
+    let gt = finite_nonneg(res, "relit vs GT");
+    let e_f = *gt.last().unwrap();
+    for (di, ea) in d.iter().zip(&gt) {
+        assert!(
+            *di <= (ea + e_f) / (1.0 - e_f) * (1.0 + 1e-3) + 1e-9,
+            "relit vs finest {di} beyond the triangle bound of {ea} and {e_f}"
+        );
+    }
     finite_nonneg(res, "factorise ms");
 
     let l = section(s, "4.");
@@ -235,4 +266,8 @@ fn full_report() {
     let out = Path::new(env!("CARGO_MANIFEST_DIR")).join("target/report-full");
     let s = run_report(&ReportArgs { out, quick: false }).unwrap();
     eprintln!("full report: {:.1} s -> {}", s.seconds, s.report.display());
+    // The full report has the quick one's structure, with every budget from 10 to 25.
+    check_report(&s);
+    let n: Vec<f64> = (10..=25).map(f64::from).collect();
+    assert_eq!(section(&s, "1.").tables[0].column("N"), n);
 }

@@ -209,6 +209,64 @@ fn eval_stats(ctx: &Ctx, s: &EvalSettings) -> anyhow::Result<[f64; 3]> {
     Ok([mean(&v[0]), mean(&v[1]), mean(&v[2])])
 }
 
+/// Relit error of every row of `relume eval` (means over the EMs) at N = 10, 15, 20, 25: the
+/// baselines, the paper's fit, the default fit and each basis's ceiling, noise-free or with the
+/// stated camera sensor (issue 17).
+fn ceiling_table(ctx: &Ctx, noise: bool) -> anyhow::Result<Table> {
+    let cols = [
+        "N",
+        "sh_only",
+        "local_only",
+        "paper fit",
+        "default fit",
+        "ceiling",
+        "sh_only ceiling",
+        "local_only ceiling",
+    ];
+    let mut t = Table::new(
+        &format!(
+            "Relit error (relative RMSE, mean over the EMs) with each basis's ceiling (least squares of its photographs against the ground truth), {}. {}",
+            if noise {
+                "camera noise: 12-bit, full well 10000 e-, read noise 10 e-, all-on frame at 80% of full well"
+            } else {
+                "noise-free"
+            },
+            ctx.caption()
+        ),
+        &cols,
+    );
+    for n in [10, 15, 20, 25] {
+        let s = EvalSettings {
+            budget: n,
+            noise: noise.then(crate::sim::render::SensorNoise::default),
+            ..EvalSettings::default()
+        };
+        let mut v = vec![vec![]; 7];
+        for (_, em) in &ctx.ems {
+            let (r, _) = evaluate(&ctx.scene, &ctx.stage, &ctx.olat, em, &s)?;
+            let x = &r.relit;
+            for (i, sc) in [
+                &x.sh_only,
+                &x.local_only,
+                &x.paper,
+                &x.fitted,
+                &x.oracle,
+                &x.sh_only_oracle,
+                &x.local_only_oracle,
+            ]
+            .into_iter()
+            .enumerate()
+            {
+                v[i].push(sc.rmse);
+            }
+        }
+        let mut row = vec![n.to_string()];
+        row.extend(v.iter().map(|c| num(mean(c))));
+        t.push(row);
+    }
+    Ok(t)
+}
+
 /// A row of section 1's tables: budget, split `m+l`, EM/diffuse/glossy errors, relit error, fit ms.
 fn split_row(n: usize, o: usize, nl: usize, e: [f64; 3], relit: f64, ms: f64) -> Vec<String> {
     vec![
@@ -353,7 +411,7 @@ fn best_split_notes(t: &Table) -> Vec<String> {
 pub fn budget(ctx: &Ctx) -> anyhow::Result<Section> {
     let mut sec = Section::new(
         "1. Budget and SH/local split (paper Figs. 9, 10)",
-        "Fitted SH + local lights (exact solver, glossy objective, 12° lights, 64×32 working EM). Errors are means over the EMs; `relit` is `relume eval`'s fitted relative RMSE on the scene. `fit ms` = factorise + fit of one working-resolution EM (median), downsampling the source map excluded.",
+        "Fitted SH + local lights (exact solver, glossy objective, 12° lights, 64×32 working EM). Errors are means over the EMs; `relit` is `relume eval`'s relative RMSE of the default (joint) fit on the scene. `fit ms` = factorise + fit of one working-resolution EM (median), downsampling the source map excluded.",
     );
     let works = work_ems(ctx);
     let cols = ["N", "split", "em", "diffuse", "glossy", "relit", "fit ms"];
@@ -375,6 +433,9 @@ pub fn budget(ctx: &Ctx) -> anyhow::Result<Section> {
         ),
     )?);
     sec.notes.push("1+19 is order 0 (the uniform light) plus 19 local lights; 25+0 exceeds N = 20 and is skipped.".into());
+    sec.tables.push(ceiling_table(ctx, false)?);
+    sec.tables.push(ceiling_table(ctx, true)?);
+    sec.notes.push("`default fit` is the joint fit (every photograph's coefficient, prior calibrated on the photographs' Gram matrix); the gap between a fit and `ceiling` is what the fit loses, the gap between `ceiling` and the ground truth what the basis loses.".into());
     Ok(sec)
 }
 
