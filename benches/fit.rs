@@ -1,5 +1,7 @@
 //! Benchmark: factorise + fit of a 1024x512 EM at N = 20 (9 SH + 11 local lights), from the decoded
-//! image to the weights, at the default working resolution; and the solvers on their own.
+//! image to the weights, at the default working resolution; the solvers on their own; and the
+//! joint fit (issue 17): its per-EM cost (downsample, cells, coefficients, plan inputs) and its
+//! once-per-capture calibration.
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use relume::factor::Space;
@@ -49,5 +51,58 @@ fn bench(c: &mut Criterion) {
     }
 }
 
-criterion_group! { name = benches; config = Criterion::default().sample_size(20).warm_up_time(std::time::Duration::from_millis(300)).measurement_time(std::time::Duration::from_secs(1)); targets = bench }
+fn bench_joint(c: &mut Criterion) {
+    use relume::fit_joint::{plan_inputs, CellIndex, Estimate, StageFit};
+    let em = load_or_procedural();
+    let stage = relume::stage::load_stage("ls253").expect("built-in stage");
+    let set = relume::stage::conditions::SetSpec::load("9+11")
+        .expect("built-in set")
+        .build(&stage);
+    let patterns: Vec<Vec<f64>> = set
+        .conditions
+        .iter()
+        .map(|c| c.led_powers(&stage).iter().map(|v| f64::from(v[0])).collect())
+        .collect();
+    // A made-up subject's Gram: 4096 pixels of non-negative transport.
+    let l = stage.len();
+    let t = nalgebra::DMatrix::from_fn(4096, l, |i, j| ((i * 7 + j * 13) % 17) as f64 / 17.0);
+    let p = nalgebra::DMatrix::from_fn(l, patterns.len(), |j, k| patterns[k][j]);
+    let tp = &t * &p;
+    let g = tp.transpose() * &tp;
+    let gram = [g.clone(), g.clone(), g];
+    c.bench_function("joint fit calibration (once per capture, N=20, 253 LEDs)", |b| {
+        b.iter(|| black_box(StageFit::new(&stage.dirs, &patterns, &gram, Estimate::default())))
+    });
+    let sf = StageFit::new(&stage.dirs, &patterns, &gram, Estimate::default());
+    let fitter = Fitter::new(FitSettings::default());
+    let (w, h) = (fitter.basis.width, fitter.basis.height);
+    let cells = CellIndex::new(&stage, w, h);
+    let plan = relume::relight::RelightPlan {
+        conditions: (0..9)
+            .map(relume::relight::Condition::Sh)
+            .chain((0..11).map(relume::relight::Condition::Local))
+            .collect(),
+        sh_patterns: (0..9)
+            .map(|_| relume::sh::StagePattern {
+                scale: 2.0,
+                offset: -1.0,
+            })
+            .collect(),
+        light_power: vec![0.1; 11],
+    };
+    c.bench_function("joint fit per EM 1024x512 (downsample+cells+coefficients)", |b| {
+        b.iter(|| {
+            let work = black_box(&em).downsample(w, h);
+            let e = cells.integrate(&work);
+            let coefs = sf.coefficients(&e);
+            black_box(plan_inputs(&plan, &coefs, 9, 11))
+        })
+    });
+    let work = em.downsample(w, h);
+    c.bench_function("joint fit per working EM (cells+coefficients)", |b| {
+        b.iter(|| black_box(sf.coefficients(&cells.integrate(black_box(&work)))))
+    });
+}
+
+criterion_group! { name = benches; config = Criterion::default().sample_size(20).warm_up_time(std::time::Duration::from_millis(300)).measurement_time(std::time::Duration::from_secs(1)); targets = bench, bench_joint }
 criterion_main!(benches);

@@ -323,3 +323,63 @@ pub fn plan_inputs(
     }
     (sh, e)
 }
+
+/// The stage's cells on a lat-long grid: which LED each pixel's centre is nearest to (none below
+/// the stage's lowest row), so that integrating an EM into LED powers is one pass over the pixels
+/// (the same sum as [`crate::stage::Stage::integrate_env`] at this resolution).
+#[derive(Debug, Clone)]
+pub struct CellIndex {
+    width: usize,
+    height: usize,
+    leds: usize,
+    /// Per pixel: the LED index, or `u32::MAX` outside the stage.
+    led: Vec<u32>,
+    omega: Vec<f64>,
+}
+
+impl CellIndex {
+    /// Precomputes the cells of `stage` on a `w`×`h` grid.
+    #[must_use]
+    pub fn new(stage: &crate::stage::Stage, w: usize, h: usize) -> Self {
+        let mut led = Vec::with_capacity(w * h);
+        let mut omega = Vec::with_capacity(w * h);
+        for r in 0..h {
+            let sa = crate::envmap::pixel_solid_angle(w, h, r);
+            for c in 0..w {
+                let d = crate::envmap::pixel_dir(w, h, r, c);
+                led.push(if d.y < stage.y_min {
+                    u32::MAX
+                } else {
+                    crate::stage::layout::nearest(&stage.dirs, d) as u32
+                });
+                omega.push(sa);
+            }
+        }
+        Self {
+            width: w,
+            height: h,
+            leds: stage.len(),
+            led,
+            omega,
+        }
+    }
+
+    /// The EM's power in each LED's cell (RGB).
+    ///
+    /// # Panics
+    /// If the EM is not at the grid's resolution.
+    #[must_use]
+    pub fn integrate(&self, em: &crate::envmap::EnvMap) -> Vec<[f64; 3]> {
+        assert_eq!((em.width(), em.height()), (self.width, self.height));
+        let mut e = vec![[0.0f64; 3]; self.leds];
+        for ((p, &j), &o) in em.pixels().iter().zip(&self.led).zip(&self.omega) {
+            if j != u32::MAX {
+                let a = &mut e[j as usize];
+                for k in 0..3 {
+                    a[k] += f64::from(p[k]) * o;
+                }
+            }
+        }
+        e
+    }
+}

@@ -175,3 +175,18 @@ fn labelled_panels_keep_their_size_and_draw_white_text() {
     assert!(l.data.iter().any(|p| p[0] == 2.0));
     assert_eq!(l.data[39 * 64], [0.1; 3], "below the strip nothing changes");
 }
+
+#[test]
+fn cell_index_integrates_like_the_stage() {
+    // The same nearest-LED sum as Stage::integrate_env, precomputed: equal up to summation order.
+    let stage = relume::stage::load_stage("ls253").unwrap();
+    let em = relume::method::procedural_em(64);
+    let a = relume::fit_joint::CellIndex::new(&stage, 64, 32).integrate(&em);
+    let b = stage.integrate_env(&em);
+    let total: f64 = b.iter().map(|v| v[0]).sum();
+    for (x, y) in a.iter().zip(&b) {
+        for k in 0..3 {
+            assert!((x[k] - y[k]).abs() <= 1e-12 * total.max(1.0));
+        }
+    }
+}

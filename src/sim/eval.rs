@@ -486,7 +486,7 @@ pub fn evaluate(
     let i_sh = c_sh.relight(&c_sh.plan.coefficients(&f_sh.sh, &f_sh.energies, &ones(&c_sh), true))?;
     // Local only: the paper's fit.
     let f_local = factorize(&c_local.basis, &work, src);
-    let e_work = stage.integrate_env(&work);
+    let e_work = crate::fit_joint::CellIndex::new(stage, w, h).integrate(&work);
     let e_in = |f| (&work, f, e_work.as_slice());
     let (k_local, x_local) = c_local.fit(FitKind::Paper, e_in(&f_local), s.objective, (stage, None));
     let i_local = c_local.relight(&k_local)?;
