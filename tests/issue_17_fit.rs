@@ -190,3 +190,63 @@ fn cell_index_integrates_like_the_stage() {
         }
     }
 }
+
+/// SH band energies `Σ_m Σ_rgb c_lm²` for l = 0..=3.
+fn band_energies(c: &[[f64; 3]]) -> [f64; 4] {
+    let mut e = [0.0; 4];
+    for (k, v) in c.iter().enumerate() {
+        let l = (k as f64).sqrt() as usize;
+        e[l] += v.iter().map(|x| x * x).sum::<f64>();
+    }
+    e
+}
+
+#[test]
+fn sh_projection_at_source_resolution_matches_an_exact_quadrature() {
+    // Exact quadrature of the piecewise-constant map: each pixel's radiance times ∫ Y_lm over the
+    // pixel's area, the integral by a 4×4 midpoint rule in (θ, φ) with weight sin θ (the SH of
+    // order ≤ 3 are smooth at the 0.35° pixel scale: the rule's error is ~1e-7 relative). Goal
+    // (issue 17): `relume eval`'s source-resolution projection within 0.1% per band.
+    use relume::sh::{eval_basis, project};
+    use std::f64::consts::PI;
+    let p = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/data/envmaps/valid/city.exr");
+    let em = relume::sim::cli::load_env(&p).unwrap();
+    let (w, h) = (em.width(), em.height());
+    let order = 3;
+    let ours = band_energies(&project(&em, order));
+    let s = 4;
+    let mut exact = vec![[0.0f64; 3]; 16];
+    let mut y = [0.0f64; 16];
+    let (dt, dp) = (PI / (h * s) as f64, 2.0 * PI / (w * s) as f64);
+    for r in 0..h {
+        // ∫ Y over each sub-cell of this row, per column position within a pixel.
+        for c in 0..w {
+            let px = em.get(r, c);
+            for i in 0..s {
+                let theta = (r * s + i) as f64 * dt + 0.5 * dt;
+                let wgt = theta.sin() * dt * dp;
+                for j in 0..s {
+                    let phi = (c * s + j) as f64 * dp + 0.5 * dp;
+                    eval_basis(order, relume::envmap::angles_to_dir(theta, phi), &mut y);
+                    for k in 0..16 {
+                        for ch in 0..3 {
+                            exact[k][ch] += f64::from(px[ch]) * y[k] * wgt;
+                        }
+                    }
+                }
+            }
+        }
+    }
+    let ex = band_energies(&exact);
+    let work = band_energies(&project(&em.downsample(64, 32), order));
+    for l in 0..4 {
+        let rel = (ours[l] / ex[l] - 1.0).abs();
+        println!(
+            "band {l}: source {:.3e} (rel {rel:.2e}), 64x32 rel {:.2e}",
+            ours[l],
+            (work[l] / ex[l] - 1.0).abs()
+        );
+        assert!(rel < 1e-3, "band {l}: {} vs exact {}", ours[l], ex[l]);
+    }
+}
