@@ -384,9 +384,21 @@ fn demo(out: &std::path::Path, frames: u64, fit: &FitArgs) -> Result<()> {
         png: Some(png.clone()),
     })?;
     println!(
-        "  wrote {} (SH only | local only | fitted | ground truth)",
+        "  wrote {} (labelled: SH only | local only | paper fit | default fit | ceiling | ground truth)",
         png.display()
     );
+    // The same with the stated camera sensor (issue 17): the ranking can change with noise.
+    simcli::run_eval(&simcli::EvalArgs {
+        scene: "head".into(),
+        stage: "ls253".into(),
+        env: em_path.clone(),
+        settings: relume::sim::eval::EvalSettings {
+            noise: Some(relume::sim::render::SensorNoise::default()),
+            ..Default::default()
+        },
+        json: false,
+        png: None,
+    })?;
     // 3. A recorded time-multiplexed performance, relit by the streaming pipeline.
     println!(
         "\n== 3. record a moving performance and relight it (relume capture + relume process)"
