@@ -61,7 +61,12 @@ fn bench_joint(c: &mut Criterion) {
     let patterns: Vec<Vec<f64>> = set
         .conditions
         .iter()
-        .map(|c| c.led_powers(&stage).iter().map(|v| f64::from(v[0])).collect())
+        .map(|c| {
+            c.led_powers(&stage)
+                .iter()
+                .map(|v| f64::from(v[0]))
+                .collect()
+        })
         .collect();
     // A made-up subject's Gram: 4096 pixels of non-negative transport.
     let l = stage.len();
@@ -70,9 +75,19 @@ fn bench_joint(c: &mut Criterion) {
     let tp = &t * &p;
     let g = tp.transpose() * &tp;
     let gram = [g.clone(), g.clone(), g];
-    c.bench_function("joint fit calibration (once per capture, N=20, 253 LEDs)", |b| {
-        b.iter(|| black_box(StageFit::new(&stage.dirs, &patterns, &gram, Estimate::default())))
-    });
+    c.bench_function(
+        "joint fit calibration (once per capture, N=20, 253 LEDs)",
+        |b| {
+            b.iter(|| {
+                black_box(StageFit::new(
+                    &stage.dirs,
+                    &patterns,
+                    &gram,
+                    Estimate::default(),
+                ))
+            })
+        },
+    );
     let sf = StageFit::new(&stage.dirs, &patterns, &gram, Estimate::default());
     let fitter = Fitter::new(FitSettings::default());
     let (w, h) = (fitter.basis.width, fitter.basis.height);
@@ -90,14 +105,17 @@ fn bench_joint(c: &mut Criterion) {
             .collect(),
         light_power: vec![0.1; 11],
     };
-    c.bench_function("joint fit per EM 1024x512 (downsample+cells+coefficients)", |b| {
-        b.iter(|| {
-            let work = black_box(&em).downsample(w, h);
-            let e = cells.integrate(&work);
-            let coefs = sf.coefficients(&e);
-            black_box(plan_inputs(&plan, &coefs, 9, 11))
-        })
-    });
+    c.bench_function(
+        "joint fit per EM 1024x512 (downsample+cells+coefficients)",
+        |b| {
+            b.iter(|| {
+                let work = black_box(&em).downsample(w, h);
+                let e = cells.integrate(&work);
+                let coefs = sf.coefficients(&e);
+                black_box(plan_inputs(&plan, &coefs, 9, 11))
+            })
+        },
+    );
     let work = em.downsample(w, h);
     c.bench_function("joint fit per working EM (cells+coefficients)", |b| {
         b.iter(|| black_box(sf.coefficients(&cells.integrate(black_box(&work)))))

@@ -133,7 +133,9 @@ fn jacobi_scale(q: &Quadratic) -> (DMatrix<f64>, DVector<f64>, Vec<f64>) {
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum FitError {
     /// The normal equations hold a NaN or an infinity (e.g. an EM with non-finite pixels).
-    #[error("the fit's problem is not finite: {entries} non-finite entries in the normal equations")]
+    #[error(
+        "the fit's problem is not finite: {entries} non-finite entries in the normal equations"
+    )]
     NonFinite {
         /// How many entries of `G` and `b` are not finite.
         entries: usize,
@@ -146,12 +148,11 @@ pub enum FitError {
 /// # Errors
 /// A non-finite entry in `q.g` or `q.b`.
 pub fn try_solve_exact(q: &Quadratic, lo: f64, hi: f64) -> Result<FitResult, FitError> {
-    let entries = q
-        .g
-        .iter()
-        .chain(q.b.iter())
-        .filter(|v| !v.is_finite())
-        .count();
+    let entries =
+        q.g.iter()
+            .chain(q.b.iter())
+            .filter(|v| !v.is_finite())
+            .count();
     if entries > 0 {
         return Err(FitError::NonFinite { entries });
     }

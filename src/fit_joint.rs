@@ -113,7 +113,8 @@ fn atoms(dirs: &[glam::DVec3]) -> Vec<DVector<f64>> {
     for t in &normals {
         out.push(DVector::from_iterator(
             dirs.len(),
-            dirs.iter().map(|d| t.dot(*d).max(0.0) / std::f64::consts::PI),
+            dirs.iter()
+                .map(|d| t.dot(*d).max(0.0) / std::f64::consts::PI),
         ));
         for e in PHONG_EXPONENTS {
             let norm = (e + 1.0) / (2.0 * std::f64::consts::PI);
@@ -315,8 +316,8 @@ pub fn plan_inputs(
         assert!(s0 != 0.0, "an SH pattern of zero scale");
         for ch in 0..3 {
             let mut v = coefs[u][ch];
-            for k in 1..nc {
-                v -= sh[k][ch] * plan.sh_patterns[k].offset;
+            for (shk, pat) in sh.iter().zip(&plan.sh_patterns).skip(1) {
+                v -= shk[ch] * pat.offset;
             }
             sh[0][ch] = v / s0;
         }

@@ -548,6 +548,7 @@ fn cmd_relight(
     Ok(())
 }
 
+// long-fn: one match arm per subcommand, each only moving parsed flags into its settings.
 fn main() -> Result<()> {
     tracing_subscriber::fmt()
         .with_env_filter(tracing_subscriber::EnvFilter::from_default_env())
@@ -650,8 +651,11 @@ fn main() -> Result<()> {
             noise,
             png,
             json,
-        } => {
-            let settings = relume::sim::eval::EvalSettings {
+        } => relume::sim::cli::run_eval(&relume::sim::cli::EvalArgs {
+            scene,
+            stage,
+            env,
+            settings: relume::sim::eval::EvalSettings {
                 budget,
                 sh_order,
                 width_deg,
@@ -660,16 +664,10 @@ fn main() -> Result<()> {
                 fit,
                 noise: noise.then(relume::sim::render::SensorNoise::default),
                 ..Default::default()
-            };
-            relume::sim::cli::run_eval(&relume::sim::cli::EvalArgs {
-                scene,
-                stage,
-                env,
-                settings,
-                json,
-                png,
-            })
-        }
+            },
+            json,
+            png,
+        }),
         Cmd::Demo { out, frames, fit } => demo(&out, frames, &fit),
     }
 }

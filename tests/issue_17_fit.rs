@@ -35,7 +35,9 @@ fn setup(l: usize, n: usize) -> (Vec<glam::DVec3>, Vec<Vec<f64>>) {
     let dirs = relume::lights::sphere_layout(l);
     let mut s = 12345u64;
     let mut rnd = || {
-        s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        s = s
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
         (s >> 11) as f64 / (1u64 << 53) as f64
     };
     let pats = (0..n).map(|_| (0..l).map(|_| rnd()).collect()).collect();
@@ -52,7 +54,12 @@ fn joint_fit_reproduces_lighting_inside_the_patterns_span() {
     let p = DMatrix::from_fn(60, 8, |j, k| pats[k][j]);
     let tp = &t * &p;
     let g = tp.transpose() * &tp;
-    let fit = StageFit::new(&dirs, &pats, &[g.clone(), g.clone(), g], Estimate::ModelOnly);
+    let fit = StageFit::new(
+        &dirs,
+        &pats,
+        &[g.clone(), g.clone(), g],
+        Estimate::ModelOnly,
+    );
     let a = [0.7, -0.2, 1.5, 0.0, 0.3, 2.0, -1.0, 0.4];
     let e: Vec<[f64; 3]> = (0..60)
         .map(|j| {
@@ -136,7 +143,12 @@ fn sensor_noise_has_the_stated_statistics() {
         data: vec![[0.5; 3]; 256 * 256],
     };
     let noisy = s.apply(&img, gain, 3);
-    let v: Vec<f64> = noisy.data.iter().flatten().map(|x| f64::from(*x) * gain).collect();
+    let v: Vec<f64> = noisy
+        .data
+        .iter()
+        .flatten()
+        .map(|x| f64::from(*x) * gain)
+        .collect();
     let n = v.len() as f64;
     let mean = v.iter().sum::<f64>() / n;
     let var = v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / n;
@@ -145,9 +157,14 @@ fn sensor_noise_has_the_stated_statistics() {
     let want = 4000.0 + 100.0 + step * step / 12.0;
     // 196 608 samples: the mean's standard error is 0.15 e-, the variance's 0.32% (normal).
     assert!((mean - 4000.0).abs() < 1.0, "mean {mean}");
-    assert!((var / want - 1.0).abs() < 0.02, "variance {var} want {want}");
+    assert!(
+        (var / want - 1.0).abs() < 0.02,
+        "variance {var} want {want}"
+    );
     // Quantised to the ADC step, saturated at the full well.
-    assert!(v.iter().all(|x| ((x / step) - (x / step).round()).abs() < 1e-3));
+    assert!(v
+        .iter()
+        .all(|x| ((x / step) - (x / step).round()).abs() < 1e-3));
     let bright = s.apply(
         &Image {
             width: 1,

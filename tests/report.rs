@@ -137,12 +137,20 @@ fn budget_and_split_tables() {
     // The ceilings (issue 17): a basis's least-squares combination of its photographs against the
     // ground truth bounds every fit of that basis on every EM, hence in the mean; 4 significant
     // digits per cell (1e-3 relative slack).
-    assert_eq!(sec.tables.len(), 4, "budget, split, ceilings noise-free and with noise");
+    assert_eq!(
+        sec.tables.len(),
+        4,
+        "budget, split, ceilings noise-free and with noise"
+    );
     for t in &sec.tables[2..] {
         assert_eq!(t.column("N"), [10.0, 15.0, 20.0, 25.0]);
         let le = |a: &str, b: &str| {
             for (x, y) in finite_nonneg(t, a).iter().zip(&finite_nonneg(t, b)) {
-                assert!(*x <= y * (1.0 + 1e-3) + 1e-9, "{a} {x} > {b} {y} in {}", t.title);
+                assert!(
+                    *x <= y * (1.0 + 1e-3) + 1e-9,
+                    "{a} {x} > {b} {y} in {}",
+                    t.title
+                );
             }
         };
         le("ceiling", "default fit");

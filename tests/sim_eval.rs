@@ -26,6 +26,7 @@ fn env_path(name: &str) -> PathBuf {
 ///   the same photographs), and each ceiling is below its basis's fits on every pair;
 /// - the direction where it is met: the default (joint) fit's geometric mean is below
 ///   SH-only's and below the paper fit's, with and without noise.
+///
 /// Not asserted because not met (measured, see the README): geo-mean ≤ 0.165, beating SH-only on
 /// ≥ 15/20 (noise-free) and ≥ 17/20 (noise), within 1.25× of the ceiling.
 fn default_fit_against_baselines_and_ceilings_on_20_pairs() {
@@ -42,7 +43,10 @@ fn default_fit_against_baselines_and_ceilings_on_20_pairs() {
             // f32 relighting: relative rounding far below 1e-6 of the error.
             let tol = 1.0 - 1e-6;
             for fit in [&t.fitted, &t.paper, &t.joint] {
-                assert!(fit.rmse >= t.oracle.rmse * tol, "{label}: a fit beat the ceiling");
+                assert!(
+                    fit.rmse >= t.oracle.rmse * tol,
+                    "{label}: a fit beat the ceiling"
+                );
             }
             assert!(t.sh_only.rmse >= t.sh_only_oracle.rmse * tol);
             assert!(t.local_only.rmse >= t.local_only_oracle.rmse * tol);
@@ -51,7 +55,10 @@ fn default_fit_against_baselines_and_ceilings_on_20_pairs() {
         let rs = rows(r);
         let geo_of = |n: &str| geo(&rs.iter().find(|(k, _)| *k == n).unwrap().1);
         let (j, sh, paper) = (geo_of("joint"), geo_of("sh_only"), geo_of("paper"));
-        assert!(j < sh && j < paper, "{label}: joint {j} sh_only {sh} paper {paper}");
+        assert!(
+            j < sh && j < paper,
+            "{label}: joint {j} sh_only {sh} paper {paper}"
+        );
     }
 }
 
@@ -61,7 +68,10 @@ const MAPS: [&str; 5] = ["city", "forest", "interior", "studio", "sunrise"];
 /// Every (scene, map) report at 128² on ls253 for each settings.
 fn sweep(settings: &[EvalSettings]) -> Vec<Vec<EvalReport>> {
     let stage = load_stage("ls253").unwrap();
-    let envs: Vec<_> = MAPS.iter().map(|m| load_env(&env_path(m)).unwrap()).collect();
+    let envs: Vec<_> = MAPS
+        .iter()
+        .map(|m| load_env(&env_path(m)).unwrap())
+        .collect();
     let mut out = vec![Vec::new(); settings.len()];
     for name in SCENES {
         let mut scene = Scene::load(name).unwrap();
@@ -90,7 +100,10 @@ fn rows(r: &[EvalReport]) -> Vec<(&'static str, Vec<f64>)> {
         ("joint", pick(|x| x.relit.joint.rmse)),
         ("oracle", pick(|x| x.relit.oracle.rmse)),
         ("sh_only_oracle", pick(|x| x.relit.sh_only_oracle.rmse)),
-        ("local_only_oracle", pick(|x| x.relit.local_only_oracle.rmse)),
+        (
+            "local_only_oracle",
+            pick(|x| x.relit.local_only_oracle.rmse),
+        ),
     ]
 }
 
@@ -141,7 +154,11 @@ fn run_eval_writes_the_six_labelled_panels_png() {
     };
     run_eval(&args).unwrap();
     let img = image::open(&png).unwrap();
-    assert_eq!((img.width(), img.height()), (6 * 32, 24), "six labelled panels");
+    assert_eq!(
+        (img.width(), img.height()),
+        (6 * 32, 24),
+        "six labelled panels"
+    );
 }
 
 #[test]

@@ -300,7 +300,11 @@ pub fn eval_table(report: &crate::sim::eval::EvalReport) -> String {
         (fitted.as_str(), &r.fitted),
         ("combination ceiling", &r.oracle),
     ] {
-        let _ = writeln!(s, "  {name:<20} rmse {:.4}  psnr {:6.2} dB", sc.rmse, sc.psnr);
+        let _ = writeln!(
+            s,
+            "  {name:<20} rmse {:.4}  psnr {:6.2} dB",
+            sc.rmse, sc.psnr
+        );
     }
     s
 }

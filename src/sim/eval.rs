@@ -332,7 +332,12 @@ impl Captured {
 
     /// The joint fit calibrated on these photographs (`gram`: [`Captured::photo_gram`]).
     #[must_use]
-    pub fn stage_fit(&self, stage: &Stage, gram: &[DMatrix<f64>; 3], estimate: Estimate) -> StageFit {
+    pub fn stage_fit(
+        &self,
+        stage: &Stage,
+        gram: &[DMatrix<f64>; 3],
+        estimate: Estimate,
+    ) -> StageFit {
         StageFit::new(&stage.dirs, &self.powers, gram, estimate)
     }
 
@@ -365,7 +370,8 @@ impl Captured {
                 )
                 .x;
                 (
-                    self.plan.coefficients(&f.sh, &f.energies, &x, self.has_sh()),
+                    self.plan
+                        .coefficients(&f.sh, &f.energies, &x, self.has_sh()),
                     x,
                 )
             }
@@ -416,11 +422,14 @@ fn score(img: &Image, gt: &Image, c: &Captured, weights: Vec<f64>) -> Score {
     }
 }
 
+/// A basis as `relume eval` photographs it: SH order (none: lights only) and the local lights.
+pub type BasisSpec = (Option<usize>, Vec<LocalLight>);
+
 /// The three bases of an evaluation at budget `n`: `[sh_only, local_only, combination]`.
 ///
 /// # Errors
 /// A budget of zero or an SH order beyond the budget.
-pub fn bases(s: &EvalSettings) -> Result<[(Option<usize>, Vec<LocalLight>); 3], SimError> {
+pub fn bases(s: &EvalSettings) -> Result<[BasisSpec; 3], SimError> {
     let n = s.budget;
     let full_order = largest_order_within(n)
         .ok_or_else(|| SimError::Other("eval: --budget must be at least 1".into()))?;
@@ -474,7 +483,7 @@ pub fn evaluate(
     let src = s.sh_at_source.then_some(env);
     let sensor = s.noise.map(|n| (n, sensor_gain(scene, stage, olat, &n)));
     let sensor_for = |key0: u64| sensor.as_ref().map(|(n, g)| (n, *g, key0));
-    let cap = |b: &(Option<usize>, Vec<LocalLight>), key0: u64| {
+    let cap = |b: &BasisSpec, key0: u64| {
         Captured::new(scene, stage, olat, (w, h), (b.0, &b.1), sensor_for(key0))
     };
     let c_sh = cap(&b_sh, 0);
@@ -483,12 +492,18 @@ pub fn evaluate(
     let ones = |c: &Captured| vec![1.0; c.basis.k()];
     // SH only: projected, weight 1.
     let f_sh = factorize(&c_sh.basis, &work, src);
-    let i_sh = c_sh.relight(&c_sh.plan.coefficients(&f_sh.sh, &f_sh.energies, &ones(&c_sh), true))?;
+    let i_sh = c_sh.relight(&c_sh.plan.coefficients(
+        &f_sh.sh,
+        &f_sh.energies,
+        &ones(&c_sh),
+        true,
+    ))?;
     // Local only: the paper's fit.
     let f_local = factorize(&c_local.basis, &work, src);
     let e_work = crate::fit_joint::CellIndex::new(stage, w, h).integrate(&work);
     let e_in = |f| (&work, f, e_work.as_slice());
-    let (k_local, x_local) = c_local.fit(FitKind::Paper, e_in(&f_local), s.objective, (stage, None));
+    let (k_local, x_local) =
+        c_local.fit(FitKind::Paper, e_in(&f_local), s.objective, (stage, None));
     let i_local = c_local.relight(&k_local)?;
     // The combination: paper, joint, selected.
     let f_comb = factorize(&c_comb.basis, &work, src);
@@ -496,13 +511,23 @@ pub fn evaluate(
     let i_paper = c_comb.relight(&k_paper)?;
     let g_comb = c_comb.photo_gram();
     let joint = c_comb.stage_fit(stage, &g_comb, s.estimate);
-    let (k_joint, _) = c_comb.fit(FitKind::Joint, e_in(&f_comb), s.objective, (stage, Some(&joint)));
+    let (k_joint, _) = c_comb.fit(
+        FitKind::Joint,
+        e_in(&f_comb),
+        s.objective,
+        (stage, Some(&joint)),
+    );
     let i_joint = c_comb.relight(&k_joint)?;
     let (i_fitted, x_fitted) = match s.fit {
         FitKind::Paper => (i_paper.clone(), x_paper.clone()),
         FitKind::Joint => (i_joint.clone(), vec![]),
         FitKind::Projected => {
-            let (k, x) = c_comb.fit(FitKind::Projected, e_in(&f_comb), s.objective, (stage, None));
+            let (k, x) = c_comb.fit(
+                FitKind::Projected,
+                e_in(&f_comb),
+                s.objective,
+                (stage, None),
+            );
             (c_comb.relight(&k)?, x)
         }
     };
