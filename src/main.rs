@@ -257,6 +257,13 @@ enum Cmd {
         objective: Space,
         #[arg(long, default_value_t = relume::method::DEFAULT_WORK_WIDTH)]
         work_width: usize,
+        /// The fit of the combination: joint (default), paper (the paper's 12-weight fit), projected.
+        #[arg(long, value_enum, default_value_t = relume::fit_joint::FitKind::Joint)]
+        fit: relume::fit_joint::FitKind,
+        /// Photograph through the stated camera sensor (12-bit, full well 10000 e-, read noise
+        /// 10 e-, all-on frame at 80% of full well, fixed seed).
+        #[arg(long)]
+        noise: bool,
         /// Where to write the side-by-side PNG.
         #[arg(long)]
         png: Option<PathBuf>,
@@ -423,9 +430,21 @@ fn demo(out: &std::path::Path, frames: u64, fit: &FitArgs) -> Result<()> {
         png: Some(png.clone()),
     })?;
     println!(
-        "  wrote {} (SH only | local only | fitted | ground truth)",
+        "  wrote {} (labelled: SH only | local only | paper fit | default fit | ceiling | ground truth)",
         png.display()
     );
+    // The same with the stated camera sensor (issue 17): the ranking can change with noise.
+    simcli::run_eval(&simcli::EvalArgs {
+        scene: "head".into(),
+        stage: "ls253".into(),
+        env: em_path.clone(),
+        settings: relume::sim::eval::EvalSettings {
+            noise: Some(relume::sim::render::SensorNoise::default()),
+            ..Default::default()
+        },
+        json: false,
+        png: None,
+    })?;
     // 3. A recorded time-multiplexed performance, relit by the streaming pipeline.
     println!(
         "\n== 3. record a moving performance and relight it (relume capture + relume process)"
@@ -790,6 +809,8 @@ fn run(cmd: Cmd) -> Result<()> {
             width_deg,
             objective,
             work_width,
+            fit,
+            noise,
             png,
             json,
         } => {
@@ -803,18 +824,20 @@ fn run(cmd: Cmd) -> Result<()> {
             if !(width_deg > 0.0 && width_deg <= 180.0) {
                 bail!("--width-deg {width_deg}: allowed range is (0, 180]");
             }
-            let settings = relume::sim::eval::EvalSettings {
-                budget,
-                sh_order,
-                width_deg,
-                work_width,
-                objective,
-            };
             relume::sim::cli::run_eval(&relume::sim::cli::EvalArgs {
                 scene,
                 stage,
                 env,
-                settings,
+                settings: relume::sim::eval::EvalSettings {
+                    budget,
+                    sh_order,
+                    width_deg,
+                    work_width,
+                    objective,
+                    fit,
+                    noise: noise.then(relume::sim::render::SensorNoise::default),
+                    ..Default::default()
+                },
                 json,
                 png,
             })
