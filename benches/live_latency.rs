@@ -13,11 +13,9 @@
 //! `(queue + workers) · r / workers + r` + the sink's longest write.
 //! Offline mode has no such bound: it never drops, so latency grows with the backlog.
 
-use half::f16;
 use relume::process::{build_and_run, Overrides, RunFile};
-use relume_pipeline::frame::{FrameMeta, Label};
-use relume_pipeline::image::{Image, Layout};
-use relume_pipeline::recording::{RecordingMeta, RecordingWriter};
+use relume_pipeline::frame::Label;
+use relume_pipeline::recording::{write_synthetic, RecordingMeta};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 
@@ -29,49 +27,29 @@ fn record(dir: &std::path::Path, w: usize, h: usize, fps: f64, cycles: u64) -> s
     let names: Vec<String> = set.conditions.iter().map(|c| c.name.clone()).collect();
     let rec = dir.join(format!("rec-{w}"));
     let t = 21u64;
-    let mut wr = RecordingWriter::create(
-        &rec,
-        RecordingMeta {
-            width: w as u32,
-            height: h as u32,
-            fps,
-            conditions: names,
-            tracking_period: Some(t as u32),
-            write_exr: false,
-            write_fast: true,
-        },
-    )
-    .unwrap();
-    for k in 0..cycles * t {
-        let slot = k % t;
-        // Tracking frame and Y_00 (slot 1) all-on; SH patterns about half; local lights dim.
-        let level = match slot {
+    let meta = RecordingMeta {
+        width: w as u32,
+        height: h as u32,
+        fps,
+        conditions: names,
+        tracking_period: Some(t as u32),
+        write_exr: false,
+        write_fast: true,
+    };
+    let label = |k: u64| match k % t {
+        0 => Label::Tracking,
+        slot => Label::Condition(slot as u32 - 1),
+    };
+    // Tracking frame and Y_00 (slot 1) all-on; SH patterns about half; local lights dim.
+    let value = |k: u64, i: usize| {
+        let level = match k % t {
             0 | 1 => 1.0,
             2..=9 => 0.5,
             _ => 0.05,
         };
-        let mut img: Image<f16> = Image::new(w, h, Layout::Planar);
-        for (i, v) in img.data_mut().iter_mut().enumerate() {
-            *v = f16::from_f32(
-                level * (0.8 + 0.2 * ((i * 7 + k as usize * 13) % 100) as f32 / 100.0),
-            );
-        }
-        let label = if slot == 0 {
-            Label::Tracking
-        } else {
-            Label::Condition(slot as u32 - 1)
-        };
-        wr.push(
-            &FrameMeta {
-                index: k,
-                timestamp: k as f64 / fps,
-                label,
-            },
-            &img,
-        )
-        .unwrap();
-    }
-    wr.finish().unwrap();
+        level * (0.8 + 0.2 * ((i * 7 + k as usize * 13) % 100) as f32 / 100.0)
+    };
+    write_synthetic(&rec, meta, cycles * t, label, value).unwrap();
     rec
 }
 

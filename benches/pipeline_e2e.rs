@@ -7,11 +7,10 @@
 //! Run: `cargo bench --bench pipeline_e2e` (writes a ~1 GB recording into a temporary directory;
 //! set RELUME_BENCH_CYCLES to change it, RELUME_BENCH_SINKS=y4m420,exr to choose sinks).
 
-use half::f16;
 use relume::process::{build_and_run, Overrides, RunFile};
-use relume_pipeline::frame::{FrameMeta, Label};
+use relume_pipeline::frame::Label;
 use relume_pipeline::image::{Image, Layout};
-use relume_pipeline::recording::{RecordingMeta, RecordingWriter};
+use relume_pipeline::recording::{write_synthetic, RecordingMeta};
 
 fn main() {
     let (w, h) = (1920usize, 1080usize);
@@ -28,35 +27,23 @@ fn main() {
     let dir = tempfile::tempdir().unwrap();
     let rec = dir.path().join("rec");
     let fps = 1000.0;
-    let mut wr = RecordingWriter::create(
+    let meta = RecordingMeta {
+        width: w as u32,
+        height: h as u32,
+        fps,
+        conditions: names,
+        tracking_period: None,
+        write_exr: false,
+        write_fast: true,
+    };
+    write_synthetic(
         &rec,
-        RecordingMeta {
-            width: w as u32,
-            height: h as u32,
-            fps,
-            conditions: names,
-            tracking_period: None,
-            write_exr: false,
-            write_fast: true,
-        },
+        meta,
+        cycles * n,
+        |k| Label::Condition((k % n) as u32),
+        |k, i| ((i as u64 * 7 + k * 13) % 1000) as f32 / 1000.0,
     )
     .unwrap();
-    for k in 0..cycles * n {
-        let mut img: Image<f16> = Image::new(w, h, Layout::Planar);
-        for (i, v) in img.data_mut().iter_mut().enumerate() {
-            *v = f16::from_f32(((i as u64 * 7 + k * 13) % 1000) as f32 / 1000.0);
-        }
-        wr.push(
-            &FrameMeta {
-                index: k,
-                timestamp: k as f64 / fps,
-                label: Label::Condition((k % n) as u32),
-            },
-            &img,
-        )
-        .unwrap();
-    }
-    wr.finish().unwrap();
     let triad = triad_bw();
     let plane = (w * h) as f64;
     // Per output frame in sliding mode: N f16 frames read, one f32 frame written by relight and

@@ -57,23 +57,7 @@ fn four_two_zero(w: usize, h: usize, n: usize, coefs: &[[f32; 3]], bw: f64) {
     use relume::relight::ycc::{detail_bytes, relight_encode_420, to_detail_form, DetailPhoto};
     use relume_pipeline::sink::{to_ycbcr_planes, Display8, Encode8, Y4mChroma};
     let plane = w * h;
-    let photos: Vec<Vec<f16>> = (0..n)
-        .map(|k| {
-            let mut p = vec![f16::ZERO; 3 * plane];
-            for y in 0..h {
-                for x in 0..w {
-                    let region = ((x + 1) / 37 + (y + 1) / 29 + k) % 3;
-                    let shade =
-                        0.5 + 0.4 * ((x as f32 * 0.01 + k as f32).sin() * (y as f32 * 0.013).cos());
-                    let col = [[0.9, 0.3, 0.2], [0.2, 0.8, 0.3], [0.3, 0.4, 0.9]][region];
-                    for c in 0..3 {
-                        p[c * plane + y * w + x] = f16::from_f32(col[c] * shade);
-                    }
-                }
-            }
-            p
-        })
-        .collect();
+    let photos = relume::report::pareto::scene(w, h, n);
     let enc = Encode8::new(Display8::default());
     let inputs: Vec<&[f16]> = photos.iter().map(Vec::as_slice).collect();
     let mut full = relume_pipeline::Image::<f32>::new(w, h, relume_pipeline::Layout::Planar);

@@ -5,10 +5,7 @@
 use super::{median, num, Ctx, Section, Table};
 use crate::process::chunk::{make_plan, run_chunk, PlanOptions};
 use crate::process::{build_and_run, Overrides, RunFile};
-use half::f16;
-use relume_pipeline::frame::FrameMeta;
-use relume_pipeline::image::{Image, Layout};
-use relume_pipeline::recording::{schedule_label, RecordingMeta, RecordingWriter};
+use relume_pipeline::recording::{schedule_label, write_synthetic, RecordingMeta};
 use relume_pipeline::run::StopFlag;
 use std::path::Path;
 use std::time::Instant;
@@ -18,35 +15,22 @@ const HOUR_AT_1000: f64 = 3.6e6;
 
 /// A labelled recording of `frames` synthetic f16 frames (9+11 on ls253, a tracking frame every 21).
 fn record(dir: &Path, w: usize, h: usize, frames: u64, names: Vec<String>) -> anyhow::Result<()> {
-    let fps = 1000.0;
-    let mut wr = RecordingWriter::create(
+    let meta = RecordingMeta {
+        width: w as u32,
+        height: h as u32,
+        fps: 1000.0,
+        conditions: names,
+        tracking_period: Some(21),
+        write_exr: false,
+        write_fast: true,
+    };
+    write_synthetic(
         dir,
-        RecordingMeta {
-            width: w as u32,
-            height: h as u32,
-            fps,
-            conditions: names,
-            tracking_period: Some(21),
-            write_exr: false,
-            write_fast: true,
-        },
+        meta,
+        frames,
+        |k| schedule_label(k % 21, 20, Some(21)),
+        |k, i| ((i as u64 * 7 + k * 13) % 1000) as f32 / 1000.0,
     )?;
-    for k in 0..frames {
-        let mut img: Image<f16> = Image::new(w, h, Layout::Planar);
-        for (i, v) in img.data_mut().iter_mut().enumerate() {
-            *v = f16::from_f32(((i as u64 * 7 + k * 13) % 1000) as f32 / 1000.0);
-        }
-        let label = schedule_label(k % 21, 20, Some(21));
-        wr.push(
-            &FrameMeta {
-                index: k,
-                timestamp: k as f64 / fps,
-                label,
-            },
-            &img,
-        )?;
-    }
-    wr.finish()?;
     Ok(())
 }
 

@@ -67,8 +67,10 @@ pub fn plot(title: &str, error_label: &str, points: &[ParetoPoint]) -> Plot {
     }
 }
 
-/// A scene of `n` planar f16 photographs with colour regions whose edges fall inside 2×2 blocks.
-fn scene(w: usize, h: usize, n: usize) -> Vec<Vec<f16>> {
+/// A scene of `n` planar f16 photographs with colour regions whose edges fall inside 2×2 blocks
+/// (the 4:2:0 detail form's hard case; `benches/relight.rs` uses it too).
+#[must_use]
+pub fn scene(w: usize, h: usize, n: usize) -> Vec<Vec<f16>> {
     let plane = w * h;
     (0..n)
         .map(|k| {

@@ -244,3 +244,35 @@ impl RecordingWriter {
         })
     }
 }
+
+/// Writes a synthetic recording to `dir` (benchmarks, the report's cost sections): `frames`
+/// planar f16 frames of `meta`'s size, frame `k` labelled `label(k)`, sample `i` of it
+/// `value(k, i)`, at timestamps `k / fps`. Returns the manifest written.
+///
+/// # Errors
+/// As [`RecordingWriter::create`], [`RecordingWriter::push`] and [`RecordingWriter::finish`].
+pub fn write_synthetic(
+    dir: impl AsRef<Path>,
+    meta: RecordingMeta,
+    frames: u64,
+    label: impl Fn(u64) -> crate::frame::Label,
+    value: impl Fn(u64, usize) -> f32,
+) -> Result<Manifest, RecordingError> {
+    let (w, h, fps) = (meta.width as usize, meta.height as usize, meta.fps);
+    let mut wr = RecordingWriter::create(dir, meta)?;
+    let mut img: Image<f16> = Image::new(w, h, Layout::Planar);
+    for k in 0..frames {
+        for (i, v) in img.data_mut().iter_mut().enumerate() {
+            *v = f16::from_f32(value(k, i));
+        }
+        wr.push(
+            &FrameMeta {
+                index: k,
+                timestamp: k as f64 / fps,
+                label: label(k),
+            },
+            &img,
+        )?;
+    }
+    wr.finish()
+}
