@@ -209,6 +209,7 @@ fn issue_14_sigint_at_seeded_points_then_a_resumed_run_matches_the_uninterrupted
 extern "C" {
     #[link_name = "kill"]
     fn libc_kill(pid: i32, sig: i32) -> i32;
+    fn geteuid() -> u32;
 }
 
 #[test]
@@ -232,14 +233,19 @@ fn issue_14_a_disk_that_fills_mid_run_then_a_resumed_run_with_space_matches() {
          cp -r \"$1/out\" \"$4/out\"\n",
         4 * total / 1024 + 64
     );
+    // As root a private mount namespace; otherwise also a user namespace (`-r`), where an
+    // unprivileged user may mount a tmpfs.
+    // SAFETY: geteuid(2) has no preconditions.
+    let ns: &[&str] = if unsafe { geteuid() } == 0 { &["-m"] } else { &["-r", "-m"] };
     let o = Command::new("unshare")
-        .args(["-m", "sh", "-c", &script, "sh"])
+        .args(ns)
+        .args(["sh", "-c", &script, "sh"])
         .args([s(&mnt), bin().to_owned(), s(&run), s(&d)])
         .output()
         .expect("unshare (util-linux) runs the disk-full case in a private mount namespace");
     assert!(
         o.status.success(),
-        "a private tmpfs needs root (CI runs as root): {:?} {}",
+        "a private tmpfs needs root or user namespaces (unshare -m / -r -m): {:?} {}",
         o.status,
         String::from_utf8_lossy(&o.stderr)
     );
