@@ -173,34 +173,7 @@ fn sinks_alone(w: usize, h: usize, dir: &std::path::Path) {
     let enc = relume_pipeline::sink::Encode8::new(Display8::default());
     let (mut rgb, mut planes) = (Vec::new(), Vec::new());
     let two_pass = median_ms(|| {
-        enc.to_rgb8(&img, &mut rgb);
-        planes.clear();
-        let px = |i: usize| {
-            let (r, g, b) = (
-                rgb[3 * i] as i32,
-                rgb[3 * i + 1] as i32,
-                rgb[3 * i + 2] as i32,
-            );
-            let y = (54 * r + 183 * g + 19 * b + 128) >> 8;
-            (
-                y.clamp(0, 255) as u8,
-                ((b - y) * 138 + 128) >> 8,
-                ((r - y) * 163 + 128) >> 8,
-            )
-        };
-        planes.extend((0..w * h).map(|i| px(i).0));
-        for cy in 0..h / 2 {
-            for cx in 0..w / 2 {
-                let (mut cb, mut cr) = (0, 0);
-                for (dx, dy) in [(0, 0), (1, 0), (0, 1), (1, 1)] {
-                    let (_, b, r) = px((2 * cy + dy) * w + 2 * cx + dx);
-                    cb += b;
-                    cr += r;
-                }
-                planes.push(((cb + 2) >> 2).clamp(-128, 127) as u8);
-                planes.push(((cr + 2) >> 2).clamp(-128, 127) as u8);
-            }
-        }
+        relume_pipeline::sink::encode_420_two_pass(&enc, &img, &mut rgb, &mut planes);
     });
     line.push(format!("baseline: two-pass y4m420 encode {two_pass:.1} ms"));
     let ours = std::fs::metadata(dir.join("alone/frame.000000.exr")).map_or(0, |m| m.len());

@@ -33,7 +33,7 @@ pub use spec::{SinkSpec, SINK_SPEC_FORMS};
 #[cfg(feature = "v4l2")]
 pub use v4l2::V4l2LoopbackSink;
 pub use y4m::{to_ycbcr_planes, Y4mChroma, Y4mSink};
-pub use ycbcr::encode_420_band;
+pub use ycbcr::{encode_420_band, encode_420_two_pass};
 
 use crate::image::Image;
 use crate::util::write_atomic;

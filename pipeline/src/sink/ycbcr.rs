@@ -128,6 +128,34 @@ pub(super) fn yuyv(enc: &Encode8, img: &Image<f32>, out: &mut Vec<u8>) {
     );
 }
 
+/// The two-pass 4:2:0 encode the sinks used before issue 15: a full-frame 8-bit RGB buffer
+/// (`rgb`), then the matrix and the 2×2 chroma average on one thread, into `out` (Y', Cb, Cr
+/// planes). Kept as the reference of the one-pass encode's byte-identity test and as the
+/// same-run baseline of `benches/pipeline_e2e.rs`; the sinks use [`encode_420_band`].
+#[doc(hidden)]
+pub fn encode_420_two_pass(enc: &Encode8, img: &Image<f32>, rgb: &mut Vec<u8>, out: &mut Vec<u8>) {
+    enc.to_rgb8(img, rgb);
+    let (w, h) = (img.width(), img.height());
+    let px = |i: usize| ycbcr8(rgb[3 * i], rgb[3 * i + 1], rgb[3 * i + 2]);
+    out.clear();
+    out.extend((0..w * h).map(|i| px(i).0));
+    let (mut cbs, mut crs) = (Vec::new(), Vec::new());
+    for cy in 0..h / 2 {
+        for cx in 0..w / 2 {
+            let (mut cb, mut cr) = (0, 0);
+            for (dx, dy) in [(0, 0), (1, 0), (0, 1), (1, 1)] {
+                let (_, b, r) = px((2 * cy + dy) * w + 2 * cx + dx);
+                cb += b;
+                cr += r;
+            }
+            cbs.push(chroma8((cb + 2) >> 2));
+            crs.push(chroma8((cr + 2) >> 2));
+        }
+    }
+    out.extend(cbs);
+    out.extend(crs);
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -152,31 +180,6 @@ mod tests {
         img
     }
 
-    /// The two-pass encode the sinks used before issue 15 (8-bit RGB frame, then the matrix).
-    fn two_pass_420(enc: &Encode8, img: &Image<f32>) -> Vec<u8> {
-        let mut rgb = Vec::new();
-        enc.to_rgb8(img, &mut rgb);
-        let (w, h) = (img.width(), img.height());
-        let px = |i: usize| ycbcr8(rgb[3 * i], rgb[3 * i + 1], rgb[3 * i + 2]);
-        let mut out: Vec<u8> = (0..w * h).map(|i| px(i).0).collect();
-        let (mut cbs, mut crs) = (Vec::new(), Vec::new());
-        for cy in 0..h / 2 {
-            for cx in 0..w / 2 {
-                let (mut cb, mut cr) = (0, 0);
-                for (dx, dy) in [(0, 0), (1, 0), (0, 1), (1, 1)] {
-                    let (_, b, r) = px((2 * cy + dy) * w + 2 * cx + dx);
-                    cb += b;
-                    cr += r;
-                }
-                cbs.push(chroma8((cb + 2) >> 2));
-                crs.push(chroma8((cr + 2) >> 2));
-            }
-        }
-        out.extend(cbs);
-        out.extend(crs);
-        out
-    }
-
     #[test]
     fn one_pass_encodes_are_byte_identical_to_the_two_pass_encodes() {
         for tonemap in [crate::sink::ToneMap::Clamp, crate::sink::ToneMap::Reinhard] {
@@ -190,7 +193,15 @@ mod tests {
                 enc.to_rgb8(&img, &mut rgb);
                 let mut got = Vec::new();
                 planes_420(&enc, &img, &mut got);
-                assert_eq!(got, two_pass_420(&enc, &img), "4:2:0 {layout:?}");
+                assert_eq!(
+                    got,
+                    {
+                        let (mut rgb, mut want) = (Vec::new(), Vec::new());
+                        encode_420_two_pass(&enc, &img, &mut rgb, &mut want);
+                        want
+                    },
+                    "4:2:0 {layout:?}"
+                );
                 planes_444(&enc, &img, &mut got);
                 let want: Vec<u8> = (0..3)
                     .flat_map(|c| {
