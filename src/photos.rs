@@ -52,7 +52,10 @@ pub enum PhotosError {
     #[error("{path}: the photographs are all uniform; a basis needs SH photographs (kind `sh`) or at least one local-light photograph (kind `local`)")]
     NoShOrLights { path: PathBuf },
     /// `relume relight --work-width` outside what `relume fit` accepts.
-    #[error("--work-width {work_width}: allowed: even numbers in 2..={}", crate::method::MAX_WORK_WIDTH)]
+    #[error(
+        "--work-width {work_width}: allowed: even numbers in 2..={}",
+        crate::method::MAX_WORK_WIDTH
+    )]
     WorkWidth { work_width: usize },
 }
 

@@ -14,7 +14,7 @@ use std::time::Instant;
 fn a_flooding_client_neither_stalls_nor_drops_frames_nor_grows_memory() {
     let dir = tempfile::tempdir().unwrap();
     let rec = recording(dir.path(), 900); // 90 steps of the 10 conditions
-    // warm-up (page cache, allocator), so the memory baseline is a steady state
+                                          // warm-up (page cache, allocator), so the memory baseline is a steady state
     let _ = measure(dir.path(), &rec, Client::Flood, "warm");
     let rss0 = rss_kib();
     let mut requests = 0;
@@ -70,8 +70,12 @@ fn the_preview_hook_is_cheap_and_holds_one_frame() {
     // Skipped offers are cheap because they do no work: the rate limit allows one downsample per
     // interval the burst spanned (plus the first), whatever the machine's speed.
     let made = st.previews_made.load(std::sync::atomic::Ordering::Relaxed);
-    let allowed = 1 + (burst * n as f64 / relume::control::state::PREVIEW_INTERVAL.as_secs_f64()).ceil() as u64;
-    assert!(made <= allowed, "{made} previews made in a burst of {n} offers spanning {allowed} intervals");
+    let allowed = 1
+        + (burst * n as f64 / relume::control::state::PREVIEW_INTERVAL.as_secs_f64()).ceil() as u64;
+    assert!(
+        made <= allowed,
+        "{made} previews made in a burst of {n} offers spanning {allowed} intervals"
+    );
     // an older step never replaces a newer one
     std::thread::sleep(relume::control::state::PREVIEW_INTERVAL);
     st.offer_frame(3, &img);

@@ -24,10 +24,14 @@ fn issue_14_control_state_for_a_run_whose_em_fails_to_load_is_an_error_naming_th
     let bad = dir.path().join("broken.exr");
     std::fs::write(&bad, b"not an exr at all").unwrap();
     let run = run_with_env(dir.path(), &bad);
-    let e = state_for_run(&run, &Overrides::default(), Arc::new(LiveControls::default()))
-        .err()
-        .expect("a broken EM must not fall back to the built-in map")
-        .to_string();
+    let e = state_for_run(
+        &run,
+        &Overrides::default(),
+        Arc::new(LiveControls::default()),
+    )
+    .err()
+    .expect("a broken EM must not fall back to the built-in map")
+    .to_string();
     assert!(e.contains("broken.exr"), "{e}");
 }
 
@@ -39,7 +43,12 @@ fn issue_14_control_state_shows_the_runs_own_em() {
     let p = dir.path().join("orange.exr");
     relume::envmap::io::write_exr(&p, &em, false).unwrap();
     let run = run_with_env(dir.path(), &p);
-    let st = state_for_run(&run, &Overrides::default(), Arc::new(LiveControls::default())).unwrap();
+    let st = state_for_run(
+        &run,
+        &Overrides::default(),
+        Arc::new(LiveControls::default()),
+    )
+    .unwrap();
     let mut builtin = relume::control::state::ControlState::new(
         Arc::new(LiveControls::default()),
         &[],

@@ -62,13 +62,32 @@ impl Fixture {
         let rec = root.join("rec");
         must(
             Command::new(bin())
-                .args(["capture", "--scene", &s(&scene), "--stage", "ls156", "--conditions", "4+6"])
-                .args(["--out", &s(&rec), "--frames", &FRAMES.to_string(), "--fps", &FPS.to_string()])
+                .args([
+                    "capture",
+                    "--scene",
+                    &s(&scene),
+                    "--stage",
+                    "ls156",
+                    "--conditions",
+                    "4+6",
+                ])
+                .args([
+                    "--out",
+                    &s(&rec),
+                    "--frames",
+                    &FRAMES.to_string(),
+                    "--fps",
+                    &FPS.to_string(),
+                ])
                 .output()
                 .unwrap(),
             "capture",
         );
-        Self { _dir: dir, root, rec }
+        Self {
+            _dir: dir,
+            root,
+            rec,
+        }
     }
 
     /// A run file in `dir` replaying `rec` into `dir/out` (EXR), causal fit under a spinning EM.
@@ -128,7 +147,14 @@ fn outputs(dir: &Path) -> BTreeMap<String, Vec<u8>> {
         let p = e.unwrap().path();
         let name = p.file_name().unwrap().to_string_lossy().into_owned();
         let b = std::fs::read(&p).unwrap();
-        m.insert(name, if b.starts_with(&[0x76, 0x2f, 0x31, 0x01]) { exr_canonical(&b) } else { b });
+        m.insert(
+            name,
+            if b.starts_with(&[0x76, 0x2f, 0x31, 0x01]) {
+                exr_canonical(&b)
+            } else {
+                b
+            },
+        );
     }
     m
 }
@@ -154,9 +180,16 @@ fn exr_canonical(b: &[u8]) -> Vec<u8> {
 
 fn assert_identical(got: &BTreeMap<String, Vec<u8>>, want: &BTreeMap<String, Vec<u8>>, what: &str) {
     let names = |m: &BTreeMap<String, Vec<u8>>| m.keys().cloned().collect::<Vec<_>>();
-    assert_eq!(names(got), names(want), "{what}: the same files (no temporary file left)");
+    assert_eq!(
+        names(got),
+        names(want),
+        "{what}: the same files (no temporary file left)"
+    );
     for (k, v) in want {
-        assert!(got[k] == *v, "{what}: {k} differs from the uninterrupted run");
+        assert!(
+            got[k] == *v,
+            "{what}: {k} differs from the uninterrupted run"
+        );
     }
 }
 
@@ -164,7 +197,10 @@ fn assert_identical(got: &BTreeMap<String, Vec<u8>>, want: &BTreeMap<String, Vec
 fn resume(run: &Path, what: &str) {
     let o = must(process(run, &[]), &format!("{what}: resumed run"));
     let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
-    assert_eq!(v["output_frames"], STEPS, "{what}: resumed run writes every step: {v}");
+    assert_eq!(
+        v["output_frames"], STEPS,
+        "{what}: resumed run writes every step: {v}"
+    );
     assert_eq!(v["stopped_early"], false, "{what}");
 }
 
@@ -176,7 +212,10 @@ fn assert_failed_cleanly(o: &Output, code: i32, names: &[&str], what: &str) {
         assert!(err.contains(n), "{what}: the error names {n}: {err}");
     }
     assert!(!err.contains("panicked"), "{what}: {err}");
-    assert!(err.contains("accounting of the run so far: balanced"), "{what}: {err}");
+    assert!(
+        err.contains("accounting of the run so far: balanced"),
+        "{what}: {err}"
+    );
 }
 
 #[test]
@@ -194,13 +233,32 @@ fn issue_14_sigint_at_seeded_points_then_a_resumed_run_matches_the_uninterrupted
         assert_eq!(rc, 0);
         let o = child.wait_with_output().unwrap();
         let what = format!("SIGINT at {frac} of the run");
-        assert!(o.status.success(), "{what}: {}", String::from_utf8_lossy(&o.stderr));
+        assert!(
+            o.status.success(),
+            "{what}: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
         let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
         let u = |k: &str| v[k].as_u64().unwrap();
-        assert_eq!(u("input_frames"), u("used_frames") + u("dropped_frames") + u("rejected_frames"), "{what}: {v}");
-        assert_eq!(u("output_frames") + u("skipped_steps"), u("time_steps"), "{what}: {v}");
-        assert!(u("output_frames") < STEPS, "{what}: the run was interrupted: {v}");
-        assert_eq!(outputs(&d.join("out")).len() as u64, u("output_frames"), "{what}: files = frames counted");
+        assert_eq!(
+            u("input_frames"),
+            u("used_frames") + u("dropped_frames") + u("rejected_frames"),
+            "{what}: {v}"
+        );
+        assert_eq!(
+            u("output_frames") + u("skipped_steps"),
+            u("time_steps"),
+            "{what}: {v}"
+        );
+        assert!(
+            u("output_frames") < STEPS,
+            "{what}: the run was interrupted: {v}"
+        );
+        assert_eq!(
+            outputs(&d.join("out")).len() as u64,
+            u("output_frames"),
+            "{what}: files = frames counted"
+        );
         resume(&run, &what);
         assert_identical(&outputs(&d.join("out")), &want, &what);
     }
@@ -236,7 +294,11 @@ fn issue_14_a_disk_that_fills_mid_run_then_a_resumed_run_with_space_matches() {
     // As root a private mount namespace; otherwise also a user namespace (`-r`), where an
     // unprivileged user may mount a tmpfs.
     // SAFETY: geteuid(2) has no preconditions.
-    let ns: &[&str] = if unsafe { geteuid() } == 0 { &["-m"] } else { &["-r", "-m"] };
+    let ns: &[&str] = if unsafe { geteuid() } == 0 {
+        &["-m"]
+    } else {
+        &["-r", "-m"]
+    };
     let o = Command::new("unshare")
         .args(ns)
         .args(["sh", "-c", &script, "sh"])
@@ -251,12 +313,19 @@ fn issue_14_a_disk_that_fills_mid_run_then_a_resumed_run_with_space_matches() {
     );
     let read = |f: &str| std::fs::read_to_string(d.join(f)).unwrap();
     let first = Output {
-        status: std::os::unix::process::ExitStatusExt::from_raw(read("first.rc").trim().parse::<i32>().unwrap() << 8),
+        status: std::os::unix::process::ExitStatusExt::from_raw(
+            read("first.rc").trim().parse::<i32>().unwrap() << 8,
+        ),
         stdout: Vec::new(),
         stderr: read("first.err").into_bytes(),
     };
     assert_failed_cleanly(&first, 1, &["frame.0000", "space"], "disk full");
-    assert_eq!(read("second.rc").trim(), "0", "resumed run: {}", read("second.err"));
+    assert_eq!(
+        read("second.rc").trim(),
+        "0",
+        "resumed run: {}",
+        read("second.err")
+    );
     let v: serde_json::Value = serde_json::from_str(&read("second.out")).unwrap();
     assert_eq!(v["output_frames"], STEPS, "{v}");
     assert_identical(&outputs(&d.join("out")), &want, "disk full, then space");
@@ -295,7 +364,9 @@ fn issue_14_a_frame_file_truncated_while_read_fails_naming_it_then_resumes_to_th
         std::fs::copy(&p, rec.join(p.file_name().unwrap())).unwrap();
     }
     let run = fx.run_file(&d, &rec);
-    let text = std::fs::read_to_string(&run).unwrap().replace("[basis]", "form = \"exr\"\n\n[basis]");
+    let text = std::fs::read_to_string(&run)
+        .unwrap()
+        .replace("[basis]", "form = \"exr\"\n\n[basis]");
     std::fs::write(&run, text).unwrap();
     let victim = rec.join("frame.000170.exr");
     let original = std::fs::read(&victim).unwrap();
@@ -306,7 +377,10 @@ fn issue_14_a_frame_file_truncated_while_read_fails_naming_it_then_resumes_to_th
     let o = child.wait_with_output().unwrap();
     assert_failed_cleanly(&o, 2, &["frame.000170.exr"], "truncated frame");
     let written = outputs(&d.join("out")).len() as u64;
-    assert!((1..STEPS).contains(&written), "frames before the damage were written: {written}");
+    assert!(
+        (1..STEPS).contains(&written),
+        "frames before the damage were written: {written}"
+    );
     std::fs::write(&victim, &original).unwrap();
     resume(&run, "frame restored");
     assert_identical(&outputs(&d.join("out")), &want, "frame restored");

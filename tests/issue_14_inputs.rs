@@ -65,7 +65,9 @@ fn issue_14_replay_test_on_a_fresh_clone_says_to_record_the_capture_first() {
     let (code, err) = relume(&["process", run.to_str().unwrap()]);
     assert_eq!(code, Some(2), "an input error exits 2: {err}");
     assert!(
-        err.contains("manifest.json") && err.contains("record it first") && err.contains("relume capture"),
+        err.contains("manifest.json")
+            && err.contains("record it first")
+            && err.contains("relume capture"),
         "{err}"
     );
     assert!(!err.contains("panicked"), "{err}");
@@ -77,14 +79,73 @@ fn issue_14_simulate_capture_and_demo_flags_out_of_range_exit_2_naming_the_flag(
     let out = |k: &str| dir.path().join(k).to_str().unwrap().to_owned();
     let cases: [(Vec<String>, &str); 5] = [
         // NaN scene time: rendered a NaN pose (exit 0) before
-        (vec!["simulate".into(), "--scene".into(), "sphere".into(), "--out".into(), out("a"), "--time".into(), "nan".into()], "--time NaN"),
+        (
+            vec![
+                "simulate".into(),
+                "--scene".into(),
+                "sphere".into(),
+                "--out".into(),
+                out("a"),
+                "--time".into(),
+                "nan".into(),
+            ],
+            "--time NaN",
+        ),
         // a demo with no cycle to relight: exit 0 with nothing relit before
-        (vec!["demo".into(), "--frames".into(), "0".into(), "--out".into(), out("b")], "--frames 0: allowed range is 20..=14400"),
+        (
+            vec![
+                "demo".into(),
+                "--frames".into(),
+                "0".into(),
+                "--out".into(),
+                out("b"),
+            ],
+            "--frames 0: allowed range is 20..=14400",
+        ),
         // 1e-300 fps: timestamps of 1e300 s (exit 0) before
-        (vec!["capture".into(), "--scene".into(), "sphere".into(), "--out".into(), out("c"), "--frames".into(), "5".into(), "--fps".into(), "1e-300".into()], "--fps 1e-300: allowed range is 0.001..=100000"),
+        (
+            vec![
+                "capture".into(),
+                "--scene".into(),
+                "sphere".into(),
+                "--out".into(),
+                out("c"),
+                "--frames".into(),
+                "5".into(),
+                "--fps".into(),
+                "1e-300".into(),
+            ],
+            "--fps 1e-300: allowed range is 0.001..=100000",
+        ),
         // named the manifest the user never wrote, before
-        (vec!["capture".into(), "--scene".into(), "sphere".into(), "--out".into(), out("d"), "--frames".into(), "5".into(), "--tracking-period".into(), "0".into()], "--tracking-period 0: T − 1 must be a positive multiple of the 20 conditions"),
-        (vec!["capture".into(), "--scene".into(), "sphere".into(), "--out".into(), out("e"), "--frames".into(), "5".into(), "--drop".into(), "7".into()], "--drop 7: allowed range is 0..5"),
+        (
+            vec![
+                "capture".into(),
+                "--scene".into(),
+                "sphere".into(),
+                "--out".into(),
+                out("d"),
+                "--frames".into(),
+                "5".into(),
+                "--tracking-period".into(),
+                "0".into(),
+            ],
+            "--tracking-period 0: T − 1 must be a positive multiple of the 20 conditions",
+        ),
+        (
+            vec![
+                "capture".into(),
+                "--scene".into(),
+                "sphere".into(),
+                "--out".into(),
+                out("e"),
+                "--frames".into(),
+                "5".into(),
+                "--drop".into(),
+                "7".into(),
+            ],
+            "--drop 7: allowed range is 0..5",
+        ),
     ];
     for (args, want) in cases {
         let a: Vec<&str> = args.iter().map(String::as_str).collect();

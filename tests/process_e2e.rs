@@ -344,7 +344,9 @@ fn fixed_yaw_composes_with_spin_and_keys() {
             },
             ..Default::default()
         };
-        weight_track(&run, &cb, 0.1, 0.0, Some(1.0)).unwrap().at(t, None)
+        weight_track(&run, &cb, 0.1, 0.0, Some(1.0))
+            .unwrap()
+            .at(t, None)
     };
     for t in [0.0, 0.5, 1.0] {
         let got = keyed(t).rotation;

@@ -221,14 +221,19 @@ fn sh_only_error_closed_form(
         .flat_map(|r| (0..w).map(move |c| (r, c)))
         .map(|(r, c)| {
             let o = coarse.solid_angle(r);
-            (relume::envmap::pixel_dir(w, h, r, c), coarse.get(r, c).map(|v| f64::from(v) * o))
+            (
+                relume::envmap::pixel_dir(w, h, r, c),
+                coarse.get(r, c).map(|v| f64::from(v) * o),
+            )
         })
         .collect();
     let pi = std::f64::consts::PI;
     let a = [pi, 2.0 * pi / 3.0, pi / 4.0];
     let k2 = |mu: f64| {
         let p = [1.0, mu, 0.5 * (3.0 * mu * mu - 1.0)];
-        (0..3).map(|l| a[l] * (2 * l + 1) as f64 / (4.0 * pi) * p[l]).sum::<f64>()
+        (0..3)
+            .map(|l| a[l] * (2 * l + 1) as f64 / (4.0 * pi) * p[l])
+            .sum::<f64>()
     };
     let (mut num, mut den, mut cnum, mut cden) = (0.0, 0.0, 0.0, 0.0);
     for n in normals.iter().flatten() {
@@ -339,7 +344,10 @@ fn order2_sh_relights_a_diffuse_sphere_to_its_closed_form_error_but_not_a_mirror
         // The simulator against the closed form of the same stage: the renderer shades each pixel
         // at its centre normal too, in f32, so they agree to f32 accumulation over 253 LEDs
         // (253 · 2^-24 ≈ 2e-5 relative per pixel), far inside 1e-3.
-        assert!((es - model).abs() <= 1e-3 * model.max(1e-3), "{name}: diffuse sphere {es} vs closed form {model}");
+        assert!(
+            (es - model).abs() <= 1e-3 * model.max(1e-3),
+            "{name}: diffuse sphere {es} vs closed form {model}"
+        );
 
         assert!(
             eh > 0.5 && eh > 2.5 * es,

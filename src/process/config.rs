@@ -675,7 +675,11 @@ impl RunFile {
         }
         let max = crate::method::MAX_WORK_WIDTH;
         if !(2..=max).contains(&f.work_width) || f.work_width % 2 != 0 {
-            return bad("fit.work_width", f.work_width.to_string(), &format!("even, 2..={max}"));
+            return bad(
+                "fit.work_width",
+                f.work_width.to_string(),
+                &format!("even, 2..={max}"),
+            );
         }
         let o = &self.output;
         if !(1..=256).contains(&o.workers) {

@@ -3,14 +3,14 @@
 
 #![allow(dead_code)]
 
+use relume::control::serve;
 use relume::control::state::ControlState;
 use relume::edits::EditSet;
 use relume::lights::LocalLight;
+use relume::process::{build_and_run, Overrides, RunFile};
 use relume::process::{LiveControls, StepReport};
 use relume_pipeline::image::{Image, Layout};
 use std::path::{Path, PathBuf};
-use relume::control::serve;
-use relume::process::{build_and_run, Overrides, RunFile};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -230,7 +230,12 @@ pub struct Measured {
 
 /// One offline run of `rec` with `client` attached (none, an idle page, or a flood of edits over
 /// HTTP and WebSocket); asserts that no frame was dropped or skipped and the accounting holds.
-pub fn measure(dir: &std::path::Path, rec: &std::path::Path, client: Client, tag: &str) -> Measured {
+pub fn measure(
+    dir: &std::path::Path,
+    rec: &std::path::Path,
+    client: Client,
+    tag: &str,
+) -> Measured {
     let out = dir.join(tag);
     let rf = run_file(dir, rec, &out);
     let run = RunFile::load(&rf).unwrap();

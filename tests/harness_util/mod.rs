@@ -86,7 +86,11 @@ fn write_hdr(path: &Path) {
     let (w, h) = (32usize, 16usize);
     let mut b = format!("#?RADIANCE\nFORMAT=32-bit_rle_rgbe\n\n-Y {h} +X {w}\n").into_bytes();
     for i in 0..w * h {
-        b.extend_from_slice(if i == 37 { &[128, 128, 128, 140] } else { &[128, 140, 160, 128] });
+        b.extend_from_slice(if i == 37 {
+            &[128, 128, 128, 140]
+        } else {
+            &[128, 140, 160, 128]
+        });
     }
     std::fs::write(path, b).unwrap();
 }
@@ -103,7 +107,13 @@ impl Fixture {
             32,
             16,
             (0..512)
-                .map(|i| if i == 70 { [400.0, 380.0, 300.0] } else { [0.3, 0.4, 0.6] })
+                .map(|i| {
+                    if i == 70 {
+                        [400.0, 380.0, 300.0]
+                    } else {
+                        [0.3, 0.4, 0.6]
+                    }
+                })
                 .collect(),
         );
         let em_exr = root.join("em.exr");
@@ -111,9 +121,33 @@ impl Fixture {
         let em_hdr = root.join("em.hdr");
         write_hdr(&em_hdr);
         let photos = root.join("photos");
-        must(&["simulate", "--scene", &s(&scene), "--stage", "ls156", "--conditions", "4+6", "--out", &s(&photos)]);
+        must(&[
+            "simulate",
+            "--scene",
+            &s(&scene),
+            "--stage",
+            "ls156",
+            "--conditions",
+            "4+6",
+            "--out",
+            &s(&photos),
+        ]);
         let rec = root.join("rec");
-        must(&["capture", "--scene", &s(&scene), "--stage", "ls156", "--conditions", "4+6", "--out", &s(&rec), "--frames", "40", "--fps", "200"]);
+        must(&[
+            "capture",
+            "--scene",
+            &s(&scene),
+            "--stage",
+            "ls156",
+            "--conditions",
+            "4+6",
+            "--out",
+            &s(&rec),
+            "--frames",
+            "40",
+            "--fps",
+            "200",
+        ]);
         let run_text = format!(
             "[source]\nrecording = \"{}\"\n\n[basis]\nstage = \"ls156\"\nconditions = \"4+6\"\n\n\
              [demux]\nmode = \"block\"\npolicy = \"skip\"\nphase = \"labels\"\n\n[env]\nspin_deg_per_s = 90.0\n\n\
@@ -127,12 +161,32 @@ impl Fixture {
         let stage = root.join("stage.toml");
         std::fs::copy(repo().join("configs/stages/ls156.toml"), &stage).unwrap();
         let conditions = root.join("conditions.toml");
-        std::fs::copy(repo().join("configs/conditions/budget_4_6.toml"), &conditions).unwrap();
-        let fx = Self { root: root.to_owned(), scene, em_exr, em_hdr, photos, rec, run_text, edits, lights, stage, conditions };
+        std::fs::copy(
+            repo().join("configs/conditions/budget_4_6.toml"),
+            &conditions,
+        )
+        .unwrap();
+        let fx = Self {
+            root: root.to_owned(),
+            scene,
+            em_exr,
+            em_hdr,
+            photos,
+            rec,
+            run_text,
+            edits,
+            lights,
+            stage,
+            conditions,
+        };
         // The base of every family must succeed, or the mutations test nothing.
         for (name, case) in fx.bases(&root.join("base")) {
             let out = execute(&case);
-            assert!(matches!(out.end, End::Exit(0)), "base {name}: {}", out.detail());
+            assert!(
+                matches!(out.end, End::Exit(0)),
+                "base {name}: {}",
+                out.detail()
+            );
         }
         fx
     }
@@ -143,17 +197,101 @@ impl Fixture {
         let run = dir.join("run.toml");
         std::fs::write(&run, &self.run_text).unwrap();
         let out = s(&dir.join("out"));
-        let c = |args: Vec<String>| Case { args, dir: dir.to_owned(), what: String::new() };
+        let c = |args: Vec<String>| Case {
+            args,
+            dir: dir.to_owned(),
+            what: String::new(),
+        };
         let v = |a: &[&str]| a.iter().map(|x| x.to_string()).collect::<Vec<_>>();
         vec![
-            ("fit", c(v(&["fit", "--env", &s(&self.em_exr), "--work-width", "32"]))),
-            ("fit-hdr", c(v(&["fit", "--env", &s(&self.em_hdr), "--work-width", "16", "--json"]))),
+            (
+                "fit",
+                c(v(&["fit", "--env", &s(&self.em_exr), "--work-width", "32"])),
+            ),
+            (
+                "fit-hdr",
+                c(v(&[
+                    "fit",
+                    "--env",
+                    &s(&self.em_hdr),
+                    "--work-width",
+                    "16",
+                    "--json",
+                ])),
+            ),
             ("process", c(v(&["process", &s(&run)]))),
-            ("plan", c(v(&["plan", &s(&run), "--chunks", "3", "--out", &s(&dir.join("plan"))]))),
-            ("simulate", c(v(&["simulate", "--scene", &s(&self.scene), "--stage", &s(&self.stage), "--conditions", &s(&self.conditions), "--out", &out]))),
-            ("capture", c(v(&["capture", "--scene", &s(&self.scene), "--stage", "ls156", "--conditions", "4+6", "--out", &out, "--frames", "12", "--no-exr"]))),
-            ("relight", c(v(&["relight", "--photos", &s(&self.photos), "--env", &s(&self.em_exr), "--out", &s(&dir.join("o.exr")), "--edit-file", &s(&self.edits)]))),
-            ("eval", c(v(&["eval", "--scene", &s(&self.scene), "--stage", "ls156", "--env", &s(&self.em_exr), "--work-width", "32", "--budget", "10"]))),
+            (
+                "plan",
+                c(v(&[
+                    "plan",
+                    &s(&run),
+                    "--chunks",
+                    "3",
+                    "--out",
+                    &s(&dir.join("plan")),
+                ])),
+            ),
+            (
+                "simulate",
+                c(v(&[
+                    "simulate",
+                    "--scene",
+                    &s(&self.scene),
+                    "--stage",
+                    &s(&self.stage),
+                    "--conditions",
+                    &s(&self.conditions),
+                    "--out",
+                    &out,
+                ])),
+            ),
+            (
+                "capture",
+                c(v(&[
+                    "capture",
+                    "--scene",
+                    &s(&self.scene),
+                    "--stage",
+                    "ls156",
+                    "--conditions",
+                    "4+6",
+                    "--out",
+                    &out,
+                    "--frames",
+                    "12",
+                    "--no-exr",
+                ])),
+            ),
+            (
+                "relight",
+                c(v(&[
+                    "relight",
+                    "--photos",
+                    &s(&self.photos),
+                    "--env",
+                    &s(&self.em_exr),
+                    "--out",
+                    &s(&dir.join("o.exr")),
+                    "--edit-file",
+                    &s(&self.edits),
+                ])),
+            ),
+            (
+                "eval",
+                c(v(&[
+                    "eval",
+                    "--scene",
+                    &s(&self.scene),
+                    "--stage",
+                    "ls156",
+                    "--env",
+                    &s(&self.em_exr),
+                    "--work-width",
+                    "32",
+                    "--budget",
+                    "10",
+                ])),
+            ),
         ]
     }
 }
@@ -182,8 +320,21 @@ pub struct Outcome {
 
 impl Outcome {
     pub fn detail(&self) -> String {
-        let tail: String = self.stderr.chars().rev().take(1200).collect::<Vec<_>>().into_iter().rev().collect();
-        format!("{:?} after `relume {}` ({})\n{tail}", self.end, self.args.join(" "), self.what)
+        let tail: String = self
+            .stderr
+            .chars()
+            .rev()
+            .take(1200)
+            .collect::<Vec<_>>()
+            .into_iter()
+            .rev()
+            .collect();
+        format!(
+            "{:?} after `relume {}` ({})\n{tail}",
+            self.end,
+            self.args.join(" "),
+            self.what
+        )
     }
     /// The contract: status 0, or status 2 with an error message on stderr.
     pub fn ok(&self) -> bool {
@@ -238,7 +389,12 @@ pub fn execute(c: &Case) -> Outcome {
         std::thread::sleep(Duration::from_millis(5));
     };
     let stderr = String::from_utf8_lossy(&reader.join().unwrap()).into_owned();
-    Outcome { end, stderr, args: c.args.clone(), what: c.what.clone() }
+    Outcome {
+        end,
+        stderr,
+        args: c.args.clone(),
+        what: c.what.clone(),
+    }
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -246,9 +402,34 @@ pub fn execute(c: &Case) -> Outcome {
 
 /// Numbers and not-numbers for numeric flags and keys.
 const NUMS: &[&str] = &[
-    "0", "1", "-1", "2", "3", "0.5", "-0", "nan", "NaN", "inf", "-inf", "1e308", "-1e308", "1e-320",
-    "18446744073709551616", "18446744073709551615", "9223372036854775807", "4294967297", "65536",
-    "100000", "1e9", "abc", "", "1,2", "0x10", " 3", "-2147483649", "7.5e3",
+    "0",
+    "1",
+    "-1",
+    "2",
+    "3",
+    "0.5",
+    "-0",
+    "nan",
+    "NaN",
+    "inf",
+    "-inf",
+    "1e308",
+    "-1e308",
+    "1e-320",
+    "18446744073709551616",
+    "18446744073709551615",
+    "9223372036854775807",
+    "4294967297",
+    "65536",
+    "100000",
+    "1e9",
+    "abc",
+    "",
+    "1,2",
+    "0x10",
+    " 3",
+    "-2147483649",
+    "7.5e3",
 ];
 
 /// TOML / JSON values of every type.
@@ -338,14 +519,20 @@ pub fn mutate_toml(text: &str, r: &mut Rng) -> (String, String) {
     match r.below(10) {
         0 => {
             let cut = r.below(text.len() + 1);
-            let cut = (0..=cut).rev().find(|&i| text.is_char_boundary(i)).unwrap_or(0);
+            let cut = (0..=cut)
+                .rev()
+                .find(|&i| text.is_char_boundary(i))
+                .unwrap_or(0);
             (text[..cut].to_owned(), format!("truncated at byte {cut}"))
         }
         1 => {
             let mut b = text.as_bytes().to_vec();
             let i = r.below(b.len());
             b[i] = *r.pick(&[b'[', b'"', b'=', b'\n', b'}', 0xff, b'#']);
-            (String::from_utf8_lossy(&b).into_owned(), format!("byte {i} garbled"))
+            (
+                String::from_utf8_lossy(&b).into_owned(),
+                format!("byte {i} garbled"),
+            )
         }
         2 if !leaves.is_empty() => {
             let p = r.pick(&leaves).clone();
@@ -353,13 +540,19 @@ pub fn mutate_toml(text: &str, r: &mut Rng) -> (String, String) {
             if let Some(toml::Value::Table(t)) = toml_at(&mut v, parent) {
                 t.remove(&last[0]);
             }
-            (toml::to_string(&v).unwrap_or_default(), format!("removed {}", p.join(".")))
+            (
+                toml::to_string(&v).unwrap_or_default(),
+                format!("removed {}", p.join(".")),
+            )
         }
         3 => {
             if let Some(t) = v.as_table_mut() {
                 t.insert("unexpected_key".into(), toml::Value::Integer(1));
             }
-            (toml::to_string(&v).unwrap_or_default(), "unknown key".into())
+            (
+                toml::to_string(&v).unwrap_or_default(),
+                "unknown key".into(),
+            )
         }
         _ if !leaves.is_empty() => {
             let p = r.pick(&leaves).clone();
@@ -368,7 +561,10 @@ pub fn mutate_toml(text: &str, r: &mut Rng) -> (String, String) {
             if let Some(slot) = toml_at(&mut v, &p) {
                 *slot = nv;
             }
-            (toml::to_string(&v).unwrap_or_else(|_| text.to_owned()), what)
+            (
+                toml::to_string(&v).unwrap_or_else(|_| text.to_owned()),
+                what,
+            )
         }
         _ => (text.to_owned(), "unchanged".into()),
     }
@@ -474,7 +670,10 @@ pub fn mutate_bytes(b: &[u8], r: &mut Rng) -> (Vec<u8>, String) {
             (v, format!("header bytes {at}..{} set to {val:#x}", at + 4))
         }
         3 => (Vec::new(), "empty".into()),
-        _ => ((0..200 + r.below(4000)).map(|_| r.next() as u8).collect(), "random bytes".into()),
+        _ => (
+            (0..200 + r.below(4000)).map(|_| r.next() as u8).collect(),
+            "random bytes".into(),
+        ),
     }
 }
 
@@ -484,13 +683,67 @@ pub fn mutate_bytes(b: &[u8], r: &mut Rng) -> (Vec<u8>, String) {
 /// The flags of each base command that take a value, with the pool their mutations draw from.
 fn flag_pool(family: &str) -> &'static [&'static str] {
     match family {
-        "fit" | "fit-hdr" => &["--sh-order", "--local-lights", "--width-deg", "--w-max", "--max-iter", "--work-width", "--solver", "--objective", "--non-finite", "--env", "--lights"],
-        "process" => &["--sink", "--mode", "--lambda", "--temporal", "--edit", "--control", "--plan", "--chunk"],
+        "fit" | "fit-hdr" => &[
+            "--sh-order",
+            "--local-lights",
+            "--width-deg",
+            "--w-max",
+            "--max-iter",
+            "--work-width",
+            "--solver",
+            "--objective",
+            "--non-finite",
+            "--env",
+            "--lights",
+        ],
+        "process" => &[
+            "--sink",
+            "--mode",
+            "--lambda",
+            "--temporal",
+            "--edit",
+            "--control",
+            "--plan",
+            "--chunk",
+        ],
         "plan" => &["--chunks", "--warmup", "--out", "--verify"],
-        "simulate" => &["--time", "--scene", "--stage", "--conditions", "--env", "--out"],
-        "capture" => &["--frames", "--fps", "--tracking-period", "--drop", "--scene", "--stage", "--conditions"],
-        "relight" => &["--w-max", "--work-width", "--exposure", "--objective", "--edit", "--png", "--photos", "--env"],
-        "eval" => &["--budget", "--sh-order", "--width-deg", "--work-width", "--objective", "--env", "--scene", "--stage"],
+        "simulate" => &[
+            "--time",
+            "--scene",
+            "--stage",
+            "--conditions",
+            "--env",
+            "--out",
+        ],
+        "capture" => &[
+            "--frames",
+            "--fps",
+            "--tracking-period",
+            "--drop",
+            "--scene",
+            "--stage",
+            "--conditions",
+        ],
+        "relight" => &[
+            "--w-max",
+            "--work-width",
+            "--exposure",
+            "--objective",
+            "--edit",
+            "--png",
+            "--photos",
+            "--env",
+        ],
+        "eval" => &[
+            "--budget",
+            "--sh-order",
+            "--width-deg",
+            "--work-width",
+            "--objective",
+            "--env",
+            "--scene",
+            "--stage",
+        ],
         _ => &[],
     }
 }
@@ -499,17 +752,54 @@ fn flag_pool(family: &str) -> &'static [&'static str] {
 /// names, edit specs or sink specs, mostly wrong.
 fn flag_value(flag: &str, fx: &Fixture, r: &mut Rng) -> String {
     let text: &[&str] = match flag {
-        "--sink" => &["exr:", "png:", "y4m:", "y4m420:-", "nope:x", "exr-piz:out2", "v4l2:/dev/null", ":", "exr:/proc/x"],
-        "--edit" => &["light=L3:scale=0.5", "light=L99:scale=1", "light=L1:widen=2", "light=L1:exponent=1e300", "sh:scale=nan", "light=dir:0,0,0:scale=1", "light=:", "", "light=L1:scale=1:scale=2", "light=#99999999999:remove"],
+        "--sink" => &[
+            "exr:",
+            "png:",
+            "y4m:",
+            "y4m420:-",
+            "nope:x",
+            "exr-piz:out2",
+            "v4l2:/dev/null",
+            ":",
+            "exr:/proc/x",
+        ],
+        "--edit" => &[
+            "light=L3:scale=0.5",
+            "light=L99:scale=1",
+            "light=L1:widen=2",
+            "light=L1:exponent=1e300",
+            "sh:scale=nan",
+            "light=dir:0,0,0:scale=1",
+            "light=:",
+            "",
+            "light=L1:scale=1:scale=2",
+            "light=#99999999999:remove",
+        ],
         "--control" => &["abc", "999999", "1.2.3.4.5:0", ":", "[::1]:x"],
         "--mode" => &["live", "offline", "fast", ""],
         "--temporal" => &["none", "causal", "smooth", "smoother", "x"],
         "--solver" => &["exact", "nelder-mead", "nm", ""],
         "--objective" => &["em", "diffuse", "glossy", "gloss", ""],
         "--non-finite" => &["reject", "zero", "clamp"],
-        "--scene" => &["head", "sphere", "nope", "/nonexistent.toml", "/dev/null", "/"],
+        "--scene" => &[
+            "head",
+            "sphere",
+            "nope",
+            "/nonexistent.toml",
+            "/dev/null",
+            "/",
+        ],
         "--stage" => &["ls156", "ls253", "ls0", "/dev/null", "/"],
-        "--conditions" => &["9+11", "4+6", "olat", "uniform", "0+0", "400+400", "sh9", "/dev/null"],
+        "--conditions" => &[
+            "9+11",
+            "4+6",
+            "olat",
+            "uniform",
+            "0+0",
+            "400+400",
+            "sh9",
+            "/dev/null",
+        ],
         "--drop" => &["0", "1,1,1", "18446744073709551615", "-1", "x", "0,5,39"],
         "--env" | "--lights" | "--photos" | "--verify" => &["/nonexistent", "/dev/null", "/", ""],
         // a plan folder is written into (chunk-i.json): never one outside the case's folder
@@ -575,7 +865,10 @@ fn copy_dir(from: &Path, to: &Path) {
 }
 
 fn files_with(dir: &Path, ext: &str) -> Vec<PathBuf> {
-    let mut v: Vec<PathBuf> = walk(dir).into_iter().filter(|p| p.extension().is_some_and(|e| e == ext)).collect();
+    let mut v: Vec<PathBuf> = walk(dir)
+        .into_iter()
+        .filter(|p| p.extension().is_some_and(|e| e == ext))
+        .collect();
     v.sort();
     v
 }
@@ -623,7 +916,11 @@ pub fn generate(fx: &Fixture, seed: u64, i: usize) -> Case {
         (Target::MissingFrames, "process"),
     ];
     let (target, fam) = *r.pick(targets);
-    let fam = if fam.is_empty() { bases[r.below(bases.len())].0 } else { fam };
+    let fam = if fam.is_empty() {
+        bases[r.below(bases.len())].0
+    } else {
+        fam
+    };
     let mut case = bases.into_iter().find(|b| b.0 == fam).unwrap().1;
     let run = dir.join("run.toml");
     let what = match target {
@@ -663,7 +960,10 @@ pub fn generate(fx: &Fixture, seed: u64, i: usize) -> Case {
             let (t, w) = mutate_toml(&std::fs::read_to_string(&fx.edits).unwrap(), &mut r);
             let e = dir.join("e.toml");
             std::fs::write(&e, t).unwrap();
-            let text = fx.run_text.replace("[source]", &format!("edit_file = \"{}\"\n\n[source]", s(&e)));
+            let text = fx.run_text.replace(
+                "[source]",
+                &format!("edit_file = \"{}\"\n\n[source]", s(&e)),
+            );
             std::fs::write(&run, text).unwrap();
             format!("run's edit file: {w}")
         }
@@ -699,7 +999,11 @@ pub fn generate(fx: &Fixture, seed: u64, i: usize) -> Case {
             }
         }
         Target::EmExr | Target::EmHdr => {
-            let src = if matches!(target, Target::EmExr) { &fx.em_exr } else { &fx.em_hdr };
+            let src = if matches!(target, Target::EmExr) {
+                &fx.em_exr
+            } else {
+                &fx.em_hdr
+            };
             let (b, w) = mutate_bytes(&std::fs::read(src).unwrap(), &mut r);
             let p = dir.join(src.file_name().unwrap());
             std::fs::write(&p, b).unwrap();
@@ -723,21 +1027,36 @@ pub fn generate(fx: &Fixture, seed: u64, i: usize) -> Case {
                     let (b, w) = mutate_bytes(&std::fs::read(&p).unwrap(), &mut r);
                     std::fs::write(&p, b).unwrap();
                     // read the EXR frames, not the fast form
-                    let fast: Vec<PathBuf> = walk(&rec).into_iter().filter(|p| !p.extension().is_some_and(|e| e == "exr" || e == "json")).collect();
+                    let fast: Vec<PathBuf> = walk(&rec)
+                        .into_iter()
+                        .filter(|p| !p.extension().is_some_and(|e| e == "exr" || e == "json"))
+                        .collect();
                     for f in fast {
                         let _ = std::fs::remove_file(f);
                     }
-                    format!("frame {}: {w} (fast form removed)", p.file_name().unwrap().to_string_lossy())
+                    format!(
+                        "frame {}: {w} (fast form removed)",
+                        p.file_name().unwrap().to_string_lossy()
+                    )
                 }
                 Target::FastFile => {
-                    let fast: Vec<PathBuf> = walk(&rec).into_iter().filter(|p| !p.extension().is_some_and(|e| e == "exr" || e == "json")).collect();
+                    let fast: Vec<PathBuf> = walk(&rec)
+                        .into_iter()
+                        .filter(|p| !p.extension().is_some_and(|e| e == "exr" || e == "json"))
+                        .collect();
                     if fast.is_empty() {
-                        return Case { what: "no fast file".into(), ..case };
+                        return Case {
+                            what: "no fast file".into(),
+                            ..case
+                        };
                     }
                     let p = r.pick(&fast).clone();
                     let (b, w) = mutate_bytes(&std::fs::read(&p).unwrap(), &mut r);
                     std::fs::write(&p, b).unwrap();
-                    format!("fast file {}: {w}", p.file_name().unwrap().to_string_lossy())
+                    format!(
+                        "fast file {}: {w}",
+                        p.file_name().unwrap().to_string_lossy()
+                    )
                 }
                 _ => {
                     let exrs = files_with(&rec, "exr");
@@ -750,7 +1069,10 @@ pub fn generate(fx: &Fixture, seed: u64, i: usize) -> Case {
                         }
                     }
                     if r.chance(0.5) {
-                        for f in walk(&rec).into_iter().filter(|p| !p.extension().is_some_and(|e| e == "exr" || e == "json")) {
+                        for f in walk(&rec)
+                            .into_iter()
+                            .filter(|p| !p.extension().is_some_and(|e| e == "exr" || e == "json"))
+                        {
                             let _ = std::fs::remove_file(f);
                         }
                         gone.push("the fast form".into());
@@ -773,7 +1095,11 @@ pub struct Report {
 
 impl Report {
     pub fn table(&self) -> String {
-        let rows: Vec<String> = self.by_end.iter().map(|(k, v)| format!("  {k:<28} {v:>6}")).collect();
+        let rows: Vec<String> = self
+            .by_end
+            .iter()
+            .map(|(k, v)| format!("  {k:<28} {v:>6}"))
+            .collect();
         format!("harness: {} cases\n{}", self.total, rows.join("\n"))
     }
 }
@@ -781,7 +1107,11 @@ impl Report {
 /// Runs cases `0..n` on two threads; each case's folder is removed when it has run.
 pub fn run_cases(fx: &Fixture, seed: u64, n: usize) -> Report {
     let next = AtomicUsize::new(0);
-    let report = Mutex::new(Report { total: 0, by_end: BTreeMap::new(), failures: Vec::new() });
+    let report = Mutex::new(Report {
+        total: 0,
+        by_end: BTreeMap::new(),
+        failures: Vec::new(),
+    });
     std::thread::scope(|sc| {
         for _ in 0..2 {
             sc.spawn(|| loop {
