@@ -11,6 +11,7 @@ pub mod envmap;
 pub mod factor;
 pub mod fit;
 pub mod fit_joint;
+pub mod flow;
 pub mod image;
 pub mod lights;
 pub mod method;

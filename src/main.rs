@@ -567,6 +567,17 @@ fn cmd_process(p: &ProcessArgs) -> Result<()> {
     } else {
         eprintln!("{}", out.summary);
     }
+    if let Some(m) = &out.motion {
+        let pct = |n: u64, of: u64| if of == 0 { 0.0 } else { 100.0 * n as f64 / of as f64 };
+        eprintln!(
+            "motion compensation: {} steps along the flow ({} flows), {} unwarped for want of two tracking frames; unreliable flow {:.2}% of pixels (used unwarped), {:.2}% of samples outside the image (used unwarped)",
+            m.steps,
+            m.flows,
+            m.steps_without_flow,
+            pct(m.counts.unreliable, m.counts.pixels),
+            pct(m.counts.border, m.counts.border + m.counts.warped)
+        );
+    }
     out.summary.check_accounting().context("run accounting")?;
     if let Some(why) = out.why_no_output() {
         bail!("{}: no frame written: {why}", p.run.display());

@@ -321,12 +321,31 @@ pub struct BasisSet {
     pub frames: Vec<Arc<Frame>>,
     /// Capture index of each frame.
     pub indices: Vec<u64>,
+    /// Capture time of each frame, seconds (motion compensation warps each to `timestamp`).
+    pub timestamps: Vec<f64>,
     /// Whether `frames[c]` was carried over from an earlier cycle (`ReuseLast`).
     pub reused: Vec<bool>,
     /// Frames first used by this step (for accounting).
     pub fresh: u32,
     /// The newest tracking frame, if any (for alignment).
     pub tracking: Option<Arc<Frame>>,
+    /// The newest tracking frames since the last reset, oldest first (at most
+    /// [`TRACKING_HISTORY`]): consecutive pairs give the optical flow of motion compensation.
+    pub tracking_frames: Vec<TrackingFrame>,
+}
+
+/// How many of the newest tracking frames a basis set carries.
+pub const TRACKING_HISTORY: usize = 2;
+
+/// A tracking frame with its place in the capture.
+#[derive(Debug, Clone)]
+pub struct TrackingFrame {
+    /// Capture index.
+    pub index: u64,
+    /// Capture time, seconds.
+    pub timestamp: f64,
+    /// The frame.
+    pub frame: Arc<Frame>,
 }
 
 /// Why a step was skipped.
@@ -866,6 +885,8 @@ struct Assembler {
     newest: Option<u64>,
     next_step: u64,
     tracking: Option<Arc<Frame>>,
+    /// The newest tracking frames, oldest first.
+    history: std::collections::VecDeque<TrackingFrame>,
 }
 
 impl Assembler {
@@ -879,6 +900,7 @@ impl Assembler {
             newest: None,
             next_step: 0,
             tracking: None,
+            history: std::collections::VecDeque::new(),
         }
     }
 
@@ -899,6 +921,14 @@ impl Assembler {
         let c = match label {
             Label::Tracking => {
                 stats.tracking += 1;
+                if self.history.len() == TRACKING_HISTORY {
+                    self.history.pop_front();
+                }
+                self.history.push_back(TrackingFrame {
+                    index: i,
+                    timestamp: item.meta.timestamp,
+                    frame: item.frame.clone(),
+                });
                 self.tracking = Some(item.frame);
                 return;
             }
@@ -1042,10 +1072,12 @@ impl Assembler {
             step,
             timestamp: 0.5 * (lo + hi),
             indices: entries.iter().map(|e| e.index).collect(),
+            timestamps: entries.iter().map(|e| e.ts).collect(),
             frames: entries.into_iter().map(|e| e.frame).collect(),
             reused,
             fresh,
             tracking: self.tracking.clone(),
+            tracking_frames: self.history.iter().cloned().collect(),
         }));
     }
 
@@ -1062,6 +1094,7 @@ impl Assembler {
         self.pending_fresh = 0;
         self.latest = vec![None; self.n];
         self.tracking = None;
+        self.history.clear();
         // Keep `closed_key` and `newest`: later frames of closed cycles are still late.
     }
 }

@@ -167,6 +167,53 @@ impl From<FormCfg> for ReplayForm {
     }
 }
 
+choice!(
+    /// `[motion] compensate`: whether basis photographs are aligned to the output instant.
+    Compensate {
+        /// Relight the photographs as captured (a moving subject ghosts).
+        #[default]
+        None,
+        /// Optical flow between consecutive tracking frames, each photograph warped to the step's
+        /// timestamp (needs a capture with tracking frames).
+        Tracking,
+    }
+);
+
+choice!(
+    /// `[motion] flow_resolution`: the grid the optical flow is computed on (then upsampled).
+    FlowResolution {
+        /// The photographs' resolution.
+        Full,
+        /// Half in each direction (a quarter of the work).
+        #[default]
+        Half,
+        /// A quarter in each direction.
+        Quarter,
+    }
+);
+
+impl FlowResolution {
+    /// The divisor of the photographs' resolution.
+    #[must_use]
+    pub fn scale(self) -> usize {
+        match self {
+            Self::Full => 1,
+            Self::Half => 2,
+            Self::Quarter => 4,
+        }
+    }
+}
+
+/// `[motion]`: motion compensation of a moving subject (see `relume::flow`).
+#[derive(Clone, Copy, Debug, Deserialize, Default, PartialEq, Eq)]
+#[serde(deny_unknown_fields)]
+pub struct MotionCfg {
+    #[serde(default)]
+    pub compensate: Compensate,
+    #[serde(default)]
+    pub flow_resolution: FlowResolution,
+}
+
 /// A run file. Unknown keys are errors with their location.
 #[derive(Clone, Debug, Deserialize, Default)]
 #[serde(deny_unknown_fields)]
@@ -181,6 +228,8 @@ pub struct RunFile {
     pub fit: FitCfg,
     #[serde(default)]
     pub output: OutputCfg,
+    #[serde(default)]
+    pub motion: MotionCfg,
     /// Lighting edits, optionally keyframed (`t = seconds`), see `relume::edits`.
     #[serde(default)]
     pub edits: Vec<crate::edits::EditToml>,

@@ -8,6 +8,7 @@
 //! workers finish in.
 
 pub mod chunk;
+pub mod compensate;
 pub mod config;
 mod device;
 pub mod plan;
@@ -49,6 +50,8 @@ pub struct RunOutcome {
     pub summary: RunSummary,
     /// Grid points the weight track computed.
     pub steps_in_track: usize,
+    /// Motion compensation's counts (`[motion] compensate = "tracking"`).
+    pub motion: Option<compensate::CompensationTotals>,
 }
 
 impl RunOutcome {

@@ -212,6 +212,7 @@ impl RunPlan {
             edits,
             width_options: crate::edits::WidthOptions::default(),
             controls: ov.controls.clone().unwrap_or_default(),
+            motion: super::compensate::Compensator::for_run(&run.motion),
         });
         let display = Display8 {
             tonemap: run.output.tone_map.unwrap_or_default(),
@@ -282,6 +283,7 @@ impl RunPlan {
         Ok(RunOutcome {
             summary,
             steps_in_track: processor.track.computed(),
+            motion: processor.motion.as_ref().map(|m| m.totals()),
         })
     }
 }
@@ -371,6 +373,16 @@ fn demux_config(
     schedule: &Schedule,
 ) -> Result<DemuxConfig> {
     let n = cb.set.conditions.len();
+    if run.motion.compensate == super::config::Compensate::Tracking
+        && schedule.tracking_period.is_none()
+    {
+        bail!(
+            "[motion] compensate = \"tracking\" needs tracking frames, and this capture has none; \
+             record with `relume capture --tracking-period {}` (or set `source.tracking_period` for a camera), \
+             or set compensate = \"none\"",
+            n + 1
+        );
+    }
     let mut demux = DemuxConfig::new(n, schedule.tracking_period, schedule.fps);
     demux.mode = DemuxMode::from(run.demux.mode);
     demux.policy = run.demux.policy.into();

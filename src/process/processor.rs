@@ -68,6 +68,8 @@ pub struct RelumeProcessor {
     pub edits: crate::edits::EditTrack,
     pub width_options: crate::edits::WidthOptions,
     pub controls: Arc<LiveControls>,
+    /// Motion compensation (`[motion] compensate = "tracking"`).
+    pub motion: Option<super::compensate::Compensator>,
 }
 
 impl RelumeProcessor {
@@ -183,8 +185,14 @@ impl StepProcessor for RelumeProcessor {
                     .map_or(f.data(), |(_, v)| v.as_slice())
             })
             .collect();
-        relight_planar_f16(&inputs, &coefs, plane, out.data_mut())
-            .map_err(|e| format!("step {}: {e}", set.step))?;
+        let warp = match &self.motion {
+            Some(m) => m.relight(set, &inputs, &coefs, out.width(), out.height(), out.data_mut())?,
+            None => None,
+        };
+        if warp.is_none() {
+            relight_planar_f16(&inputs, &coefs, plane, out.data_mut())
+                .map_err(|e| format!("step {}: {e}", set.step))?;
+        }
         if let Some(hook) = &*self
             .controls
             .on_frame
@@ -204,8 +212,7 @@ impl StepProcessor for RelumeProcessor {
                 });
             }
         }
-        Ok(StepOutput {
-            attributes: vec![
+        let mut attributes = vec![
                 (
                     "relume.weights".into(),
                     AttrValue::FloatVec(x.iter().map(|&v| v as f32).collect()),
@@ -227,7 +234,10 @@ impl StepProcessor for RelumeProcessor {
                             .join(";"),
                     ),
                 ),
-            ],
-        })
+        ];
+        if let Some(w) = warp {
+            attributes.extend(super::compensate::attributes(&w));
+        }
+        Ok(StepOutput { attributes })
     }
 }

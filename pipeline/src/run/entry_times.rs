@@ -71,9 +71,11 @@ mod tests {
             timestamp: 0.0,
             frames: Vec::new(),
             indices: indices.to_vec(),
+            timestamps: vec![0.0; indices.len()],
             reused: reused.to_vec(),
             fresh: 0,
             tracking: None,
+            tracking_frames: Vec::new(),
         }
     }
 

@@ -1,0 +1,692 @@
+//! Motion compensation for time-multiplexed captures (issue 12): dense optical flow between two
+//! tracking frames, and the relight that samples every basis photograph along that flow, scaled
+//! to the photograph's capture time, so that all N photographs show the subject where it is at the
+//! output instant.
+//!
+//! - **Flow.** Pyramidal Lucas–Kanade, inverse compositional: at every pixel, a (2r+1)² window of
+//!   the first frame is matched in the second frame shifted by that pixel's own flow, iterated
+//!   Gauss–Newton with the first frame's structure tensor (Tikhonov-regularised so that textureless
+//!   pixels keep the coarser level's estimate), coarse to fine. Frames are compared as
+//!   `sqrt(luma / mean luma)`, which keeps specular highlights from dominating the windows. Flow
+//!   may be computed at 1/2 or 1/4 of the photographs' resolution ([`FlowSettings::scale`]) and
+//!   upsampled (bilinear) to full resolution.
+//! - **Reliability.** A forward–backward check (Sundaram et al. 2010): where the backward flow,
+//!   taken at the forward flow's end point, does not undo the forward flow
+//!   (`|f + b|² > 0.01 (|f|² + |b|²) + 0.5² px²`), the pixel is *unreliable* (occluded or
+//!   disoccluded) and every photograph is used unwarped there.
+//! - **Warp.** Flow `F` maps the first tracking frame (time `t_a`) onto the second (`t_b`):
+//!   a surface point at `x` at `t_a` is at `x + F(x)` at `t_b`. With constant velocity
+//!   `u = F / (t_b − t_a)`, the point that is at `x` at the output instant `t_s` was at
+//!   `x + u(x) (t_c − t_s)` when photograph `c` was taken, so the aligned photograph is
+//!   `P_c(x + F(x) τ_c)` with `τ_c = (t_c − t_s) / (t_b − t_a)` (bilinear). A sample that would
+//!   fall outside the image uses the unwarped pixel (*border*). Both fallbacks are counted.
+
+use half::f16;
+use rayon::prelude::*;
+
+/// How flow is computed.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct FlowSettings {
+    /// Flow resolution divisor: 1 (full), 2 (half) or 4 (quarter).
+    pub scale: usize,
+    /// Window radius r (window (2r+1)²).
+    pub radius: usize,
+    /// Gauss–Newton iterations per pyramid level.
+    pub iterations: usize,
+    /// Most pyramid levels (fewer when the image gets small).
+    pub max_levels: usize,
+    /// Run the forward–backward check (doubles the flow's cost).
+    pub check: bool,
+}
+
+impl Default for FlowSettings {
+    fn default() -> Self {
+        Self {
+            scale: 2,
+            radius: 3,
+            iterations: 6,
+            max_levels: 5,
+            check: true,
+        }
+    }
+}
+
+/// A single-channel f32 image.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Gray {
+    /// Width in pixels.
+    pub width: usize,
+    /// Height in pixels.
+    pub height: usize,
+    /// Row-major samples.
+    pub data: Vec<f32>,
+}
+
+impl Gray {
+    /// A black image.
+    #[must_use]
+    pub fn new(width: usize, height: usize) -> Self {
+        Self {
+            width,
+            height,
+            data: vec![0.0; width * height],
+        }
+    }
+
+    #[inline]
+    fn at(&self, x: usize, y: usize) -> f32 {
+        self.data[y * self.width + x]
+    }
+
+    /// Bilinear sample with clamp-to-edge.
+    #[inline]
+    #[must_use]
+    pub fn sample(&self, x: f32, y: f32) -> f32 {
+        let (w, h) = (self.width, self.height);
+        let x = x.clamp(0.0, (w - 1) as f32);
+        let y = y.clamp(0.0, (h - 1) as f32);
+        let x0 = (x as usize).min(w.saturating_sub(2));
+        let y0 = (y as usize).min(h.saturating_sub(2));
+        let (fx, fy) = (x - x0 as f32, y - y0 as f32);
+        let x1 = (x0 + 1).min(w - 1);
+        let y1 = (y0 + 1).min(h - 1);
+        let a = self.at(x0, y0) + fx * (self.at(x1, y0) - self.at(x0, y0));
+        let b = self.at(x0, y1) + fx * (self.at(x1, y1) - self.at(x0, y1));
+        a + fy * (b - a)
+    }
+
+    /// Half size, 2×2 box average (an odd last row or column is averaged with itself).
+    #[must_use]
+    pub fn half(&self) -> Self {
+        let (w2, h2) = (self.width.div_ceil(2), self.height.div_ceil(2));
+        let mut out = Self::new(w2, h2);
+        for y in 0..h2 {
+            let (ya, yb) = (2 * y, (2 * y + 1).min(self.height - 1));
+            for x in 0..w2 {
+                let (xa, xb) = (2 * x, (2 * x + 1).min(self.width - 1));
+                out.data[y * w2 + x] = 0.25
+                    * (self.at(xa, ya) + self.at(xb, ya) + self.at(xa, yb) + self.at(xb, yb));
+            }
+        }
+        out
+    }
+}
+
+/// The comparison image of a planar f16 RGB frame: `sqrt(luma / mean luma)`, box-averaged by
+/// `scale` in each direction.
+///
+/// # Panics
+/// If `data` is not `3 × width × height` long or `scale` is 0.
+#[must_use]
+pub fn comparison_image(data: &[f16], width: usize, height: usize, scale: usize) -> Gray {
+    assert!(scale > 0 && data.len() == 3 * width * height);
+    let plane = width * height;
+    let (w2, h2) = (width.div_ceil(scale), height.div_ceil(scale));
+    let mut g = Gray::new(w2, h2);
+    let mut count = vec![0u32; w2 * h2];
+    for y in 0..height {
+        let row = (y / scale) * w2;
+        for x in 0..width {
+            let i = y * width + x;
+            let l = 0.2126 * data[i].to_f32()
+                + 0.7152 * data[plane + i].to_f32()
+                + 0.0722 * data[2 * plane + i].to_f32();
+            g.data[row + x / scale] += if l.is_finite() { l.max(0.0) } else { 0.0 };
+            count[row + x / scale] += 1;
+        }
+    }
+    for (v, c) in g.data.iter_mut().zip(&count) {
+        *v /= *c as f32;
+    }
+    let mean = g.data.iter().map(|&v| f64::from(v)).sum::<f64>() / g.data.len().max(1) as f64;
+    let inv = if mean > 0.0 { (1.0 / mean) as f32 } else { 0.0 };
+    for v in &mut g.data {
+        *v = (*v * inv).sqrt();
+    }
+    g
+}
+
+/// A dense flow field at full resolution, in full-resolution pixels.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Flow {
+    /// Width in pixels.
+    pub width: usize,
+    /// Height in pixels.
+    pub height: usize,
+    /// Horizontal displacement per pixel.
+    pub u: Vec<f32>,
+    /// Vertical displacement per pixel (down is +).
+    pub v: Vec<f32>,
+    /// Whether the forward–backward check passed (always true without the check).
+    pub reliable: Vec<bool>,
+}
+
+impl Flow {
+    /// Zero flow, every pixel reliable.
+    #[must_use]
+    pub fn zero(width: usize, height: usize) -> Self {
+        Self {
+            width,
+            height,
+            u: vec![0.0; width * height],
+            v: vec![0.0; width * height],
+            reliable: vec![true; width * height],
+        }
+    }
+
+    /// Pixels the forward–backward check rejected.
+    #[must_use]
+    pub fn unreliable(&self) -> usize {
+        self.reliable.iter().filter(|r| !**r).count()
+    }
+
+    /// Mean displacement length over reliable pixels, pixels.
+    #[must_use]
+    pub fn mean_magnitude(&self) -> f64 {
+        let (mut s, mut n) = (0.0, 0usize);
+        for i in 0..self.u.len() {
+            if self.reliable[i] {
+                s += f64::from(self.u[i].hypot(self.v[i]));
+                n += 1;
+            }
+        }
+        if n == 0 {
+            0.0
+        } else {
+            s / n as f64
+        }
+    }
+}
+
+/// Flow on one grid (the flow resolution), in that grid's pixels.
+struct Field {
+    w: usize,
+    h: usize,
+    u: Vec<f32>,
+    v: Vec<f32>,
+}
+
+impl Field {
+    fn zero(w: usize, h: usize) -> Self {
+        Self {
+            w,
+            h,
+            u: vec![0.0; w * h],
+            v: vec![0.0; w * h],
+        }
+    }
+
+    /// Bilinear resample onto a `w × h` grid whose pixels are `k` times smaller (values × k).
+    fn upsample(&self, w: usize, h: usize, k: f32) -> Self {
+        let gu = Gray {
+            width: self.w,
+            height: self.h,
+            data: self.u.clone(),
+        };
+        let gv = Gray {
+            width: self.w,
+            height: self.h,
+            data: self.v.clone(),
+        };
+        let mut out = Self::zero(w, h);
+        let sx = self.w as f32 / w as f32;
+        let sy = self.h as f32 / h as f32;
+        out.u
+            .par_chunks_mut(w)
+            .zip(out.v.par_chunks_mut(w))
+            .enumerate()
+            .for_each(|(y, (ru, rv))| {
+                let gy = (y as f32 + 0.5) * sy - 0.5;
+                for x in 0..w {
+                    let gx = (x as f32 + 0.5) * sx - 0.5;
+                    ru[x] = k * gu.sample(gx, gy);
+                    rv[x] = k * gv.sample(gx, gy);
+                }
+            });
+        out
+    }
+}
+
+/// Central-difference gradients (one-sided at the border).
+fn gradients(a: &Gray) -> (Vec<f32>, Vec<f32>) {
+    let (w, h) = (a.width, a.height);
+    let mut gx = vec![0.0; w * h];
+    let mut gy = vec![0.0; w * h];
+    for y in 0..h {
+        for x in 0..w {
+            let (xl, xr) = (x.saturating_sub(1), (x + 1).min(w - 1));
+            let (yu, yd) = (y.saturating_sub(1), (y + 1).min(h - 1));
+            let dx = (xr - xl).max(1) as f32;
+            let dy = (yd - yu).max(1) as f32;
+            gx[y * w + x] = (a.at(xr, y) - a.at(xl, y)) / dx;
+            gy[y * w + x] = (a.at(x, yd) - a.at(x, yu)) / dy;
+        }
+    }
+    (gx, gy)
+}
+
+/// One pyramid level of inverse-compositional Lucas–Kanade, refining `f` in place.
+fn refine_level(a: &Gray, b: &Gray, f: &mut Field, s: &FlowSettings) {
+    let (w, h) = (a.width, a.height);
+    let r = s.radius as isize;
+    let (gx, gy) = gradients(a);
+    // Tikhonov term: a small fraction of the image's mean window gradient energy, so that a
+    // window with no texture keeps its coarser estimate instead of dividing by ~0.
+    let mean_e = gx
+        .iter()
+        .zip(&gy)
+        .map(|(x, y)| f64::from(x * x + y * y))
+        .sum::<f64>()
+        / (w * h).max(1) as f64;
+    let lambda = (0.02 * mean_e * ((2 * r + 1) * (2 * r + 1)) as f64) as f32 + 1e-12;
+    f.u.par_chunks_mut(w)
+        .zip(f.v.par_chunks_mut(w))
+        .enumerate()
+        .for_each(|(y, (ru, rv))| {
+            let mut win: Vec<(usize, usize)> = Vec::with_capacity(((2 * r + 1) * (2 * r + 1)) as usize);
+            for x in 0..w {
+                win.clear();
+                let (mut hxx, mut hxy, mut hyy) = (lambda, 0.0f32, lambda);
+                for dy in -r..=r {
+                    let qy = y as isize + dy;
+                    if qy < 0 || qy >= h as isize {
+                        continue;
+                    }
+                    for dx in -r..=r {
+                        let qx = x as isize + dx;
+                        if qx < 0 || qx >= w as isize {
+                            continue;
+                        }
+                        let q = (qx as usize, qy as usize);
+                        let i = q.1 * w + q.0;
+                        hxx += gx[i] * gx[i];
+                        hxy += gx[i] * gy[i];
+                        hyy += gy[i] * gy[i];
+                        win.push(q);
+                    }
+                }
+                let det = hxx * hyy - hxy * hxy;
+                if !(det > 0.0) {
+                    continue;
+                }
+                let (mut u, mut v) = (ru[x], rv[x]);
+                for _ in 0..s.iterations {
+                    let (mut bx, mut by) = (0.0f32, 0.0f32);
+                    for &(qx, qy) in &win {
+                        let i = qy * w + qx;
+                        let e = b.sample(qx as f32 + u, qy as f32 + v) - a.data[i];
+                        bx += gx[i] * e;
+                        by += gy[i] * e;
+                    }
+                    // Tikhonov pulls the increment toward 0 (keep the current estimate).
+                    let du = -(hyy * bx - hxy * by) / det;
+                    let dv = -(hxx * by - hxy * bx) / det;
+                    u += du;
+                    v += dv;
+                    if du * du + dv * dv < 1e-4 {
+                        break;
+                    }
+                }
+                if u.is_finite() && v.is_finite() {
+                    ru[x] = u;
+                    rv[x] = v;
+                }
+            }
+        });
+}
+
+/// Pyramidal flow from `a` to `b` on their own grid.
+fn pyramid_flow(a: &Gray, b: &Gray, s: &FlowSettings) -> Field {
+    let min_side = 4 * (s.radius + 1);
+    let mut pa = vec![a.clone()];
+    let mut pb = vec![b.clone()];
+    while pa.len() < s.max_levels.max(1) {
+        let last = pa.last().expect("non-empty");
+        if last.width / 2 < min_side || last.height / 2 < min_side {
+            break;
+        }
+        let na = last.half();
+        let nb = pb.last().expect("non-empty").half();
+        pa.push(na);
+        pb.push(nb);
+    }
+    let top = pa.len() - 1;
+    let mut f = Field::zero(pa[top].width, pa[top].height);
+    for l in (0..=top).rev() {
+        if l < top {
+            f = f.upsample(pa[l].width, pa[l].height, 2.0);
+        }
+        refine_level(&pa[l], &pb[l], &mut f, s);
+    }
+    f
+}
+
+/// Dense flow from tracking frame `a` to tracking frame `b` (planar f16 RGB, `width × height`),
+/// upsampled to full resolution, with the forward–backward reliability mask.
+///
+/// # Panics
+/// If either frame is not `3 × width × height` long, or `settings.scale` is 0.
+#[must_use]
+pub fn estimate(
+    a: &[f16],
+    b: &[f16],
+    width: usize,
+    height: usize,
+    settings: &FlowSettings,
+) -> Flow {
+    let s = settings.scale.max(1);
+    let ga = comparison_image(a, width, height, s);
+    let gb = comparison_image(b, width, height, s);
+    estimate_gray(&ga, &gb, width, height, settings)
+}
+
+/// [`estimate`] on comparison images already at the flow resolution.
+#[must_use]
+pub fn estimate_gray(
+    ga: &Gray,
+    gb: &Gray,
+    width: usize,
+    height: usize,
+    settings: &FlowSettings,
+) -> Flow {
+    let fwd = pyramid_flow(ga, gb, settings);
+    let (gw, gh) = (fwd.w, fwd.h);
+    let mut ok = vec![true; gw * gh];
+    if settings.check {
+        let bwd = pyramid_flow(gb, ga, settings);
+        let bu = Gray {
+            width: gw,
+            height: gh,
+            data: bwd.u,
+        };
+        let bv = Gray {
+            width: gw,
+            height: gh,
+            data: bwd.v,
+        };
+        for y in 0..gh {
+            for x in 0..gw {
+                let i = y * gw + x;
+                let (fu, fv) = (fwd.u[i], fwd.v[i]);
+                let (ex, ey) = (x as f32 + fu, y as f32 + fv);
+                let (bu_, bv_) = (bu.sample(ex, ey), bv.sample(ex, ey));
+                let (su, sv) = (fu + bu_, fv + bv_);
+                // In flow-grid pixels: the 0.5 px tolerance is at full resolution.
+                let tol = 0.5 / settings.scale.max(1) as f32;
+                ok[i] = su * su + sv * sv
+                    <= 0.01 * (fu * fu + fv * fv + bu_ * bu_ + bv_ * bv_) + tol * tol;
+            }
+        }
+    }
+    let k = settings.scale.max(1) as f32;
+    let full = if gw == width && gh == height {
+        fwd
+    } else {
+        fwd.upsample(width, height, k)
+    };
+    let reliable = (0..width * height)
+        .map(|i| {
+            let (x, y) = (i % width, i / width);
+            let gx = ((x * gw) / width).min(gw - 1);
+            let gy = ((y * gh) / height).min(gh - 1);
+            ok[gy * gw + gx]
+        })
+        .collect();
+    Flow {
+        width,
+        height,
+        u: full.u,
+        v: full.v,
+        reliable,
+    }
+}
+
+/// What the compensated relight did with its samples.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
+pub struct WarpCounts {
+    /// Output pixels.
+    pub pixels: u64,
+    /// Output pixels where the flow was unreliable (every photograph used unwarped).
+    pub unreliable: u64,
+    /// Photograph samples that fell outside the image (used unwarped).
+    pub border: u64,
+    /// Photograph samples taken along the flow.
+    pub warped: u64,
+}
+
+impl std::ops::AddAssign for WarpCounts {
+    fn add_assign(&mut self, o: Self) {
+        self.pixels += o.pixels;
+        self.unreliable += o.unreliable;
+        self.border += o.border;
+        self.warped += o.warped;
+    }
+}
+
+/// Errors of the compensated relight.
+#[derive(Debug, thiserror::Error, PartialEq, Eq)]
+#[non_exhaustive]
+pub enum WarpError {
+    /// Photographs, coefficients and time offsets differ in number.
+    #[error("compensated relight: {photos} photographs, {coefs} coefficients, {taus} time offsets")]
+    CountMismatch {
+        /// Photographs.
+        photos: usize,
+        /// Coefficient triples.
+        coefs: usize,
+        /// Time offsets.
+        taus: usize,
+    },
+    /// A buffer has the wrong size.
+    #[error("compensated relight: buffer {index} has {got} samples, expected {expected}")]
+    SizeMismatch {
+        /// Photograph index (`usize::MAX`: the output, `usize::MAX - 1`: the flow).
+        index: usize,
+        /// Samples given.
+        got: usize,
+        /// Samples expected.
+        expected: usize,
+    },
+}
+
+/// f16 → f32 by table (65 536 entries, built once): the warp's inner loop converts four taps per
+/// sample, and a table beats per-value conversion without a target feature.
+fn f16_table() -> &'static [f32] {
+    static T: std::sync::OnceLock<Vec<f32>> = std::sync::OnceLock::new();
+    T.get_or_init(|| (0..=u16::MAX).map(|b| f16::from_bits(b).to_f32()).collect())
+}
+
+/// Relights planar f16 photographs (`3 × width × height` each) with per-photo RGB coefficients,
+/// sampling photograph `c` at `x + flow(x) · taus[c]` (see the module comment), into a planar
+/// f32 output. With zero flow or all `taus` 0 this is exactly the unwarped weighted sum.
+///
+/// # Errors
+/// Mismatched counts or buffer sizes.
+pub fn relight_compensated(
+    inputs: &[&[f16]],
+    coefs: &[[f32; 3]],
+    taus: &[f32],
+    flow: &Flow,
+    out: &mut [f32],
+) -> Result<WarpCounts, WarpError> {
+    let (w, h) = (flow.width, flow.height);
+    let plane = w * h;
+    if coefs.len() != inputs.len() || taus.len() != inputs.len() {
+        return Err(WarpError::CountMismatch {
+            photos: inputs.len(),
+            coefs: coefs.len(),
+            taus: taus.len(),
+        });
+    }
+    for (index, x) in inputs.iter().enumerate() {
+        if x.len() != 3 * plane {
+            return Err(WarpError::SizeMismatch {
+                index,
+                got: x.len(),
+                expected: 3 * plane,
+            });
+        }
+    }
+    if out.len() != 3 * plane {
+        return Err(WarpError::SizeMismatch {
+            index: usize::MAX,
+            got: out.len(),
+            expected: 3 * plane,
+        });
+    }
+    let lut = f16_table();
+    let (xmax, ymax) = ((w - 1) as f32, (h - 1) as f32);
+    // Rows in parallel; each row writes its three output planes' rows.
+    let rows: Vec<(usize, WarpCounts, Vec<f32>)> = (0..h)
+        .into_par_iter()
+        .map(|y| {
+            let mut acc = vec![0.0f32; 3 * w];
+            let mut n = WarpCounts::default();
+            for x in 0..w {
+                let i = y * w + x;
+                n.pixels += 1;
+                let rel = flow.reliable[i];
+                if !rel {
+                    n.unreliable += 1;
+                }
+                let (fu, fv) = (flow.u[i], flow.v[i]);
+                let (mut r, mut g, mut b) = (0.0f32, 0.0f32, 0.0f32);
+                for (c, img) in inputs.iter().enumerate() {
+                    let k = coefs[c];
+                    let t = taus[c];
+                    let sx = x as f32 + fu * t;
+                    let sy = y as f32 + fv * t;
+                    let direct = !rel || (fu * t == 0.0 && fv * t == 0.0);
+                    let outside = !(0.0..=xmax).contains(&sx) || !(0.0..=ymax).contains(&sy);
+                    if direct || outside {
+                        if outside && !direct {
+                            n.border += 1;
+                        }
+                        r += k[0] * lut[img[i].to_bits() as usize];
+                        g += k[1] * lut[img[plane + i].to_bits() as usize];
+                        b += k[2] * lut[img[2 * plane + i].to_bits() as usize];
+                        continue;
+                    }
+                    n.warped += 1;
+                    let x0 = (sx as usize).min(w.saturating_sub(2));
+                    let y0 = (sy as usize).min(h.saturating_sub(2));
+                    let (fx, fy) = (sx - x0 as f32, sy - y0 as f32);
+                    let x1 = (x0 + 1).min(w - 1);
+                    let y1 = (y0 + 1).min(h - 1);
+                    let (i00, i01, i10, i11) =
+                        (y0 * w + x0, y0 * w + x1, y1 * w + x0, y1 * w + x1);
+                    let w00 = (1.0 - fx) * (1.0 - fy);
+                    let w01 = fx * (1.0 - fy);
+                    let w10 = (1.0 - fx) * fy;
+                    let w11 = fx * fy;
+                    let tap = |o: usize| {
+                        w00 * lut[img[o + i00].to_bits() as usize]
+                            + w01 * lut[img[o + i01].to_bits() as usize]
+                            + w10 * lut[img[o + i10].to_bits() as usize]
+                            + w11 * lut[img[o + i11].to_bits() as usize]
+                    };
+                    r += k[0] * tap(0);
+                    g += k[1] * tap(plane);
+                    b += k[2] * tap(2 * plane);
+                }
+                acc[x] = r;
+                acc[w + x] = g;
+                acc[2 * w + x] = b;
+            }
+            (y, n, acc)
+        })
+        .collect();
+    let mut total = WarpCounts::default();
+    for (y, n, acc) in rows {
+        total += n;
+        for ch in 0..3 {
+            out[ch * plane + y * w..ch * plane + (y + 1) * w]
+                .copy_from_slice(&acc[ch * w..(ch + 1) * w]);
+        }
+    }
+    Ok(total)
+}
+
+/// Time offsets `τ_c = (t_c − t_s) / (t_b − t_a)` of photographs taken at `times`, for output
+/// instant `t_s` and flow between tracking frames at `t_a < t_b`. `None` if `t_b − t_a` is not a
+/// positive finite span.
+#[must_use]
+pub fn time_offsets(times: &[f64], t_s: f64, t_a: f64, t_b: f64) -> Option<Vec<f32>> {
+    let span = t_b - t_a;
+    (span.is_finite() && span > 0.0).then(|| times.iter().map(|t| ((t - t_s) / span) as f32).collect())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn pattern(w: usize, h: usize, dx: f32, dy: f32) -> Gray {
+        let mut g = Gray::new(w, h);
+        for y in 0..h {
+            for x in 0..w {
+                let (fx, fy) = (x as f32 - dx, y as f32 - dy);
+                g.data[y * w + x] = 1.0
+                    + 0.5 * (fx * 0.21).sin() * (fy * 0.17).cos()
+                    + 0.3 * ((fx + fy) * 0.07).sin();
+            }
+        }
+        g
+    }
+
+    #[test]
+    fn a_smooth_translation_is_recovered_to_a_tenth_of_a_pixel() {
+        // Budget: 0.1 px mean end-point error on a band-limited pattern (the warp error of a
+        // 0.1 px misalignment is below the f16 photographs' own rounding at these gradients).
+        let (w, h) = (96, 80);
+        let a = pattern(w, h, 0.0, 0.0);
+        let b = pattern(w, h, 3.3, -1.7);
+        let s = FlowSettings {
+            scale: 1,
+            ..FlowSettings::default()
+        };
+        let f = estimate_gray(&a, &b, w, h, &s);
+        let mut err = 0.0;
+        let mut n = 0;
+        for y in 8..h - 8 {
+            for x in 8..w - 8 {
+                let i = y * w + x;
+                err += f64::from((f.u[i] - 3.3).hypot(f.v[i] + 1.7));
+                n += 1;
+            }
+        }
+        let epe = err / f64::from(n);
+        assert!(epe < 0.1, "mean end-point error {epe} px");
+    }
+
+    #[test]
+    fn identical_frames_give_exactly_zero_flow() {
+        let a = pattern(40, 30, 0.0, 0.0);
+        let f = estimate_gray(&a, &a, 40, 30, &FlowSettings::default());
+        assert!(f.u.iter().chain(&f.v).all(|&v| v == 0.0));
+        assert_eq!(f.unreliable(), 0);
+    }
+
+    #[test]
+    fn zero_offsets_reproduce_the_plain_weighted_sum_exactly() {
+        let (w, h) = (7, 5);
+        let plane = w * h;
+        let p: Vec<Vec<f16>> = (0..3)
+            .map(|c| (0..3 * plane).map(|i| f16::from_f32((i * (c + 1)) as f32 * 0.01)).collect())
+            .collect();
+        let refs: Vec<&[f16]> = p.iter().map(Vec::as_slice).collect();
+        let coefs = [[1.0, 2.0, 3.0], [0.5, -1.0, 0.25], [2.0, 0.0, 1.0]];
+        let mut flow = Flow::zero(w, h);
+        flow.u.iter_mut().for_each(|u| *u = 1.3);
+        let mut out = vec![0.0; 3 * plane];
+        let n = relight_compensated(&refs, &coefs, &[0.0; 3], &flow, &mut out).unwrap();
+        assert_eq!(n.warped, 0);
+        for ch in 0..3 {
+            for i in 0..plane {
+                let want: f32 = (0..3)
+                    .map(|c| coefs[c][ch] * p[c][ch * plane + i].to_f32())
+                    .sum();
+                assert_eq!(out[ch * plane + i], want);
+            }
+        }
+    }
+}
