@@ -37,6 +37,22 @@ pub struct FlowSettings {
     pub max_levels: usize,
     /// Run the forward–backward check (doubles the flow's cost).
     pub check: bool,
+    /// The estimator.
+    pub method: FlowMethod,
+    /// Horn–Schunck smoothness: α² as a multiple of the level's mean squared gradient.
+    pub smoothness: f32,
+}
+
+/// Which flow estimator.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, serde::Serialize)]
+pub enum FlowMethod {
+    /// Coarse-to-fine Horn–Schunck with warping: a data term linearised about the current flow
+    /// plus a quadratic smoothness term, solved by Jacobi sweeps. Fills textureless skin from its
+    /// surroundings (a light-stage subject's shading barely changes as it turns).
+    #[default]
+    HornSchunck,
+    /// Pyramidal inverse-compositional Lucas–Kanade (local windows only).
+    LucasKanade,
 }
 
 impl Default for FlowSettings {
@@ -46,7 +62,9 @@ impl Default for FlowSettings {
             radius: 3,
             iterations: 6,
             max_levels: 5,
-            check: true,
+            check: false,
+            method: FlowMethod::HornSchunck,
+            smoothness: 3.0,
         }
     }
 }
@@ -104,8 +122,8 @@ impl Gray {
             let (ya, yb) = (2 * y, (2 * y + 1).min(self.height - 1));
             for x in 0..w2 {
                 let (xa, xb) = (2 * x, (2 * x + 1).min(self.width - 1));
-                out.data[y * w2 + x] = 0.25
-                    * (self.at(xa, ya) + self.at(xb, ya) + self.at(xa, yb) + self.at(xb, yb));
+                out.data[y * w2 + x] =
+                    0.25 * (self.at(xa, ya) + self.at(xb, ya) + self.at(xa, yb) + self.at(xb, yb));
             }
         }
         out
@@ -283,7 +301,8 @@ fn refine_level(a: &Gray, b: &Gray, f: &mut Field, s: &FlowSettings) {
         .zip(f.v.par_chunks_mut(w))
         .enumerate()
         .for_each(|(y, (ru, rv))| {
-            let mut win: Vec<(usize, usize)> = Vec::with_capacity(((2 * r + 1) * (2 * r + 1)) as usize);
+            let mut win: Vec<(usize, usize)> =
+                Vec::with_capacity(((2 * r + 1) * (2 * r + 1)) as usize);
             for x in 0..w {
                 win.clear();
                 let (mut hxx, mut hxy, mut hyy) = (lambda, 0.0f32, lambda);
@@ -335,9 +354,83 @@ fn refine_level(a: &Gray, b: &Gray, f: &mut Field, s: &FlowSettings) {
         });
 }
 
+/// Warps per pyramid level and Jacobi sweeps per warp of Horn–Schunck.
+const HS_WARPS: usize = 3;
+const HS_SWEEPS: usize = 40;
+
+/// One pyramid level of Horn–Schunck with warping, refining `f` in place.
+fn horn_schunck_level(a: &Gray, b: &Gray, f: &mut Field, s: &FlowSettings) {
+    let (w, h) = (a.width, a.height);
+    let n = w * h;
+    for _ in 0..HS_WARPS.max(1) {
+        // Warp b by the current flow; gradients of the mean of a and the warped b.
+        let mut bw = Gray::new(w, h);
+        for y in 0..h {
+            for x in 0..w {
+                let i = y * w + x;
+                bw.data[i] = b.sample(x as f32 + f.u[i], y as f32 + f.v[i]);
+            }
+        }
+        let mean = Gray {
+            width: w,
+            height: h,
+            data: a
+                .data
+                .iter()
+                .zip(&bw.data)
+                .map(|(p, q)| 0.5 * (p + q))
+                .collect(),
+        };
+        let (gx, gy) = gradients(&mean);
+        let it: Vec<f32> = bw.data.iter().zip(&a.data).map(|(q, p)| q - p).collect();
+        let mean_e = gx
+            .iter()
+            .zip(&gy)
+            .map(|(x, y)| f64::from(x * x + y * y))
+            .sum::<f64>()
+            / n.max(1) as f64;
+        let alpha2 = (f64::from(s.smoothness) * mean_e) as f32 + 1e-12;
+        let (u0, v0) = (f.u.clone(), f.v.clone());
+        let mut u = f.u.clone();
+        let mut v = f.v.clone();
+        let mut nu = vec![0.0f32; n];
+        let mut nv = vec![0.0f32; n];
+        for _ in 0..HS_SWEEPS {
+            nu.par_chunks_mut(w)
+                .zip(nv.par_chunks_mut(w))
+                .enumerate()
+                .for_each(|(y, (ru, rv))| {
+                    let yu = y.saturating_sub(1);
+                    let yd = (y + 1).min(h - 1);
+                    for x in 0..w {
+                        let xl = x.saturating_sub(1);
+                        let xr = (x + 1).min(w - 1);
+                        let i = y * w + x;
+                        let ub =
+                            0.25 * (u[y * w + xl] + u[y * w + xr] + u[yu * w + x] + u[yd * w + x]);
+                        let vb =
+                            0.25 * (v[y * w + xl] + v[y * w + xr] + v[yu * w + x] + v[yd * w + x]);
+                        let (ix, iy) = (gx[i], gy[i]);
+                        let r = ix * (ub - u0[i]) + iy * (vb - v0[i]) + it[i];
+                        let d = alpha2 + ix * ix + iy * iy;
+                        ru[x] = ub - ix * r / d;
+                        rv[x] = vb - iy * r / d;
+                    }
+                });
+            std::mem::swap(&mut u, &mut nu);
+            std::mem::swap(&mut v, &mut nv);
+        }
+        f.u = u;
+        f.v = v;
+    }
+}
+
 /// Pyramidal flow from `a` to `b` on their own grid.
 fn pyramid_flow(a: &Gray, b: &Gray, s: &FlowSettings) -> Field {
-    let min_side = 4 * (s.radius + 1);
+    let min_side = match s.method {
+        FlowMethod::HornSchunck => 8,
+        FlowMethod::LucasKanade => 4 * (s.radius + 1),
+    };
     let mut pa = vec![a.clone()];
     let mut pb = vec![b.clone()];
     while pa.len() < s.max_levels.max(1) {
@@ -356,7 +449,10 @@ fn pyramid_flow(a: &Gray, b: &Gray, s: &FlowSettings) -> Field {
         if l < top {
             f = f.upsample(pa[l].width, pa[l].height, 2.0);
         }
-        refine_level(&pa[l], &pb[l], &mut f, s);
+        match s.method {
+            FlowMethod::HornSchunck => horn_schunck_level(&pa[l], &pb[l], &mut f, s),
+            FlowMethod::LucasKanade => refine_level(&pa[l], &pb[l], &mut f, s),
+        }
     }
     f
 }
@@ -468,7 +564,9 @@ impl std::ops::AddAssign for WarpCounts {
 #[non_exhaustive]
 pub enum WarpError {
     /// Photographs, coefficients and time offsets differ in number.
-    #[error("compensated relight: {photos} photographs, {coefs} coefficients, {taus} time offsets")]
+    #[error(
+        "compensated relight: {photos} photographs, {coefs} coefficients, {taus} time offsets"
+    )]
     CountMismatch {
         /// Photographs.
         photos: usize,
@@ -573,8 +671,7 @@ pub fn relight_compensated(
                     let (fx, fy) = (sx - x0 as f32, sy - y0 as f32);
                     let x1 = (x0 + 1).min(w - 1);
                     let y1 = (y0 + 1).min(h - 1);
-                    let (i00, i01, i10, i11) =
-                        (y0 * w + x0, y0 * w + x1, y1 * w + x0, y1 * w + x1);
+                    let (i00, i01, i10, i11) = (y0 * w + x0, y0 * w + x1, y1 * w + x0, y1 * w + x1);
                     let w00 = (1.0 - fx) * (1.0 - fy);
                     let w01 = fx * (1.0 - fy);
                     let w10 = (1.0 - fx) * fy;
@@ -613,7 +710,8 @@ pub fn relight_compensated(
 #[must_use]
 pub fn time_offsets(times: &[f64], t_s: f64, t_a: f64, t_b: f64) -> Option<Vec<f32>> {
     let span = t_b - t_a;
-    (span.is_finite() && span > 0.0).then(|| times.iter().map(|t| ((t - t_s) / span) as f32).collect())
+    (span.is_finite() && span > 0.0)
+        .then(|| times.iter().map(|t| ((t - t_s) / span) as f32).collect())
 }
 
 #[cfg(test)]
@@ -671,7 +769,11 @@ mod tests {
         let (w, h) = (7, 5);
         let plane = w * h;
         let p: Vec<Vec<f16>> = (0..3)
-            .map(|c| (0..3 * plane).map(|i| f16::from_f32((i * (c + 1)) as f32 * 0.01)).collect())
+            .map(|c| {
+                (0..3 * plane)
+                    .map(|i| f16::from_f32((i * (c + 1)) as f32 * 0.01))
+                    .collect()
+            })
             .collect();
         let refs: Vec<&[f16]> = p.iter().map(Vec::as_slice).collect();
         let coefs = [[1.0, 2.0, 3.0], [0.5, -1.0, 0.25], [2.0, 0.0, 1.0]];

@@ -196,6 +196,18 @@ enum Cmd {
         /// Skip the per-frame EXRs (fast form only).
         #[arg(long)]
         no_exr: bool,
+        /// Hold the subject at this scene time in every frame (a motion-free reference).
+        #[arg(long)]
+        freeze_at: Option<f64>,
+        /// Replace the scene's motion by a constant head turn about +Y, degrees per second.
+        #[arg(long, allow_hyphen_values = true)]
+        yaw_speed: Option<f64>,
+        /// Write ground-truth relit frames at these scene times (comma-separated seconds) to OUT/truth/.
+        #[arg(long, value_delimiter = ',')]
+        truth_at: Vec<f64>,
+        /// The EM of the ground-truth frames.
+        #[arg(long)]
+        truth_env: Option<PathBuf>,
     },
     /// Write the accuracy/time report (Markdown + SVG plots): every knob that trades one for the other.
     Report {
@@ -568,7 +580,13 @@ fn cmd_process(p: &ProcessArgs) -> Result<()> {
         eprintln!("{}", out.summary);
     }
     if let Some(m) = &out.motion {
-        let pct = |n: u64, of: u64| if of == 0 { 0.0 } else { 100.0 * n as f64 / of as f64 };
+        let pct = |n: u64, of: u64| {
+            if of == 0 {
+                0.0
+            } else {
+                100.0 * n as f64 / of as f64
+            }
+        };
         eprintln!(
             "motion compensation: {} steps along the flow ({} flows), {} unwarped for want of two tracking frames; unreliable flow {:.2}% of pixels (used unwarped), {:.2}% of samples outside the image (used unwarped)",
             m.steps,
@@ -768,6 +786,10 @@ fn run(cmd: Cmd) -> Result<()> {
             tracking_period,
             drop,
             no_exr,
+            freeze_at,
+            yaw_speed,
+            truth_at,
+            truth_env,
         } => relume::sim::cli::run_capture(&relume::sim::cli::CaptureArgs {
             scene,
             stage,
@@ -779,8 +801,12 @@ fn run(cmd: Cmd) -> Result<()> {
                 tracking_period,
                 drop,
                 write_exr: !no_exr,
+                freeze_at,
                 ..Default::default()
             },
+            yaw_speed,
+            truth_at,
+            truth_env,
         }),
         Cmd::Report { out, quick } => {
             let s = relume::report::run_report(&relume::report::ReportArgs { out, quick })?;

@@ -186,7 +186,14 @@ impl StepProcessor for RelumeProcessor {
             })
             .collect();
         let warp = match &self.motion {
-            Some(m) => m.relight(set, &inputs, &coefs, out.width(), out.height(), out.data_mut())?,
+            Some(m) => m.relight(
+                set,
+                &inputs,
+                &coefs,
+                out.width(),
+                out.height(),
+                out.data_mut(),
+            )?,
             None => None,
         };
         if warp.is_none() {
@@ -213,27 +220,27 @@ impl StepProcessor for RelumeProcessor {
             }
         }
         let mut attributes = vec![
-                (
-                    "relume.weights".into(),
-                    AttrValue::FloatVec(x.iter().map(|&v| v as f32).collect()),
+            (
+                "relume.weights".into(),
+                AttrValue::FloatVec(x.iter().map(|&v| v as f32).collect()),
+            ),
+            (
+                "relume.emRotation".into(),
+                AttrValue::FloatVec(p.rotation.iter().map(|&v| v as f32).collect()),
+            ),
+            ("relume.emIndex".into(), AttrValue::Float(p.em_index as f32)),
+            ("relume.fitTime".into(), AttrValue::Float(p.t as f32)),
+            (
+                "relume.edits".into(),
+                AttrValue::Text(
+                    edits
+                        .edits
+                        .iter()
+                        .map(|e| e.to_string())
+                        .collect::<Vec<_>>()
+                        .join(";"),
                 ),
-                (
-                    "relume.emRotation".into(),
-                    AttrValue::FloatVec(p.rotation.iter().map(|&v| v as f32).collect()),
-                ),
-                ("relume.emIndex".into(), AttrValue::Float(p.em_index as f32)),
-                ("relume.fitTime".into(), AttrValue::Float(p.t as f32)),
-                (
-                    "relume.edits".into(),
-                    AttrValue::Text(
-                        edits
-                            .edits
-                            .iter()
-                            .map(|e| e.to_string())
-                            .collect::<Vec<_>>()
-                            .join(";"),
-                    ),
-                ),
+            ),
         ];
         if let Some(w) = warp {
             attributes.extend(super::compensate::attributes(&w));

@@ -15,6 +15,7 @@
 //! (condition set on the stage → photographs from the OLAT stack → factorise, fit, plan, relight).
 
 pub mod cluster;
+pub mod motion;
 pub mod pareto;
 pub mod sections;
 pub mod svg;
@@ -194,7 +195,7 @@ impl Machine {
         }
     }
 
-    fn line(&self, repeats: usize) -> String {
+    pub(crate) fn line(&self, repeats: usize) -> String {
         format!(
             "{} ({} CPUs, {} rayon threads); timings: median of {} repeat(s)",
             self.cpu, self.nproc, self.rayon_threads, repeats
@@ -365,7 +366,7 @@ pub fn run_report(args: &ReportArgs) -> anyhow::Result<ReportSummary> {
     };
     let mut sections = Vec::new();
     type SectionFn = fn(&Ctx) -> anyhow::Result<Section>;
-    let all: [(&str, SectionFn); 8] = [
+    let all: [(&str, SectionFn); 9] = [
         ("budget", sections::budget),
         ("solver", sections::solver),
         ("resolution", sections::resolution),
@@ -374,6 +375,7 @@ pub fn run_report(args: &ReportArgs) -> anyhow::Result<ReportSummary> {
         ("temporal", sections::temporal),
         ("throughput", sections::throughput),
         ("cluster", cluster::cluster_cost),
+        ("motion", motion::motion),
     ];
     for (name, f) in all {
         let t = Instant::now();

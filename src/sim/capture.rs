@@ -41,6 +41,9 @@ pub struct CaptureSpec {
     pub write_exr: bool,
     /// Write the fast f16 form.
     pub write_fast: bool,
+    /// Hold the subject at this time for every frame (frame timestamps still advance): the
+    /// motion-free reference of a moving capture, on the same schedule (issue 12).
+    pub freeze_at: Option<f64>,
 }
 
 /// The most frames one capture may have: about 2.8 hours at 1000 fps. Longer performances are
@@ -72,6 +75,9 @@ impl CaptureSpec {
                 self.fps
             ));
         }
+        if self.freeze_at.is_some_and(|t| !t.is_finite()) {
+            return bad(format!("--freeze-at {:?}: must be finite", self.freeze_at));
+        }
         if !self.t0.is_finite() {
             return bad(format!("start time {}: must be finite", self.t0));
         }
@@ -95,6 +101,7 @@ impl Default for CaptureSpec {
             drop: Vec::new(),
             write_exr: true,
             write_fast: true,
+            freeze_at: None,
         }
     }
 }
@@ -140,7 +147,9 @@ pub fn render_frame(
         let powers = cond.led_powers(stage);
         match olat {
             Some(o) => o.weighted(&powers),
-            None => Renderer::new(scene, stage, t).render_weighted(&powers),
+            None => {
+                Renderer::new(scene, stage, spec.freeze_at.unwrap_or(t)).render_weighted(&powers)
+            }
         }
     };
     (
@@ -190,9 +199,9 @@ pub fn write_capture(
     };
     let rec_err = |e: relume_pipeline::RecordingError| SimError::Other(e.to_string());
     let mut writer = RecordingWriter::create(dir, meta).map_err(rec_err)?;
-    let olat = scene
-        .is_static()
-        .then(|| Renderer::new(scene, stage, spec.t0).render_olat());
+    // A frozen subject is static too: one OLAT stack at the frozen time.
+    let olat = (scene.is_static() || spec.freeze_at.is_some())
+        .then(|| Renderer::new(scene, stage, spec.freeze_at.unwrap_or(spec.t0)).render_olat());
     for k in 0..spec.frames {
         let (fm, img) = render_frame(scene, stage, set, spec, k, olat.as_ref());
         let flat: Vec<f32> = img.data.iter().flatten().copied().collect();
@@ -207,4 +216,51 @@ pub fn write_capture(
         rendered_frames: if olat.is_some() { 0 } else { spec.frames },
         from_olat: olat.is_some(),
     })
+}
+
+/// One ground-truth frame written by [`write_truth`].
+#[derive(Clone, Debug, serde::Serialize, serde::Deserialize, PartialEq)]
+pub struct TruthFrame {
+    /// Scene time, seconds.
+    pub t: f64,
+    /// EXR file name inside the truth folder.
+    pub file: String,
+}
+
+/// Writes the ground-truth relit frame of the (moving) subject at each of `times` under `env`
+/// into `dir` (`gt_NNN.exr`, and `truth.json` listing `{t, file}`): the dense stage's OLAT stack
+/// rendered at that instant, integrated against the EM's LED cells, photographed by the scene's
+/// camera without noise (as `relume eval`'s ground truth). One OLAT render per time.
+///
+/// # Errors
+/// Non-finite times, or writing the files.
+pub fn write_truth(
+    scene: &Scene,
+    stage: &Stage,
+    env: &crate::envmap::EnvMap,
+    times: &[f64],
+    dir: &Path,
+) -> Result<Vec<TruthFrame>, SimError> {
+    if let Some(t) = times.iter().find(|t| !t.is_finite()) {
+        return Err(SimError::Other(format!("--truth-at {t}: must be finite")));
+    }
+    std::fs::create_dir_all(dir).map_err(|e| SimError::Other(format!("{}: {e}", dir.display())))?;
+    let mut quiet = scene.clone();
+    quiet.effects.noise = false;
+    let mut list = Vec::with_capacity(times.len());
+    for (i, &t) in times.iter().enumerate() {
+        let olat = Renderer::new(scene, stage, t).render_olat();
+        let gt = photograph(
+            &quiet,
+            &crate::sim::render::ground_truth(stage, &olat, env),
+            u64::MAX,
+        );
+        let file = format!("gt_{i:03}.exr");
+        gt.write_exr(&dir.join(&file))?;
+        list.push(TruthFrame { t, file });
+    }
+    let j = serde_json::to_string_pretty(&list).map_err(|e| SimError::Other(e.to_string()))?;
+    let p = dir.join("truth.json");
+    std::fs::write(&p, j).map_err(|e| SimError::Other(format!("{}: {e}", p.display())))?;
+    Ok(list)
 }

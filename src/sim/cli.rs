@@ -201,19 +201,49 @@ pub struct CaptureArgs {
     pub conditions: String,
     /// Output recording directory (must not hold a recording).
     pub out: PathBuf,
-    /// Frames, rate, tracking period, drops, forms.
+    /// Frames, rate, tracking period, drops, forms, a frozen subject.
     pub spec: CaptureSpec,
+    /// Replace the scene's motion by a constant turn about +Y, degrees per second.
+    pub yaw_speed: Option<f64>,
+    /// Scene times of ground-truth relit frames (written to `OUT/truth/`).
+    pub truth_at: Vec<f64>,
+    /// The EM of the ground-truth frames.
+    pub truth_env: Option<PathBuf>,
 }
+
+/// The fastest head turn a capture may simulate, degrees per second (100 turns a second).
+pub const MAX_YAW_SPEED: f64 = 36_000.0;
 
 /// Writes a recorded time-multiplexed capture through the pipeline's `RecordingWriter`.
 ///
 /// # Errors
 /// Loading inputs or writing the recording.
 pub fn run_capture(args: &CaptureArgs) -> anyhow::Result<()> {
-    let scene = Scene::load(&args.scene)?;
+    let mut scene = Scene::load(&args.scene)?;
+    if let Some(w) = args.yaw_speed {
+        if !(w.is_finite() && w.abs() <= MAX_YAW_SPEED) {
+            anyhow::bail!("--yaw-speed {w}: allowed range is -{MAX_YAW_SPEED}..={MAX_YAW_SPEED} degrees per second");
+        }
+        scene = scene.with_yaw_speed(w);
+    }
+    let env = match (&args.truth_env, args.truth_at.is_empty()) {
+        (Some(p), _) => Some(load_env(p)?),
+        (None, false) => {
+            anyhow::bail!("--truth-at needs --truth-env FILE (the EM of the ground-truth frames)")
+        }
+        (None, true) => None,
+    };
+    if let Some(t) = args.truth_at.iter().find(|t| !t.is_finite()) {
+        anyhow::bail!("--truth-at {t}: must be finite");
+    }
     let stage = load_stage(&args.stage)?;
     let set = SetSpec::load(&args.conditions)?.build(&stage);
     let s = write_capture(&scene, &stage, &set, &args.spec, &args.out)?;
+    if let Some(env) = &env {
+        let tdir = args.out.join("truth");
+        crate::sim::capture::write_truth(&scene, &stage, env, &args.truth_at, &tdir)?;
+        tracing::info!(frames = args.truth_at.len(), dir = %tdir.display(), "ground truth written");
+    }
     tracing::info!(
         frames = s.frames,
         rendered = s.rendered_frames,

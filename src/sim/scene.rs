@@ -775,6 +775,34 @@ impl Scene {
         })
     }
 
+    /// The scene turning about +Y at a constant `deg_per_s` from time 0 (its own keyframes
+    /// replaced; the `motion` effect switched on): the head turn of the motion tests (issue 12).
+    /// Zero speed gives a static scene.
+    #[must_use]
+    pub fn with_yaw_speed(mut self, deg_per_s: f64) -> Self {
+        // Keyframes far enough apart for any capture (linear interpolation of the yaw angle).
+        let t_end = 1.0e4;
+        self.motion = vec![
+            Keyframe {
+                t: 0.0,
+                translate: [0.0; 3],
+                rotate_deg: [0.0; 3],
+                scale: [1.0; 3],
+            },
+            Keyframe {
+                t: t_end,
+                translate: [0.0; 3],
+                rotate_deg: [0.0, deg_per_s * t_end, 0.0],
+                scale: [1.0; 3],
+            },
+        ];
+        for o in &mut self.objects {
+            o.motion.clear();
+        }
+        self.effects.motion = deg_per_s != 0.0;
+        self
+    }
+
     /// True if the scene looks the same at every time (no `motion` effect, or no keyframes).
     #[must_use]
     pub fn is_static(&self) -> bool {
