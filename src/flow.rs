@@ -198,6 +198,54 @@ impl Flow {
         self.reliable.iter().filter(|r| !**r).count()
     }
 
+    /// The flow field moved to the instant `t_a + sigma (t_b − t_a)` (the flow is measured at
+    /// the first tracking frame's positions): at output pixel `x`, the displacement of the point
+    /// that is at `x` then, `u'(x) = u(x − sigma u'(x))`, by three fixed-point steps (bilinear).
+    /// Without this, a step one and a half periods after the first tracking frame would take the
+    /// silhouette's flow from where the silhouette was, several pixels away.
+    #[must_use]
+    pub fn at_instant(&self, sigma: f32) -> Self {
+        if sigma == 0.0 {
+            return self.clone();
+        }
+        let (w, h) = (self.width, self.height);
+        let gu = Gray {
+            width: w,
+            height: h,
+            data: self.u.clone(),
+        };
+        let gv = Gray {
+            width: w,
+            height: h,
+            data: self.v.clone(),
+        };
+        let mut out = self.clone();
+        out.u
+            .par_chunks_mut(w)
+            .zip(out.v.par_chunks_mut(w))
+            .zip(out.reliable.par_chunks_mut(w))
+            .enumerate()
+            .for_each(|(y, ((ru, rv), rr))| {
+                for x in 0..w {
+                    let (mut u, mut v) = (ru[x], rv[x]);
+                    for _ in 0..3 {
+                        let (sx, sy) = (x as f32 - sigma * u, y as f32 - sigma * v);
+                        u = gu.sample(sx, sy);
+                        v = gv.sample(sx, sy);
+                    }
+                    let (sx, sy) = (x as f32 - sigma * u, y as f32 - sigma * v);
+                    let (qx, qy) = (
+                        (sx.round().max(0.0) as usize).min(w - 1),
+                        (sy.round().max(0.0) as usize).min(h - 1),
+                    );
+                    ru[x] = u;
+                    rv[x] = v;
+                    rr[x] = self.reliable[qy * w + qx];
+                }
+            });
+        out
+    }
+
     /// Mean displacement length over reliable pixels, pixels.
     #[must_use]
     pub fn mean_magnitude(&self) -> f64 {

@@ -139,6 +139,9 @@ impl Compensator {
         let flow = self.flow((a.index, b.index), || {
             estimate(a.frame.data(), b.frame.data(), width, height, &s)
         });
+        // The flow is measured at the first tracking frame's positions; move it to the step's.
+        let sigma = ((set.timestamp - a.timestamp) / (b.timestamp - a.timestamp)) as f32;
+        let flow = flow.at_instant(sigma);
         let counts = relight_compensated(inputs, coefs, &taus, &flow, out)
             .map_err(|e| format!("step {}: {e}", set.step))?;
         let mut t = self.totals.lock().unwrap_or_else(|e| e.into_inner());

@@ -219,32 +219,42 @@ impl StepProcessor for RelumeProcessor {
                 });
             }
         }
-        let mut attributes = vec![
-            (
-                "relume.weights".into(),
-                AttrValue::FloatVec(x.iter().map(|&v| v as f32).collect()),
-            ),
-            (
-                "relume.emRotation".into(),
-                AttrValue::FloatVec(p.rotation.iter().map(|&v| v as f32).collect()),
-            ),
-            ("relume.emIndex".into(), AttrValue::Float(p.em_index as f32)),
-            ("relume.fitTime".into(), AttrValue::Float(p.t as f32)),
-            (
-                "relume.edits".into(),
-                AttrValue::Text(
-                    edits
-                        .edits
-                        .iter()
-                        .map(|e| e.to_string())
-                        .collect::<Vec<_>>()
-                        .join(";"),
-                ),
-            ),
-        ];
+        let mut attributes = step_attributes(&x, &p, &edits);
         if let Some(w) = warp {
             attributes.extend(super::compensate::attributes(&w));
         }
         Ok(StepOutput { attributes })
     }
+}
+
+/// The attributes every relit frame carries: the fit's weights, the EM's rotation and index, the
+/// fit's time and the edits in force.
+fn step_attributes(
+    x: &[f64],
+    p: &super::track::TrackPoint,
+    edits: &crate::edits::EditSet,
+) -> Vec<(String, AttrValue)> {
+    vec![
+        (
+            "relume.weights".into(),
+            AttrValue::FloatVec(x.iter().map(|&v| v as f32).collect()),
+        ),
+        (
+            "relume.emRotation".into(),
+            AttrValue::FloatVec(p.rotation.iter().map(|&v| v as f32).collect()),
+        ),
+        ("relume.emIndex".into(), AttrValue::Float(p.em_index as f32)),
+        ("relume.fitTime".into(), AttrValue::Float(p.t as f32)),
+        (
+            "relume.edits".into(),
+            AttrValue::Text(
+                edits
+                    .edits
+                    .iter()
+                    .map(|e| e.to_string())
+                    .collect::<Vec<_>>()
+                    .join(";"),
+            ),
+        ),
+    ]
 }

@@ -420,7 +420,12 @@ pub fn motion(ctx: &Ctx) -> Result<Section> {
         Image::write_png_row(&refs, exposure, &p)?;
         sec.plots.push("motion_strip.png".into());
     }
-    // Cost per output frame.
+    sec.tables.push(cost_table(ctx));
+    Ok(sec)
+}
+
+/// The cost-per-output-frame table of the motion section.
+fn cost_table(ctx: &Ctx) -> Table {
     let reps = ctx.reps.max(1);
     let sizes: &[(usize, usize, usize)] = if ctx.quick {
         &[(64, 64, 1)]
@@ -459,6 +464,5 @@ pub fn motion(ctx: &Ctx) -> Result<Section> {
             num(f / 21.0 + wr - pl),
         ]);
     }
-    sec.tables.push(c);
-    Ok(sec)
+    c
 }
