@@ -217,6 +217,10 @@ enum Cmd {
         /// Seconds instead of minutes: fewer EMs, tiny resolutions, 1-3 repeats.
         #[arg(long)]
         quick: bool,
+        /// Only these sections (comma-separated: budget, solver, resolution, lights, precision,
+        /// temporal, throughput, cluster, motion).
+        #[arg(long = "section", value_delimiter = ',')]
+        only: Vec<String>,
     },
     /// Relight basis photographs (a `relume simulate` directory) against an EM, with edits.
     Relight {
@@ -808,8 +812,8 @@ fn run(cmd: Cmd) -> Result<()> {
             truth_at,
             truth_env,
         }),
-        Cmd::Report { out, quick } => {
-            let s = relume::report::run_report(&relume::report::ReportArgs { out, quick })?;
+        Cmd::Report { out, quick, only } => {
+            let s = relume::report::run_report(&relume::report::ReportArgs { out, quick, only })?;
             eprintln!("wrote {}", s.report.display());
             Ok(())
         }

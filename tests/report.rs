@@ -17,6 +17,7 @@ fn quick() -> &'static (tempfile::TempDir, ReportSummary) {
         let s = run_report(&ReportArgs {
             out: dir.path().join("rep"),
             quick: true,
+            only: vec![],
         })
         .unwrap();
         (dir, s)
@@ -58,6 +59,7 @@ fn check_report(s: &ReportSummary) {
         "6. Temporal",
         "7. Throughput",
         "8. Cost on a cluster",
+        "9. Motion compensation",
     ];
     assert_eq!(s.sections.len(), headings.len());
     for h in headings {
@@ -281,7 +283,12 @@ fn resolution_lights_precision_temporal_throughput_tables() {
 #[ignore = "the full report takes minutes; run explicitly"]
 fn full_report() {
     let out = Path::new(env!("CARGO_MANIFEST_DIR")).join("target/report-full");
-    let s = run_report(&ReportArgs { out, quick: false }).unwrap();
+    let s = run_report(&ReportArgs {
+        out,
+        quick: false,
+        only: vec![],
+    })
+    .unwrap();
     eprintln!("full report: {:.1} s -> {}", s.seconds, s.report.display());
     // The full report has the quick one's structure, with every budget from 10 to 25.
     check_report(&s);

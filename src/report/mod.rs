@@ -41,6 +41,9 @@ pub struct ReportArgs {
     pub out: PathBuf,
     /// Seconds instead of minutes: one EM, tiny resolutions, one repeat.
     pub quick: bool,
+    /// Only these sections (by name: budget, solver, resolution, lights, precision, temporal,
+    /// throughput, cluster, motion); empty = all.
+    pub only: Vec<String>,
 }
 
 /// A table of the report, as written (cells are the Markdown text).
@@ -377,7 +380,16 @@ pub fn run_report(args: &ReportArgs) -> anyhow::Result<ReportSummary> {
         ("cluster", cluster::cluster_cost),
         ("motion", motion::motion),
     ];
+    if let Some(bad) = args.only.iter().find(|n| !all.iter().any(|(k, _)| k == n)) {
+        anyhow::bail!(
+            "--section {bad}: allowed: {}",
+            all.iter().map(|(k, _)| *k).collect::<Vec<_>>().join(", ")
+        );
+    }
     for (name, f) in all {
+        if !args.only.is_empty() && !args.only.iter().any(|n| n == name) {
+            continue;
+        }
         let t = Instant::now();
         let mut s = f(&ctx).with_context(|| format!("report section `{name}`"))?;
         s.notes

@@ -252,10 +252,11 @@ pub fn measure_case(
     })
 }
 
-/// Milliseconds per output frame of (flow, compensated relight, plain relight) at `w × h` with
+/// Milliseconds per output frame of (flow, moving the flow to the step's instant, compensated
+/// relight, plain relight) at `w × h` with
 /// N = 20 synthetic photographs of a smooth moving pattern, flow at `1/scale`; medians of `reps`.
 #[must_use]
-pub fn cost_ms(w: usize, h: usize, scale: usize, reps: usize) -> [f64; 3] {
+pub fn cost_ms(w: usize, h: usize, scale: usize, reps: usize) -> [f64; 4] {
     let plane = w * h;
     let frame = |shift: f32, k: usize| -> Vec<f16> {
         let mut v = vec![f16::ZERO; 3 * plane];
@@ -286,13 +287,14 @@ pub fn cost_ms(w: usize, h: usize, scale: usize, reps: usize) -> [f64; 3] {
     let t_flow = super::time_ms(reps, || {
         flow = estimate(&a, &b, w, h, &s);
     });
+    let t_shift = super::time_ms(reps, || flow.at_instant(1.5));
     let t_warp = super::time_ms(reps, || {
         relight_compensated(&refs, &coefs, &taus, &flow, &mut out)
     });
     let t_plain = super::time_ms(reps, || {
         crate::relight::relight_planar_f16(&refs, &coefs, plane, &mut out)
     });
-    [t_flow, t_warp, t_plain]
+    [t_flow, t_shift, t_warp, t_plain]
 }
 
 /// The motion section.
@@ -446,6 +448,7 @@ fn cost_table(ctx: &Ctx) -> Table {
             "size",
             "flow resolution",
             "flow",
+            "flow to instant",
             "relight, compensated",
             "relight, plain",
             "added per frame, block",
@@ -453,15 +456,16 @@ fn cost_table(ctx: &Ctx) -> Table {
         ],
     );
     for &(w, h, scale) in sizes {
-        let [f, wr, pl] = cost_ms(w, h, scale, reps);
+        let [f, sh, wr, pl] = cost_ms(w, h, scale, reps);
         c.push(vec![
             format!("{w}×{h}"),
             format!("1/{scale}"),
             num(f),
+            num(sh),
             num(wr),
             num(pl),
-            num(f + wr - pl),
-            num(f / 21.0 + wr - pl),
+            num(f + sh + wr - pl),
+            num(f / 21.0 + sh + wr - pl),
         ]);
     }
     c
