@@ -410,17 +410,7 @@ pub fn motion(ctx: &Ctx) -> Result<Section> {
         },
     )?);
     if let Some(imgs) = strip {
-        let m = imgs[0].mean_luminance().max(1e-12) as f32;
-        let exposure = 0.25 / m;
-        let labelled: Vec<Image> = imgs
-            .iter()
-            .zip(["frozen", "none", "tracking"])
-            .map(|(im, l)| crate::sim::label::labelled(im, l, exposure))
-            .collect();
-        let refs: Vec<&Image> = labelled.iter().collect();
-        let p = ctx.out.join("motion_strip.png");
-        Image::write_png_row(&refs, exposure, &p)?;
-        sec.plots.push("motion_strip.png".into());
+        sec.plots.push(write_strip(ctx, &imgs)?);
     }
     sec.tables.push(cost_table(ctx));
     Ok(sec)
@@ -469,4 +459,19 @@ fn cost_table(ctx: &Ctx) -> Table {
         ]);
     }
     c
+}
+
+/// Writes the labelled before/after strip (frozen | none | tracking), returns its file name.
+fn write_strip(ctx: &Ctx, imgs: &[Image]) -> Result<String> {
+    let m = imgs[0].mean_luminance().max(1e-12) as f32;
+    let exposure = 0.25 / m;
+    let labelled: Vec<Image> = imgs
+        .iter()
+        .zip(["frozen", "none", "tracking"])
+        .map(|(im, l)| crate::sim::label::labelled(im, l, exposure))
+        .collect();
+    let refs: Vec<&Image> = labelled.iter().collect();
+    let p = ctx.out.join("motion_strip.png");
+    Image::write_png_row(&refs, exposure, &p)?;
+    Ok("motion_strip.png".into())
 }
