@@ -642,6 +642,150 @@ fn f16_table() -> &'static [f32] {
     T.get_or_init(|| (0..=u16::MAX).map(|b| f16::from_bits(b).to_f32()).collect())
 }
 
+/// Pixels of a row segment shifted as a whole when its displacement is uniform.
+const SEGMENT: usize = 16;
+/// Most a pixel's displacement may differ from its segment's (at the largest time offset), in
+/// pixels, for the segment to be shifted as a whole: 1/20 px, below what bilinear sampling of an
+/// f16 photograph resolves at the gradients of the built-in subjects.
+const SEGMENT_TOLERANCE: f32 = 0.05;
+
+/// One compensated relight's inputs, shared by the row tasks.
+struct WarpJob<'a> {
+    inputs: &'a [&'a [f16]],
+    coefs: &'a [[f32; 3]],
+    taus: &'a [f32],
+    flow: &'a Flow,
+    lut: &'a [f32],
+    tau_max: f32,
+}
+
+impl WarpJob<'_> {
+    /// Accumulates the `len` pixels of row `y` from `x0` into `acc` (three planes of one row).
+    /// Where the segment's flow is reliable and uniform (within [`SEGMENT_TOLERANCE`] at the
+    /// largest time offset), each photograph is shifted as a whole: one bilinear stencil over
+    /// contiguous samples; otherwise, and for a shift that would leave the image, pixel by pixel.
+    fn segment(&self, y: usize, x0: usize, len: usize, acc: &mut [f32], n: &mut WarpCounts) {
+        let f = self.flow;
+        let (w, h) = (f.width, f.height);
+        let plane = w * h;
+        let row = y * w;
+        let (mut umin, mut umax, mut vmin, mut vmax) = (f32::MAX, f32::MIN, f32::MAX, f32::MIN);
+        let mut all_reliable = true;
+        for x in x0..x0 + len {
+            let i = row + x;
+            n.pixels += 1;
+            if !f.reliable[i] {
+                n.unreliable += 1;
+                all_reliable = false;
+            }
+            umin = umin.min(f.u[i]);
+            umax = umax.max(f.u[i]);
+            vmin = vmin.min(f.v[i]);
+            vmax = vmax.max(f.v[i]);
+        }
+        let spread = (umax - umin).max(vmax - vmin) * 0.5 * self.tau_max;
+        let uniform = all_reliable && spread <= SEGMENT_TOLERANCE;
+        let (us, vs) = (0.5 * (umin + umax), 0.5 * (vmin + vmax));
+        let lut = self.lut;
+        let mut b0 = [0.0f32; SEGMENT + 1];
+        let mut b1 = [0.0f32; SEGMENT + 1];
+        for (c, img) in self.inputs.iter().enumerate() {
+            let k = self.coefs[c];
+            let t = self.taus[c];
+            if !uniform {
+                for x in x0..x0 + len {
+                    self.pixel(img, k, t, x, y, acc, n);
+                }
+                continue;
+            }
+            let (dx, dy) = (us * t, vs * t);
+            if dx == 0.0 && dy == 0.0 {
+                for ch in 0..3 {
+                    let src = &img[ch * plane + row + x0..ch * plane + row + x0 + len];
+                    let dst = &mut acc[ch * w + x0..ch * w + x0 + len];
+                    for (d, s) in dst.iter_mut().zip(src) {
+                        *d += k[ch] * lut[s.to_bits() as usize];
+                    }
+                }
+                continue;
+            }
+            let (sx, sy) = (x0 as f32 + dx, y as f32 + dy);
+            let (fx0, fy0) = (sx.floor(), sy.floor());
+            if fx0 < 0.0 || fy0 < 0.0 || fx0 as usize + len >= w || fy0 as usize + 1 >= h {
+                for x in x0..x0 + len {
+                    self.pixel(img, k, t, x, y, acc, n);
+                }
+                continue;
+            }
+            n.warped += len as u64;
+            let (ix, iy) = (fx0 as usize, fy0 as usize);
+            let (fx, fy) = (sx - fx0, sy - fy0);
+            for ch in 0..3 {
+                let r0 = &img[ch * plane + iy * w + ix..][..=len];
+                let r1 = &img[ch * plane + (iy + 1) * w + ix..][..=len];
+                for i in 0..=len {
+                    b0[i] = lut[r0[i].to_bits() as usize];
+                    b1[i] = lut[r1[i].to_bits() as usize];
+                }
+                let kc = k[ch];
+                let dst = &mut acc[ch * w + x0..ch * w + x0 + len];
+                for (i, d) in dst.iter_mut().enumerate() {
+                    let top = b0[i] + fx * (b0[i + 1] - b0[i]);
+                    let bot = b1[i] + fx * (b1[i + 1] - b1[i]);
+                    *d += kc * (top + fy * (bot - top));
+                }
+            }
+        }
+    }
+
+    /// Accumulates photograph `img` (coefficients `k`, time offset `t`) at pixel `(x, y)`.
+    #[allow(clippy::too_many_arguments)]
+    fn pixel(
+        &self,
+        img: &[f16],
+        k: [f32; 3],
+        t: f32,
+        x: usize,
+        y: usize,
+        acc: &mut [f32],
+        n: &mut WarpCounts,
+    ) {
+        let f = self.flow;
+        let (w, h) = (f.width, f.height);
+        let plane = w * h;
+        let lut = self.lut;
+        let i = y * w + x;
+        let (fu, fv) = (f.u[i], f.v[i]);
+        let sx = x as f32 + fu * t;
+        let sy = y as f32 + fv * t;
+        let direct = !f.reliable[i] || (fu * t == 0.0 && fv * t == 0.0);
+        let outside =
+            !(0.0..=(w - 1) as f32).contains(&sx) || !(0.0..=(h - 1) as f32).contains(&sy);
+        if direct || outside {
+            if outside && !direct {
+                n.border += 1;
+            }
+            for ch in 0..3 {
+                acc[ch * w + x] += k[ch] * lut[img[ch * plane + i].to_bits() as usize];
+            }
+            return;
+        }
+        n.warped += 1;
+        let x0 = (sx as usize).min(w.saturating_sub(2));
+        let y0 = (sy as usize).min(h.saturating_sub(2));
+        let (fx, fy) = (sx - x0 as f32, sy - y0 as f32);
+        let x1 = (x0 + 1).min(w - 1);
+        let y1 = (y0 + 1).min(h - 1);
+        for ch in 0..3 {
+            let o = ch * plane;
+            let p = |yy: usize, xx: usize| lut[img[o + yy * w + xx].to_bits() as usize];
+            let top = p(y0, x0) + fx * (p(y0, x1) - p(y0, x0));
+            let bot = p(y1, x0) + fx * (p(y1, x1) - p(y1, x0));
+            acc[ch * w + x] += k[ch] * (top + fy * (bot - top));
+        }
+    }
+}
+
 /// Relights planar f16 photographs (`3 × width × height` each) with per-photo RGB coefficients,
 /// sampling photograph `c` at `x + flow(x) · taus[c]` (see the module comment), into a planar
 /// f32 output. With zero flow or all `taus` 0 this is exactly the unwarped weighted sum.
@@ -680,63 +824,22 @@ pub fn relight_compensated(
             expected: 3 * plane,
         });
     }
-    let lut = f16_table();
-    let (xmax, ymax) = ((w - 1) as f32, (h - 1) as f32);
+    let job = WarpJob {
+        inputs,
+        coefs,
+        taus,
+        flow,
+        lut: f16_table(),
+        tau_max: taus.iter().fold(0.0f32, |m, t| m.max(t.abs())),
+    };
     // Rows in parallel; each row writes its three output planes' rows.
     let rows: Vec<(usize, WarpCounts, Vec<f32>)> = (0..h)
         .into_par_iter()
         .map(|y| {
             let mut acc = vec![0.0f32; 3 * w];
             let mut n = WarpCounts::default();
-            for x in 0..w {
-                let i = y * w + x;
-                n.pixels += 1;
-                let rel = flow.reliable[i];
-                if !rel {
-                    n.unreliable += 1;
-                }
-                let (fu, fv) = (flow.u[i], flow.v[i]);
-                let (mut r, mut g, mut b) = (0.0f32, 0.0f32, 0.0f32);
-                for (c, img) in inputs.iter().enumerate() {
-                    let k = coefs[c];
-                    let t = taus[c];
-                    let sx = x as f32 + fu * t;
-                    let sy = y as f32 + fv * t;
-                    let direct = !rel || (fu * t == 0.0 && fv * t == 0.0);
-                    let outside = !(0.0..=xmax).contains(&sx) || !(0.0..=ymax).contains(&sy);
-                    if direct || outside {
-                        if outside && !direct {
-                            n.border += 1;
-                        }
-                        r += k[0] * lut[img[i].to_bits() as usize];
-                        g += k[1] * lut[img[plane + i].to_bits() as usize];
-                        b += k[2] * lut[img[2 * plane + i].to_bits() as usize];
-                        continue;
-                    }
-                    n.warped += 1;
-                    let x0 = (sx as usize).min(w.saturating_sub(2));
-                    let y0 = (sy as usize).min(h.saturating_sub(2));
-                    let (fx, fy) = (sx - x0 as f32, sy - y0 as f32);
-                    let x1 = (x0 + 1).min(w - 1);
-                    let y1 = (y0 + 1).min(h - 1);
-                    let (i00, i01, i10, i11) = (y0 * w + x0, y0 * w + x1, y1 * w + x0, y1 * w + x1);
-                    let w00 = (1.0 - fx) * (1.0 - fy);
-                    let w01 = fx * (1.0 - fy);
-                    let w10 = (1.0 - fx) * fy;
-                    let w11 = fx * fy;
-                    let tap = |o: usize| {
-                        w00 * lut[img[o + i00].to_bits() as usize]
-                            + w01 * lut[img[o + i01].to_bits() as usize]
-                            + w10 * lut[img[o + i10].to_bits() as usize]
-                            + w11 * lut[img[o + i11].to_bits() as usize]
-                    };
-                    r += k[0] * tap(0);
-                    g += k[1] * tap(plane);
-                    b += k[2] * tap(2 * plane);
-                }
-                acc[x] = r;
-                acc[w + x] = g;
-                acc[2 * w + x] = b;
+            for x0 in (0..w).step_by(SEGMENT) {
+                job.segment(y, x0, SEGMENT.min(w - x0), &mut acc, &mut n);
             }
             (y, n, acc)
         })

@@ -329,7 +329,9 @@ pub fn motion(ctx: &Ctx) -> Result<Section> {
         ]
     };
     let mut t = Table::new(
-        &format!("Relit error of block step 1 against the frozen subject's, {res}² px, flow at half resolution."),
+        &format!("Relit error of block step 1 against the frozen subject's, {res}² px, flow at half resolution. {}",
+            ctx.machine.line(1)
+        ),
         &["fps", "°/s", "none: whole", "none: band", "none: rest", "tracking: whole", "tracking: band", "tracking: rest", "whole cut", "vs truth: frozen / none / tracking", "unreliable / border %"],
     );
     let mut s_none: Vec<Series> = Vec::new();
@@ -410,7 +412,10 @@ pub fn motion(ctx: &Ctx) -> Result<Section> {
         },
     )?);
     if let Some(imgs) = strip {
-        sec.plots.push(write_strip(ctx, &imgs)?);
+        let f = write_strip(ctx, &imgs)?;
+        sec.notes.push(format!(
+            "Before/after at the fastest turn (frozen | none | tracking): ![motion strip]({f})"
+        ));
     }
     sec.tables.push(cost_table(ctx));
     Ok(sec)
