@@ -8,6 +8,12 @@
 //! sample vector goes back to the pool when the image is dropped (also when the last `Arc` to a
 //! frame in a basis set goes away). The pool counts what it does ([`PoolStats`]), and tests check
 //! that, after warm-up, `allocations` stops growing.
+//!
+//! A frame may carry its 4:2:0 detail form ([`DetailForm`], `image/detail.rs`), converted once
+//! when it arrives; any change to the frame's samples drops it.
+
+mod detail;
+pub use detail::{detail_form_into, DetailForm, PooledVec, VecPool, LUMA};
 
 use half::f16;
 use std::fmt;
@@ -63,6 +69,8 @@ pub struct Image<T: Sample> {
     layout: Layout,
     data: Vec<T>,
     pool: Option<Arc<PoolInner<T>>>,
+    /// The frame's detail form, if converted (dropped by every mutation of `data`).
+    detail: Option<Box<DetailForm>>,
 }
 
 /// The frame type that flows from sources through the demuxer: half-float, usually planar.
@@ -77,6 +85,7 @@ impl<T: Sample> Image<T> {
             layout,
             data: vec![T::default(); width * height * CHANNELS],
             pool: None,
+            detail: None,
         }
     }
 
@@ -88,6 +97,7 @@ impl<T: Sample> Image<T> {
             layout,
             data,
             pool: None,
+            detail: None,
         })
     }
 
@@ -111,9 +121,20 @@ impl<T: Sample> Image<T> {
     pub fn data(&self) -> &[T] {
         &self.data
     }
-    /// All samples, mutable.
+    /// All samples, mutable (drops the detail form).
     pub fn data_mut(&mut self) -> &mut [T] {
+        self.detail = None;
         &mut self.data
+    }
+
+    /// The frame's 4:2:0 detail form, if one was attached since its samples last changed.
+    pub fn detail(&self) -> Option<&DetailForm> {
+        self.detail.as_deref()
+    }
+
+    /// Attaches the detail form (converted from this frame's samples: [`DetailForm::convert`]).
+    pub fn set_detail(&mut self, d: DetailForm) {
+        self.detail = Some(Box::new(d));
     }
 
     /// One channel plane (planar images only).
@@ -125,6 +146,7 @@ impl<T: Sample> Image<T> {
     /// One channel plane, mutable (planar images only).
     pub fn plane_mut(&mut self, c: usize) -> Option<&mut [T]> {
         let n = self.pixels();
+        self.detail = None;
         (self.layout == Layout::Planar && c < CHANNELS)
             .then(move || &mut self.data[c * n..(c + 1) * n])
     }
@@ -146,6 +168,7 @@ impl<T: Sample> Image<T> {
     /// Sets the RGB value at `(x, y)`.
     #[inline]
     pub fn set(&mut self, x: usize, y: usize, rgb: [f32; 3]) {
+        self.detail = None;
         for (c, v) in rgb.into_iter().enumerate() {
             let o = self.offset(x, y, c);
             self.data[o] = T::from_f32(v);
@@ -154,6 +177,7 @@ impl<T: Sample> Image<T> {
 
     /// Fills every sample with `v`.
     pub fn fill(&mut self, v: T) {
+        self.detail = None;
         self.data.fill(v);
     }
 
@@ -165,6 +189,7 @@ impl<T: Sample> Image<T> {
                 found: (src.width, src.height),
             });
         }
+        self.detail = None;
         if src.layout == self.layout {
             for (d, s) in self.data.iter_mut().zip(&src.data) {
                 *d = T::from_f32(s.to_f32());
@@ -213,6 +238,7 @@ impl<T: Sample> Clone for Image<T> {
             None => Image::new(self.width, self.height, self.layout),
         };
         out.data.copy_from_slice(&self.data);
+        out.detail = self.detail.clone();
         out
     }
 }
@@ -358,6 +384,7 @@ impl<T: Sample> BufferPool<T> {
             layout,
             data,
             pool: Some(self.inner.clone()),
+            detail: None,
         }
     }
 

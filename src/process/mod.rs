@@ -14,6 +14,7 @@ pub mod plan;
 pub mod processor;
 pub mod progress;
 pub mod track;
+mod ycc_stage;
 
 pub use config::{
     Assembly, BasisCfg, DemuxCfg, DeviceSpec, EnvCfg, FitCfg, FormCfg, GapCfg, GapsCfg, OutputCfg,
@@ -23,6 +24,7 @@ pub use config::{
 pub use plan::{CaptureBasis, RunPlan, Schedule};
 pub use processor::{FrameHook, LiveControls, RelumeProcessor, StepReport};
 pub use track::{weight_track, TrackPoint, WeightTrack};
+pub use ycc_stage::build_and_run_rgb;
 
 use anyhow::{Context, Result};
 use relume_pipeline::run::{RunSummary, StopFlag};

@@ -112,6 +112,19 @@ fn interleaved_to_planar(p: &crate::relight::PhotoData, plane: usize) -> Vec<hal
 }
 
 impl StepProcessor for RelumeProcessor {
+    // The 4:2:0 detail-form path (issue 15) lives in `ycc_stage.rs`.
+    fn ycc420_support(&self) -> Result<(), String> {
+        self.ycc420_support_impl()
+    }
+    fn process_ycc420(
+        &self,
+        set: &BasisSet,
+        enc: &relume_pipeline::sink::Encode8,
+        out: &mut Vec<u8>,
+    ) -> Result<relume_pipeline::run::Ycc420Step, BoxError> {
+        self.process_ycc420_impl(set, enc, out)
+    }
+
     fn process(&self, set: &BasisSet, out: &mut Image<f32>) -> Result<StepOutput, BoxError> {
         while self
             .controls

@@ -18,8 +18,8 @@ use half::f16;
 use rayon::prelude::*;
 use relume_pipeline::sink::{encode_420_band, Encode8};
 
-/// BT.709 luma weights of linear RGB.
-pub const LUMA: [f32; 3] = [0.2126, 0.7152, 0.0722];
+/// BT.709 luma weights of linear RGB (the runtime's, which converts the frames).
+pub use relume_pipeline::image::LUMA;
 
 /// Chroma rows per band of the fused relight-and-encode (16 luma rows).
 const BAND: usize = 8;
@@ -37,47 +37,19 @@ pub struct DetailPhoto {
 }
 
 /// Converts a planar f16 RGB photograph (`RRR…GGG…BBB…`, `w·h` each; `w`, `h` even) into `out`,
-/// reusing its buffers. Parallel over row pairs.
+/// reusing its buffers. Parallel over row pairs (the runtime's conversion,
+/// [`relume_pipeline::image::detail_form_into`], which `relume process` runs once per arriving
+/// frame).
 ///
 /// # Panics
 /// If `w` or `h` is odd or `planar` is not `3·w·h` samples.
 pub fn to_detail_form(planar: &[f16], w: usize, h: usize, out: &mut DetailPhoto) {
     assert!(w % 2 == 0 && h % 2 == 0, "the detail form needs even sizes");
-    assert_eq!(planar.len(), 3 * w * h);
-    let (cw, ch) = (w / 2, h / 2);
     out.width = w;
     out.height = h;
     out.luma.resize(w * h, f16::ZERO);
-    out.low.resize(3 * cw * ch, f16::ZERO);
-    let n = w * h;
-    let (r, g, b) = (&planar[..n], &planar[n..2 * n], &planar[2 * n..]);
-    let (lr, rest) = out.low.split_at_mut(cw * ch);
-    let (lg, lb) = rest.split_at_mut(cw * ch);
-    out.luma
-        .par_chunks_mut(2 * w)
-        .zip(lr.par_chunks_mut(cw))
-        .zip(lg.par_chunks_mut(cw))
-        .zip(lb.par_chunks_mut(cw))
-        .enumerate()
-        .for_each(|(pair, (((y, lr), lg), lb))| {
-            let o = 2 * pair * w;
-            for (i, yv) in y.iter_mut().enumerate() {
-                let p = o + i;
-                let v = LUMA[0] * r[p].to_f32() + LUMA[1] * g[p].to_f32() + LUMA[2] * b[p].to_f32();
-                *yv = f16::from_f32(v);
-            }
-            for cx in 0..cw {
-                let m = |c: &[f16]| {
-                    0.25 * (c[o + 2 * cx].to_f32()
-                        + c[o + 2 * cx + 1].to_f32()
-                        + c[o + w + 2 * cx].to_f32()
-                        + c[o + w + 2 * cx + 1].to_f32())
-                };
-                lr[cx] = f16::from_f32(m(r));
-                lg[cx] = f16::from_f32(m(g));
-                lb[cx] = f16::from_f32(m(b));
-            }
-        });
+    out.low.resize(3 * (w / 2) * (h / 2), f16::ZERO);
+    relume_pipeline::image::detail_form_into(planar, w, h, &mut out.luma, &mut out.low);
 }
 
 /// Relights photographs in the detail form with RGB coefficients and encodes the result as a
@@ -92,14 +64,36 @@ pub fn relight_encode_420(
     enc: &Encode8,
     out: &mut Vec<u8>,
 ) {
-    assert_eq!(photos.len(), coefs.len());
     let Some(first) = photos.first() else {
         out.clear();
         return;
     };
     let (w, h) = (first.width, first.height);
     assert!(photos.iter().all(|p| p.width == w && p.height == h));
+    let luma: Vec<&[f16]> = photos.iter().map(|p| p.luma.as_slice()).collect();
+    let low: Vec<&[f16]> = photos.iter().map(|p| p.low.as_slice()).collect();
+    relight_encode_420_views(w, h, &luma, &low, coefs, enc, out);
+}
+
+/// [`relight_encode_420`] on views of the forms: photograph `k`'s luma `luma[k]` (`w·h`) and
+/// block means `low[k]` (`3·w/2·h/2`), e.g. the runtime's per-frame
+/// [`relume_pipeline::image::DetailForm`]s.
+///
+/// # Panics
+/// If a view's length or the coefficient count does not match.
+pub fn relight_encode_420_views(
+    w: usize,
+    h: usize,
+    luma: &[&[f16]],
+    low: &[&[f16]],
+    coefs: &[[f32; 3]],
+    enc: &Encode8,
+    out: &mut Vec<u8>,
+) {
+    assert!(luma.len() == coefs.len() && low.len() == coefs.len());
     let (cw, ch) = (w / 2, h / 2);
+    assert!(luma.iter().all(|l| l.len() == w * h));
+    assert!(low.iter().all(|l| l.len() == 3 * cw * ch));
     out.resize(w * h + 2 * cw * ch, 0);
     let zero: Pattern = [0.0; PATTERN];
     let e: Vec<Pattern> = coefs
@@ -109,8 +103,6 @@ pub fn relight_encode_420(
     let per_ch: Vec<Vec<Pattern>> = (0..3)
         .map(|k| coefs.iter().map(|c| [c[k]; PATTERN]).collect())
         .collect();
-    let luma: Vec<&[f16]> = photos.iter().map(|p| p.luma.as_slice()).collect();
-    let low: Vec<&[f16]> = photos.iter().map(|p| p.low.as_slice()).collect();
     let (yp, rest) = out.split_at_mut(w * h);
     let (cbp, crp) = rest.split_at_mut(cw * ch);
     yp.par_chunks_mut(2 * BAND * w)
@@ -122,12 +114,12 @@ pub fn relight_encode_420(
             |(detail, lows), (band, ((y, cb), cr))| {
                 let rows = cb.len() / cw;
                 let detail = &mut detail[..2 * rows * w];
-                f16::span(detail, &luma, 2 * band * BAND * w, &e, &zero);
+                f16::span(detail, luma, 2 * band * BAND * w, &e, &zero);
                 let (l0, rest) = lows.split_at_mut(BAND * cw);
                 let (l1, l2) = rest.split_at_mut(BAND * cw);
                 for (k, l) in [l0, l1, l2].into_iter().enumerate() {
                     let start = k * cw * ch + band * BAND * cw;
-                    f16::span(&mut l[..rows * cw], &low, start, &per_ch[k], &zero);
+                    f16::span(&mut l[..rows * cw], low, start, &per_ch[k], &zero);
                 }
                 let n = rows * cw;
                 encode_420_band(

@@ -37,13 +37,15 @@ mod sink_stage;
 mod source_stage;
 mod summary;
 mod worker;
+mod ycc;
 
 pub use config::{RunConfig, RunConfigError, RunMode, StopFlag};
 pub use summary::{AccountingError, FrameDrops, RunSummary, StepSkips};
+pub use ycc::Ycc420Summary;
 
 use crate::demux::{BasisSet, DemuxConfig, DemuxConfigError, Demuxer};
 use crate::image::Image;
-use crate::sink::{AttrValue, Sink, SinkError};
+use crate::sink::{AttrValue, Encode8, Sink, SinkError};
 use crate::source::{BoxError, Source, SourceError, SourceInfo};
 use shared::Shared;
 use sink_stage::Failure;
@@ -60,6 +62,33 @@ pub trait StepProcessor: Send + Sync {
     /// Writes the relit image into `out` (its previous contents are unspecified: write every
     /// sample) and returns per-frame attributes for the sink.
     fn process(&self, set: &BasisSet, out: &mut Image<f32>) -> Result<StepOutput, BoxError>;
+    /// Whether this processor can relight steps from the frames' 4:2:0 detail forms straight to
+    /// 8-bit planes ([`StepProcessor::process_ycc420`]); `Err(reason)` (logged) when it cannot.
+    /// Asked once, before the run. Default: it cannot.
+    fn ycc420_support(&self) -> Result<(), String> {
+        Err("the step processor relights RGB only".into())
+    }
+    /// Relights `set` from its frames' detail forms ([`Image::detail`]) and encodes the result
+    /// with `enc` as full-range BT.709 Y'CbCr 4:2:0 planes into `out` (resized to fit), or
+    /// declines this step (the run then calls [`StepProcessor::process`]).
+    fn process_ycc420(
+        &self,
+        set: &BasisSet,
+        enc: &Encode8,
+        out: &mut Vec<u8>,
+    ) -> Result<Ycc420Step, BoxError> {
+        let _ = (set, enc, out);
+        Ok(Ycc420Step::NeedsRgb("not supported".into()))
+    }
+}
+
+/// What [`StepProcessor::process_ycc420`] did with a step.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Ycc420Step {
+    /// The planes are written.
+    Encoded(StepOutput),
+    /// This step needs the RGB path; why.
+    NeedsRgb(String),
 }
 
 /// What a processor returns besides the image.
@@ -147,7 +176,15 @@ pub fn run(
             "run: resuming, skipping steps already written"
         );
     }
-    let (sh, tx, results) = Shared::new(&config, processor, out_size, completed, period);
+    let ycc = ycc::decide(
+        &source.info(),
+        out_size,
+        sink.as_ref(),
+        processor.as_ref(),
+        config.queue_capacity,
+    );
+    let ycc_off = ycc.as_ref().err().cloned();
+    let (sh, tx, results) = Shared::new(&config, processor, out_size, completed, period, ycc.ok());
     config.metrics.attach(sh.metrics.clone(), config.workers);
     let (src, disp, workers, mut snk) = std::thread::scope(|scope| {
         let sh = &sh;
@@ -200,11 +237,15 @@ pub fn run(
         workers,
         sink: &snk,
     };
-    let summary = summary::assemble(
+    let mut summary = summary::assemble(
         tallies,
         sh.metrics.summary(config.workers),
         sh.out_pool.stats(),
     );
+    summary.ycc420.off_reason = ycc_off;
+    summary.ycc420.steps_rgb = sh.ycc.as_ref().map_or(0, |y| {
+        y.rgb_steps.load(std::sync::atomic::Ordering::Relaxed)
+    });
     conclude(summary, src.error, snk.failure)
 }
 

@@ -9,7 +9,7 @@
 use super::{RunConfig, StepOutput, StepProcessor, StopFlag};
 use crate::demux::{BasisSet, SkipReason};
 use crate::frame::FrameMeta;
-use crate::image::{BufferPool, Frame, Image, Layout};
+use crate::image::{BufferPool, Frame, Image, Layout, PooledVec};
 use crate::metrics::Metrics;
 use crate::source::BoxError;
 use crossbeam_channel::{bounded, Receiver, Sender};
@@ -50,7 +50,7 @@ pub(super) enum Outcome {
         timestamp: f64,
         fresh: u32,
         entered: Instant,
-        image: Image<f32>,
+        image: Relit,
         output: StepOutput,
     },
     Skip {
@@ -61,6 +61,12 @@ pub(super) enum Outcome {
         fresh: u32,
         error: BoxError,
     },
+}
+
+/// A finished step's frame: linear RGB, or 4:2:0 planes already encoded (the detail-form path).
+pub(super) enum Relit {
+    Rgb(Image<f32>),
+    Ycc420(PooledVec<u8>),
 }
 
 /// One message to the sink stage: every step number arrives exactly once.
@@ -95,6 +101,8 @@ pub(super) struct Shared {
     pub out_layout: Layout,
     /// Schedule period in frames (sizes the entry-time table).
     pub period: usize,
+    /// The 4:2:0 detail-form path, when the run takes it.
+    pub ycc: Option<super::ycc::YccPath>,
 }
 
 /// The sending ends, handed to the stages that own them.
@@ -112,6 +120,7 @@ impl Shared {
         out_size: (usize, usize),
         completed: BTreeSet<u64>,
         period: usize,
+        ycc: Option<super::ycc::YccPath>,
     ) -> (Self, Senders, Receiver<Msg>) {
         let cap = config.queue_capacity;
         // At most `window` steps are dispatched and not yet through the sink: this bounds the
@@ -139,6 +148,7 @@ impl Shared {
             out_size,
             out_layout: config.output_layout,
             period,
+            ycc,
         };
         let senders = Senders {
             frames: frames_tx,

@@ -5,10 +5,10 @@
 //! writes nothing more and counts the remaining steps as stopped.
 
 use super::reorder::Reorder;
-use super::shared::{Msg, Outcome, Shared, SkipKind};
+use super::shared::{Msg, Outcome, Relit, Shared, SkipKind};
 use super::summary::StepSkips;
 use crate::demux::SkipReason;
-use crate::sink::{OutputFrame, Sink, SinkError};
+use crate::sink::{EncodedFrame, OutputFrame, Sink, SinkError};
 use crate::source::BoxError;
 use crossbeam_channel::Receiver;
 use std::time::Instant;
@@ -37,6 +37,14 @@ pub(super) struct SinkTally {
     /// Fresh frames of steps dropped at a stop or after a failure.
     pub stopped_fresh: u64,
     pub failure: Option<Failure>,
+    /// Of `written`, frames that came as 4:2:0 planes (the detail-form path).
+    pub written_ycc420: u64,
+}
+
+/// A frame for the sink, in the form its step was relit in.
+enum Written<'a> {
+    Rgb(OutputFrame<'a>),
+    Ycc420(EncodedFrame<'a>),
 }
 
 struct SinkStage<'a> {
@@ -129,16 +137,29 @@ impl SinkStage<'_> {
                 if self.tally.failure.is_some() {
                     self.count_stopped(fresh);
                 } else {
-                    let frame = OutputFrame {
-                        step,
-                        sequence: self.tally.written,
-                        timestamp,
-                        image: &image,
-                        attributes: &output.attributes,
+                    let sequence = self.tally.written;
+                    let attributes = &output.attributes;
+                    let frame = match &image {
+                        Relit::Rgb(image) => Written::Rgb(OutputFrame {
+                            step,
+                            sequence,
+                            timestamp,
+                            image,
+                            attributes,
+                        }),
+                        Relit::Ycc420(planes) => Written::Ycc420(EncodedFrame {
+                            step,
+                            sequence,
+                            timestamp,
+                            width: self.sh.out_size.0,
+                            height: self.sh.out_size.1,
+                            planes,
+                            attributes,
+                        }),
                     };
                     self.write(&frame, fresh, entered);
                 }
-                // `image` returns to the pool here.
+                // `image` (or the planes) returns to its pool here.
             }
             Outcome::Skip { fresh, kind } => self.skip(fresh, kind),
             Outcome::Failed { fresh, error } => {
@@ -155,9 +176,15 @@ impl SinkStage<'_> {
         }
     }
 
-    fn write(&mut self, frame: &OutputFrame<'_>, fresh: u32, entered: Instant) {
+    fn write(&mut self, frame: &Written<'_>, fresh: u32, entered: Instant) {
         let t = Instant::now();
-        let r = self.sink.write(frame);
+        let (r, step) = match frame {
+            Written::Rgb(f) => (self.sink.write(f), f.step),
+            Written::Ycc420(f) => {
+                self.tally.written_ycc420 += 1;
+                (self.sink.write_ycc420(f), f.step)
+            }
+        };
         self.sh.metrics.sink.record(t.elapsed());
         match r {
             Ok(()) => {
@@ -166,13 +193,13 @@ impl SinkStage<'_> {
                 self.tally.used_fresh += u64::from(fresh);
             }
             Err(e) => {
-                warn!(step = frame.step, error = %e, "sink failed; stopping");
+                if matches!(frame, Written::Ycc420(_)) {
+                    self.tally.written_ycc420 -= 1;
+                }
+                warn!(step, error = %e, "sink failed; stopping");
                 self.sh.halt();
                 self.count_stopped(fresh);
-                self.tally.failure = Some(Failure::Sink {
-                    step: frame.step,
-                    error: e,
-                });
+                self.tally.failure = Some(Failure::Sink { step, error: e });
             }
         }
     }

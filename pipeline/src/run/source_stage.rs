@@ -1,7 +1,8 @@
 //! The source stage: reads frames until the end of the stream, a stop or a source error, stamps
 //! each with the time it entered the run, and queues it for the dispatch stage (live: dropping the
 //! oldest queued frame when the queue is full). It counts every frame it read and every frame it
-//! dropped in its own [`SourceTally`], returned when the thread ends.
+//! dropped in its own [`SourceTally`], returned when the thread ends. When the run takes the 4:2:0
+//! detail-form path it converts each frame to that form here, once, before queueing it.
 
 use super::queue::{send_or_drop_oldest, Disconnected};
 use super::shared::{Arrival, Shared};
@@ -23,6 +24,9 @@ pub(super) struct SourceTally {
     pub reached_end: bool,
     /// The source's failure, if any.
     pub error: Option<SourceError>,
+    /// Frames converted to the 4:2:0 detail form, and the time that took.
+    pub converted: u64,
+    pub convert_time: std::time::Duration,
 }
 
 /// Runs the source stage; `frames` closes when this returns.
@@ -42,8 +46,13 @@ pub(super) fn source_stage(
         let next = source.next_frame();
         sh.metrics.source.record(t.elapsed());
         match next {
-            Ok(Some((meta, frame))) => {
+            Ok(Some((meta, mut frame))) => {
                 tally.input += 1;
+                // Once per frame, however many steps use it (issue 15).
+                if let Some(dt) = sh.ycc.as_ref().and_then(|y| y.convert(&mut frame)) {
+                    tally.converted += 1;
+                    tally.convert_time += dt;
+                }
                 let item = Arrival {
                     meta,
                     frame,

@@ -92,6 +92,8 @@ pub struct RunSummary {
     pub metrics: MetricsSummary,
     /// Output-buffer pool counters.
     pub output_pool: PoolStats,
+    /// What the 4:2:0 detail-form path did (issue 15).
+    pub ycc420: super::Ycc420Summary,
 }
 
 /// The balance equations did not hold (a bug in the runtime).
@@ -199,6 +201,15 @@ impl std::fmt::Display for RunSummary {
                 ""
             }
         )?;
+        let y = &self.ycc420;
+        if y.enabled {
+            writeln!(
+                f,
+                "4:2:0 detail form: {} frames converted ({:.1} ms each), {} steps encoded from \
+                 it, {} on the RGB path",
+                y.frames_converted, y.convert_mean_ms, y.steps_encoded, y.steps_rgb
+            )?;
+        }
         write!(f, "{}", self.metrics)
     }
 }
@@ -243,6 +254,18 @@ pub(super) fn assemble(t: Tallies<'_>, metrics: MetricsSummary, pool: PoolStats)
         demux: ds,
         metrics,
         output_pool: pool,
+        ycc420: super::Ycc420Summary {
+            enabled: src.converted > 0 || snk.written_ycc420 > 0,
+            off_reason: None,
+            frames_converted: src.converted,
+            convert_mean_ms: if src.converted == 0 {
+                0.0
+            } else {
+                src.convert_time.as_secs_f64() * 1e3 / src.converted as f64
+            },
+            steps_encoded: snk.written_ycc420,
+            steps_rgb: 0,
+        },
     }
 }
 

@@ -68,6 +68,27 @@ pub struct OutputFrame<'a> {
     pub attributes: &'a [(String, AttrValue)],
 }
 
+/// One relit frame already encoded as full-range BT.709 Y'CbCr 4:2:0 (the Y4M sink's `C420jpeg`
+/// planes: Y' `width·height`, then Cb and Cr, each `width/2·height/2`) after the display transform
+/// the sink named in [`Sink::takes_ycc420`]: what the fused relight-and-encode of the 4:2:0 detail
+/// form hands a sink (issue 15).
+#[derive(Debug, Clone, Copy)]
+pub struct EncodedFrame<'a> {
+    /// Time step number.
+    pub step: u64,
+    /// Output frame number: frames written before this one in this run.
+    pub sequence: u64,
+    /// Time of the step, seconds.
+    pub timestamp: f64,
+    /// Frame size (even).
+    pub width: usize,
+    pub height: usize,
+    /// The planes.
+    pub planes: &'a [u8],
+    /// Named attributes for this frame.
+    pub attributes: &'a [(String, AttrValue)],
+}
+
 /// Sink errors; each names the file or device, and the step where it applies.
 #[derive(Debug, thiserror::Error)]
 #[non_exhaustive]
@@ -152,6 +173,20 @@ pub trait Sink: Send {
     fn completed_steps(&self) -> BTreeSet<u64> {
         BTreeSet::new()
     }
+    /// The display transform, if this sink writes full-range BT.709 Y'CbCr 4:2:0 and also takes
+    /// frames already encoded so ([`Sink::write_ycc420`]); asked once, before the run starts.
+    /// A sink that wraps another must forward this only if it forwards `write_ycc420` too.
+    fn takes_ycc420(&self) -> Option<Display8> {
+        None
+    }
+    /// Writes one frame already encoded as 4:2:0 planes (only called when
+    /// [`Sink::takes_ycc420`] said so).
+    fn write_ycc420(&mut self, frame: &EncodedFrame<'_>) -> Result<(), SinkError> {
+        Err(SinkError::Other {
+            step: frame.step,
+            message: "this sink does not take 4:2:0 planes".into(),
+        })
+    }
 }
 
 impl<S: Sink + ?Sized> Sink for Box<S> {
@@ -163,6 +198,12 @@ impl<S: Sink + ?Sized> Sink for Box<S> {
     }
     fn completed_steps(&self) -> BTreeSet<u64> {
         (**self).completed_steps()
+    }
+    fn takes_ycc420(&self) -> Option<Display8> {
+        (**self).takes_ycc420()
+    }
+    fn write_ycc420(&mut self, frame: &EncodedFrame<'_>) -> Result<(), SinkError> {
+        (**self).write_ycc420(frame)
     }
 }
 

@@ -1,7 +1,7 @@
 //! The YUV4MPEG2 sink: full-range BT.709 Y'CbCr (4:4:4 or 4:2:0) to a file or stdout, after the
 //! display transform (one row-parallel pass, `ycbcr.rs`), flushed per frame so a write error is reported at the frame it hits.
 
-use super::{check_fps, Display8, Encode8, OutputFrame, Sink, SinkError};
+use super::{check_fps, Display8, Encode8, EncodedFrame, OutputFrame, Sink, SinkError};
 use crate::image::Image;
 use serde::Serialize;
 use std::io::{self, Write};
@@ -80,13 +80,9 @@ impl Y4mSink {
     }
 }
 
-impl Sink for Y4mSink {
-    fn write(&mut self, f: &OutputFrame<'_>) -> Result<(), SinkError> {
-        let (w, h) = (f.image.width(), f.image.height());
-        let io_err = |path: &Path| {
-            let path = path.to_path_buf();
-            move |source| SinkError::Io { path, source }
-        };
+impl Y4mSink {
+    /// Writes the stream header at the first frame; refuses a frame of another size.
+    fn start(&mut self, step: u64, w: usize, h: usize) -> Result<(), SinkError> {
         match self.size {
             None => {
                 if self.chroma == Y4mChroma::C420Jpeg && (w % 2 == 1 || h % 2 == 1) {
@@ -105,27 +101,62 @@ impl Sink for Y4mSink {
                     self.out,
                     "YUV4MPEG2 W{w} H{h} F{num}:{den} Ip A1:1 {c} XCOLORRANGE=FULL"
                 )
-                .map_err(io_err(&self.path))?;
-                self.size = Some((w, h));
-            }
-            Some(s) if s != (w, h) => {
-                return Err(SinkError::SizeChanged {
+                .map_err(|source| SinkError::Io {
                     path: self.path.clone(),
-                    step: f.step,
-                    expected: s,
-                    found: (w, h),
-                })
+                    source,
+                })?;
+                self.size = Some((w, h));
+                Ok(())
             }
-            Some(_) => {}
+            Some(s) if s != (w, h) => Err(SinkError::SizeChanged {
+                path: self.path.clone(),
+                step,
+                expected: s,
+                found: (w, h),
+            }),
+            Some(_) => Ok(()),
         }
+    }
+
+    /// One `FRAME` with its planes, flushed: a write error (a full disk, a closed pipe) is
+    /// reported at the frame it hits, and a frame counted as written has left the buffer.
+    fn put_frame(out: &mut dyn Write, path: &Path, planes: &[u8]) -> Result<(), SinkError> {
+        out.write_all(b"FRAME\n")
+            .and_then(|_| out.write_all(planes))
+            .and_then(|_| out.flush())
+            .map_err(|source| SinkError::Io {
+                path: path.to_path_buf(),
+                source,
+            })
+    }
+}
+
+impl Sink for Y4mSink {
+    fn write(&mut self, f: &OutputFrame<'_>) -> Result<(), SinkError> {
+        self.start(f.step, f.image.width(), f.image.height())?;
         to_ycbcr_planes(&self.display, f.image, self.chroma, &mut self.planes);
-        // Flushed per frame: a write error (a full disk, a closed pipe) is reported at the frame it
-        // hits, and a frame counted as written has left the buffer.
-        self.out
-            .write_all(b"FRAME\n")
-            .and_then(|_| self.out.write_all(&self.planes))
-            .and_then(|_| self.out.flush())
-            .map_err(io_err(&self.path))
+        Self::put_frame(self.out.as_mut(), &self.path, &self.planes)
+    }
+
+    fn takes_ycc420(&self) -> Option<Display8> {
+        (self.chroma == Y4mChroma::C420Jpeg).then(|| self.display.display())
+    }
+
+    fn write_ycc420(&mut self, f: &EncodedFrame<'_>) -> Result<(), SinkError> {
+        let (w, h) = (f.width, f.height);
+        if self.chroma != Y4mChroma::C420Jpeg || f.planes.len() != w * h + 2 * (w / 2) * (h / 2) {
+            return Err(SinkError::Other {
+                step: f.step,
+                message: format!(
+                    "{}: 4:2:0 planes of {} bytes for {w}x{h} into a {:?} stream",
+                    self.path.display(),
+                    f.planes.len(),
+                    self.chroma
+                ),
+            });
+        }
+        self.start(f.step, w, h)?;
+        Self::put_frame(self.out.as_mut(), &self.path, f.planes)
     }
 
     fn finish(&mut self) -> Result<(), SinkError> {

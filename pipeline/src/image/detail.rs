@@ -1,0 +1,241 @@
+//! The 4:2:0 *detail form* of a frame (issue 15) and the recycled sample vectors it lives in.
+//!
+//! A planar RGB frame of even size becomes linear BT.709 luma at full resolution plus the linear
+//! R, G, B means of each 2×2 block (1.75 planes instead of 3), converted once when the frame
+//! arrives ([`DetailForm::convert`]) and attached to the frame ([`super::Image::detail`]) for
+//! every step that uses it. This is an image format only: the relight of the form (which needs
+//! the per-photograph coefficients) is the `relume` crate's (`relight::ycc`).
+//!
+//! [`VecPool`] recycles the form's sample vectors, and the 8-bit planes a fused relight-and-encode
+//! writes, so steady streaming does not allocate per frame.
+
+use half::f16;
+use half::slice::HalfFloatSliceExt;
+use rayon::prelude::*;
+use std::sync::{Arc, Mutex};
+
+/// BT.709 luma weights of linear RGB.
+pub const LUMA: [f32; 3] = [0.2126, 0.7152, 0.0722];
+
+/// A pool of sample vectors of any length, shared by cloning. A [`PooledVec`] goes back to it
+/// on drop.
+pub struct VecPool<T> {
+    inner: Arc<VecPoolInner<T>>,
+}
+
+struct VecPoolInner<T> {
+    free: Mutex<Vec<Vec<T>>>,
+    max_free: usize,
+}
+
+impl<T> Clone for VecPool<T> {
+    fn clone(&self) -> Self {
+        Self {
+            inner: self.inner.clone(),
+        }
+    }
+}
+
+impl<T: Copy + Default + Send + 'static> VecPool<T> {
+    /// A pool that keeps at most `max_free` idle vectors.
+    #[must_use]
+    pub fn new(max_free: usize) -> Self {
+        Self {
+            inner: Arc::new(VecPoolInner {
+                free: Mutex::new(Vec::new()),
+                max_free,
+            }),
+        }
+    }
+
+    /// A vector of `len` samples (contents unspecified: a recycled vector keeps its old samples).
+    #[must_use]
+    pub fn take(&self, len: usize) -> PooledVec<T> {
+        let reused = {
+            let mut f = self.inner.free.lock().unwrap_or_else(|e| e.into_inner());
+            f.iter()
+                .position(|v| v.capacity() >= len)
+                .map(|i| f.swap_remove(i))
+        };
+        let mut data = reused.unwrap_or_default();
+        data.resize(len, T::default());
+        PooledVec {
+            data,
+            pool: Some(self.inner.clone()),
+        }
+    }
+}
+
+/// A sample vector that returns to its [`VecPool`] on drop.
+pub struct PooledVec<T> {
+    data: Vec<T>,
+    pool: Option<Arc<VecPoolInner<T>>>,
+}
+
+impl<T> std::ops::Deref for PooledVec<T> {
+    type Target = Vec<T>;
+    fn deref(&self) -> &Vec<T> {
+        &self.data
+    }
+}
+
+impl<T> std::ops::DerefMut for PooledVec<T> {
+    fn deref_mut(&mut self) -> &mut Vec<T> {
+        &mut self.data
+    }
+}
+
+impl<T> Drop for PooledVec<T> {
+    fn drop(&mut self) {
+        if let Some(p) = self.pool.take() {
+            let mut f = p.free.lock().unwrap_or_else(|e| e.into_inner());
+            if f.len() < p.max_free {
+                f.push(std::mem::take(&mut self.data));
+            }
+        }
+    }
+}
+
+impl<T: Clone> Clone for PooledVec<T> {
+    /// A copy that belongs to no pool.
+    fn clone(&self) -> Self {
+        Self {
+            data: self.data.clone(),
+            pool: None,
+        }
+    }
+}
+
+impl<T: std::fmt::Debug> std::fmt::Debug for PooledVec<T> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("PooledVec")
+            .field("len", &self.data.len())
+            .finish_non_exhaustive()
+    }
+}
+
+/// One frame in the detail form.
+#[derive(Clone, Debug)]
+pub struct DetailForm {
+    /// Width and height (even).
+    pub width: usize,
+    pub height: usize,
+    /// Linear luma, `width·height`.
+    pub luma: PooledVec<f16>,
+    /// Block means: R plane, G plane, B plane, each `width/2 · height/2`.
+    pub low: PooledVec<f16>,
+}
+
+impl DetailForm {
+    /// The detail form of a planar frame (`RRR…GGG…BBB…`), its vectors from `pool`; `None` for a
+    /// frame that is not planar or has an odd side.
+    #[must_use]
+    pub fn convert(frame: &super::Frame, pool: &VecPool<f16>) -> Option<Self> {
+        let (w, h) = (frame.width(), frame.height());
+        if frame.layout() != super::Layout::Planar || w % 2 == 1 || h % 2 == 1 || w == 0 {
+            return None;
+        }
+        let mut luma = pool.take(w * h);
+        let mut low = pool.take(3 * (w / 2) * (h / 2));
+        detail_form_into(frame.data(), w, h, &mut luma, &mut low);
+        Some(Self {
+            width: w,
+            height: h,
+            luma,
+            low,
+        })
+    }
+
+    /// Bytes the form holds (what a relight of it reads per photograph).
+    #[must_use]
+    pub fn bytes(&self) -> usize {
+        2 * (self.luma.len() + self.low.len())
+    }
+}
+
+/// Converts planar f16 RGB (`3·w·h`; `w`, `h` even) into linear luma `luma` (`w·h`) and the 2×2
+/// block means `low` (R, G, B planes of `w/2·h/2`). Parallel over row pairs; the f16 ↔ f32
+/// conversions go through `half`'s slice conversions (F16C where the CPU has it).
+///
+/// # Panics
+/// If the lengths do not match the sizes.
+pub fn detail_form_into(planar: &[f16], w: usize, h: usize, luma: &mut [f16], low: &mut [f16]) {
+    assert!(w % 2 == 0 && h % 2 == 0, "the detail form needs even sizes");
+    let (n, cw, ch) = (w * h, w / 2, h / 2);
+    assert_eq!(planar.len(), 3 * n);
+    assert_eq!(luma.len(), n);
+    assert_eq!(low.len(), 3 * cw * ch);
+    let (r, g, b) = (&planar[..n], &planar[n..2 * n], &planar[2 * n..]);
+    let (lr, rest) = low.split_at_mut(cw * ch);
+    let (lg, lb) = rest.split_at_mut(cw * ch);
+    luma.par_chunks_mut(2 * w)
+        .zip(lr.par_chunks_mut(cw))
+        .zip(lg.par_chunks_mut(cw))
+        .zip(lb.par_chunks_mut(cw))
+        .enumerate()
+        .for_each_init(
+            || (vec![0.0f32; 6 * w], vec![0.0f32; 2 * w]),
+            |(rgb, out), (pair, (((y, lr), lg), lb))| {
+                let o = 2 * pair * w;
+                let (fr, rest) = rgb.split_at_mut(2 * w);
+                let (fg, fb) = rest.split_at_mut(2 * w);
+                r[o..o + 2 * w].convert_to_f32_slice(fr);
+                g[o..o + 2 * w].convert_to_f32_slice(fg);
+                b[o..o + 2 * w].convert_to_f32_slice(fb);
+                for (((v, &r), &g), &b) in out.iter_mut().zip(&*fr).zip(&*fg).zip(&*fb) {
+                    *v = LUMA[0] * r + LUMA[1] * g + LUMA[2] * b;
+                }
+                y.convert_from_f32_slice(out);
+                for (plane, dst) in [(&*fr, lr), (&*fg, lg), (&*fb, lb)] {
+                    let (top, bottom) = plane.split_at(w);
+                    for (cx, m) in out[..cw].iter_mut().enumerate() {
+                        *m = 0.25
+                            * (top[2 * cx] + top[2 * cx + 1] + bottom[2 * cx] + bottom[2 * cx + 1]);
+                    }
+                    dst.convert_from_f32_slice(&out[..cw]);
+                }
+            },
+        );
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::image::{Image, Layout};
+
+    #[test]
+    fn detail_form_is_the_luma_and_the_block_means() {
+        let (w, h) = (6, 4);
+        let mut f: Image<f16> = Image::new(w, h, Layout::Planar);
+        for y in 0..h {
+            for x in 0..w {
+                f.set(
+                    x,
+                    y,
+                    [x as f32 * 0.25, y as f32 * 0.5, 0.125 * (x + y) as f32],
+                );
+            }
+        }
+        let pool = VecPool::new(4);
+        let d = DetailForm::convert(&f, &pool).unwrap();
+        for y in 0..h {
+            for x in 0..w {
+                let [r, g, b] = f.get(x, y);
+                let want = f16::from_f32(LUMA[0] * r + LUMA[1] * g + LUMA[2] * b);
+                assert_eq!(d.luma[y * w + x], want);
+            }
+        }
+        // Block (1, 1): x 2..4, y 2..4. Means of exact binary fractions are exact in f16.
+        let i = w / 2 + 1;
+        assert_eq!(d.low[i].to_f32(), 0.625);
+        assert_eq!(d.low[6 + i].to_f32(), 1.25);
+        assert_eq!(d.low[12 + i].to_f32(), 0.125 * 5.0);
+        let odd: Image<f16> = Image::new(5, 4, Layout::Planar);
+        assert!(DetailForm::convert(&odd, &pool).is_none());
+        // Dropped, the vectors go back to the pool and are handed out again.
+        let p = d.luma.as_ptr();
+        drop(d);
+        let again = DetailForm::convert(&f, &pool).unwrap();
+        assert!(again.luma.as_ptr() == p || again.low.as_ptr() == p);
+    }
+}

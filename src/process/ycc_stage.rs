@@ -1,0 +1,164 @@
+//! The relight stage on the 4:2:0 detail-form path (issue 15): for a sink that writes Y'CbCr
+//! 4:2:0 (Y4M `C420jpeg`), the runtime converts every arriving frame once to its detail form
+//! (full-resolution linear luma + 2×2 block means, `relume_pipeline::image::DetailForm`), and this
+//! stage relights a step from those forms fused with the display transform and the 8-bit encode
+//! (`relight::ycc::relight_encode_420_views`, 16-row bands, no full-frame f32 image).
+//!
+//! The step's fit, edits and attributes are the RGB stage's (`processor.rs`). A step declines the
+//! path (and the runtime relights it in RGB, counted in the summary) when width edits are in force
+//! (they replace photographs with per-pixel RGB work) or a frame hook (the control server's
+//! preview) wants the RGB frame. Its error against the RGB path is the detail form's, stated in
+//! the report's throughput section and bounded in `tests/issue_15_ycc_process.rs`.
+//!
+//! [`build_and_run_rgb`] runs a run file on the RGB path whatever its sink, the same-run baseline
+//! of `benches/pipeline_e2e.rs` and the reference of the end-to-end test.
+
+use super::{RelumeProcessor, RunOutcome, StepReport};
+use crate::relight::ycc::relight_encode_420_views;
+use anyhow::Result;
+use relume_pipeline::demux::BasisSet;
+use relume_pipeline::run::{StepOutput, StopFlag, Ycc420Step};
+use relume_pipeline::sink::{AttrValue, Encode8, OutputFrame, Sink, SinkError};
+use relume_pipeline::source::BoxError;
+use std::collections::BTreeSet;
+use std::path::Path;
+
+impl RelumeProcessor {
+    /// [`relume_pipeline::run::StepProcessor::ycc420_support`]: the relume stage can always relight
+    /// the form (steps that cannot decline one by one).
+    pub(super) fn ycc420_support_impl(&self) -> Result<(), String> {
+        if self.conditions == 0 {
+            return Err("no conditions".into());
+        }
+        Ok(())
+    }
+
+    /// [`relume_pipeline::run::StepProcessor::process_ycc420`].
+    pub(super) fn process_ycc420_impl(
+        &self,
+        set: &BasisSet,
+        enc: &Encode8,
+        out: &mut Vec<u8>,
+    ) -> Result<Ycc420Step, BoxError> {
+        let c = &self.controls;
+        if c.on_frame
+            .read()
+            .unwrap_or_else(|e| e.into_inner())
+            .is_some()
+        {
+            return Ok(Ycc420Step::NeedsRgb(
+                "a frame hook (the control server's preview) takes the RGB frame".into(),
+            ));
+        }
+        while c.paused.load(std::sync::atomic::Ordering::Relaxed) {
+            std::thread::sleep(std::time::Duration::from_millis(5));
+        }
+        let edits = match &*c.edits.read().unwrap_or_else(|e| e.into_inner()) {
+            Some(tr) => tr.at(set.timestamp),
+            None => self.edits.at(set.timestamp),
+        };
+        let err =
+            |e: &dyn std::fmt::Display| -> BoxError { format!("step {}: {e}", set.step).into() };
+        if !edits
+            .width_edits(&self.lights)
+            .map_err(|e| err(&e))?
+            .is_empty()
+        {
+            return Ok(Ycc420Step::NeedsRgb(
+                "width edits need the RGB photographs".into(),
+            ));
+        }
+        if set.frames.len() != self.conditions {
+            return Err(err(&format!(
+                "{} frames, expected {}",
+                set.frames.len(),
+                self.conditions
+            )));
+        }
+        let forms: Vec<_> = set.frames.iter().filter_map(|f| f.detail()).collect();
+        let Some(first) = forms.first().filter(|_| forms.len() == set.frames.len()) else {
+            return Ok(Ycc420Step::NeedsRgb("a frame has no detail form".into()));
+        };
+        let (w, h) = (first.width, first.height);
+        if forms.iter().any(|d| (d.width, d.height) != (w, h)) {
+            return Err(err(&"frames of different sizes"));
+        }
+        let yaw = *c.yaw_override.read().unwrap_or_else(|e| e.into_inner());
+        let p = self.track.at(set.timestamp, yaw);
+        let has_sh = self.track.basis().config.sh_order.is_some();
+        let (mut x, mut energies) = (p.weights.clone(), p.energies.clone());
+        edits
+            .apply_to_fit(&self.lights, &mut x, &mut energies, has_sh)
+            .map_err(|e| err(&e))?;
+        let coefs = self.plan.coefficients(&p.sh, &energies, &x, has_sh);
+        let luma: Vec<&[half::f16]> = forms.iter().map(|d| d.luma.as_slice()).collect();
+        let low: Vec<&[half::f16]> = forms.iter().map(|d| d.low.as_slice()).collect();
+        relight_encode_420_views(w, h, &luma, &low, &coefs, enc, out);
+        if let Ok(mut l) = c.last.lock() {
+            if l.as_ref().is_none_or(|r| r.step <= set.step) {
+                *l = Some(StepReport {
+                    step: set.step,
+                    t: p.t,
+                    weights: x.clone(),
+                    energies,
+                    rotation: p.rotation,
+                });
+            }
+        }
+        let text = edits
+            .edits
+            .iter()
+            .map(|e| e.to_string())
+            .collect::<Vec<_>>()
+            .join(";");
+        // The RGB stage's attributes (processor.rs), in the same order.
+        Ok(Ycc420Step::Encoded(StepOutput {
+            attributes: vec![
+                (
+                    "relume.weights".into(),
+                    AttrValue::FloatVec(x.iter().map(|&v| v as f32).collect()),
+                ),
+                (
+                    "relume.emRotation".into(),
+                    AttrValue::FloatVec(p.rotation.iter().map(|&v| v as f32).collect()),
+                ),
+                ("relume.emIndex".into(), AttrValue::Float(p.em_index as f32)),
+                ("relume.fitTime".into(), AttrValue::Float(p.t as f32)),
+                ("relume.edits".into(), AttrValue::Text(text)),
+            ],
+        }))
+    }
+}
+
+/// A sink that hides the 4:2:0 path of the sink it wraps, so a run relights in RGB.
+struct RgbOnly(Box<dyn Sink>);
+
+impl Sink for RgbOnly {
+    fn write(&mut self, frame: &OutputFrame<'_>) -> Result<(), SinkError> {
+        self.0.write(frame)
+    }
+    fn finish(&mut self) -> Result<(), SinkError> {
+        self.0.finish()
+    }
+    fn completed_steps(&self) -> BTreeSet<u64> {
+        self.0.completed_steps()
+    }
+}
+
+/// [`super::build_and_run`] on the RGB path (f32 frame, then the sink's own encode) whatever the
+/// sink: the baseline the 4:2:0 detail-form path is measured and checked against.
+///
+/// # Errors
+/// As [`super::build_and_run`].
+pub fn build_and_run_rgb(
+    run: super::RunFile,
+    path: &Path,
+    ov: &super::Overrides,
+    stop: StopFlag,
+) -> Result<RunOutcome> {
+    let custom = super::plan::Custom {
+        sink: Some(Box::new(|s| Box::new(RgbOnly(s)) as Box<dyn Sink>)),
+        ..Default::default()
+    };
+    super::RunPlan::build_with(run, path, ov, custom)?.execute(stop)
+}
