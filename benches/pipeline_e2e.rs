@@ -1,13 +1,18 @@
 //! Benchmark: end-to-end `relume process` at 1920x1080, N = 20 (9 SH + 11 local lights), f16 basis
 //! frames replayed from the fast form of a recording, sliding and block demux, to the Y4M and EXR
 //! sinks (Y4M 4:4:4, Y4M 4:2:0, EXR half ZIP): output fps, where the time goes per stage, and the
-//! bandwidth bound: the bytes one output frame moves (relight reads N planar f16 frames and writes
-//! an f32 frame, the sink reads it, the source writes the new frame) at the triad's rate measured
-//! in the same run. Issue 15's goals: ≥ 60 fps sliding → Y4M 4:2:0, ≥ 30 fps sliding → EXR.
+//! bandwidth bound: the bytes one output frame moves at the triad's rate measured in the same run.
+//! On the RGB path relight reads N planar f16 frames and writes an f32 frame, the sink reads it,
+//! the source writes the new frame. Y4M 4:2:0 takes the detail-form path (`y4m420`: each new frame
+//! converted once, relight reads N forms of 1.75 f16 planes and writes 1.5 bytes a pixel of 8-bit
+//! planes, the sink reads them); `y4m420rgb` runs the same sink on the RGB path
+//! (`build_and_run_rgb`), the previous path, in the same run. Issue 15's goals: ≥ 60 fps sliding →
+//! Y4M 4:2:0, ≥ 30 fps sliding → EXR.
 //! Run: `cargo bench --bench pipeline_e2e` (writes a ~1 GB recording into a temporary directory;
-//! set RELUME_BENCH_CYCLES to change it, RELUME_BENCH_SINKS=y4m420,exr to choose sinks).
+//! set RELUME_BENCH_CYCLES to change it, RELUME_BENCH_SINKS=y4m420,exr to choose sinks,
+//! RELUME_BENCH_MODES=sliding to choose demux modes).
 
-use relume::process::{build_and_run, Overrides, RunFile};
+use relume::process::{build_and_run, build_and_run_rgb, Overrides, RunFile};
 use relume_pipeline::frame::Label;
 use relume_pipeline::image::{Image, Layout};
 use relume_pipeline::recording::{write_synthetic, RecordingMeta};
@@ -49,27 +54,43 @@ fn main() {
     // Per output frame in sliding mode: N f16 frames read, one f32 frame written by relight and
     // read by the sink, one f16 frame written by the source (sink output not counted).
     let bytes = n as f64 * plane * 6.0 + 2.0 * plane * 12.0 + plane * 6.0;
+    // The detail-form path: N forms read (3.5 B/px each), the 8-bit planes written and read
+    // (1.5 B/px each), the new frame written by the source (6), read by the conversion (6), its
+    // form written (3.5).
+    let bytes_form = n as f64 * plane * 3.5 + 2.0 * plane * 1.5 + plane * (6.0 + 6.0 + 3.5);
     println!(
         "machine: {} threads, 1920x1080, N = {n}, {} frames from the fast form; triad {:.2} GB/s; \
-         sliding moves {:.0} MB per output frame: bandwidth bound {:.1} fps",
+         sliding moves {:.0} MB per output frame on the RGB path: bandwidth bound {:.1} fps; \
+         {:.0} MB on the 4:2:0 detail-form path: bound {:.1} fps",
         rayon::current_num_threads(),
         cycles * n,
         triad / 1e9,
         bytes / 1e6,
-        triad / bytes
+        triad / bytes,
+        bytes_form / 1e6,
+        triad / bytes_form
     );
     sinks_alone(w, h, dir.path());
-    let sinks = std::env::var("RELUME_BENCH_SINKS").unwrap_or_else(|_| "y4m,y4m420,exr".into());
-    for mode in ["sliding", "block"] {
+    let sinks =
+        std::env::var("RELUME_BENCH_SINKS").unwrap_or_else(|_| "y4m,y4m420,y4m420rgb,exr".into());
+    let modes = std::env::var("RELUME_BENCH_MODES").unwrap_or_else(|_| "sliding,block".into());
+    for mode in modes.split(',') {
         for sink in sinks.split(',') {
             let out = match sink {
                 "y4m" => format!("y4m:{}", dir.path().join("o.y4m").display()),
-                "y4m420" => format!("y4m420:{}", dir.path().join("o.y4m").display()),
+                "y4m420" | "y4m420rgb" => {
+                    format!("y4m420:{}", dir.path().join("o.y4m").display())
+                }
                 _ => format!("exr:{}", dir.path().join(format!("exr-{mode}")).display()),
             };
             let rf = dir.path().join("run.toml");
             std::fs::write(&rf, format!("[source]\nrecording = {rec:?}\nform = \"fast\"\n[basis]\nstage = \"ls253\"\nconditions = \"9+11\"\n[demux]\nmode = \"{mode}\"\n[env]\nspin_deg_per_s = 30.0\n[output]\nsink = \"{out}\"\nworkers = 2\nqueue = 4\n")).unwrap();
-            let o = build_and_run(
+            let go = if sink == "y4m420rgb" {
+                build_and_run_rgb
+            } else {
+                build_and_run
+            };
+            let o = go(
                 RunFile::load(&rf).unwrap(),
                 &rf,
                 &Overrides::default(),
@@ -90,8 +111,18 @@ fn main() {
                     )
                 })
                 .collect();
+            let y = &s.ycc420;
+            let form = if y.enabled {
+                format!(
+                    " | detail form: {} frames converted, {:.1} ms each, {} steps encoded, {} RGB; bound {:.1} fps",
+                    y.frames_converted, y.convert_mean_ms, y.steps_encoded, y.steps_rgb,
+                    triad / bytes_form
+                )
+            } else {
+                format!(" | RGB path, bound {:.1} fps", triad / bytes)
+            };
             println!(
-                "{mode:>7} -> {sink}: {} steps, output {:.1} fps, input {:.1} fps, latency p99 {:.0} ms | {}",
+                "{mode:>7} -> {sink}: {} steps, output {:.1} fps, input {:.1} fps, latency p99 {:.0} ms | {}{form}",
                 s.output_frames,
                 m.output_fps,
                 m.input_fps,

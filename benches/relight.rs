@@ -74,6 +74,17 @@ fn four_two_zero(w: usize, h: usize, n: usize, coefs: &[[f32; 3]], bw: f64) {
     let refs: Vec<&DetailPhoto> = forms.iter().collect();
     let mut got = Vec::new();
     let t_detail = time(9, || relight_encode_420(&refs, coefs, &enc, &mut got));
+    let t_relight = time(9, || {
+        relight_planar_f16(&inputs, coefs, plane, full.data_mut()).expect("relight")
+    });
+    let t_encode = time(9, || {
+        to_ycbcr_planes(&enc, &full, Y4mChroma::C420Jpeg, &mut want)
+    });
+    println!(
+        "  4:2:0 full path split: relight RGB {:.2} ms, encode {:.2} ms",
+        t_relight * 1e3,
+        t_encode * 1e3
+    );
     let full_bytes = (n * plane * 6 + plane * 12 * 2) as f64;
     let detail = detail_bytes(&refs) as f64;
     // Error of the detail form's 8-bit planes against the full path's.
@@ -109,6 +120,13 @@ fn main() {
     let samples = w * h * 3;
     let reps = 15;
     let (photos32, coefs) = relume::relight::synthetic_basis(w, h, n);
+    // `RELUME_BENCH_ONLY=420`: only the 4:2:0 comparison, on all threads.
+    if std::env::var("RELUME_BENCH_ONLY").as_deref() == Ok("420") {
+        let bw = triad(reps);
+        println!("triad: {:.2} GB/s (median of {reps})", bw / 1e9);
+        four_two_zero(w, h, n, &coefs, bw);
+        return;
+    }
     let photos16 = photos32.to_f16().expect("in range");
     let u16s: Vec<Vec<u16>> = (0..n)
         .map(|k| {

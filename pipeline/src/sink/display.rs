@@ -97,6 +97,31 @@ impl Encode8 {
         self.lut[(x * 65535.0 + 0.5) as usize]
     }
 
+    /// Encodes linear samples `v` into `out` (the same bytes as [`Encode8::encode`] on each),
+    /// in two passes that the compiler vectorises: the table index of every sample (tone map
+    /// chosen once, not per sample), then the table look-ups. `idx` is scratch, `v.len()` long.
+    pub fn encode_slice(&self, v: &[f32], idx: &mut [u32], out: &mut [u8]) {
+        let s = self.scale;
+        match self.display.tonemap {
+            ToneMap::Clamp => {
+                for (i, &x) in idx.iter_mut().zip(v) {
+                    // In [0, 65535.5]: the signed conversion (one SIMD instruction) is exact.
+                    *i = ((x * s).max(0.0).min(1.0) * 65535.0 + 0.5) as i32 as u32;
+                }
+            }
+            ToneMap::Reinhard => {
+                for (i, &x) in idx.iter_mut().zip(v) {
+                    let x = (x * s).max(0.0);
+                    *i = (x / (1.0 + x) * 65535.0 + 0.5) as i32 as u32;
+                }
+            }
+        }
+        let lut: &[u8; 65536] = self.lut[..].try_into().expect("65536 entries");
+        for (o, &i) in out.iter_mut().zip(&*idx) {
+            *o = lut[(i & 0xffff) as usize];
+        }
+    }
+
     /// Interleaved 8-bit sRGB of an image.
     pub fn to_rgb8(&self, img: &Image<f32>, out: &mut Vec<u8>) {
         let (w, h) = (img.width(), img.height());

@@ -228,6 +228,9 @@ mod tests {
 /// the block's chroma is constant; then the display transform and the Y4M sink's full-range
 /// BT.709 4:2:0 encode (the same arithmetic as [`planes_420`]) into `y` (`2·rows × w`), `cb`, `cr`
 /// (`rows × w/2`). `w` must be even.
+///
+/// Done a row pair at a time in passes the compiler vectorises (reconstruct the linear RGB of
+/// both rows, [`Encode8::encode_slice`], the matrix), in per-thread scratch rows.
 pub fn encode_420_band(
     enc: &Encode8,
     w: usize,
@@ -237,34 +240,96 @@ pub fn encode_420_band(
     cb: &mut [u8],
     cr: &mut [u8],
 ) {
+    thread_local! {
+        static SCRATCH: std::cell::RefCell<Scratch> = std::cell::RefCell::new(Scratch::default());
+    }
+    SCRATCH.with(|s| {
+        let s = &mut *s.borrow_mut();
+        s.lin.resize(6 * w, 0.0);
+        s.idx.resize(6 * w, 0);
+        s.rgb.resize(6 * w, 0);
+        s.off.resize(2 * w, 0.0);
+        s.chroma.resize(4 * w, 0);
+        band_420(enc, w, detail, low, s, (y, cb, cr));
+    });
+}
+
+/// Per-thread scratch rows of [`encode_420_band`] (a row pair): linear R, G, B planes, their
+/// table indices and 8-bit values, the luma offsets from the block means, the signed chroma.
+#[derive(Default)]
+struct Scratch {
+    lin: Vec<f32>,
+    idx: Vec<u32>,
+    rgb: Vec<u8>,
+    off: Vec<f32>,
+    chroma: Vec<i32>,
+}
+
+/// [`encode_420_band`] with its scratch rows.
+fn band_420(
+    enc: &Encode8,
+    w: usize,
+    detail: &[f32],
+    low: [&[f32]; 3],
+    s: &mut Scratch,
+    (y, cb, cr): (&mut [u8], &mut [u8], &mut [u8]),
+) {
     let cw = w / 2;
     let rows = cb.len() / cw.max(1);
+    let n = 2 * w;
     for r in 0..rows {
-        let (d0, d1) = (
-            &detail[2 * r * w..(2 * r + 1) * w],
-            &detail[(2 * r + 1) * w..(2 * r + 2) * w],
-        );
-        let (ya, yb) = y[2 * r * w..(2 * r + 2) * w].split_at_mut(w);
-        for cx in 0..cw {
-            let i = r * cw + cx;
-            let (mr, mg, mb) = (low[0][i], low[1][i], low[2][i]);
-            let (a, b, c, d) = (d0[2 * cx], d0[2 * cx + 1], d1[2 * cx], d1[2 * cx + 1]);
-            let mean = 0.25 * (a + b + c + d);
-            let (mut sb, mut sr) = (0i32, 0i32);
-            let mut px = |dv: f32| {
-                let o = dv - mean;
-                let (py, pb, pr) =
-                    ycbcr8(enc.encode(mr + o), enc.encode(mg + o), enc.encode(mb + o));
-                sb += pb;
-                sr += pr;
-                py
-            };
-            ya[2 * cx] = px(a);
-            ya[2 * cx + 1] = px(b);
-            yb[2 * cx] = px(c);
-            yb[2 * cx + 1] = px(d);
-            cb[i] = chroma8((sb + 2) >> 2);
-            cr[i] = chroma8((sr + 2) >> 2);
+        let d = &detail[2 * r * w..(2 * r + 2) * w];
+        // Each pixel's luma offset from its block's mean (the detail the block means lack).
+        let (o0, o1) = s.off.split_at_mut(w);
+        let (d0, d1) = d.split_at(w);
+        for (((o0, o1), d0), d1) in o0
+            .chunks_exact_mut(2)
+            .zip(o1.chunks_exact_mut(2))
+            .zip(d0.chunks_exact(2))
+            .zip(d1.chunks_exact(2))
+        {
+            let mean = 0.25 * (d0[0] + d0[1] + d1[0] + d1[1]);
+            o0[0] = d0[0] - mean;
+            o0[1] = d0[1] - mean;
+            o1[0] = d1[0] - mean;
+            o1[1] = d1[1] - mean;
+        }
+        // Linear R, G, B of both rows: block mean colour + offset.
+        for (c, plane) in s.lin.chunks_exact_mut(n).enumerate() {
+            let m = &low[c][r * cw..(r + 1) * cw];
+            for (row, off) in plane.chunks_exact_mut(w).zip(s.off.chunks_exact(w)) {
+                for ((px, o), &mc) in row.chunks_exact_mut(2).zip(off.chunks_exact(2)).zip(m) {
+                    px[0] = mc + o[0];
+                    px[1] = mc + o[1];
+                }
+            }
+        }
+        enc.encode_slice(&s.lin, &mut s.idx, &mut s.rgb);
+        // The matrix on whole rows (the arithmetic of `ycbcr8`), then the 2×2 chroma means.
+        let (rr, rest) = s.rgb.split_at(n);
+        let (gg, bb) = rest.split_at(n);
+        let yrows = &mut y[2 * r * w..(2 * r + 2) * w];
+        let (pb, pr) = s.chroma.split_at_mut(n);
+        for (((((yo, pb), pr), &r), &g), &b) in yrows
+            .iter_mut()
+            .zip(pb.iter_mut())
+            .zip(pr.iter_mut())
+            .zip(rr)
+            .zip(gg)
+            .zip(bb)
+        {
+            let (r, g, b) = (i32::from(r), i32::from(g), i32::from(b));
+            let yv = (54 * r + 183 * g + 19 * b + 128) >> 8;
+            *pb = ((b - yv) * 138 + 128) >> 8;
+            *pr = ((r - yv) * 163 + 128) >> 8;
+            *yo = yv.clamp(0, 255) as u8;
+        }
+        let (cbr, crr) = (&mut cb[r * cw..(r + 1) * cw], &mut cr[r * cw..(r + 1) * cw]);
+        for (plane, out) in [(&*pb, cbr), (&*pr, crr)] {
+            let (t, u) = plane.split_at(w);
+            for ((o, t), u) in out.iter_mut().zip(t.chunks_exact(2)).zip(u.chunks_exact(2)) {
+                *o = chroma8((t[0] + t[1] + u[0] + u[1] + 2) >> 2);
+            }
         }
     }
 }
