@@ -114,12 +114,12 @@ fn main() {
             let y = &s.ycc420;
             let form = if y.enabled {
                 format!(
-                    " | detail form: {} frames converted, {:.1} ms each, {} steps encoded, {} RGB; bound {:.1} fps",
+                    " | detail form: {} frames converted, {:.1} ms each, {} steps encoded, {} RGB; sliding bound {:.1} fps",
                     y.frames_converted, y.convert_mean_ms, y.steps_encoded, y.steps_rgb,
                     triad / bytes_form
                 )
             } else {
-                format!(" | RGB path, bound {:.1} fps", triad / bytes)
+                format!(" | RGB path, sliding bound {:.1} fps", triad / bytes)
             };
             println!(
                 "{mode:>7} -> {sink}: {} steps, output {:.1} fps, input {:.1} fps, latency p99 {:.0} ms | {}{form}",

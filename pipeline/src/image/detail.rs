@@ -128,7 +128,9 @@ pub struct DetailForm {
 
 impl DetailForm {
     /// The detail form of a planar frame (`RRR…GGG…BBB…`), its vectors from `pool`; `None` for a
-    /// frame that is not planar or has an odd side.
+    /// frame that is not planar or has an odd side. On the calling thread only (the run converts
+    /// on its source thread, which then overlaps the relight workers instead of queueing behind
+    /// their work on rayon's pool); [`detail_form_into`] is the parallel conversion.
     #[must_use]
     pub fn convert(frame: &super::Frame, pool: &VecPool<f16>) -> Option<Self> {
         let (w, h) = (frame.width(), frame.height());
@@ -137,7 +139,7 @@ impl DetailForm {
         }
         let mut luma = pool.take(w * h);
         let mut low = pool.take(3 * (w / 2) * (h / 2));
-        detail_form_into(frame.data(), w, h, &mut luma, &mut low);
+        convert_rows(frame.data(), w, h, &mut luma, &mut low, false);
         Some(Self {
             width: w,
             height: h,
@@ -160,6 +162,18 @@ impl DetailForm {
 /// # Panics
 /// If the lengths do not match the sizes.
 pub fn detail_form_into(planar: &[f16], w: usize, h: usize, luma: &mut [f16], low: &mut [f16]) {
+    convert_rows(planar, w, h, luma, low, true);
+}
+
+/// [`detail_form_into`], on rayon's pool (`parallel`) or on the calling thread.
+fn convert_rows(
+    planar: &[f16],
+    w: usize,
+    h: usize,
+    luma: &mut [f16],
+    low: &mut [f16],
+    parallel: bool,
+) {
     assert!(w % 2 == 0 && h % 2 == 0, "the detail form needs even sizes");
     let (n, cw, ch) = (w * h, w / 2, h / 2);
     assert_eq!(planar.len(), 3 * n);
@@ -168,34 +182,51 @@ pub fn detail_form_into(planar: &[f16], w: usize, h: usize, luma: &mut [f16], lo
     let (r, g, b) = (&planar[..n], &planar[n..2 * n], &planar[2 * n..]);
     let (lr, rest) = low.split_at_mut(cw * ch);
     let (lg, lb) = rest.split_at_mut(cw * ch);
-    luma.par_chunks_mut(2 * w)
-        .zip(lr.par_chunks_mut(cw))
-        .zip(lg.par_chunks_mut(cw))
-        .zip(lb.par_chunks_mut(cw))
-        .enumerate()
-        .for_each_init(
-            || (vec![0.0f32; 6 * w], vec![0.0f32; 2 * w]),
-            |(rgb, out), (pair, (((y, lr), lg), lb))| {
-                let o = 2 * pair * w;
-                let (fr, rest) = rgb.split_at_mut(2 * w);
-                let (fg, fb) = rest.split_at_mut(2 * w);
-                r[o..o + 2 * w].convert_to_f32_slice(fr);
-                g[o..o + 2 * w].convert_to_f32_slice(fg);
-                b[o..o + 2 * w].convert_to_f32_slice(fb);
-                for (((v, &r), &g), &b) in out.iter_mut().zip(&*fr).zip(&*fg).zip(&*fb) {
-                    *v = LUMA[0] * r + LUMA[1] * g + LUMA[2] * b;
-                }
-                y.convert_from_f32_slice(out);
-                for (plane, dst) in [(&*fr, lr), (&*fg, lg), (&*fb, lb)] {
-                    let (top, bottom) = plane.split_at(w);
-                    for (cx, m) in out[..cw].iter_mut().enumerate() {
-                        *m = 0.25
-                            * (top[2 * cx] + top[2 * cx + 1] + bottom[2 * cx] + bottom[2 * cx + 1]);
-                    }
-                    dst.convert_from_f32_slice(&out[..cw]);
-                }
-            },
-        );
+    let pair = |(fr, fg, fb, out): &mut (Vec<f32>, Vec<f32>, Vec<f32>, Vec<f32>),
+                (pair, (((y, lr), lg), lb)): (
+        usize,
+        (((&mut [f16], &mut [f16]), &mut [f16]), &mut [f16]),
+    )| {
+        let o = 2 * pair * w;
+        r[o..o + 2 * w].convert_to_f32_slice(fr);
+        g[o..o + 2 * w].convert_to_f32_slice(fg);
+        b[o..o + 2 * w].convert_to_f32_slice(fb);
+        for (((v, &r), &g), &b) in out.iter_mut().zip(&*fr).zip(&*fg).zip(&*fb) {
+            *v = LUMA[0] * r + LUMA[1] * g + LUMA[2] * b;
+        }
+        y.convert_from_f32_slice(out);
+        for (plane, dst) in [(&*fr, lr), (&*fg, lg), (&*fb, lb)] {
+            let (top, bottom) = plane.split_at(w);
+            for (cx, m) in out[..cw].iter_mut().enumerate() {
+                *m = 0.25 * (top[2 * cx] + top[2 * cx + 1] + bottom[2 * cx] + bottom[2 * cx + 1]);
+            }
+            dst.convert_from_f32_slice(&out[..cw]);
+        }
+    };
+    let scratch = || {
+        (
+            vec![0.0f32; 2 * w],
+            vec![0.0f32; 2 * w],
+            vec![0.0f32; 2 * w],
+            vec![0.0f32; 2 * w],
+        )
+    };
+    if parallel {
+        luma.par_chunks_mut(2 * w)
+            .zip(lr.par_chunks_mut(cw))
+            .zip(lg.par_chunks_mut(cw))
+            .zip(lb.par_chunks_mut(cw))
+            .enumerate()
+            .for_each_init(scratch, pair);
+    } else {
+        let mut s = scratch();
+        luma.chunks_mut(2 * w)
+            .zip(lr.chunks_mut(cw))
+            .zip(lg.chunks_mut(cw))
+            .zip(lb.chunks_mut(cw))
+            .enumerate()
+            .for_each(|item| pair(&mut s, item));
+    }
 }
 
 #[cfg(test)]
