@@ -24,11 +24,20 @@ use std::collections::BTreeSet;
 use std::path::Path;
 
 impl RelumeProcessor {
-    /// [`relume_pipeline::run::StepProcessor::ycc420_support`]: the relume stage can always relight
-    /// the form (steps that cannot decline one by one).
+    /// [`relume_pipeline::run::StepProcessor::ycc420_support`]: the relume stage can relight the
+    /// form unless a frame hook is set when the run starts (every step would decline, and the
+    /// conversions would be wasted); steps that cannot decline one by one.
     pub(super) fn ycc420_support_impl(&self) -> Result<(), String> {
         if self.conditions == 0 {
             return Err("no conditions".into());
+        }
+        let hook = self
+            .controls
+            .on_frame
+            .read()
+            .unwrap_or_else(|e| e.into_inner());
+        if hook.is_some() {
+            return Err("a frame hook (the control server's preview) takes the RGB frame".into());
         }
         Ok(())
     }

@@ -109,9 +109,17 @@ pub fn relight_encode_420_views(
         .zip(cbp.par_chunks_mut(BAND * cw))
         .zip(crp.par_chunks_mut(BAND * cw))
         .enumerate()
-        .for_each_init(
-            || (vec![0.0f32; 2 * BAND * w], vec![0.0f32; 3 * BAND * cw]),
-            |(detail, lows), (band, ((y, cb), cr))| {
+        .for_each(|(band, ((y, cb), cr))| {
+            // Per-thread scratch, kept across bands and frames: a fresh 200 KB pair per rayon
+            // job was above glibc's mmap threshold, so every job paid page faults and zeroing.
+            thread_local! {
+                static SCRATCH: std::cell::RefCell<(Vec<f32>, Vec<f32>)> =
+                    const { std::cell::RefCell::new((Vec::new(), Vec::new())) };
+            }
+            SCRATCH.with(|s| {
+                let (detail, lows) = &mut *s.borrow_mut();
+                detail.resize(2 * BAND * w, 0.0);
+                lows.resize(3 * BAND * cw, 0.0);
                 let rows = cb.len() / cw;
                 let detail = &mut detail[..2 * rows * w];
                 f16::span(detail, luma, 2 * band * BAND * w, &e, &zero);
@@ -135,8 +143,8 @@ pub fn relight_encode_420_views(
                     cb,
                     cr,
                 );
-            },
-        );
+            })
+        });
 }
 
 /// Bytes one [`relight_encode_420`] reads (the photographs in the detail form).

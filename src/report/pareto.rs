@@ -7,8 +7,10 @@
 //! (`relight::ycc`), each ending in the Y4M sink's 8-bit 4:2:0 frame. Error is the RMS difference
 //! in 8-bit codes of that frame against the one an f64 relight of the f32 photographs gives, on a
 //! scene with colour edges inside the 2×2 chroma blocks; fps counts the relight and the encode on
-//! all threads. Budget N, working resolution and flow change the fit, not this path: their
-//! relit errors are in the accuracy sections (and not on this plot).
+//! all threads. The detail form is what `relume process` runs for a Y4M 4:2:0 sink (issue 15), so
+//! its point also pays what a sliding run pays per output frame: one arriving photograph's
+//! conversion to the form. Budget N, working resolution and flow change the fit, not this path:
+//! their relit errors are in the accuracy sections (and not on this plot).
 
 use super::svg::{Plot, Series};
 use super::{time_ms, Ctx};
@@ -196,9 +198,15 @@ pub fn accuracy_cost(ctx: &Ctx, w: usize, h: usize) -> anyhow::Result<Vec<Pareto
         to_detail_form(p, w, h, f);
     }
     let refs: Vec<&DetailPhoto> = forms.iter().collect();
-    let ms = time_ms(reps, || relight_encode_420(&refs, &coefs, &enc, &mut got));
+    let mut arriving = DetailPhoto::default();
+    let ms = time_ms(reps, || {
+        to_detail_form(&planar[0], w, h, &mut arriving);
+        relight_encode_420(&refs, &coefs, &enc, &mut got);
+    });
     points.push(ParetoPoint {
-        name: "f16, 4:2:0 detail form (fused)".into(),
+        name:
+            "f16, 4:2:0 detail form (fused; + 1 conversion, as sliding `relume process` to y4m420)"
+                .into(),
         error: rms_codes(&got, &want),
         fps: 1e3 / ms,
     });
@@ -244,7 +252,7 @@ pub fn section_parts(ctx: &Ctx) -> anyhow::Result<(super::Table, String)> {
     let on_front = front(&points);
     let mut t = super::Table::new(
         &format!(
-            "What accuracy costs in time: relight + 8-bit 4:2:0 encode at {w}×{h}, N = 20; error = RMS 8-bit code difference of the 4:2:0 frame against an f64 relight of the same photographs. {}",
+            "What accuracy costs in time: relight + 8-bit 4:2:0 encode at {w}×{h}, N = 20; error = RMS 8-bit code difference of the 4:2:0 frame against an f64 relight of the same photographs. `relume process` takes the detail form for a Y4M 4:2:0 sink and the f16 planar RGB path for every other sink. {}",
             ctx.caption()
         ),
         &["configuration", "fps", "error (codes RMS)", "on the Pareto front"],
