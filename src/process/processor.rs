@@ -68,6 +68,8 @@ pub struct RelumeProcessor {
     pub edits: crate::edits::EditTrack,
     pub width_options: crate::edits::WidthOptions,
     pub controls: Arc<LiveControls>,
+    /// Motion compensation (`[motion] compensate = "tracking"`).
+    pub motion: Option<super::compensate::Compensator>,
 }
 
 impl RelumeProcessor {
@@ -196,8 +198,21 @@ impl StepProcessor for RelumeProcessor {
                     .map_or(f.data(), |(_, v)| v.as_slice())
             })
             .collect();
-        relight_planar_f16(&inputs, &coefs, plane, out.data_mut())
-            .map_err(|e| format!("step {}: {e}", set.step))?;
+        let warp = match &self.motion {
+            Some(m) => m.relight(
+                set,
+                &inputs,
+                &coefs,
+                out.width(),
+                out.height(),
+                out.data_mut(),
+            )?,
+            None => None,
+        };
+        if warp.is_none() {
+            relight_planar_f16(&inputs, &coefs, plane, out.data_mut())
+                .map_err(|e| format!("step {}: {e}", set.step))?;
+        }
         if let Some(hook) = &*self
             .controls
             .on_frame
@@ -217,30 +232,42 @@ impl StepProcessor for RelumeProcessor {
                 });
             }
         }
-        Ok(StepOutput {
-            attributes: vec![
-                (
-                    "relume.weights".into(),
-                    AttrValue::FloatVec(x.iter().map(|&v| v as f32).collect()),
-                ),
-                (
-                    "relume.emRotation".into(),
-                    AttrValue::FloatVec(p.rotation.iter().map(|&v| v as f32).collect()),
-                ),
-                ("relume.emIndex".into(), AttrValue::Float(p.em_index as f32)),
-                ("relume.fitTime".into(), AttrValue::Float(p.t as f32)),
-                (
-                    "relume.edits".into(),
-                    AttrValue::Text(
-                        edits
-                            .edits
-                            .iter()
-                            .map(|e| e.to_string())
-                            .collect::<Vec<_>>()
-                            .join(";"),
-                    ),
-                ),
-            ],
-        })
+        let mut attributes = step_attributes(&x, &p, &edits);
+        if let Some(w) = warp {
+            attributes.extend(super::compensate::attributes(&w));
+        }
+        Ok(StepOutput { attributes })
     }
+}
+
+/// The attributes every relit frame carries: the fit's weights, the EM's rotation and index, the
+/// fit's time and the edits in force.
+fn step_attributes(
+    x: &[f64],
+    p: &super::track::TrackPoint,
+    edits: &crate::edits::EditSet,
+) -> Vec<(String, AttrValue)> {
+    vec![
+        (
+            "relume.weights".into(),
+            AttrValue::FloatVec(x.iter().map(|&v| v as f32).collect()),
+        ),
+        (
+            "relume.emRotation".into(),
+            AttrValue::FloatVec(p.rotation.iter().map(|&v| v as f32).collect()),
+        ),
+        ("relume.emIndex".into(), AttrValue::Float(p.em_index as f32)),
+        ("relume.fitTime".into(), AttrValue::Float(p.t as f32)),
+        (
+            "relume.edits".into(),
+            AttrValue::Text(
+                edits
+                    .edits
+                    .iter()
+                    .map(|e| e.to_string())
+                    .collect::<Vec<_>>()
+                    .join(";"),
+            ),
+        ),
+    ]
 }

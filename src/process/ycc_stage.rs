@@ -4,7 +4,8 @@
 //! stage relights a step from those forms fused with the display transform and the 8-bit encode
 //! (`relight::ycc::relight_encode_420_views`, 16-row bands, no full-frame f32 image).
 //!
-//! The step's fit, edits and attributes are the RGB stage's (`processor.rs`). A step declines the
+//! The step's fit, edits and attributes are the RGB stage's (`processor.rs`). A run with motion
+//! compensation (`[motion]`) takes the RGB path (the warp is of RGB photographs). A step declines the
 //! path (and the runtime relights it in RGB, counted in the summary) when width edits are in force
 //! (they replace photographs with per-pixel RGB work) or a frame hook (the control server's
 //! preview) wants the RGB frame. Its error against the RGB path is the detail form's, stated in
@@ -30,6 +31,9 @@ impl RelumeProcessor {
     pub(super) fn ycc420_support_impl(&self) -> Result<(), String> {
         if self.conditions == 0 {
             return Err("no conditions".into());
+        }
+        if self.motion.is_some() {
+            return Err("motion compensation ([motion]) warps the RGB photographs".into());
         }
         let hook = self
             .controls

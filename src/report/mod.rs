@@ -15,6 +15,7 @@
 //! (condition set on the stage → photographs from the OLAT stack → factorise, fit, plan, relight).
 
 pub mod cluster;
+pub mod motion;
 pub mod pareto;
 pub mod sections;
 pub mod svg;
@@ -40,6 +41,9 @@ pub struct ReportArgs {
     pub out: PathBuf,
     /// Seconds instead of minutes: one EM, tiny resolutions, one repeat.
     pub quick: bool,
+    /// Only these sections (by name: budget, solver, resolution, lights, precision, temporal,
+    /// throughput, cluster, motion); empty = all.
+    pub only: Vec<String>,
 }
 
 /// A table of the report, as written (cells are the Markdown text).
@@ -194,7 +198,7 @@ impl Machine {
         }
     }
 
-    fn line(&self, repeats: usize) -> String {
+    pub(crate) fn line(&self, repeats: usize) -> String {
         format!(
             "{} ({} CPUs, {} rayon threads); timings: median of {} repeat(s)",
             self.cpu, self.nproc, self.rayon_threads, repeats
@@ -365,7 +369,7 @@ pub fn run_report(args: &ReportArgs) -> anyhow::Result<ReportSummary> {
     };
     let mut sections = Vec::new();
     type SectionFn = fn(&Ctx) -> anyhow::Result<Section>;
-    let all: [(&str, SectionFn); 8] = [
+    let all: [(&str, SectionFn); 9] = [
         ("budget", sections::budget),
         ("solver", sections::solver),
         ("resolution", sections::resolution),
@@ -374,8 +378,18 @@ pub fn run_report(args: &ReportArgs) -> anyhow::Result<ReportSummary> {
         ("temporal", sections::temporal),
         ("throughput", sections::throughput),
         ("cluster", cluster::cluster_cost),
+        ("motion", motion::motion),
     ];
+    if let Some(bad) = args.only.iter().find(|n| !all.iter().any(|(k, _)| k == n)) {
+        anyhow::bail!(
+            "--section {bad}: allowed: {}",
+            all.iter().map(|(k, _)| *k).collect::<Vec<_>>().join(", ")
+        );
+    }
     for (name, f) in all {
+        if !args.only.is_empty() && !args.only.iter().any(|n| n == name) {
+            continue;
+        }
         let t = Instant::now();
         let mut s = f(&ctx).with_context(|| format!("report section `{name}`"))?;
         s.notes
