@@ -84,7 +84,7 @@ fn main() {
                 _ => format!("exr:{}", dir.path().join(format!("exr-{mode}")).display()),
             };
             let rf = dir.path().join("run.toml");
-            std::fs::write(&rf, format!("[source]\nrecording = {rec:?}\nform = \"fast\"\n[basis]\nstage = \"ls253\"\nconditions = \"9+11\"\n[demux]\nmode = \"{mode}\"\n[env]\nspin_deg_per_s = 30.0\n[output]\nsink = \"{out}\"\nworkers = 2\nqueue = 4\n")).unwrap();
+            std::fs::write(&rf, format!("[source]\nrecording = {rec:?}\nform = \"fast\"\n[basis]\nstage = \"ls253\"\nconditions = \"9+11\"\n[demux]\nmode = \"{mode}\"\n[env]\nspin_deg_per_s = 30.0\n[output]\nsink = \"{out}\"\nworkers = 2\nqueue = 4\ndetail_form = {}\n", sink == "y4m420")).unwrap();
             let go = if sink == "y4m420rgb" {
                 build_and_run_rgb
             } else {

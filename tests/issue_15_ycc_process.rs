@@ -78,7 +78,7 @@ fn run_file(dir: &Path, rec: &Path, em: &Path, out: &Path, name: &str) -> PathBu
         format!(
             "[source]\nrecording = {rec:?}\n[basis]\nstage = \"{STAGE}\"\nconditions = \"{SET}\"\n\
              [demux]\nmode = \"sliding\"\n[env]\nfile = {em:?}\nspin_deg_per_s = 45.0\n\
-             [output]\nsink = \"y4m420:{}\"\n",
+             [output]\nsink = \"y4m420:{}\"\ndetail_form = true\n",
             out.display()
         ),
     )

@@ -481,6 +481,11 @@ pub struct OutputCfg {
     /// Skip frames an earlier run already wrote (EXR sink).
     #[serde(default)]
     pub resume: bool,
+    /// `y4m420:` sinks: relight the 4:2:0 detail form (luma + 2×2 chroma means, converted once
+    /// per frame) fused with the 8-bit encode, instead of RGB then encode. Off by default: on
+    /// 2 cores it measured 0.7–1.1× the RGB path's frame rate (README, throughput).
+    #[serde(default)]
+    pub detail_form: bool,
 }
 
 fn default_sink() -> SinkSpec {
@@ -503,6 +508,7 @@ impl Default for OutputCfg {
             tone_map: None,
             exposure: 0.0,
             resume: false,
+            detail_form: false,
         }
     }
 }

@@ -213,6 +213,7 @@ impl RunPlan {
             width_options: crate::edits::WidthOptions::default(),
             controls: ov.controls.clone().unwrap_or_default(),
             motion: super::compensate::Compensator::for_run(&run.motion),
+            detail_form: run.output.detail_form,
         });
         let display = Display8 {
             tonemap: run.output.tone_map.unwrap_or_default(),

@@ -70,6 +70,8 @@ pub struct RelumeProcessor {
     pub controls: Arc<LiveControls>,
     /// Motion compensation (`[motion] compensate = "tracking"`).
     pub motion: Option<super::compensate::Compensator>,
+    /// `[output] detail_form`: relight the 4:2:0 detail form for a `y4m420:` sink.
+    pub detail_form: bool,
 }
 
 impl RelumeProcessor {

@@ -32,6 +32,9 @@ impl RelumeProcessor {
         if self.conditions == 0 {
             return Err("no conditions".into());
         }
+        if !self.detail_form {
+            return Err("[output] detail_form = false (the default)".into());
+        }
         if self.motion.is_some() {
             return Err("motion compensation ([motion]) warps the RGB photographs".into());
         }
