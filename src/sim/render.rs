@@ -7,10 +7,17 @@
 //! - diffuse: `albedo/π · max(n·l, 0)`; with `subsurface` and a material `wrap = w > 0`,
 //!   `albedo/π · max(n·l + w, 0)/(1 + w)²` (energy-conserving wrap lighting: light reaches past the
 //!   terminator as in skin, and the total reflected power under uniform light is unchanged);
-//! - `specular`: GGX microfacet (Smith G, Schlick F, `alpha = roughness²`). Each LED is a small
-//!   area light, not a point (a diffused LED filling its cell): its GGX `alpha²` is widened by
-//!   `Ω_j / π`, about the cell's angular radius squared, so a near mirror reflects a continuous
-//!   stage (each LED's cell) rather than an array of dots;
+//! - `specular`: GGX microfacet (Smith G, Schlick F, `alpha = roughness²`). Each LED is an area
+//!   light filling its cell (a diffused LED), not a point: the specular term is the BRDF × cosine
+//!   **averaged over the LED's cell**, by [`CELL_SAMPLES`] directions per LED (a spherical Fibonacci
+//!   set of `CELL_SAMPLES · L` directions over the stage, each given to its nearest LED, so the
+//!   samples tile the Voronoi cells at equal solid angle). Each sample stands for its own small
+//!   patch: `D` alone is widened by the patch, `α_D² = α² + Ω_patch/(4π)` (a cone of radius `r`
+//!   spreads the half vector by about `r/2`), so a near mirror reflects a continuous stage rather
+//!   than an array of dots; `G` keeps the material's `α` (widening it adds false shadowing at
+//!   grazing angles). The cells partition the sphere, so a uniform white EM gives the exact
+//!   directional albedo (`tests/issue_17_white_furnace.rs`); the diffuse term is exact enough at
+//!   the LED's centre (within 0.2% on ls253, tested there too);
 //! - `shadows`: a shadow ray toward every LED with a non-zero contribution. A convex shape never
 //!   shadows itself, so it is skipped in its own shadow tests, and a scene of one convex shape casts
 //!   no shadow rays at all;
@@ -164,18 +171,96 @@ pub struct Renderer<'a> {
     up: DVec3,
     tan_half: f64,
     aspect: f64,
-    led_alpha2: Vec<f64>,
+    cells: Option<CellSamples>,
     bounce: Vec<(f64, f64)>,
 }
 
-/// GGX specular × cosine for unit `n`, `v`, `l`, squared alpha `a2` and Schlick `f0`.
+/// Sample directions per LED of the specular cell average.
+pub const CELL_SAMPLES: usize = 16;
+
+/// Each LED's cell as equal-solid-angle sample directions (see the module docs): a spherical
+/// Fibonacci set of `k · L` directions over the stage's covered cap, each given to its nearest LED.
+#[derive(Clone, Debug)]
+pub struct CellSamples {
+    /// `start[j]..start[j + 1]` index LED `j`'s samples in `dirs`.
+    start: Vec<usize>,
+    dirs: Vec<DVec3>,
+    /// Per LED: the `α_D²` widening of one sample's patch, `Ω_j / (4π count_j)`.
+    patch_a2: Vec<f64>,
+}
+
+impl CellSamples {
+    /// About `k` samples per LED of `stage` (every LED gets at least its own direction).
+    #[must_use]
+    pub fn new(stage: &Stage, k: usize) -> Self {
+        let n = stage.len();
+        let fine = crate::lights::fibonacci_cap(k.max(1) * n, stage.y_min);
+        let mut per: Vec<Vec<DVec3>> = vec![Vec::new(); n];
+        for d in fine {
+            per[crate::stage::layout::nearest(&stage.dirs, d)].push(d);
+        }
+        let mut start = Vec::with_capacity(n + 1);
+        let mut dirs = Vec::new();
+        let mut patch_a2 = Vec::with_capacity(n);
+        for (j, p) in per.iter_mut().enumerate() {
+            if p.is_empty() {
+                p.push(stage.dirs[j]);
+            }
+            start.push(dirs.len());
+            patch_a2.push(stage.solid_angles[j] / (4.0 * PI * p.len() as f64));
+            dirs.extend_from_slice(p);
+        }
+        start.push(dirs.len());
+        Self {
+            start,
+            dirs,
+            patch_a2,
+        }
+    }
+
+    /// Samples of LED `j`'s cell.
+    #[must_use]
+    pub fn of(&self, j: usize) -> &[DVec3] {
+        &self.dirs[self.start[j]..self.start[j + 1]]
+    }
+
+    /// GGX specular × cosine averaged over LED `j`'s cell.
+    #[inline]
+    fn specular(&self, j: usize, n: DVec3, v: DVec3, ndv: f64, a2: f64, f0: [f64; 3]) -> [f64; 3] {
+        let ls = self.of(j);
+        let a2d = a2 + self.patch_a2[j];
+        let mut acc = [0.0f64; 3];
+        for l in ls {
+            let ndl = n.dot(*l);
+            if ndl > 0.0 {
+                let s = ggx(n, v, *l, ndl, ndv, (a2d, a2), f0);
+                for i in 0..3 {
+                    acc[i] += s[i];
+                }
+            }
+        }
+        let inv = 1.0 / ls.len() as f64;
+        [acc[0] * inv, acc[1] * inv, acc[2] * inv]
+    }
+}
+
+/// GGX specular × cosine for unit `n`, `v`, `l`, squared alphas `(a2d, a2g)` of `D` and of `G`,
+/// and Schlick `f0`.
 #[inline]
-fn ggx(n: DVec3, v: DVec3, l: DVec3, ndl: f64, ndv: f64, a2: f64, f0: [f64; 3]) -> [f64; 3] {
+fn ggx(
+    n: DVec3,
+    v: DVec3,
+    l: DVec3,
+    ndl: f64,
+    ndv: f64,
+    (a2d, a2): (f64, f64),
+    f0: [f64; 3],
+) -> [f64; 3] {
     let h = (l + v).normalize_or_zero();
     let ndh = n.dot(h).max(0.0);
     let vdh = v.dot(h).clamp(0.0, 1.0);
-    let dd = ndh * ndh * (a2 - 1.0) + 1.0;
-    let d = a2 / (PI * dd * dd);
+    let dd = ndh * ndh * (a2d - 1.0) + 1.0;
+    let d = a2d / (PI * dd * dd);
     let g1 = |x: f64| 2.0 * x / (x + (a2 + (1.0 - a2) * x * x).sqrt());
     let g = g1(ndl) * g1(ndv);
     let fw = (1.0 - vdh).powi(5);
@@ -235,7 +320,9 @@ impl<'a> Renderer<'a> {
             up,
             tan_half: (c.fov_deg.to_radians() * 0.5).tan(),
             aspect: c.width as f64 / c.height as f64,
-            led_alpha2: stage.solid_angles.iter().map(|o| o / PI).collect(),
+            cells: flags
+                .specular
+                .then(|| CellSamples::new(stage, CELL_SAMPLES)),
             bounce,
         }
     }
@@ -347,10 +434,12 @@ impl<'a> Renderer<'a> {
             };
             let k = dw / PI;
             let mut c = [alb[0] * k, alb[1] * k, alb[2] * k];
-            if spec && ndl > 0.0 {
-                let s = ggx(n, v, *l, ndl, ndv, a2 + self.led_alpha2[j], mat.f0);
-                for i in 0..3 {
-                    c[i] += s[i];
+            if spec {
+                if let Some(cells) = &self.cells {
+                    let s = cells.specular(j, n, v, ndv, a2, mat.f0);
+                    for i in 0..3 {
+                        c[i] += s[i];
+                    }
                 }
             }
             if c == [0.0; 3] {
