@@ -87,8 +87,10 @@ fn ggx_albedo(alpha: f64, mu: f64) -> f64 {
     s / (nu * nphi) as f64
 }
 
-/// Ratio of the furnace to the exact albedo per ring of `n·v` (ten rings of 0.1; the outermost,
-/// `n·v < 0.1`, holds a handful of pixels and is reported with the rest) and over the whole disc.
+/// Ratio of the furnace to the exact albedo per ring of `n·v` (ten rings of 0.1) and over the
+/// whole disc. Rings, not pixels: the simulator averages each LED's cell with a few dozen lobe
+/// samples per pixel, so single pixels carry sampling noise; energy conservation is a statement
+/// about the mean.
 fn rings(px: &[(f64, f64)], exact: impl Fn(f64) -> f64) -> (Vec<(f64, f64, usize)>, f64) {
     let mut acc = vec![(0.0, 0.0, 0usize); 10];
     for &(mu, v) in px {
@@ -156,7 +158,7 @@ fn issue_17_white_furnace_ggx_conductor_gets_its_directional_albedo() {
     }
     println!("  whole disc: {total:.4}");
     assert!((total - 1.0).abs() <= TOL, "whole disc at {total}");
-    for (lo, ratio, count) in r.iter().skip(1) {
+    for (lo, ratio, count) in &r {
         assert!(
             (ratio - 1.0).abs() <= TOL,
             "ring n·v ≥ {lo}: {ratio} of the albedo over {count} px"
