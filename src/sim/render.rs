@@ -446,7 +446,7 @@ impl<'a> Renderer<'a> {
         let on = |j: usize| mask.is_none_or(|m| m[j]);
         let mut lobe = Vec::new();
         if let (true, Some(cells)) = (spec, &self.cells) {
-            let mut rng = Rng::new(hash(&[0x5_1DE_C0DE, pixel]));
+            let mut rng = Rng::new(hash(&[0x51DE_C0DE, pixel]));
             let rot = (rng.uniform(), rng.uniform());
             cells.specular((n, v, ndv), a2, mat.f0, rot, &mut lobe);
         }
