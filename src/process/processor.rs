@@ -244,7 +244,7 @@ impl StepProcessor for RelumeProcessor {
 
 /// The attributes every relit frame carries: the fit's weights, the EM's rotation and index, the
 /// fit's time and the edits in force.
-fn step_attributes(
+pub(super) fn step_attributes(
     x: &[f64],
     p: &super::track::TrackPoint,
     edits: &crate::edits::EditSet,

@@ -19,7 +19,7 @@ use crate::relight::ycc::relight_encode_420_views;
 use anyhow::Result;
 use relume_pipeline::demux::BasisSet;
 use relume_pipeline::run::{StepOutput, StopFlag, Ycc420Step};
-use relume_pipeline::sink::{AttrValue, Encode8, OutputFrame, Sink, SinkError};
+use relume_pipeline::sink::{Encode8, OutputFrame, Sink, SinkError};
 use relume_pipeline::source::BoxError;
 use std::collections::BTreeSet;
 use std::path::Path;
@@ -121,27 +121,9 @@ impl RelumeProcessor {
                 });
             }
         }
-        let text = edits
-            .edits
-            .iter()
-            .map(|e| e.to_string())
-            .collect::<Vec<_>>()
-            .join(";");
         // The RGB stage's attributes (processor.rs), in the same order.
         Ok(Ycc420Step::Encoded(StepOutput {
-            attributes: vec![
-                (
-                    "relume.weights".into(),
-                    AttrValue::FloatVec(x.iter().map(|&v| v as f32).collect()),
-                ),
-                (
-                    "relume.emRotation".into(),
-                    AttrValue::FloatVec(p.rotation.iter().map(|&v| v as f32).collect()),
-                ),
-                ("relume.emIndex".into(), AttrValue::Float(p.em_index as f32)),
-                ("relume.fitTime".into(), AttrValue::Float(p.t as f32)),
-                ("relume.edits".into(), AttrValue::Text(text)),
-            ],
+            attributes: super::processor::step_attributes(&x, &p, &edits),
         }))
     }
 }
