@@ -116,6 +116,19 @@ fn bench_joint(c: &mut Criterion) {
             })
         },
     );
+    // The default in `relume eval` since the glossy-LED fix: the cells integrated at the EM's
+    // source resolution (a precomputed cell index, one pass over the source pixels).
+    let cells_src = CellIndex::new(&stage, em.width(), em.height());
+    c.bench_function(
+        "joint fit per EM, cells at source (cells+coefficients+plan inputs)",
+        |b| {
+            b.iter(|| {
+                let e = cells_src.integrate(black_box(&em));
+                let coefs = sf.coefficients(&e);
+                black_box(plan_inputs(&plan, &coefs, 9, 11))
+            })
+        },
+    );
     let work = em.downsample(w, h);
     c.bench_function("joint fit per working EM (cells+coefficients)", |b| {
         b.iter(|| black_box(sf.coefficients(&cells.integrate(black_box(&work)))))

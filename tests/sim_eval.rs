@@ -27,8 +27,10 @@ fn env_path(name: &str) -> PathBuf {
 /// - the direction where it is met: the default (joint) fit's geometric mean is below
 ///   SH-only's and below the paper fit's, with and without noise.
 ///
-/// Not asserted because not met (measured, see the README): geo-mean ≤ 0.165, beating SH-only on
-/// ≥ 15/20 (noise-free) and ≥ 17/20 (noise), within 1.25× of the ceiling.
+/// Not asserted because not met (measured after the energy-conserving glossy LEDs, see the README:
+/// default 0.298 / 0.367, SH-only 0.331 / 0.392, paper 0.343 / 0.377, ceiling 0.233 / 0.302;
+/// beats SH-only on 11/20 either way): geo-mean ≤ 0.165, beating SH-only on ≥ 15/20 (noise-free)
+/// and ≥ 17/20 (noise), within 1.25× of the ceiling (1.28×).
 fn default_fit_against_baselines_and_ceilings_on_20_pairs() {
     let s0 = EvalSettings::default();
     let s1 = EvalSettings {

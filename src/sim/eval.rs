@@ -56,6 +56,9 @@ pub struct EvalSettings {
     pub sh_at_source: bool,
     /// How the joint fit estimates its linear term.
     pub estimate: Estimate,
+    /// Integrate the EM into LED cells at its source resolution for the joint fit (else at the
+    /// working resolution, where a 64 × 32 grid gives each of 253 cells about 8 pixels).
+    pub cells_at_source: bool,
 }
 
 impl Default for EvalSettings {
@@ -70,6 +73,7 @@ impl Default for EvalSettings {
             noise: None,
             sh_at_source: true,
             estimate: Estimate::default(),
+            cells_at_source: true,
         }
     }
 }
@@ -500,7 +504,11 @@ pub fn evaluate(
     ))?;
     // Local only: the paper's fit.
     let f_local = factorize(&c_local.basis, &work, src);
-    let e_work = crate::fit_joint::CellIndex::new(stage, w, h).integrate(&work);
+    let e_work = if s.cells_at_source {
+        crate::fit_joint::CellIndex::new(stage, env.width(), env.height()).integrate(env)
+    } else {
+        crate::fit_joint::CellIndex::new(stage, w, h).integrate(&work)
+    };
     let e_in = |f| (&work, f, e_work.as_slice());
     let (k_local, x_local) =
         c_local.fit(FitKind::Paper, e_in(&f_local), s.objective, (stage, None));

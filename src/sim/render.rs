@@ -7,10 +7,18 @@
 //! - diffuse: `albedo/π · max(n·l, 0)`; with `subsurface` and a material `wrap = w > 0`,
 //!   `albedo/π · max(n·l + w, 0)/(1 + w)²` (energy-conserving wrap lighting: light reaches past the
 //!   terminator as in skin, and the total reflected power under uniform light is unchanged);
-//! - `specular`: GGX microfacet (Smith G, Schlick F, `alpha = roughness²`). Each LED is a small
-//!   area light, not a point (a diffused LED filling its cell): its GGX `alpha²` is widened by
-//!   `Ω_j / π`, about the cell's angular radius squared, so a near mirror reflects a continuous
-//!   stage (each LED's cell) rather than an array of dots;
+//! - `specular`: GGX microfacet (Smith G, Schlick F, `alpha = roughness²`). Each LED is an area
+//!   light filling its cell (a diffused LED), not a point: LED `j`'s specular term is the BRDF ×
+//!   cosine **averaged over its Voronoi cell**, `(1/Ω_j) ∫_cell f cos dω`. Per pixel the lobe is
+//!   sampled ([`LOBE_SIDE`]² stratified half vectors from GGX's distribution of visible normals,
+//!   Heitz 2018, rotated per pixel by a
+//!   seeded hash, so the result is deterministic) and each sample's light direction is credited to
+//!   the cell it falls in. A near mirror therefore reflects the stage as a mosaic of its cells, and
+//!   the cells partition the sphere, so a uniform white EM gives the exact directional albedo
+//!   (`tests/issue_17_white_furnace.rs`; the earlier widening `α² + Ω_j/π` in both D and G lost
+//!   2–6% and more at grazing angles). Visibility is still tested toward the LED's centre; the
+//!   diffuse term is evaluated at the LED's centre (within 0.25% of the albedo on ls253, tested
+//!   there too);
 //! - `shadows`: a shadow ray toward every LED with a non-zero contribution. A convex shape never
 //!   shadows itself, so it is skipped in its own shadow tests, and a scene of one convex shape casts
 //!   no shadow rays at all;
@@ -164,27 +172,128 @@ pub struct Renderer<'a> {
     up: DVec3,
     tan_half: f64,
     aspect: f64,
-    led_alpha2: Vec<f64>,
+    cells: Option<CellLookup>,
     bounce: Vec<(f64, f64)>,
 }
 
-/// GGX specular × cosine for unit `n`, `v`, `l`, squared alpha `a2` and Schlick `f0`.
-#[inline]
-fn ggx(n: DVec3, v: DVec3, l: DVec3, ndl: f64, ndv: f64, a2: f64, f0: [f64; 3]) -> [f64; 3] {
-    let h = (l + v).normalize_or_zero();
-    let ndh = n.dot(h).max(0.0);
-    let vdh = v.dot(h).clamp(0.0, 1.0);
-    let dd = ndh * ndh * (a2 - 1.0) + 1.0;
-    let d = a2 / (PI * dd * dd);
-    let g1 = |x: f64| 2.0 * x / (x + (a2 + (1.0 - a2) * x * x).sqrt());
-    let g = g1(ndl) * g1(ndv);
-    let fw = (1.0 - vdh).powi(5);
-    let s = d * g / (4.0 * ndv);
-    [
-        s * (f0[0] + (1.0 - f0[0]) * fw),
-        s * (f0[1] + (1.0 - f0[1]) * fw),
-        s * (f0[2] + (1.0 - f0[2]) * fw),
-    ]
+/// Stratified samples (per side) of each pixel's specular lobe: `LOBE_SIDE²` directions.
+pub const LOBE_SIDE: usize = 8;
+/// Width of the lat-long grid on which a lobe sample finds its LED's cell.
+const CELL_LOOKUP_W: usize = 512;
+
+/// The stage's Voronoi cells on a lat-long grid: which LED's cell each direction falls in (none
+/// below the stage's lowest LED row), found in one look-up.
+#[derive(Clone, Debug)]
+pub struct CellLookup {
+    width: usize,
+    height: usize,
+    /// Per grid pixel: the LED index, or `u32::MAX` outside the stage.
+    led: Vec<u32>,
+    /// Per LED: `1 / Ω_j`.
+    inv_omega: Vec<f64>,
+}
+
+impl CellLookup {
+    /// The cells of `stage` on a `CELL_LOOKUP_W × CELL_LOOKUP_W/2` grid.
+    #[must_use]
+    pub fn new(stage: &Stage) -> Self {
+        let (w, h) = (CELL_LOOKUP_W, CELL_LOOKUP_W / 2);
+        let led = (0..w * h)
+            .into_par_iter()
+            .map(|i| {
+                let d = crate::envmap::pixel_dir(w, h, i / w, i % w);
+                if d.y < stage.y_min {
+                    u32::MAX
+                } else {
+                    crate::stage::layout::nearest(&stage.dirs, d) as u32
+                }
+            })
+            .collect();
+        Self {
+            width: w,
+            height: h,
+            led,
+            inv_omega: stage
+                .solid_angles
+                .iter()
+                .map(|o| if *o > 0.0 { 1.0 / o } else { 0.0 })
+                .collect(),
+        }
+    }
+
+    /// The LED whose cell holds direction `d`, if the stage covers it.
+    #[inline]
+    #[must_use]
+    pub fn cell(&self, d: DVec3) -> Option<usize> {
+        let (theta, phi) = crate::envmap::dir_to_angles(d);
+        let r = ((theta / PI * self.height as f64) as usize).min(self.height - 1);
+        let c = ((phi / (2.0 * PI) * self.width as f64) as usize).min(self.width - 1);
+        let j = self.led[r * self.width + c];
+        (j != u32::MAX).then_some(j as usize)
+    }
+
+    /// The specular term of every LED at a surface point, as `(LED, value)` pairs sorted by LED:
+    /// the GGX BRDF × cosine averaged over each LED's cell (`(1/Ω_j) ∫_cell f cos dω`), by
+    /// `LOBE_SIDE²` stratified samples of the lobe (half vectors drawn from the distribution of
+    /// visible normals, so each sample weighs `G1(l) F`; each light direction is credited to the
+    /// cell it falls in), rotated by `(du, dv)`.
+    fn specular(
+        &self,
+        (n, v, ndv): (DVec3, DVec3, f64),
+        a2: f64,
+        f0: [f64; 3],
+        (du, dv): (f64, f64),
+        out: &mut Vec<(usize, [f64; 3])>,
+    ) {
+        out.clear();
+        let (t, b) = basis(n);
+        let alpha = a2.sqrt();
+        let g1 = |x: f64| 2.0 * x / (x + (a2 + (1.0 - a2) * x * x).sqrt());
+        // Heitz 2018, sampling the visible normals: in the local frame (z = n), the view stretched
+        // by α, an orthonormal frame about it, a disc sample warped toward the visible half.
+        let ve = DVec3::new(v.dot(t), v.dot(b), ndv);
+        let vh = DVec3::new(alpha * ve.x, alpha * ve.y, ve.z).normalize();
+        let lensq = vh.x * vh.x + vh.y * vh.y;
+        let t1 = if lensq > 0.0 {
+            DVec3::new(-vh.y, vh.x, 0.0) / lensq.sqrt()
+        } else {
+            DVec3::X
+        };
+        let t2 = vh.cross(t1);
+        let inv_m = 1.0 / (LOBE_SIDE * LOBE_SIDE) as f64;
+        for i in 0..LOBE_SIDE * LOBE_SIDE {
+            let u1 = (((i % LOBE_SIDE) as f64 + 0.5) / LOBE_SIDE as f64 + du).fract();
+            let u2 = (((i / LOBE_SIDE) as f64 + 0.5) / LOBE_SIDE as f64 + dv).fract();
+            let r = u1.sqrt();
+            let phi = 2.0 * PI * u2;
+            let p1 = r * phi.cos();
+            let sw = 0.5 * (1.0 + vh.z);
+            let p2 = (1.0 - sw) * (1.0 - p1 * p1).max(0.0).sqrt() + sw * r * phi.sin();
+            let nh = t1 * p1 + t2 * p2 + vh * (1.0 - p1 * p1 - p2 * p2).max(0.0).sqrt();
+            let ne = DVec3::new(alpha * nh.x, alpha * nh.y, nh.z.max(0.0)).normalize_or_zero();
+            let h = t * ne.x + b * ne.y + n * ne.z;
+            let vdh = v.dot(h);
+            if vdh <= 0.0 {
+                continue;
+            }
+            let l = h * (2.0 * vdh) - v;
+            let ndl = n.dot(l);
+            if ndl <= 0.0 {
+                continue;
+            }
+            let Some(j) = self.cell(l) else { continue };
+            // f cos / pdf(l) = G F / G1(v) = G1(l) F (separable Smith).
+            let k = g1(ndl) * inv_m * self.inv_omega[j];
+            let fw = (1.0 - vdh.min(1.0)).powi(5);
+            let c = [
+                k * (f0[0] + (1.0 - f0[0]) * fw),
+                k * (f0[1] + (1.0 - f0[1]) * fw),
+                k * (f0[2] + (1.0 - f0[2]) * fw),
+            ];
+            out.push((j, c));
+        }
+        out.sort_unstable_by_key(|p| p.0);
+    }
 }
 
 /// An orthonormal basis around `n`.
@@ -235,7 +344,7 @@ impl<'a> Renderer<'a> {
             up,
             tan_half: (c.fov_deg.to_radians() * 0.5).tan(),
             aspect: c.width as f64 / c.height as f64,
-            led_alpha2: stage.solid_angles.iter().map(|o| o / PI).collect(),
+            cells: flags.specular.then(|| CellLookup::new(stage)),
             bounce,
         }
     }
@@ -335,7 +444,20 @@ impl<'a> Renderer<'a> {
         let origin = hit.p + n * RAY_OFFSET;
         let a2 = mat.alpha * mat.alpha;
         let on = |j: usize| mask.is_none_or(|m| m[j]);
+        let mut lobe = Vec::new();
+        if let (true, Some(cells)) = (spec, &self.cells) {
+            let mut rng = Rng::new(hash(&[0x51DE_C0DE, pixel]));
+            let rot = (rng.uniform(), rng.uniform());
+            cells.specular((n, v, ndv), a2, mat.f0, rot, &mut lobe);
+        }
+        let mut next = lobe.iter().peekable();
         for (j, l) in self.stage.dirs.iter().enumerate() {
+            let mut s = [0.0f64; 3];
+            while let Some((_, c)) = next.next_if(|p| p.0 == j) {
+                for i in 0..3 {
+                    s[i] += c[i];
+                }
+            }
             if !on(j) {
                 continue;
             }
@@ -346,13 +468,7 @@ impl<'a> Renderer<'a> {
                 ndl.max(0.0)
             };
             let k = dw / PI;
-            let mut c = [alb[0] * k, alb[1] * k, alb[2] * k];
-            if spec && ndl > 0.0 {
-                let s = ggx(n, v, *l, ndl, ndv, a2 + self.led_alpha2[j], mat.f0);
-                for i in 0..3 {
-                    c[i] += s[i];
-                }
-            }
+            let c = [alb[0] * k + s[0], alb[1] * k + s[1], alb[2] * k + s[2]];
             if c == [0.0; 3] {
                 continue;
             }
