@@ -24,9 +24,9 @@ fn tmp(name: &str) -> PathBuf {
 #[test]
 fn issue_12_compensation_halves_the_ghosting_of_a_120_deg_per_s_head_turn() {
     let dir = tmp("turn");
-    // Flow at full resolution: at 128² px the face's features are a few pixels wide.
+    // Flow at full resolution: at 160² px the face's features are a few pixels wide.
     let m = measure_case(
-        &scene(128),
+        &scene(160),
         120.0,
         1000.0,
         FlowResolution::Full,
