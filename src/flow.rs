@@ -245,23 +245,6 @@ impl Flow {
             });
         out
     }
-
-    /// Mean displacement length over reliable pixels, pixels.
-    #[must_use]
-    pub fn mean_magnitude(&self) -> f64 {
-        let (mut s, mut n) = (0.0, 0usize);
-        for i in 0..self.u.len() {
-            if self.reliable[i] {
-                s += f64::from(self.u[i].hypot(self.v[i]));
-                n += 1;
-            }
-        }
-        if n == 0 {
-            0.0
-        } else {
-            s / n as f64
-        }
-    }
 }
 
 /// Flow on one grid (the flow resolution), in that grid's pixels.

@@ -123,8 +123,7 @@ fn issue_12_capture_writes_ground_truth_frames_and_refuses_them_without_an_em() 
     let dir = tmp("truth");
     std::fs::create_dir_all(&dir).unwrap();
     let rec = dir.join("rec");
-    let em = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("tests/data/envmaps/valid/studio.exr");
+    let em = relume::report::motion::studio_em();
     let o = relume()
         .args([
             "capture",

@@ -884,8 +884,7 @@ struct Assembler {
     /// Sliding: newest index assembled.
     newest: Option<u64>,
     next_step: u64,
-    tracking: Option<Arc<Frame>>,
-    /// The newest tracking frames, oldest first.
+    /// The newest tracking frames, oldest first (the last is the newest).
     history: std::collections::VecDeque<TrackingFrame>,
 }
 
@@ -899,7 +898,6 @@ impl Assembler {
             pending_fresh: 0,
             newest: None,
             next_step: 0,
-            tracking: None,
             history: std::collections::VecDeque::new(),
         }
     }
@@ -927,9 +925,8 @@ impl Assembler {
                 self.history.push_back(TrackingFrame {
                     index: i,
                     timestamp: item.meta.timestamp,
-                    frame: item.frame.clone(),
+                    frame: item.frame,
                 });
-                self.tracking = Some(item.frame);
                 return;
             }
             Label::Condition(c) => c as usize,
@@ -1076,7 +1073,7 @@ impl Assembler {
             frames: entries.into_iter().map(|e| e.frame).collect(),
             reused,
             fresh,
-            tracking: self.tracking.clone(),
+            tracking: self.history.back().map(|t| t.frame.clone()),
             tracking_frames: self.history.iter().cloned().collect(),
         }));
     }
@@ -1093,7 +1090,6 @@ impl Assembler {
         }
         self.pending_fresh = 0;
         self.latest = vec![None; self.n];
-        self.tracking = None;
         self.history.clear();
         // Keep `closed_key` and `newest`: later frames of closed cycles are still late.
     }
