@@ -328,13 +328,21 @@ pub fn plan_inputs(
 /// The stage's cells on a lat-long grid: which LED each pixel's centre is nearest to (none below
 /// the stage's lowest row), so that integrating an EM into LED powers is one pass over the pixels
 /// (the same sum as [`crate::stage::Stage::integrate_env`] at this resolution).
+///
+/// Stored as runs: a row of a 1024-wide map crosses a few dozen cells, so each row is a list of
+/// `(first pixel, length, LED)` runs. Integrating sums each run's pixels (contiguous, in `f32`:
+/// relative rounding at most the run's length × 2⁻²⁴, 6e-5 for a whole 1024-pixel row, far below
+/// any photograph's noise) into an `f64` total per LED, scaling by the row's solid angle once.
 #[derive(Debug, Clone)]
 pub struct CellIndex {
     width: usize,
     height: usize,
     leds: usize,
-    /// Per pixel: the LED index, or `u32::MAX` outside the stage.
-    led: Vec<u32>,
+    /// Per row: the index of its first run in `runs` (and one past the last row's end).
+    row_start: Vec<usize>,
+    /// `(first column, length, LED)`.
+    runs: Vec<(u32, u32, u32)>,
+    /// Per row: the solid angle of one of its pixels.
     omega: Vec<f64>,
 }
 
@@ -342,25 +350,41 @@ impl CellIndex {
     /// Precomputes the cells of `stage` on a `w`×`h` grid.
     #[must_use]
     pub fn new(stage: &crate::stage::Stage, w: usize, h: usize) -> Self {
-        let mut led = Vec::with_capacity(w * h);
-        let mut omega = Vec::with_capacity(w * h);
+        let mut row_start = Vec::with_capacity(h + 1);
+        let mut runs: Vec<(u32, u32, u32)> = Vec::new();
+        let mut omega = Vec::with_capacity(h);
         for r in 0..h {
-            let sa = crate::envmap::pixel_solid_angle(w, h, r);
+            row_start.push(runs.len());
+            omega.push(crate::envmap::pixel_solid_angle(w, h, r));
+            let mut cur: Option<(u32, u32, u32)> = None;
             for c in 0..w {
                 let d = crate::envmap::pixel_dir(w, h, r, c);
-                led.push(if d.y < stage.y_min {
-                    u32::MAX
+                let led = if d.y < stage.y_min {
+                    None
                 } else {
-                    crate::stage::layout::nearest(&stage.dirs, d) as u32
-                });
-                omega.push(sa);
+                    Some(crate::stage::layout::nearest(&stage.dirs, d) as u32)
+                };
+                match (cur.as_mut(), led) {
+                    (Some(run), Some(j)) if run.2 == j => run.1 += 1,
+                    (_, l) => {
+                        if let Some(run) = cur.take() {
+                            runs.push(run);
+                        }
+                        cur = l.map(|j| (c as u32, 1, j));
+                    }
+                }
+            }
+            if let Some(run) = cur {
+                runs.push(run);
             }
         }
+        row_start.push(runs.len());
         Self {
             width: w,
             height: h,
             leds: stage.len(),
-            led,
+            row_start,
+            runs,
             omega,
         }
     }
@@ -373,11 +397,20 @@ impl CellIndex {
     pub fn integrate(&self, em: &crate::envmap::EnvMap) -> Vec<[f64; 3]> {
         assert_eq!((em.width(), em.height()), (self.width, self.height));
         let mut e = vec![[0.0f64; 3]; self.leds];
-        for ((p, &j), &o) in em.pixels().iter().zip(&self.led).zip(&self.omega) {
-            if j != u32::MAX {
+        let px = em.pixels();
+        for r in 0..self.height {
+            let row = &px[r * self.width..(r + 1) * self.width];
+            let o = self.omega[r];
+            for &(c0, len, j) in &self.runs[self.row_start[r]..self.row_start[r + 1]] {
+                let mut s = [0.0f32; 3];
+                for p in &row[c0 as usize..(c0 + len) as usize] {
+                    s[0] += p[0];
+                    s[1] += p[1];
+                    s[2] += p[2];
+                }
                 let a = &mut e[j as usize];
                 for k in 0..3 {
-                    a[k] += f64::from(p[k]) * o;
+                    a[k] += f64::from(s[k]) * o;
                 }
             }
         }

@@ -202,6 +202,9 @@ enum Cmd {
         /// Replace the scene's motion by a constant head turn about +Y, degrees per second.
         #[arg(long, allow_hyphen_values = true)]
         yaw_speed: Option<f64>,
+        /// Image size WIDTHxHEIGHT instead of the scene's camera (e.g. 128x128 for a quick look).
+        #[arg(long)]
+        size: Option<String>,
         /// Write ground-truth relit frames at these scene times (comma-separated seconds) to OUT/truth/.
         #[arg(long, value_delimiter = ',')]
         truth_at: Vec<f64>,
@@ -792,6 +795,7 @@ fn run(cmd: Cmd) -> Result<()> {
             no_exr,
             freeze_at,
             yaw_speed,
+            size,
             truth_at,
             truth_env,
         } => relume::sim::cli::run_capture(&relume::sim::cli::CaptureArgs {
@@ -809,6 +813,7 @@ fn run(cmd: Cmd) -> Result<()> {
                 ..Default::default()
             },
             yaw_speed,
+            size,
             truth_at,
             truth_env,
         }),

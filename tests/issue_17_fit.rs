@@ -195,15 +195,26 @@ fn labelled_panels_keep_their_size_and_draw_white_text() {
 
 #[test]
 fn cell_index_integrates_like_the_stage() {
-    // The same nearest-LED sum as Stage::integrate_env, precomputed: equal up to summation order.
+    // The same nearest-LED sum as Stage::integrate_env, precomputed as runs of pixels. Each run is
+    // summed in f32: n terms in f32 carry a relative error of at most n·2⁻²⁴ of their (non-negative)
+    // sum, and a run is at most one row long, so the bound per cell is width·2⁻²⁴ of its power
+    // (plus f64 summation order, 1e-12 of the total).
     let stage = relume::stage::load_stage("ls253").unwrap();
-    let em = relume::method::procedural_em(64);
-    let a = relume::fit_joint::CellIndex::new(&stage, 64, 32).integrate(&em);
-    let b = stage.integrate_env(&em);
-    let total: f64 = b.iter().map(|v| v[0]).sum();
-    for (x, y) in a.iter().zip(&b) {
-        for k in 0..3 {
-            assert!((x[k] - y[k]).abs() <= 1e-12 * total.max(1.0));
+    for w in [64usize, 512] {
+        let em = relume::method::procedural_em(w);
+        let a = relume::fit_joint::CellIndex::new(&stage, w, w / 2).integrate(&em);
+        let b = stage.integrate_env(&em);
+        let total: f64 = b.iter().map(|v| v[0]).sum();
+        let rel = w as f64 * 2f64.powi(-24);
+        for (x, y) in a.iter().zip(&b) {
+            for k in 0..3 {
+                assert!(
+                    (x[k] - y[k]).abs() <= rel * y[k].abs() + 1e-12 * total.max(1.0),
+                    "{w}: {} vs {}",
+                    x[k],
+                    y[k]
+                );
+            }
         }
     }
 }

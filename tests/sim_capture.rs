@@ -118,3 +118,36 @@ fn a_static_capture_is_formed_from_one_olat_stack() {
     let n = set.conditions.len() as u32;
     assert_eq!(rec.frame_meta(11).unwrap().label, Label::Condition(11 % n));
 }
+
+/// `relume capture --size WxH` records at that size instead of the scene camera's (the README's
+/// quick-start captures use it); a malformed or out-of-range size exits 2 with the allowed form.
+#[test]
+fn capture_size_overrides_the_scene_camera_and_bad_sizes_are_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = |size: &str, out: &str| {
+        std::process::Command::new(env!("CARGO_BIN_EXE_relume"))
+            .args([
+                "capture",
+                "--scene",
+                "sphere",
+                "--stage",
+                "ls156",
+                "--conditions",
+                "4+6",
+            ])
+            .args(["--frames", "3", "--no-exr", "--size", size, "--out"])
+            .arg(dir.path().join(out))
+            .output()
+            .unwrap()
+    };
+    let o = run("24x16", "ok");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let rec = Recording::open(dir.path().join("ok")).unwrap();
+    assert_eq!((rec.manifest().width, rec.manifest().height), (24, 16));
+    for bad in ["24", "0x16", "24x", "x", "9000x16", "24x16x2", "axb"] {
+        let o = run(bad, bad);
+        assert_eq!(o.status.code(), Some(2), "--size {bad:?}");
+        let e = String::from_utf8_lossy(&o.stderr);
+        assert!(e.contains("WIDTHxHEIGHT"), "--size {bad:?}: {e}");
+    }
+}

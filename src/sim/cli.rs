@@ -205,6 +205,8 @@ pub struct CaptureArgs {
     pub spec: CaptureSpec,
     /// Replace the scene's motion by a constant turn about +Y, degrees per second.
     pub yaw_speed: Option<f64>,
+    /// `WIDTHxHEIGHT` replacing the scene camera's image size.
+    pub size: Option<String>,
     /// Scene times of ground-truth relit frames (written to `OUT/truth/`).
     pub truth_at: Vec<f64>,
     /// The EM of the ground-truth frames.
@@ -213,6 +215,28 @@ pub struct CaptureArgs {
 
 /// The fastest head turn a capture may simulate, degrees per second (100 turns a second).
 pub const MAX_YAW_SPEED: f64 = 36_000.0;
+
+/// The largest image side `--size` accepts.
+pub const MAX_CAPTURE_SIDE: usize = 8192;
+
+/// Parses `--size WIDTHxHEIGHT` (each side 1..=[`MAX_CAPTURE_SIDE`]).
+///
+/// # Errors
+/// Not of the form `WxH`, or a side out of range.
+pub fn parse_size(s: &str) -> anyhow::Result<(usize, usize)> {
+    let bad = || {
+        anyhow::anyhow!(
+            "--size {s:?}: expected WIDTHxHEIGHT, each side 1..={MAX_CAPTURE_SIDE} (e.g. 128x128)"
+        )
+    };
+    let (w, h) = s.split_once(['x', 'X']).ok_or_else(bad)?;
+    let w: usize = w.trim().parse().map_err(|_| bad())?;
+    let h: usize = h.trim().parse().map_err(|_| bad())?;
+    if !(1..=MAX_CAPTURE_SIDE).contains(&w) || !(1..=MAX_CAPTURE_SIDE).contains(&h) {
+        return Err(bad());
+    }
+    Ok((w, h))
+}
 
 /// Writes a recorded time-multiplexed capture through the pipeline's `RecordingWriter`.
 ///
@@ -225,6 +249,11 @@ pub fn run_capture(args: &CaptureArgs) -> anyhow::Result<()> {
             anyhow::bail!("--yaw-speed {w}: allowed range is -{MAX_YAW_SPEED}..={MAX_YAW_SPEED} degrees per second");
         }
         scene = scene.with_yaw_speed(w);
+    }
+    if let Some(sz) = &args.size {
+        let (w, h) = parse_size(sz)?;
+        scene.camera.width = w;
+        scene.camera.height = h;
     }
     let env = match (&args.truth_env, args.truth_at.is_empty()) {
         (Some(p), _) => Some(load_env(p)?),

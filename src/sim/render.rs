@@ -172,7 +172,7 @@ pub struct Renderer<'a> {
     up: DVec3,
     tan_half: f64,
     aspect: f64,
-    cells: Option<CellLookup>,
+    cells: Option<std::sync::Arc<CellLookup>>,
     bounce: Vec<(f64, f64)>,
 }
 
@@ -219,6 +219,35 @@ impl CellLookup {
                 .map(|o| if *o > 0.0 { 1.0 / o } else { 0.0 })
                 .collect(),
         }
+    }
+
+    /// The cells of `stage`, built once per process and shared: a capture makes one renderer per
+    /// frame, and building the grid (131 072 nearest-LED searches) cost more than rendering a
+    /// 32×32 frame. Keyed by the stage's exact LED directions, solid angles and lowest row
+    /// (compared in full, so two stages never share cells).
+    #[must_use]
+    pub fn shared(stage: &Stage) -> std::sync::Arc<Self> {
+        type Key = (Vec<DVec3>, Vec<f64>, f64);
+        type Cache = std::sync::Mutex<Vec<(Key, std::sync::Arc<CellLookup>)>>;
+        static CACHE: std::sync::OnceLock<Cache> = std::sync::OnceLock::new();
+        let cache = CACHE.get_or_init(Default::default);
+        let mut c = cache.lock().unwrap_or_else(|e| e.into_inner());
+        let hit = |k: &Key| {
+            k.0 == stage.dirs && k.1 == stage.solid_angles && k.2.to_bits() == stage.y_min.to_bits()
+        };
+        if let Some((_, l)) = c.iter().find(|(k, _)| hit(k)) {
+            return l.clone();
+        }
+        let l = std::sync::Arc::new(Self::new(stage));
+        // A handful of stages per process at most; keep the newest few.
+        if c.len() >= 8 {
+            c.remove(0);
+        }
+        c.push((
+            (stage.dirs.clone(), stage.solid_angles.clone(), stage.y_min),
+            l.clone(),
+        ));
+        l
     }
 
     /// The LED whose cell holds direction `d`, if the stage covers it.
@@ -344,7 +373,7 @@ impl<'a> Renderer<'a> {
             up,
             tan_half: (c.fov_deg.to_radians() * 0.5).tan(),
             aspect: c.width as f64 / c.height as f64,
-            cells: flags.specular.then(|| CellLookup::new(stage)),
+            cells: flags.specular.then(|| CellLookup::shared(stage)),
             bounce,
         }
     }
