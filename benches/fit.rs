@@ -129,6 +129,37 @@ fn bench_joint(c: &mut Criterion) {
             })
         },
     );
+    // The per-pixel lookup that the run-length index replaced, in the same run: one LED index
+    // and one solid angle per source pixel.
+    let (sw, shh) = (em.width(), em.height());
+    let per_pixel: Vec<(u32, f64)> = (0..sw * shh)
+        .map(|i| {
+            let (r, col) = (i / sw, i % sw);
+            let d = relume::envmap::pixel_dir(sw, shh, r, col);
+            let led = if d.y < stage.y_min {
+                u32::MAX
+            } else {
+                relume::stage::layout::nearest(&stage.dirs, d) as u32
+            };
+            (led, relume::envmap::pixel_solid_angle(sw, shh, r))
+        })
+        .collect();
+    c.bench_function("cells at source, per-pixel lookup (the replaced form)", |b| {
+        b.iter(|| {
+            let mut e = vec![[0.0f64; 3]; stage.len()];
+            for (p, &(j, o)) in black_box(&em).pixels().iter().zip(&per_pixel) {
+                if j != u32::MAX {
+                    for k in 0..3 {
+                        e[j as usize][k] += f64::from(p[k]) * o;
+                    }
+                }
+            }
+            black_box(e)
+        })
+    });
+    c.bench_function("cells at source, run-length index (CellIndex)", |b| {
+        b.iter(|| black_box(cells_src.integrate(black_box(&em))))
+    });
     let work = em.downsample(w, h);
     c.bench_function("joint fit per working EM (cells+coefficients)", |b| {
         b.iter(|| black_box(sf.coefficients(&cells.integrate(black_box(&work)))))
