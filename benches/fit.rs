@@ -144,19 +144,22 @@ fn bench_joint(c: &mut Criterion) {
             (led, relume::envmap::pixel_solid_angle(sw, shh, r))
         })
         .collect();
-    c.bench_function("cells at source, per-pixel lookup (the replaced form)", |b| {
-        b.iter(|| {
-            let mut e = vec![[0.0f64; 3]; stage.len()];
-            for (p, &(j, o)) in black_box(&em).pixels().iter().zip(&per_pixel) {
-                if j != u32::MAX {
-                    for k in 0..3 {
-                        e[j as usize][k] += f64::from(p[k]) * o;
+    c.bench_function(
+        "cells at source, per-pixel lookup (the replaced form)",
+        |b| {
+            b.iter(|| {
+                let mut e = vec![[0.0f64; 3]; stage.len()];
+                for (p, &(j, o)) in black_box(&em).pixels().iter().zip(&per_pixel) {
+                    if j != u32::MAX {
+                        for k in 0..3 {
+                            e[j as usize][k] += f64::from(p[k]) * o;
+                        }
                     }
                 }
-            }
-            black_box(e)
-        })
-    });
+                black_box(e)
+            })
+        },
+    );
     c.bench_function("cells at source, run-length index (CellIndex)", |b| {
         b.iter(|| black_box(cells_src.integrate(black_box(&em))))
     });

@@ -210,7 +210,12 @@ impl StageFit {
         let mut weights = Vec::with_capacity(3);
         let mut misfit = [0.0; 3];
         for (c, g) in gram.iter().enumerate() {
-            let (w, mf) = calibrate(&u, g);
+            let (w, mf) = if g.iter().all(|v| *v == 0.0) {
+                // No photograph to calibrate on (see `prior_only`): every atom weighs the same.
+                (vec![1.0; u.len()], f64::NAN)
+            } else {
+                calibrate(&u, g)
+            };
             misfit[c] = mf;
             // The weights are in Jacobi-normalised units: M̂ = Σ w_a f_a f_aᵀ in G's units is
             // recovered because u_a/d was fitted to G/(d dᵀ), so the unnormalised atoms fit G.
@@ -237,6 +242,21 @@ impl StageFit {
             weights: [w0, w1, w2],
             misfit,
         }
+    }
+
+    /// The joint fit without photographs: every atom of the prior weighs the same (a subject of
+    /// all normals and all three kernels), so the map needs only the stage and the patterns. For
+    /// a run that cannot read one photograph per condition before its first step; `misfit` is NaN.
+    #[must_use]
+    pub fn prior_only(dirs: &[glam::DVec3], patterns: &[Vec<f64>]) -> Self {
+        let n = patterns.len();
+        let zero = DMatrix::zeros(n, n);
+        Self::new(
+            dirs,
+            patterns,
+            &[zero.clone(), zero.clone(), zero],
+            Estimate::ModelOnly,
+        )
     }
 
     /// The least-squares projection of the EM's LED powers onto the patterns (no model), as a
@@ -274,6 +294,47 @@ impl StageFit {
         }
         out
     }
+}
+
+/// Pixels a photograph Gram reads at most: more are strided over (the Gram is a mean over the
+/// subject, so 65 536 pixels spread across a 1080p frame estimate it as well as all 2 million, at
+/// 1/32 of the cost: the prior's calibration is Jacobi-normalised and needs no absolute scale).
+pub const GRAM_MAX_PIXELS: usize = 1 << 16;
+
+/// Per channel, the Gram matrix `⟨photo_j, photo_k⟩` of planar f16 photographs (`3 × plane`
+/// samples each: R plane, G plane, B plane), over every `⌈plane / GRAM_MAX_PIXELS⌉`-th pixel.
+///
+/// # Panics
+/// If a photograph has fewer than `3 × plane` samples.
+#[must_use]
+pub fn planar_gram(photos: &[&[half::f16]], plane: usize) -> [DMatrix<f64>; 3] {
+    let n = photos.len();
+    let stride = plane.div_ceil(GRAM_MAX_PIXELS).max(1);
+    let mut g = [
+        DMatrix::zeros(n, n),
+        DMatrix::zeros(n, n),
+        DMatrix::zeros(n, n),
+    ];
+    for (c, gc) in g.iter_mut().enumerate() {
+        let col: Vec<Vec<f64>> = photos
+            .iter()
+            .map(|p| {
+                p[c * plane..(c + 1) * plane]
+                    .iter()
+                    .step_by(stride)
+                    .map(|v| f64::from(v.to_f32()))
+                    .collect()
+            })
+            .collect();
+        for j in 0..n {
+            for k in j..n {
+                let s: f64 = col[j].iter().zip(&col[k]).map(|(a, b)| a * b).sum();
+                gc[(j, k)] = s;
+                gc[(k, j)] = s;
+            }
+        }
+    }
+    g
 }
 
 /// The SH coefficients and light energies that `plan` maps (with every weight 1) to the photograph

@@ -399,8 +399,10 @@ fn an_edit_changes_the_next_steps_of_a_real_run() {
     assert_eq!(n0, n1);
     assert!(n0 >= 3, "{n0} steps");
     assert_eq!(base.step, edited.step);
+    // The joint fit (the default) may give a light a negative energy: what matters is that L0
+    // contributes before the edit.
     assert!(
-        base.energies[0].iter().any(|&e| e > 0.0),
+        base.energies[0].iter().any(|&e| e != 0.0),
         "{:?}",
         base.energies
     );

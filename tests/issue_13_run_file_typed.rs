@@ -30,6 +30,7 @@ fn issue_13_every_closed_choice_names_key_value_and_choices() {
         ("demux", "gaps", &["index-and-time", "index"]),
         ("fit", "objective", &["em", "diffuse", "glossy"]),
         ("fit", "temporal", &["none", "causal", "smoother"]),
+        ("fit", "method", &["joint", "paper"]),
         ("output", "mode", &["offline", "live"]),
         ("output", "tone_map", &["clamp", "reinhard"]),
         ("output", "sink", &["exr:", "png:", "y4m:", "v4l2:"]),

@@ -87,6 +87,20 @@ choice!(
 );
 
 choice!(
+    /// `[fit] method`: how an EM becomes photograph coefficients (issue 17).
+    FitMethod {
+        /// Every photograph's coefficient at once, in a response metric calibrated on the
+        /// capture's own photographs (`relume eval`'s default too). Linear in the EM, so it
+        /// changes only as fast as the EM does: `temporal` and `lambda` do not apply.
+        #[default]
+        Joint,
+        /// The paper's 12 weights (one for the SH, one per light), fitted on the EM alone and
+        /// regularised in time by `temporal` (for reproduction).
+        Paper,
+    }
+);
+
+choice!(
     /// `[output] mode`: scheduling.
     RunModeCfg {
         /// Block on full queues, never drop.
@@ -432,6 +446,9 @@ pub struct FitCfg {
     /// Dimensionless regularisation weight (see `temporal`).
     #[serde(default = "default_lambda")]
     pub lambda: f64,
+    /// Paper's weights or the joint fit.
+    #[serde(default)]
+    pub method: FitMethod,
 }
 
 fn default_objective() -> Space {
@@ -455,6 +472,7 @@ impl Default for FitCfg {
             work_width: default_work(),
             temporal: Temporal::default(),
             lambda: default_lambda(),
+            method: FitMethod::default(),
         }
     }
 }

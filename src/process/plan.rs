@@ -28,6 +28,8 @@ pub struct CaptureBasis {
     pub set: ConditionSet,
     pub plan: RelightPlan,
     pub fit_basis: BasisConfig,
+    /// The stage the capture was lit by (the joint fit works on its LEDs).
+    pub stage: Stage,
 }
 
 impl CaptureBasis {
@@ -89,6 +91,7 @@ impl CaptureBasis {
             },
             set,
             fit_basis,
+            stage: stage.clone(),
         })
     }
 }
@@ -291,6 +294,56 @@ impl RunPlan {
 
 /// Opens the run's source (only the recording positions `range`, if given) and tells its
 /// schedule (always the whole recording's).
+/// Frames a joint-fit calibration looks through for one lit photograph of each condition.
+const CALIBRATION_SCAN_CYCLES: usize = 4;
+
+/// Calibrates a joint fit on a recording: for each condition, its first photograph in the
+/// manifest (by label) that is not black (a frame whose LEDs did not fire), within the first
+/// [`CALIBRATION_SCAN_CYCLES`] cycles. Leaves the track uncalibrated (it then calibrates on the
+/// first step) when the source is not a recording or the manifest does not label them.
+pub(crate) fn calibrate_from_recording(
+    track: &super::track::WeightTrack,
+    run: &RunFile,
+    n: usize,
+) -> Result<()> {
+    use relume_pipeline::frame::Label;
+    if run.source.recording.is_none() {
+        return Ok(());
+    }
+    let SourceSpec::Recording { dir, form, .. } = run.source_spec() else {
+        return Ok(());
+    };
+    let rec = Recording::open(&dir)?;
+    let (w, h) = (
+        rec.manifest().width as usize,
+        rec.manifest().height as usize,
+    );
+    let pool = BufferPool::<half::f16>::new(n + 1);
+    let mut found: Vec<Option<relume_pipeline::Frame>> = (0..n).map(|_| None).collect();
+    let scan = rec.len().min(CALIBRATION_SCAN_CYCLES * (n + 1));
+    for p in 0..scan {
+        let Some(Label::Condition(i)) = rec.frame_meta(p).map(|m| m.label) else {
+            continue;
+        };
+        let i = i as usize;
+        if i >= n || found[i].is_some() {
+            continue;
+        }
+        let (_, f) = rec.read_frame(p, form, &pool)?;
+        if f.data().iter().any(|v| v.to_f32() > 0.0) {
+            found[i] = Some(f);
+        }
+        if found.iter().all(Option::is_some) {
+            break;
+        }
+    }
+    let Some(frames) = found.into_iter().collect::<Option<Vec<_>>>() else {
+        return Ok(());
+    };
+    let data: Vec<&[half::f16]> = frames.iter().map(|f| f.data()).collect();
+    track.calibrate(&data, w * h)
+}
+
 fn open_source(
     run: &RunFile,
     cb: &CaptureBasis,

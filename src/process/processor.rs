@@ -142,7 +142,6 @@ impl StepProcessor for RelumeProcessor {
             .yaw_override
             .read()
             .unwrap_or_else(|e| e.into_inner());
-        let p = self.track.at(set.timestamp, yaw);
         if set.frames.len() != self.conditions {
             return Err(format!(
                 "step {}: {} frames, expected {}",
@@ -152,6 +151,15 @@ impl StepProcessor for RelumeProcessor {
             )
             .into());
         }
+        if self.track.needs_calibration() {
+            // A camera's joint fit: calibrated on the first step to get here (a recording's is
+            // calibrated before the run, see `plan::calibrate_from_recording`).
+            let photos: Vec<&[half::f16]> = set.frames.iter().map(|f| f.data()).collect();
+            self.track
+                .calibrate(&photos, out.width() * out.height())
+                .map_err(|e| format!("step {}: {e}", set.step))?;
+        }
+        let p = self.track.at(set.timestamp, yaw);
         let has_sh = self.track.basis().config.sh_order.is_some();
         let mut x = p.weights.clone();
         let mut energies = p.energies.clone();

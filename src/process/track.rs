@@ -7,7 +7,7 @@
 //! depend on worker scheduling; the whole-sequence smoother solves the grid before the run. A causal
 //! chain keeps only its newest [`KEEP_POINTS`] points, so memory stays bounded on a run of any length.
 
-use super::config::{RunFile, Temporal};
+use super::config::{FitMethod, RunFile, Temporal};
 use super::plan::CaptureBasis;
 use crate::envmap::{io as emio, EnvMap};
 use crate::factor::{Basis, Factorization, Space};
@@ -78,6 +78,56 @@ pub struct WeightTrack {
     yaw: UnitQuaternion<f64>,
     causal: Mutex<Chain>,
     precomputed: Option<Vec<TrackPoint>>,
+    /// `[fit] method = "joint"`: the joint fit, instead of the causal chain or the smoother.
+    joint: Option<JointTrack>,
+}
+
+/// The joint fit of a run (issue 17, `[fit] method = "joint"`): the capture's patterns on the
+/// stage's LEDs, the LED cells at the working resolution (the EM is rotated per step there), and
+/// the response model, calibrated once on the capture's own photographs.
+struct JointTrack {
+    /// Condition indices of the photographs in the weighted sum (SH and local lights).
+    used: Vec<usize>,
+    /// Their LED powers (pattern × cell solid angle).
+    powers: Vec<Vec<f64>>,
+    dirs: Vec<glam::DVec3>,
+    plan: crate::relight::RelightPlan,
+    nc: usize,
+    n_lights: usize,
+    cells: crate::fit_joint::CellIndex,
+    fit: std::sync::OnceLock<crate::fit_joint::StageFit>,
+}
+
+impl JointTrack {
+    fn new(cb: &CaptureBasis, basis: &Basis) -> Self {
+        use crate::stage::ConditionKind;
+        let mut used = Vec::new();
+        let mut powers = Vec::new();
+        for (j, c) in cb.set.conditions.iter().enumerate() {
+            if matches!(
+                c.kind,
+                ConditionKind::Sh { .. } | ConditionKind::Local { .. }
+            ) {
+                used.push(j);
+                powers.push(
+                    c.led_powers(&cb.stage)
+                        .iter()
+                        .map(|v| f64::from(v[0]))
+                        .collect(),
+                );
+            }
+        }
+        Self {
+            used,
+            powers,
+            dirs: cb.stage.dirs.clone(),
+            plan: cb.plan.clone(),
+            nc: cb.set.sh_order.map_or(0, crate::sh::num_coeffs),
+            n_lights: cb.plan.light_power.len(),
+            cells: crate::fit_joint::CellIndex::new(&cb.stage, basis.width, basis.height),
+            fit: std::sync::OnceLock::new(),
+        }
+    }
 }
 
 impl WeightTrack {
@@ -129,6 +179,9 @@ impl WeightTrack {
         if let Some(p) = &self.precomputed {
             return p[k.min(p.len() - 1)].clone();
         }
+        if let Some(j) = &self.joint {
+            return self.joint_point(j, self.t0 + k as f64 * self.dt, yaw);
+        }
         let mut g = self.causal.lock().unwrap_or_else(|e| e.into_inner());
         if k > g.len() + KEEP_POINTS {
             // A jump far past the chain (a gap of hours in the stream's timestamps, or a broken
@@ -158,6 +211,90 @@ impl WeightTrack {
         // kept point is the nearest in time if it ever is.
         debug_assert!(k >= g.first, "grid point {k} older than the kept window");
         g.points[k.saturating_sub(g.first)].clone()
+    }
+
+    /// The joint fit's point at grid time `t`: the EM rotated to `t` at the working resolution,
+    /// integrated into the LED cells, mapped to photograph coefficients, and expressed as SH
+    /// coefficients and light energies with every weight 1 (so edits act on each light).
+    fn joint_point(&self, j: &JointTrack, t: f64, yaw: Option<f64>) -> TrackPoint {
+        let extra =
+            yaw.map_or_else(UnitQuaternion::identity, |y| euler_deg(y, 0.0, 0.0)) * self.yaw;
+        let (em, q, i) = match &self.em {
+            EmTrack::Rotating { em, track } => (em, extra * track.at(t), 0),
+            EmTrack::Sequence { maps, seq, track } => {
+                let i = seq.index_at(t);
+                (&maps[i], extra * track.at(t), i)
+            }
+        };
+        let work = em.resample(&self.basis, &to_mat3(&q));
+        // Calibrated before the run from a recording, or on a camera's first step; a track asked
+        // for a point before either (a plan of an unlabelled stream) uses the prior alone, for
+        // the whole run, so that every point of a run comes from the same map.
+        let fit = j.fit.get_or_init(|| {
+            tracing::warn!("joint fit: no photograph of each condition to calibrate on; using the uncalibrated prior");
+            crate::fit_joint::StageFit::prior_only(&j.dirs, &j.powers)
+        });
+        let c = fit.coefficients(&j.cells.integrate(&work));
+        let mut coefs = vec![[0.0f64; 3]; j.plan.conditions.len()];
+        for (&k, v) in j.used.iter().zip(c) {
+            coefs[k] = v;
+        }
+        let (sh, energies) = crate::fit_joint::plan_inputs(&j.plan, &coefs, j.nc, j.n_lights);
+        let c = q.quaternion().coords;
+        TrackPoint {
+            t,
+            weights: vec![1.0; usize::from(j.nc > 0) + j.n_lights],
+            sh,
+            energies,
+            rotation: [c.w, c.x, c.y, c.z],
+            em_index: i,
+        }
+    }
+
+    /// Sets the joint fit to the uncalibrated prior ([`crate::fit_joint::StageFit::prior_only`])
+    /// unless it is calibrated already.
+    fn calibrate_prior_only(&self) {
+        if let Some(j) = &self.joint {
+            j.fit
+                .get_or_init(|| crate::fit_joint::StageFit::prior_only(&j.dirs, &j.powers));
+        }
+    }
+
+    /// Whether the track still needs [`WeightTrack::calibrate`] (a joint fit not yet calibrated).
+    #[must_use]
+    pub fn needs_calibration(&self) -> bool {
+        self.precomputed.is_none() && self.joint.as_ref().is_some_and(|j| j.fit.get().is_none())
+    }
+
+    /// Calibrates the joint fit on one photograph of each condition (planar f16, in the capture's
+    /// condition order); the first call wins. Does nothing for the paper's fit.
+    ///
+    /// # Errors
+    /// Not one photograph per condition, or a photograph of the wrong size.
+    pub fn calibrate(&self, photos: &[&[half::f16]], plane: usize) -> Result<()> {
+        let Some(j) = &self.joint else {
+            return Ok(());
+        };
+        if photos.len() != j.plan.conditions.len() {
+            bail!(
+                "joint fit: {} photographs to calibrate on, expected one per condition ({})",
+                photos.len(),
+                j.plan.conditions.len()
+            );
+        }
+        if let Some(p) = photos.iter().find(|p| p.len() != 3 * plane) {
+            bail!(
+                "joint fit: a photograph of {} samples, expected {}",
+                p.len(),
+                3 * plane
+            );
+        }
+        j.fit.get_or_init(|| {
+            let used: Vec<&[half::f16]> = j.used.iter().map(|&k| photos[k]).collect();
+            let gram = crate::fit_joint::planar_gram(&used, plane);
+            crate::fit_joint::StageFit::new(&j.dirs, &j.powers, &gram, Default::default())
+        });
+        Ok(())
     }
 
     /// Grid points computed so far (the causal chain's length, or the precomputed grid's).
@@ -200,7 +337,23 @@ pub fn weight_track(
                 "fit.temporal = smoother: the recording spans {dur} s, {n:.0} time steps of {dt} s; the smoother solves at most {MAX_SMOOTHER_POINTS} at once (use temporal = \"causal\", or split the capture)"
             );
         }
-        wt.precomputed = Some(smoothed_grid(&wt, dur, lambda));
+        if run.fit.method == FitMethod::Paper {
+            wt.precomputed = Some(smoothed_grid(&wt, dur, lambda));
+        }
+    }
+    if run.fit.method == FitMethod::Joint {
+        // Linear in the EM: nothing to regularise in time (see `FitMethod::Joint`).
+        wt.joint = Some(JointTrack::new(cb, &wt.basis));
+        if run.source.device.is_none() {
+            // From the recording's first photograph of each condition, so that every run and
+            // every chunk of the same capture fits the same way; a camera calibrates on its
+            // first step (`RelumeProcessor`).
+            super::plan::calibrate_from_recording(&wt, run, cb.set.conditions.len())?;
+            if wt.needs_calibration() {
+                tracing::warn!("joint fit: the recording's manifest does not label one lit photograph of each condition; using the uncalibrated prior");
+                wt.calibrate_prior_only();
+            }
+        }
     }
     Ok(wt)
 }
@@ -275,6 +428,7 @@ fn unfitted(run: &RunFile, cb: &CaptureBasis, dt: f64, t0: f64) -> Result<(Weigh
             first: 0,
         }),
         precomputed: None,
+        joint: None,
     };
     Ok((wt, lambda))
 }

@@ -99,6 +99,11 @@ impl RelumeProcessor {
         if forms.iter().any(|d| (d.width, d.height) != (w, h)) {
             return Err(err(&"frames of different sizes"));
         }
+        if self.track.needs_calibration() {
+            return Ok(Ycc420Step::NeedsRgb(
+                "the joint fit calibrates on the first step's full photographs".into(),
+            ));
+        }
         let yaw = *c.yaw_override.read().unwrap_or_else(|e| e.into_inner());
         let p = self.track.at(set.timestamp, yaw);
         let has_sh = self.track.basis().config.sh_order.is_some();

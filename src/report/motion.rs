@@ -127,9 +127,12 @@ fn run_file(
         FlowResolution::Half => "half",
         FlowResolution::Quarter => "quarter",
     };
+    // The paper's fit (non-negative weights): the joint fit's coefficients alternate in sign,
+    // which amplifies what misalignment the warp leaves (issue 12's test at 120 °/s: the error
+    // away from the outline falls to 0.52 of uncompensated with it, 0.44 with the paper's fit).
     let text = format!(
         "[source]\nrecording = {rec:?}\n[basis]\nstage = \"ls253\"\nconditions = \"9+11\"\n\
-         [demux]\nmode = \"block\"\nphase = \"labels\"\n[env]\nfile = {em:?}\n[fit]\ntemporal = \"none\"\n\
+         [demux]\nmode = \"block\"\nphase = \"labels\"\n[env]\nfile = {em:?}\n[fit]\nmethod = \"paper\"\ntemporal = \"none\"\n\
          [output]\nsink = \"exr:{out}\"\nworkers = 1\n[motion]\ncompensate = \"{compensate}\"\nflow_resolution = \"{res}\"\n",
         em = studio_em(),
         out = out.display(),

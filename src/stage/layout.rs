@@ -161,29 +161,19 @@ impl Stage {
         assert!(!dirs.is_empty(), "a stage needs at least one LED");
         let dirs: Vec<DVec3> = dirs.into_iter().map(|d| d.normalize()).collect();
         let n = dirs.len();
-        let solid_angles = (0..CELL_GRID_H)
-            .into_par_iter()
-            .fold(
-                || vec![0.0f64; n],
-                |mut acc, r| {
-                    let sa = pixel_solid_angle(CELL_GRID_W, CELL_GRID_H, r);
-                    for c in 0..CELL_GRID_W {
-                        let d = pixel_dir(CELL_GRID_W, CELL_GRID_H, r, c);
-                        if d.y < y_min {
-                            continue;
-                        }
-                        acc[nearest(&dirs, d)] += sa;
-                    }
-                    acc
-                },
-            )
-            .reduce(
-                || vec![0.0f64; n],
-                |mut a, b| {
-                    a.iter_mut().zip(b).for_each(|(x, y)| *x += y);
-                    a
-                },
-            );
+        // Rows in fixed blocks, summed in block order: the same bits whatever the thread count
+        // (a rayon fold/reduce splits work by load, and float addition is not associative; the
+        // joint fit's plan must be byte-identical between runs, issue 16).
+        let solid_angles = ordered_row_sum(CELL_GRID_H, n, |r, acc: &mut [f64]| {
+            let sa = pixel_solid_angle(CELL_GRID_W, CELL_GRID_H, r);
+            for c in 0..CELL_GRID_W {
+                let d = pixel_dir(CELL_GRID_W, CELL_GRID_H, r, c);
+                if d.y < y_min {
+                    continue;
+                }
+                acc[nearest(&dirs, d)] += sa;
+            }
+        });
         Self {
             name: name.to_string(),
             dirs,
@@ -290,37 +280,21 @@ impl Stage {
     pub fn integrate_env(&self, env: &EnvMap) -> Vec<[f64; 3]> {
         let (w, h) = (env.width(), env.height());
         let n = self.len();
-        (0..h)
-            .into_par_iter()
-            .fold(
-                || vec![[0.0f64; 3]; n],
-                |mut acc, r| {
-                    let sa = pixel_solid_angle(w, h, r);
-                    for c in 0..w {
-                        let d = pixel_dir(w, h, r, c);
-                        if d.y < self.y_min {
-                            continue;
-                        }
-                        let p = env.get(r, c);
-                        let a = &mut acc[nearest(&self.dirs, d)];
-                        for k in 0..3 {
-                            a[k] += f64::from(p[k]) * sa;
-                        }
-                    }
-                    acc
-                },
-            )
-            .reduce(
-                || vec![[0.0f64; 3]; n],
-                |mut a, b| {
-                    for (x, y) in a.iter_mut().zip(b) {
-                        for k in 0..3 {
-                            x[k] += y[k];
-                        }
-                    }
-                    a
-                },
-            )
+        let flat = ordered_row_sum(h, 3 * n, |r, acc: &mut [f64]| {
+            let sa = pixel_solid_angle(w, h, r);
+            for c in 0..w {
+                let d = pixel_dir(w, h, r, c);
+                if d.y < self.y_min {
+                    continue;
+                }
+                let p = env.get(r, c);
+                let j = 3 * nearest(&self.dirs, d);
+                for k in 0..3 {
+                    acc[j + k] += f64::from(p[k]) * sa;
+                }
+            }
+        });
+        flat.chunks_exact(3).map(|v| [v[0], v[1], v[2]]).collect()
     }
 
     /// Writes the directions in the `light_directions.txt` form.
@@ -354,4 +328,28 @@ mod tests {
             assert!((a - 4.0 * PI / 6.0).abs() / (4.0 * PI / 6.0) < 5e-3, "{a}");
         }
     }
+}
+
+/// Rows per block of [`ordered_row_sum`].
+const ROW_BLOCK: usize = 8;
+
+/// `Σ_r row(r)` of `len`-vectors over `rows` rows: blocks of [`ROW_BLOCK`] rows in parallel, each
+/// summed in row order, then the blocks summed in block order, so the result is bit-identical
+/// for any thread count.
+fn ordered_row_sum(rows: usize, len: usize, row: impl Fn(usize, &mut [f64]) + Sync) -> Vec<f64> {
+    let blocks: Vec<Vec<f64>> = (0..rows.div_ceil(ROW_BLOCK))
+        .into_par_iter()
+        .map(|b| {
+            let mut acc = vec![0.0f64; len];
+            for r in b * ROW_BLOCK..((b + 1) * ROW_BLOCK).min(rows) {
+                row(r, &mut acc);
+            }
+            acc
+        })
+        .collect();
+    let mut out = vec![0.0f64; len];
+    for blk in blocks {
+        out.iter_mut().zip(blk).for_each(|(x, y)| *x += y);
+    }
+    out
 }
