@@ -522,7 +522,7 @@ fn demo(out: &std::path::Path, frames: u64, fit: &FitArgs) -> Result<()> {
     o.summary.check_accounting().context("run accounting")?;
     println!("{}", o.summary);
     println!(
-        "  wrote {} relit frames to {} (EM turning at 120 deg/s, causal temporal fit)",
+        "  wrote {} relit frames to {} (EM turning at 120 deg/s, joint fit calibrated on the capture)",
         o.summary.output_frames,
         relit.display()
     );
