@@ -6,6 +6,11 @@
 //! past its end, always in time order, so the causal filter stays causal and the output does not
 //! depend on worker scheduling; the whole-sequence smoother solves the grid before the run. A causal
 //! chain keeps only its newest [`KEEP_POINTS`] points, so memory stays bounded on a run of any length.
+//!
+//! With `[fit] method = "joint"` (the default) a grid point is a fixed linear map of the EM's LED
+//! powers at that time (no state, nothing to regularise): the map is calibrated once, before the
+//! run, on the recording's photographs (`plan::calibrate_from_recording`), or on a camera's first
+//! step.
 
 use super::config::{FitMethod, RunFile, Temporal};
 use super::plan::CaptureBasis;
