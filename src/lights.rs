@@ -129,10 +129,17 @@ impl LocalLight {
 /// quadrature directions all use it.
 #[must_use]
 pub fn fibonacci_cap(n: usize, y_min: f64) -> Vec<DVec3> {
+    fibonacci_band(n, y_min, 1.0)
+}
+
+/// [`fibonacci_cap`] between two heights: `n` equal-area directions with `y_min <= y <= y_max`
+/// (point `i` at `y = y_max − (i + ½)/n · (y_max − y_min)`).
+#[must_use]
+pub fn fibonacci_band(n: usize, y_min: f64, y_max: f64) -> Vec<DVec3> {
     let ga = PI * (3.0 - 5f64.sqrt());
     (0..n)
         .map(|i| {
-            let y = 1.0 - (i as f64 + 0.5) / n as f64 * (1.0 - y_min);
+            let y = y_max - (i as f64 + 0.5) / n as f64 * (y_max - y_min);
             let r = (1.0 - y * y).max(0.0).sqrt();
             let phi = i as f64 * ga;
             DVec3::new(r * phi.cos(), y, r * phi.sin())
@@ -152,11 +159,26 @@ pub fn sphere_layout(n: usize) -> Vec<DVec3> {
     fibonacci_cap(n, -1.0)
 }
 
+/// Highest elevation of [`horizon_band_layout`], degrees.
+pub const HORIZON_BAND_MAX_ELEVATION_DEG: f64 = 45.0;
+
+/// `n` directions between the horizon and 45° elevation: where real EMs are usually brightest
+/// (a sun from dawn to mid-morning, windows, a bright horizon), leaving the zenith to the SH.
+#[must_use]
+pub fn horizon_band_layout(n: usize) -> Vec<DVec3> {
+    fibonacci_band(n, 0.0, HORIZON_BAND_MAX_ELEVATION_DEG.to_radians().sin())
+}
+
 /// `n` Gaussian lights of one width on the hemisphere layout.
 #[must_use]
 pub fn default_lights(n: usize, width_deg: f64) -> Vec<LocalLight> {
-    hemisphere_layout(n)
-        .into_iter()
+    named_lights(hemisphere_layout(n), width_deg)
+}
+
+/// Gaussian lights of one width at `dirs`, named `L0`, `L1`, ….
+#[must_use]
+pub fn named_lights(dirs: Vec<DVec3>, width_deg: f64) -> Vec<LocalLight> {
+    dirs.into_iter()
         .enumerate()
         .map(|(i, d)| {
             let mut l = LocalLight::gaussian(d, width_deg);

@@ -52,6 +52,16 @@ fn default_fit_against_baselines_and_ceilings_on_20_pairs() {
             }
             assert!(t.sh_only.rmse >= t.sh_only_oracle.rmse * tol);
             assert!(t.local_only.rmse >= t.local_only_oracle.rmse * tol);
+            assert!(t.local_band.rmse >= t.local_band_oracle.rmse * tol);
+            for fit in [&t.sh_first_n, &t.sh_first_n_joint] {
+                assert!(fit.rmse >= t.sh_first_n_oracle.rmse * tol);
+            }
+            // Noise-free, N photographs on SH span SH-only's 16 (Y_00 … Y_33, each pattern's
+            // offset is a multiple of Y_00's) and four more: their ceiling cannot be above
+            // SH-only's (least squares over a larger span). With noise the photographs differ.
+            if x.noise.is_none() {
+                assert!(t.sh_first_n_oracle.rmse <= t.sh_only_oracle.rmse / tol);
+            }
             assert_eq!(x.fit, "joint");
         }
         let rs = rows(r);
@@ -105,6 +115,17 @@ fn rows(r: &[EvalReport]) -> Vec<(&'static str, Vec<f64>)> {
         (
             "local_only_oracle",
             pick(|x| x.relit.local_only_oracle.rmse),
+        ),
+        ("local_band", pick(|x| x.relit.local_band.rmse)),
+        (
+            "local_band_oracle",
+            pick(|x| x.relit.local_band_oracle.rmse),
+        ),
+        ("sh_first_n", pick(|x| x.relit.sh_first_n.rmse)),
+        ("sh_first_n_joint", pick(|x| x.relit.sh_first_n_joint.rmse)),
+        (
+            "sh_first_n_oracle",
+            pick(|x| x.relit.sh_first_n_oracle.rmse),
         ),
     ]
 }
@@ -219,4 +240,25 @@ fn run_simulate_writes_photos_olat_ground_truth_and_an_index() {
         }
     }
     assert!(out.join("ground_truth.exr").exists());
+}
+
+#[test]
+fn sh_first_n_is_the_full_orders_then_the_next_band_by_increasing_abs_m() {
+    use relume::sim::eval::sh_first_n;
+    // Index of (l, m) is l² + l + m.
+    assert_eq!(sh_first_n(25), ((0..25).collect::<Vec<_>>(), 4));
+    assert_eq!(sh_first_n(16), ((0..16).collect::<Vec<_>>(), 3));
+    let (i20, o20) = sh_first_n(20);
+    assert_eq!(o20, 4);
+    assert_eq!(&i20[16..], &[20, 19, 21, 18], "band 4: m = 0, -1, +1, -2");
+    let (i10, _) = sh_first_n(10);
+    assert_eq!(&i10[9..], &[12], "band 3: m = 0");
+    for n in 1..=40 {
+        let (i, _) = sh_first_n(n);
+        assert_eq!(i.len(), n);
+        let mut u = i.clone();
+        u.sort_unstable();
+        u.dedup();
+        assert_eq!(u.len(), n, "distinct indices at N = {n}");
+    }
 }

@@ -222,6 +222,11 @@ fn ceiling_table(ctx: &Ctx, noise: bool) -> anyhow::Result<Table> {
         "ceiling",
         "sh_only ceiling",
         "local_only ceiling",
+        "local band",
+        "local band ceiling",
+        "sh first-N",
+        "sh first-N joint",
+        "sh first-N ceiling",
     ];
     let mut t = Table::new(
         &format!(
@@ -241,7 +246,7 @@ fn ceiling_table(ctx: &Ctx, noise: bool) -> anyhow::Result<Table> {
             noise: noise.then(crate::sim::render::SensorNoise::default),
             ..EvalSettings::default()
         };
-        let mut v = vec![vec![]; 7];
+        let mut v = vec![vec![]; 12];
         for (_, em) in &ctx.ems {
             let (r, _) = evaluate(&ctx.scene, &ctx.stage, &ctx.olat, em, &s)?;
             let x = &r.relit;
@@ -253,6 +258,11 @@ fn ceiling_table(ctx: &Ctx, noise: bool) -> anyhow::Result<Table> {
                 &x.oracle,
                 &x.sh_only_oracle,
                 &x.local_only_oracle,
+                &x.local_band,
+                &x.local_band_oracle,
+                &x.sh_first_n,
+                &x.sh_first_n_joint,
+                &x.sh_first_n_oracle,
             ]
             .into_iter()
             .enumerate()

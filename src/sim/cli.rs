@@ -358,6 +358,11 @@ pub fn eval_table(report: &crate::sim::eval::EvalReport) -> String {
         ("paper fit", &r.paper),
         (fitted.as_str(), &r.fitted),
         ("combination ceiling", &r.oracle),
+        ("local horizon band", &r.local_band),
+        ("local band ceiling", &r.local_band_oracle),
+        ("sh first-N", &r.sh_first_n),
+        ("sh first-N joint", &r.sh_first_n_joint),
+        ("sh first-N ceiling", &r.sh_first_n_oracle),
     ] {
         let _ = writeln!(
             s,

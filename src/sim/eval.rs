@@ -112,6 +112,18 @@ pub struct Relit {
     pub sh_only_oracle: Score,
     /// Ceiling of local-only's photographs.
     pub local_only_oracle: Score,
+    /// N local lights between the horizon and 45° elevation
+    /// ([`crate::lights::horizon_band_layout`]), the paper's fit.
+    pub local_band: Score,
+    /// Ceiling of those photographs.
+    pub local_band_oracle: Score,
+    /// All N photographs on SH: the first N functions ([`sh_first_n`]; at N = 20 order 3 plus
+    /// four band-4 functions), projected.
+    pub sh_first_n: Score,
+    /// The same photographs with the joint fit.
+    pub sh_first_n_joint: Score,
+    /// Ceiling of those photographs.
+    pub sh_first_n_oracle: Score,
 }
 
 /// What `relume eval --json` prints.
@@ -256,6 +268,34 @@ impl Captured {
 
     fn has_sh(&self) -> bool {
         self.basis.config.sh_order.is_some()
+    }
+
+    /// Keeps the SH photographs whose index is in `keep` (and every local light's). The plan's SH
+    /// patterns stay indexed by SH index, so the relight plan maps projected coefficients of the
+    /// basis's full order onto the photographs kept.
+    #[must_use]
+    pub fn keep_sh(self, keep: &[usize]) -> Self {
+        let Self {
+            basis,
+            photos,
+            plan,
+            powers,
+        } = self;
+        let mask: Vec<bool> = plan
+            .conditions
+            .iter()
+            .map(|c| match c {
+                PlanCondition::Sh(k) => keep.contains(k),
+                _ => true,
+            })
+            .collect();
+        let conditions = pick(plan.conditions, &mask);
+        Self {
+            basis,
+            photos: pick(photos, &mask),
+            plan: RelightPlan { conditions, ..plan },
+            powers: pick(powers, &mask),
+        }
     }
 
     /// The relit image for photograph coefficients `coefs`.
@@ -454,6 +494,36 @@ pub fn bases(s: &EvalSettings) -> Result<[BasisSpec; 3], SimError> {
     ])
 }
 
+/// The items of `v` whose `mask` entry is set, in order.
+fn pick<T>(v: Vec<T>, mask: &[bool]) -> Vec<T> {
+    v.into_iter()
+        .zip(mask)
+        .filter_map(|(x, m)| m.then_some(x))
+        .collect()
+}
+
+/// The first `n` SH functions in band order, the last, partial band's by increasing `|m|`
+/// (`m = 0, −1, +1, −2, +2, …`: its smoothest functions in azimuth first, as EMs vary most with
+/// elevation): a full SH basis of the largest order within `n` plus chosen functions of the next
+/// band — at N = 20 order 3 and band 4's `m = 0, −1, +1, −2` (issue 17 item 3). Returns the SH
+/// indices and the order of the highest band used.
+#[must_use]
+pub fn sh_first_n(n: usize) -> (Vec<usize>, usize) {
+    let full = largest_order_within(n.max(1)).unwrap_or(0);
+    let mut idx: Vec<usize> = (0..crate::sh::num_coeffs(full)).collect();
+    let rest = n.max(1) - idx.len();
+    if rest == 0 {
+        return (idx, full);
+    }
+    let l = full + 1;
+    let centre = l * l + l;
+    for k in 0..rest {
+        let m = k.div_ceil(2);
+        idx.push(if k % 2 == 1 { centre - m } else { centre + m });
+    }
+    (idx, l)
+}
+
 /// The sensor's exposure for a scene on a stage: the all-on frame (every LED at full power).
 #[must_use]
 pub fn sensor_gain(scene: &Scene, stage: &Stage, olat: &OlatStack, s: &SensorNoise) -> f64 {
@@ -539,6 +609,33 @@ pub fn evaluate(
             (c_comb.relight(&k)?, x)
         }
     };
+    // All N photographs on SH: projected, the joint fit, and their ceiling.
+    let (keep, top) = sh_first_n(s.budget);
+    let c_shn = cap(&(Some(top), vec![]), 3000).keep_sh(&keep);
+    let f_shn = factorize(&c_shn.basis, &work, src);
+    let i_shn = c_shn.relight(&c_shn.plan.coefficients(
+        &f_shn.sh,
+        &f_shn.energies,
+        &ones(&c_shn),
+        true,
+    ))?;
+    let g_shn = c_shn.photo_gram();
+    let (k_shn, _) = c_shn.fit(
+        FitKind::Joint,
+        e_in(&f_shn),
+        s.objective,
+        (stage, Some(&c_shn.stage_fit(stage, &g_shn, s.estimate))),
+    );
+    let i_shn_joint = c_shn.relight(&k_shn)?;
+    let i_shn_oracle = c_shn.oracle(&g_shn, &gt)?;
+    // N local lights placed where EMs are usually bright: the paper's fit, and the ceiling.
+    let band =
+        crate::lights::named_lights(crate::lights::horizon_band_layout(s.budget), s.width_deg);
+    let c_band = cap(&(None, band), 4000);
+    let f_band = factorize(&c_band.basis, &work, src);
+    let (k_band, x_band) = c_band.fit(FitKind::Paper, e_in(&f_band), s.objective, (stage, None));
+    let i_band = c_band.relight(&k_band)?;
+    let i_band_oracle = c_band.oracle(&c_band.photo_gram(), &gt)?;
     // Ceilings.
     let i_oracle = c_comb.oracle(&g_comb, &gt)?;
     let i_sh_oracle = c_sh.oracle(&c_sh.photo_gram(), &gt)?;
@@ -552,6 +649,11 @@ pub fn evaluate(
         oracle: score(&i_oracle, &gt, &c_comb, vec![]),
         sh_only_oracle: score(&i_sh_oracle, &gt, &c_sh, vec![]),
         local_only_oracle: score(&i_local_oracle, &gt, &c_local, vec![]),
+        local_band: score(&i_band, &gt, &c_band, x_band),
+        local_band_oracle: score(&i_band_oracle, &gt, &c_band, vec![]),
+        sh_first_n: score(&i_shn, &gt, &c_shn, vec![1.0]),
+        sh_first_n_joint: score(&i_shn_joint, &gt, &c_shn, vec![]),
+        sh_first_n_oracle: score(&i_shn_oracle, &gt, &c_shn, vec![]),
     };
     Ok((
         EvalReport {
