@@ -138,6 +138,14 @@ fn print(label: &str, r: &[EvalReport]) {
         let beats = v.iter().zip(&sh).filter(|(a, b)| a < b).count();
         println!("  {n:<18} geo {:.4}  beats sh_only {beats}/20", geo(v));
     }
+    // Per subject (which basis to photograph for which subject): the geometric mean over its maps.
+    for (si, scene) in SCENES.iter().enumerate() {
+        let per: Vec<String> = rs
+            .iter()
+            .map(|(n, v)| format!("{n} {:.3}", geo(&v[si * 5..si * 5 + 5])))
+            .collect();
+        println!("  {scene:<7} {}", per.join(" | "));
+    }
     for (i, x) in r.iter().enumerate() {
         println!(
             "  {:<7} {:<9} sh {:.4} local {:.4} paper {:.4} joint {:.4} oracle {:.4}",
