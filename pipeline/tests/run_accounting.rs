@@ -111,7 +111,14 @@ fn live_with_faults(phase_lock: bool) {
     // Over all seeds: frames dropped from the live frame queue, steps from the live work queue,
     // and runs stopped part-way (the paths under test).
     let mut seen = [0u64; 3];
-    for seed in 1..=48u64 {
+    // 48 seeds, then more (up to 192) until every path has been taken: whether a live queue
+    // overflows or a stop finds work in flight depends on the machine's load at that instant (a
+    // CI run beside a busy build saw 5350 frame drops and not one step drop in 48 seeds). Every
+    // seed's accounting is checked either way.
+    for seed in 1..=192u64 {
+        if seed > 48 && seen.iter().all(|&k| k > 0) {
+            break;
+        }
         let mut rng = Rng(seed.wrapping_mul(0x9e37_79b9_7f4a_7c15) | 1);
         let f = faults(&mut rng, count);
         let labelled = !phase_lock;
@@ -153,7 +160,16 @@ fn live_with_faults(phase_lock: bool) {
             cfg.mode, cfg.policy, run_cfg.workers, run_cfg.queue_capacity
         );
         let s = run(
-            Box::new(paced(src, rng.below(300))),
+            // The extra seeds pace the source 4× slower, so that a loaded machine keeps up
+            // enough to lock and to queue steps.
+            Box::new(paced(
+                src,
+                if seed > 48 {
+                    300 + 4 * rng.below(300)
+                } else {
+                    rng.below(300)
+                },
+            )),
             cfg,
             processor,
             Box::new(CollectSink::new(false)),
