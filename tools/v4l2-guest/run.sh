@@ -120,6 +120,11 @@ mode = "block"
 phase = "$PHASE"
 # v4l2loopback stamps a frame when it is written: only the driver's sequence reveals a lost frame.
 gaps = "index"
+# The paper's fit: the joint fit (the default) calibrates a camera on its first step, which on the
+# guest's emulated CPU stalls the live run for seconds (and the offline reference would calibrate
+# on other photographs); this test checks the V4L2 path, not the fit.
+[fit]
+method = "paper"
 [output]
 sink = "$2"
 mode = "live"
@@ -144,6 +149,8 @@ conditions = "9+11"
 [demux]
 mode = "block"
 phase = "$PHASE"
+[fit]
+method = "paper"
 [output]
 sink = "png:$out"
 mode = "offline"
