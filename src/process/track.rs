@@ -104,6 +104,15 @@ struct JointTrack {
 }
 
 impl JointTrack {
+    /// The calibrated fit, or (first call wins) the uncalibrated prior
+    /// ([`crate::fit_joint::StageFit::prior_only`]) when nothing calibrated it.
+    fn fit_or_prior(&self) -> &crate::fit_joint::StageFit {
+        self.fit.get_or_init(|| {
+            tracing::warn!("joint fit: no photograph of each condition to calibrate on; using the uncalibrated prior");
+            crate::fit_joint::StageFit::prior_only(&self.dirs, &self.powers)
+        })
+    }
+
     fn new(cb: &CaptureBasis, basis: &Basis) -> Self {
         use crate::stage::ConditionKind;
         let mut used = Vec::new();
@@ -136,25 +145,27 @@ impl JointTrack {
 }
 
 impl WeightTrack {
+    /// The EM in force at `t` and its rotation `R(t)` = live yaw override · the run's fixed yaw ·
+    /// the run's motion at `t`, with the EM's index in a sequence.
+    fn em_at(&self, t: f64, yaw: Option<f64>) -> (&RotatingEm, UnitQuaternion<f64>, usize) {
+        let extra =
+            yaw.map_or_else(UnitQuaternion::identity, |y| euler_deg(y, 0.0, 0.0)) * self.yaw;
+        match &self.em {
+            EmTrack::Rotating { em, track } => (em, extra * track.at(t), 0),
+            EmTrack::Sequence { maps, seq, track } => {
+                let i = seq.index_at(t);
+                (&maps[i], extra * track.at(t), i)
+            }
+        }
+    }
+
     fn factorize_at(
         &self,
         t: f64,
         yaw: Option<f64>,
     ) -> (Factorization, UnitQuaternion<f64>, usize) {
-        // R(t) = live yaw override · the run's fixed yaw · the run's motion at t.
-        let extra =
-            yaw.map_or_else(UnitQuaternion::identity, |y| euler_deg(y, 0.0, 0.0)) * self.yaw;
-        match &self.em {
-            EmTrack::Rotating { em, track } => {
-                let q = extra * track.at(t);
-                (em.factorize(&self.basis, &to_mat3(&q)), q, 0)
-            }
-            EmTrack::Sequence { maps, seq, track } => {
-                let q = extra * track.at(t);
-                let i = seq.index_at(t);
-                (maps[i].factorize(&self.basis, &to_mat3(&q)), q, i)
-            }
-        }
+        let (em, q, i) = self.em_at(t, yaw);
+        (em.factorize(&self.basis, &to_mat3(&q)), q, i)
     }
 
     fn point(
@@ -222,23 +233,12 @@ impl WeightTrack {
     /// integrated into the LED cells, mapped to photograph coefficients, and expressed as SH
     /// coefficients and light energies with every weight 1 (so edits act on each light).
     fn joint_point(&self, j: &JointTrack, t: f64, yaw: Option<f64>) -> TrackPoint {
-        let extra =
-            yaw.map_or_else(UnitQuaternion::identity, |y| euler_deg(y, 0.0, 0.0)) * self.yaw;
-        let (em, q, i) = match &self.em {
-            EmTrack::Rotating { em, track } => (em, extra * track.at(t), 0),
-            EmTrack::Sequence { maps, seq, track } => {
-                let i = seq.index_at(t);
-                (&maps[i], extra * track.at(t), i)
-            }
-        };
+        let (em, q, i) = self.em_at(t, yaw);
         let work = em.resample(&self.basis, &to_mat3(&q));
         // Calibrated before the run from a recording, or on a camera's first step; a track asked
         // for a point before either (a plan of an unlabelled stream) uses the prior alone, for
         // the whole run, so that every point of a run comes from the same map.
-        let fit = j.fit.get_or_init(|| {
-            tracing::warn!("joint fit: no photograph of each condition to calibrate on; using the uncalibrated prior");
-            crate::fit_joint::StageFit::prior_only(&j.dirs, &j.powers)
-        });
+        let fit = j.fit_or_prior();
         let c = fit.coefficients(&j.cells.integrate(&work));
         let mut coefs = vec![[0.0f64; 3]; j.plan.conditions.len()];
         for (&k, v) in j.used.iter().zip(c) {
@@ -253,15 +253,6 @@ impl WeightTrack {
             energies,
             rotation: [c.w, c.x, c.y, c.z],
             em_index: i,
-        }
-    }
-
-    /// Sets the joint fit to the uncalibrated prior ([`crate::fit_joint::StageFit::prior_only`])
-    /// unless it is calibrated already.
-    fn calibrate_prior_only(&self) {
-        if let Some(j) = &self.joint {
-            j.fit
-                .get_or_init(|| crate::fit_joint::StageFit::prior_only(&j.dirs, &j.powers));
         }
     }
 
@@ -354,9 +345,9 @@ pub fn weight_track(
             // every chunk of the same capture fits the same way; a camera calibrates on its
             // first step (`RelumeProcessor`).
             super::plan::calibrate_from_recording(&wt, run, cb.set.conditions.len())?;
-            if wt.needs_calibration() {
-                tracing::warn!("joint fit: the recording's manifest does not label one lit photograph of each condition; using the uncalibrated prior");
-                wt.calibrate_prior_only();
+            if let Some(j) = wt.joint.as_ref().filter(|j| j.fit.get().is_none()) {
+                tracing::warn!("joint fit: the recording's manifest does not label one lit photograph of each condition");
+                j.fit_or_prior();
             }
         }
     }
