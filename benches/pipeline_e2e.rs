@@ -90,6 +90,7 @@ fn main() {
             } else {
                 build_and_run
             };
+            let (cpu0, wall0) = (cpu_seconds(), std::time::Instant::now());
             let o = go(
                 RunFile::load(&rf).unwrap(),
                 &rf,
@@ -97,6 +98,7 @@ fn main() {
                 Default::default(),
             )
             .unwrap();
+            let busy = (cpu_seconds() - cpu0) / wall0.elapsed().as_secs_f64();
             let s = &o.summary;
             let m = &s.metrics;
             let stages: Vec<String> = m
@@ -122,15 +124,31 @@ fn main() {
                 format!(" | RGB path, sliding bound {:.1} fps", triad / bytes)
             };
             println!(
-                "{mode:>7} -> {sink}: {} steps, output {:.1} fps, input {:.1} fps, latency p99 {:.0} ms | {}{form}",
+                "{mode:>7} -> {sink}: {} steps, output {:.1} fps, input {:.1} fps, latency p99 {:.0} ms, {busy:.2} of {} cores busy (plan included) | {}{form}",
                 s.output_frames,
                 m.output_fps,
                 m.input_fps,
                 m.latency.p99_ms,
+                rayon::current_num_threads(),
                 stages.join(", ")
             );
         }
     }
+}
+
+/// This process's user + system CPU time in seconds (`/proc/self/stat`, at the usual 100 ticks
+/// a second; 0 where there is no procfs).
+fn cpu_seconds() -> f64 {
+    let stat = std::fs::read_to_string("/proc/self/stat").unwrap_or_default();
+    // Fields after the parenthesised command name: state is field 3, utime 14, stime 15.
+    let rest = stat.rsplit_once(')').map_or("", |(_, r)| r);
+    let f: Vec<f64> = rest
+        .split_whitespace()
+        .map(|v| v.parse().unwrap_or(0.0))
+        .collect();
+    f.get(11)
+        .zip(f.get(12))
+        .map_or(0.0, |(u, s)| (u + s) / 100.0)
 }
 
 /// STREAM-like triad bandwidth (bytes/s, 3 arrays of 64 MiB, no write-allocate counted), median
@@ -206,7 +224,17 @@ fn sinks_alone(w: usize, h: usize, dir: &std::path::Path) {
     let two_pass = median_ms(|| {
         relume_pipeline::sink::encode_420_two_pass(&enc, &img, &mut rgb, &mut planes);
     });
-    line.push(format!("baseline: two-pass y4m420 encode {two_pass:.1} ms"));
+    let one_pass = median_ms(|| {
+        relume_pipeline::sink::to_ycbcr_planes(
+            &enc,
+            &img,
+            relume_pipeline::sink::Y4mChroma::C420Jpeg,
+            &mut planes,
+        );
+    });
+    line.push(format!(
+        "y4m420 encode alone {one_pass:.1} ms, baseline: two-pass y4m420 encode {two_pass:.1} ms"
+    ));
     let ours = std::fs::metadata(dir.join("alone/frame.000000.exr")).map_or(0, |m| m.len());
     let base = dir.join("crate-zip.exr");
     let crate_ms = median_ms(|| {

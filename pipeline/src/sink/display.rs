@@ -60,24 +60,23 @@ pub fn srgb_encode(v: f32) -> f32 {
     }
 }
 
-/// A [`Display8`] ready to apply: tone map, then a 65536-entry sRGB lookup table.
+/// A [`Display8`] ready to apply: exposure and tone map, then the 8-bit sRGB code through an
+/// 8 KB table ([`super::srgb8`], equal to the 65 536-entry table of `round(srgb(i/65535)·255)`
+/// at every index; AVX2 for slices).
 #[derive(Clone)]
 pub struct Encode8 {
     display: Display8,
     scale: f32,
-    lut: Vec<u8>,
+    table: super::srgb8::CodeTable,
 }
 
 impl Encode8 {
     /// Builds the table.
     pub fn new(display: Display8) -> Self {
-        let lut = (0..=65535u32)
-            .map(|i| (srgb_encode(i as f32 / 65535.0) * 255.0 + 0.5) as u8)
-            .collect();
         Self {
             display,
             scale: display.exposure.exp2(),
-            lut,
+            table: super::srgb8::CodeTable::new(),
         }
     }
 
@@ -89,37 +88,17 @@ impl Encode8 {
     /// One linear sample to 8-bit sRGB (NaN and negatives to 0).
     #[inline]
     pub fn encode(&self, v: f32) -> u8 {
-        let x = (v * self.scale).max(0.0);
-        let x = match self.display.tonemap {
-            ToneMap::Clamp => x.min(1.0),
-            ToneMap::Reinhard => x / (1.0 + x),
-        };
-        self.lut[(x * 65535.0 + 0.5) as usize]
+        self.table
+            .code(super::srgb8::index(v, self.scale, self.display.tonemap))
     }
 
     /// Encodes linear samples `v` into `out` (the same bytes as [`Encode8::encode`] on each),
-    /// in two passes that the compiler vectorises: the table index of every sample (tone map
-    /// chosen once, not per sample), then the table look-ups. `idx` is scratch, `v.len()` long.
-    pub fn encode_slice(&self, v: &[f32], idx: &mut [u32], out: &mut [u8]) {
-        let s = self.scale;
-        match self.display.tonemap {
-            ToneMap::Clamp => {
-                for (i, &x) in idx.iter_mut().zip(v) {
-                    // In [0, 65535.5]: the signed conversion (one SIMD instruction) is exact.
-                    *i = ((x * s).max(0.0).min(1.0) * 65535.0 + 0.5) as i32 as u32;
-                }
-            }
-            ToneMap::Reinhard => {
-                for (i, &x) in idx.iter_mut().zip(v) {
-                    let x = (x * s).max(0.0);
-                    *i = (x / (1.0 + x) * 65535.0 + 0.5) as i32 as u32;
-                }
-            }
-        }
-        let lut: &[u8; 65536] = self.lut[..].try_into().expect("65536 entries");
-        for (o, &i) in out.iter_mut().zip(&*idx) {
-            *o = lut[(i & 0xffff) as usize];
-        }
+    /// 8 at a time with AVX2 where the CPU has it.
+    ///
+    /// # Panics
+    /// If `out.len() != v.len()`.
+    pub fn encode_slice(&self, v: &[f32], out: &mut [u8]) {
+        super::srgb8::encode_slice(&self.table, self.scale, self.display.tonemap, v, out);
     }
 
     /// Interleaved 8-bit sRGB of an image.

@@ -20,6 +20,7 @@ mod exr;
 mod exr_zip;
 mod png;
 mod spec;
+mod srgb8;
 #[cfg(feature = "v4l2")]
 mod v4l2;
 mod y4m;

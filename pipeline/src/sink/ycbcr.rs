@@ -28,28 +28,35 @@ pub(super) fn chroma8(c: i32) -> u8 {
     (c + 128).clamp(0, 255) as u8
 }
 
-/// 8-bit sRGB of row `y` of `img` into `rgb` (`3·width`, interleaved).
-fn rgb_row(enc: &Encode8, img: &Image<f32>, y: usize, rgb: &mut [u8]) {
+/// 8-bit sRGB of row `y` of `img` as three planar rows in `rgb` (`3·width`: R, then G, then B),
+/// through the SIMD [`Encode8::encode_slice`]; `tmp` is scratch for an interleaved image.
+fn rgb_row(enc: &Encode8, img: &Image<f32>, y: usize, rgb: &mut [u8], tmp: &mut Vec<u8>) {
     let w = img.width();
     let d = img.data();
+    let (r, rest) = rgb.split_at_mut(w);
+    let (g, b) = rest.split_at_mut(w);
     match img.layout() {
         Layout::Interleaved => {
-            for (o, &v) in rgb.iter_mut().zip(&d[3 * w * y..3 * w * (y + 1)]) {
-                *o = enc.encode(v);
+            tmp.resize(3 * w, 0);
+            enc.encode_slice(&d[3 * w * y..3 * w * (y + 1)], tmp);
+            for (((px, r), g), b) in tmp.chunks_exact(3).zip(r).zip(g).zip(b) {
+                *r = px[0];
+                *g = px[1];
+                *b = px[2];
             }
         }
         Layout::Planar => {
             let n = img.pixels();
-            let r = &d[w * y..w * (y + 1)];
-            let g = &d[n + w * y..n + w * (y + 1)];
-            let b = &d[2 * n + w * y..2 * n + w * (y + 1)];
-            for (((o, &r), &g), &b) in rgb.chunks_exact_mut(3).zip(r).zip(g).zip(b) {
-                o[0] = enc.encode(r);
-                o[1] = enc.encode(g);
-                o[2] = enc.encode(b);
-            }
+            enc.encode_slice(&d[w * y..w * (y + 1)], r);
+            enc.encode_slice(&d[n + w * y..n + w * (y + 1)], g);
+            enc.encode_slice(&d[2 * n + w * y..2 * n + w * (y + 1)], b);
         }
     }
+}
+
+/// Per-thread scratch of the row-parallel encodes: two planar RGB rows and an interleaved one.
+fn scratch(w: usize) -> (Vec<u8>, Vec<u8>, Vec<u8>) {
+    (vec![0u8; 3 * w], vec![0u8; 3 * w], Vec::new())
 }
 
 /// Full-range BT.709 Y'CbCr 4:4:4 planes (`Y`, `Cb`, `Cr`, each `w·h`) into `out`.
@@ -63,11 +70,13 @@ pub(super) fn planes_444(enc: &Encode8, img: &Image<f32>, out: &mut Vec<u8>) {
         .zip(crp.par_chunks_mut(w))
         .enumerate()
         .for_each_init(
-            || vec![0u8; 3 * w],
-            |rgb, (row, ((y, cb), cr))| {
-                rgb_row(enc, img, row, rgb);
-                for (i, px) in rgb.chunks_exact(3).enumerate() {
-                    let (py, pb, pr) = ycbcr8(px[0], px[1], px[2]);
+            || scratch(w),
+            |(rgb, _, tmp), (row, ((y, cb), cr))| {
+                rgb_row(enc, img, row, rgb, tmp);
+                let (r, rest) = rgb.split_at(w);
+                let (g, b) = rest.split_at(w);
+                for i in 0..w {
+                    let (py, pb, pr) = ycbcr8(r[i], g[i], b[i]);
                     y[i] = py;
                     cb[i] = chroma8(pb);
                     cr[i] = chroma8(pr);
@@ -89,23 +98,33 @@ pub(super) fn planes_420(enc: &Encode8, img: &Image<f32>, out: &mut Vec<u8>) {
         .zip(crp.par_chunks_mut(cw))
         .enumerate()
         .for_each_init(
-            || (vec![0u8; 3 * w], vec![0u8; 3 * w], vec![0i32; 2 * cw]),
-            |(top, bottom, acc), (pair, ((y, cb), cr))| {
-                rgb_row(enc, img, 2 * pair, top);
-                rgb_row(enc, img, 2 * pair + 1, bottom);
-                acc.fill(0);
+            || (scratch(w), vec![0i32; 2 * w]),
+            |((top, bottom, tmp), chroma), (pair, ((y, cb), cr))| {
+                rgb_row(enc, img, 2 * pair, top, tmp);
+                rgb_row(enc, img, 2 * pair + 1, bottom, tmp);
                 let (y0, y1) = y.split_at_mut(w);
-                for (rgb, yrow) in [(&*top, y0), (&*bottom, y1)] {
-                    for (i, px) in rgb.chunks_exact(3).enumerate() {
-                        let (py, pb, pr) = ycbcr8(px[0], px[1], px[2]);
-                        yrow[i] = py;
-                        acc[2 * (i / 2)] += pb;
-                        acc[2 * (i / 2) + 1] += pr;
+                let (pb, pr) = chroma.split_at_mut(w);
+                let (pb0, pb1) = pb.split_at_mut(cw);
+                let (pr0, pr1) = pr.split_at_mut(cw);
+                // Each row's Y' and the sum of its pixel pairs' signed chroma, then the 2×2 sums.
+                for (rgb, yrow, pb, pr) in [
+                    (&*top, y0, &mut *pb0, &mut *pr0),
+                    (&*bottom, y1, &mut *pb1, &mut *pr1),
+                ] {
+                    let (r, rest) = rgb.split_at(w);
+                    let (g, b) = rest.split_at(w);
+                    for cx in 0..cw {
+                        let (ya, ba, ra) = ycbcr8(r[2 * cx], g[2 * cx], b[2 * cx]);
+                        let (yb, bb, rb) = ycbcr8(r[2 * cx + 1], g[2 * cx + 1], b[2 * cx + 1]);
+                        yrow[2 * cx] = ya;
+                        yrow[2 * cx + 1] = yb;
+                        pb[cx] = ba + bb;
+                        pr[cx] = ra + rb;
                     }
                 }
-                for (cx, a) in acc.chunks_exact(2).enumerate() {
-                    cb[cx] = chroma8((a[0] + 2) >> 2);
-                    cr[cx] = chroma8((a[1] + 2) >> 2);
+                for cx in 0..cw {
+                    cb[cx] = chroma8((pb0[cx] + pb1[cx] + 2) >> 2);
+                    cr[cx] = chroma8((pr0[cx] + pr1[cx] + 2) >> 2);
                 }
             },
         );
@@ -118,11 +137,16 @@ pub(super) fn yuyv(enc: &Encode8, img: &Image<f32>, out: &mut Vec<u8>) {
     let (w, h) = (img.width(), img.height());
     out.resize(2 * w * h, 0);
     out.par_chunks_mut(2 * w).enumerate().for_each_init(
-        || vec![0u8; 3 * w],
-        |rgb, (row, o)| {
-            rgb_row(enc, img, row, rgb);
-            for (px, q) in rgb.chunks_exact(6).zip(o.chunks_exact_mut(4)) {
-                q.copy_from_slice(&super::display::yuyv_pair(px));
+        || scratch(w),
+        |(rgb, _, tmp), (row, o)| {
+            rgb_row(enc, img, row, rgb, tmp);
+            let (r, rest) = rgb.split_at(w);
+            let (g, b) = rest.split_at(w);
+            for (x, q) in o.chunks_exact_mut(4).enumerate() {
+                let (i, j) = (2 * x, 2 * x + 1);
+                q.copy_from_slice(&super::display::yuyv_pair(&[
+                    r[i], g[i], b[i], r[j], g[j], b[j],
+                ]));
             }
         },
     );
@@ -246,7 +270,6 @@ pub fn encode_420_band(
     SCRATCH.with(|s| {
         let s = &mut *s.borrow_mut();
         s.lin.resize(6 * w, 0.0);
-        s.idx.resize(6 * w, 0);
         s.rgb.resize(6 * w, 0);
         s.off.resize(2 * w, 0.0);
         s.chroma.resize(4 * w, 0);
@@ -255,11 +278,10 @@ pub fn encode_420_band(
 }
 
 /// Per-thread scratch rows of [`encode_420_band`] (a row pair): linear R, G, B planes, their
-/// table indices and 8-bit values, the luma offsets from the block means, the signed chroma.
+/// 8-bit values, the luma offsets from the block means, the signed chroma.
 #[derive(Default)]
 struct Scratch {
     lin: Vec<f32>,
-    idx: Vec<u32>,
     rgb: Vec<u8>,
     off: Vec<f32>,
     chroma: Vec<i32>,
@@ -304,7 +326,7 @@ fn band_420(
                 }
             }
         }
-        enc.encode_slice(&s.lin, &mut s.idx, &mut s.rgb);
+        enc.encode_slice(&s.lin, &mut s.rgb);
         // The matrix on whole rows (the arithmetic of `ycbcr8`), then the 2×2 chroma means.
         let (rr, rest) = s.rgb.split_at(n);
         let (gg, bb) = rest.split_at(n);
