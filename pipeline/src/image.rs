@@ -20,7 +20,9 @@ use std::fmt;
 use std::sync::{Arc, Mutex};
 
 /// A sample type an [`Image`] can hold.
-pub trait Sample: Copy + Default + Send + Sync + PartialEq + fmt::Debug + 'static {
+pub trait Sample:
+    Copy + Default + Send + Sync + PartialEq + fmt::Debug + bytemuck::Pod + 'static
+{
     /// Converts to `f32`.
     fn to_f32(self) -> f32;
     /// Converts from `f32` (rounding to nearest for `f16`).
@@ -62,12 +64,19 @@ pub enum Layout {
 /// Number of channels of every image in the pipeline.
 pub const CHANNELS: usize = 3;
 
-/// An RGB image. Its sample vector returns to its pool (if any) on drop.
+/// Bytes an image can view without copying (a memory-mapped recording file).
+pub type SharedBytes = Arc<dyn AsRef<[u8]> + Send + Sync>;
+
+/// An RGB image. Its sample vector returns to its pool (if any) on drop. An image made by
+/// [`Image::from_shared`] views samples it does not own (the fast replay's memory map) and copies
+/// them only when first written.
 pub struct Image<T: Sample> {
     width: usize,
     height: usize,
     layout: Layout,
     data: Vec<T>,
+    /// Samples viewed in place (`data` is empty then): the bytes and where the samples start.
+    view: Option<(SharedBytes, usize)>,
     pool: Option<Arc<PoolInner<T>>>,
     /// The frame's detail form, if converted (dropped by every mutation of `data`).
     detail: Option<Box<DetailForm>>,
@@ -84,8 +93,48 @@ impl<T: Sample> Image<T> {
             height,
             layout,
             data: vec![T::default(); width * height * CHANNELS],
+            view: None,
             pool: None,
             detail: None,
+        }
+    }
+
+    /// An image that views `width·height·3` samples of `bytes` from byte `start` in place, in
+    /// native byte order, without copying (zero-copy replay from a memory map). The first
+    /// mutation copies the samples into a vector of its own. `None` if the range is out of
+    /// bounds or not aligned for `T`.
+    pub fn from_shared(
+        width: usize,
+        height: usize,
+        layout: Layout,
+        bytes: SharedBytes,
+        start: usize,
+    ) -> Option<Self> {
+        let len = width * height * CHANNELS * std::mem::size_of::<T>();
+        let b = (*bytes).as_ref().get(start..start.checked_add(len)?)?;
+        bytemuck::try_cast_slice::<u8, T>(b).ok()?;
+        Some(Self {
+            width,
+            height,
+            layout,
+            data: Vec::new(),
+            view: Some((bytes, start)),
+            pool: None,
+            detail: None,
+        })
+    }
+
+    /// Whether the samples are viewed in place ([`Image::from_shared`]) rather than owned.
+    pub fn is_view(&self) -> bool {
+        self.view.is_some()
+    }
+
+    /// Turns a view into owned samples (one copy); nothing for an owned image.
+    fn own(&mut self) {
+        if self.view.is_some() {
+            let v = self.data().to_vec();
+            self.view = None;
+            self.data = v;
         }
     }
 
@@ -96,6 +145,7 @@ impl<T: Sample> Image<T> {
             height,
             layout,
             data,
+            view: None,
             pool: None,
             detail: None,
         })
@@ -119,11 +169,19 @@ impl<T: Sample> Image<T> {
     }
     /// All samples, in the image's layout.
     pub fn data(&self) -> &[T] {
-        &self.data
+        match &self.view {
+            None => &self.data,
+            Some((bytes, start)) => {
+                let len = self.pixels() * CHANNELS * std::mem::size_of::<T>();
+                // Checked in `from_shared` (bounds, alignment); the bytes never change.
+                bytemuck::cast_slice(&(**bytes).as_ref()[*start..start + len])
+            }
+        }
     }
-    /// All samples, mutable (drops the detail form).
+    /// All samples, mutable (drops the detail form; a view is copied first).
     pub fn data_mut(&mut self) -> &mut [T] {
         self.detail = None;
+        self.own();
         &mut self.data
     }
 
@@ -140,15 +198,14 @@ impl<T: Sample> Image<T> {
     /// One channel plane (planar images only).
     pub fn plane(&self, c: usize) -> Option<&[T]> {
         let n = self.pixels();
-        (self.layout == Layout::Planar && c < CHANNELS).then(|| &self.data[c * n..(c + 1) * n])
+        (self.layout == Layout::Planar && c < CHANNELS).then(|| &self.data()[c * n..(c + 1) * n])
     }
 
     /// One channel plane, mutable (planar images only).
     pub fn plane_mut(&mut self, c: usize) -> Option<&mut [T]> {
         let n = self.pixels();
-        self.detail = None;
         (self.layout == Layout::Planar && c < CHANNELS)
-            .then(move || &mut self.data[c * n..(c + 1) * n])
+            .then(move || &mut self.data_mut()[c * n..(c + 1) * n])
     }
 
     #[inline]
@@ -162,13 +219,15 @@ impl<T: Sample> Image<T> {
     /// The RGB value at `(x, y)` as `f32`.
     #[inline]
     pub fn get(&self, x: usize, y: usize) -> [f32; 3] {
-        [0, 1, 2].map(|c| self.data[self.offset(x, y, c)].to_f32())
+        let d = self.data();
+        [0, 1, 2].map(|c| d[self.offset(x, y, c)].to_f32())
     }
 
     /// Sets the RGB value at `(x, y)`.
     #[inline]
     pub fn set(&mut self, x: usize, y: usize, rgb: [f32; 3]) {
         self.detail = None;
+        self.own();
         for (c, v) in rgb.into_iter().enumerate() {
             let o = self.offset(x, y, c);
             self.data[o] = T::from_f32(v);
@@ -177,8 +236,7 @@ impl<T: Sample> Image<T> {
 
     /// Fills every sample with `v`.
     pub fn fill(&mut self, v: T) {
-        self.detail = None;
-        self.data.fill(v);
+        self.data_mut().fill(v);
     }
 
     /// Copies `src` into `self` converting sample type and layout; sizes must match.
@@ -189,9 +247,8 @@ impl<T: Sample> Image<T> {
                 found: (src.width, src.height),
             });
         }
-        self.detail = None;
         if src.layout == self.layout {
-            for (d, s) in self.data.iter_mut().zip(&src.data) {
+            for (d, s) in self.data_mut().iter_mut().zip(src.data()) {
                 *d = T::from_f32(s.to_f32());
             }
         } else {
@@ -237,7 +294,7 @@ impl<T: Sample> Clone for Image<T> {
             Some(p) => BufferPool { inner: p.clone() }.take(self.width, self.height, self.layout),
             None => Image::new(self.width, self.height, self.layout),
         };
-        out.data.copy_from_slice(&self.data);
+        out.data.copy_from_slice(self.data());
         out.detail = self.detail.clone();
         out
     }
@@ -248,7 +305,7 @@ impl<T: Sample> PartialEq for Image<T> {
         self.width == other.width
             && self.height == other.height
             && self.layout == other.layout
-            && self.data == other.data
+            && self.data() == other.data()
     }
 }
 
@@ -259,6 +316,7 @@ impl<T: Sample> fmt::Debug for Image<T> {
             .field("height", &self.height)
             .field("layout", &self.layout)
             .field("pooled", &self.pool.is_some())
+            .field("view", &self.view.is_some())
             .finish_non_exhaustive()
     }
 }
@@ -383,6 +441,7 @@ impl<T: Sample> BufferPool<T> {
             height,
             layout,
             data,
+            view: None,
             pool: Some(self.inner.clone()),
             detail: None,
         }

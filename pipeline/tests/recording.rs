@@ -76,6 +76,41 @@ fn round_trip_exr_and_fast_give_identical_frames() {
     assert!(rec.read_frame(10, ReplayForm::Auto, &pool).is_err());
 }
 
+/// Issue 15, zero-copy replay: a fast-form frame views the memory map (no pool buffer, no copy);
+/// writing to it copies it first, so the mapped samples, and the next read of that frame, stay
+/// as recorded.
+#[test]
+fn issue_15_fast_replay_hands_out_views_that_copy_on_write() {
+    let dir = tempfile::tempdir().unwrap();
+    write(dir.path(), 3, None, 6, false, true);
+    let rec = Recording::open(dir.path()).unwrap();
+    let pool = BufferPool::<f16>::new(4);
+    let mut want = Image::<f16>::new(7, 5, Layout::Planar);
+    want.copy_from(&frame(2)).unwrap();
+    let (_, mut f) = rec.read_frame(2, ReplayForm::Fast, &pool).unwrap();
+    assert!(f.is_view() && !f.is_pooled(), "{f:?}");
+    assert_eq!(pool.stats().allocations, 0, "a view takes no pool buffer");
+    assert_eq!(f, want);
+    assert_eq!(
+        rec.fast_samples(2).unwrap(),
+        bytemuck::cast_slice::<f16, u8>(want.data())
+    );
+    f.set(0, 0, [9.0, 9.0, 9.0]);
+    assert!(!f.is_view());
+    assert_eq!(f.get(0, 0), [9.0; 3]);
+    let n = 7 * 5;
+    for (i, (a, b)) in f.data().iter().zip(want.data()).enumerate() {
+        if i % n != 0 {
+            assert_eq!(a, b, "sample {i}: the rest is copied");
+        }
+    }
+    let (_, again) = rec.read_frame(2, ReplayForm::Fast, &pool).unwrap();
+    assert_eq!(again, want, "the mapped samples did not change");
+    // A view outlives the recording that made it (it holds the map).
+    drop(rec);
+    assert_eq!(again, want);
+}
+
 #[test]
 fn fast_only_and_exr_only_recordings_open() {
     let dir = tempfile::tempdir().unwrap();

@@ -12,6 +12,7 @@ use crate::image::{BufferPool, Frame, Layout};
 use half::f16;
 use std::fs::File;
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 
 /// Which stored form replay reads frames from.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -29,7 +30,7 @@ pub enum ReplayForm {
 pub struct Recording {
     dir: PathBuf,
     manifest: Manifest,
-    fast: Option<memmap2::Mmap>,
+    fast: Option<Arc<memmap2::Mmap>>,
 }
 
 impl std::fmt::Debug for Recording {
@@ -95,7 +96,7 @@ impl Recording {
                 // replayed (documented in RECORDING.md). All access goes through bounds checks.
                 let map = unsafe { memmap2::Mmap::map(&file) }.map_err(RecordingError::io(&p))?;
                 check_fast(&p, &map, &manifest)?;
-                Some(map)
+                Some(Arc::new(map))
             }
         };
         Ok(Self {
@@ -170,6 +171,17 @@ impl Recording {
                     path: self.dir.join(FAST_FILE),
                     what: "the recording has no fast-replay file (fast_file is null)".into(),
                 })?;
+            // Zero-copy: the frame views the mapped samples (little-endian f16, the host's order
+            // here); copied only if a stage writes to it.
+            if cfg!(target_endian = "little") {
+                if let Some(map) = &self.fast {
+                    let start = bytes.as_ptr() as usize - map.as_ptr() as usize;
+                    let shared: crate::image::SharedBytes = map.clone();
+                    if let Some(img) = Frame::from_shared(w, h, Layout::Planar, shared, start) {
+                        return Ok((entry.meta(), img));
+                    }
+                }
+            }
             let mut img = pool.take(w, h, Layout::Planar);
             let dst = img.data_mut();
             if cfg!(target_endian = "little") {
