@@ -18,6 +18,7 @@ pub mod method;
 pub mod motion;
 pub mod photos;
 pub mod process;
+pub mod progress;
 pub mod relight;
 pub mod report;
 pub mod sh;

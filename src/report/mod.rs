@@ -386,10 +386,17 @@ pub fn run_report(args: &ReportArgs) -> anyhow::Result<ReportSummary> {
             all.iter().map(|(k, _)| *k).collect::<Vec<_>>().join(", ")
         );
     }
+    let chosen = |name: &str| args.only.is_empty() || args.only.iter().any(|n| n == name);
+    let bar = crate::progress::Progress::new(
+        all.iter().filter(|(k, _)| chosen(k)).count() as u64,
+        "report",
+        "sections",
+    );
     for (name, f) in all {
-        if !args.only.is_empty() && !args.only.iter().any(|n| n == name) {
+        if !chosen(name) {
             continue;
         }
+        bar.message(&format!("sections ({name})"));
         let t = Instant::now();
         let mut s = f(&ctx).with_context(|| format!("report section `{name}`"))?;
         s.notes
@@ -400,7 +407,9 @@ pub fn run_report(args: &ReportArgs) -> anyhow::Result<ReportSummary> {
             "report section done"
         );
         sections.push(s);
+        bar.inc(1);
     }
+    bar.finish();
     let seconds = t0.elapsed().as_secs_f64();
     let mut md = String::new();
     let _ = writeln!(

@@ -173,6 +173,29 @@ pub fn write_capture(
     spec: &CaptureSpec,
     dir: &Path,
 ) -> Result<CaptureSummary, SimError> {
+    write_capture_with(
+        scene,
+        stage,
+        set,
+        spec,
+        dir,
+        &crate::progress::Progress::hidden(),
+    )
+}
+
+/// [`write_capture`] with a progress bar: OLAT rows first for a static or frozen subject, then
+/// frames written.
+///
+/// # Errors
+/// As [`write_capture`].
+pub fn write_capture_with(
+    scene: &Scene,
+    stage: &Stage,
+    set: &ConditionSet,
+    spec: &CaptureSpec,
+    dir: &Path,
+    progress: &crate::progress::Progress,
+) -> Result<CaptureSummary, SimError> {
     if set.conditions.is_empty() {
         return Err(SimError::Other(format!(
             "condition set `{}` is empty",
@@ -200,8 +223,11 @@ pub fn write_capture(
     let rec_err = |e: relume_pipeline::RecordingError| SimError::Other(e.to_string());
     let mut writer = RecordingWriter::create(dir, meta).map_err(rec_err)?;
     // A frozen subject is static too: one OLAT stack at the frozen time.
-    let olat = (scene.is_static() || spec.freeze_at.is_some())
-        .then(|| Renderer::new(scene, stage, spec.freeze_at.unwrap_or(spec.t0)).render_olat());
+    let olat = (scene.is_static() || spec.freeze_at.is_some()).then(|| {
+        progress.restart(scene.camera.height as u64, "OLAT rows (static subject)");
+        Renderer::new(scene, stage, spec.freeze_at.unwrap_or(spec.t0)).render_olat_with(progress)
+    });
+    progress.restart(spec.frames, "frames written");
     for k in 0..spec.frames {
         let (fm, img) = render_frame(scene, stage, set, spec, k, olat.as_ref());
         let flat: Vec<f32> = img.data.iter().flatten().copied().collect();
@@ -209,8 +235,10 @@ pub fn write_capture(
             relume_pipeline::Image::from_vec(img.width, img.height, Layout::Interleaved, flat)
                 .ok_or_else(|| SimError::Other("frame buffer size mismatch".into()))?;
         writer.push(&fm, &pimg).map_err(rec_err)?;
+        progress.inc(1);
     }
     writer.finish().map_err(rec_err)?;
+    progress.finish();
     Ok(CaptureSummary {
         frames: spec.frames,
         rendered_frames: if olat.is_some() { 0 } else { spec.frames },

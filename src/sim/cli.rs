@@ -9,7 +9,7 @@
 //! (`9+11`, `4+6`, `4+16`, `16+4`, `olat`, `sh2`, `sh4`, `uniform`).
 
 use crate::envmap::EnvMap;
-use crate::sim::capture::{write_capture, CaptureSpec};
+use crate::sim::capture::CaptureSpec;
 use crate::sim::conditions::SetSpec;
 use crate::sim::image::Image;
 use crate::sim::render::{olat_mean_luminance, Renderer};
@@ -130,7 +130,8 @@ pub fn run_simulate(args: &SimulateArgs) -> anyhow::Result<()> {
         .with_context(|| format!("creating {}", out.display()))?;
     let mut tm = Timings::default();
     let t = Instant::now();
-    let olat = Renderer::new(&scene, &stage, args.time).render_olat();
+    let bar = crate::progress::Progress::new(scene.camera.height as u64, "simulate", "OLAT rows");
+    let olat = Renderer::new(&scene, &stage, args.time).render_olat_with(&bar);
     tm.olat = t.elapsed().as_secs_f64() * 1e3;
     let t = Instant::now();
     let photos = photographs(&scene, &stage, &set, &olat);
@@ -146,10 +147,12 @@ pub fn run_simulate(args: &SimulateArgs) -> anyhow::Result<()> {
     if args.write_olat {
         std::fs::create_dir_all(out.join("olat"))
             .with_context(|| format!("creating {}/olat", out.display()))?;
+        bar.restart(stage.len() as u64, "OLAT files written");
         for j in 0..stage.len() {
             let file = format!("olat/olat_{j:03}.exr");
             olat.image(j).write_exr(&out.join(&file))?;
             olat_files.push(file);
+            bar.inc(1);
         }
     }
     let mut gt_file = None;
@@ -160,6 +163,7 @@ pub fn run_simulate(args: &SimulateArgs) -> anyhow::Result<()> {
         gt_file = Some("ground_truth.exr".to_string());
     }
     tm.write = t.elapsed().as_secs_f64() * 1e3;
+    bar.finish();
     let index = Index {
         scene: &scene.name,
         scene_source: scene.source.display().to_string(),
@@ -267,7 +271,9 @@ pub fn run_capture(args: &CaptureArgs) -> anyhow::Result<()> {
     }
     let stage = load_stage(&args.stage)?;
     let set = SetSpec::load(&args.conditions)?.build(&stage);
-    let s = write_capture(&scene, &stage, &set, &args.spec, &args.out)?;
+    let bar = crate::progress::Progress::new(args.spec.frames, "capture", "frames written");
+    let s =
+        crate::sim::capture::write_capture_with(&scene, &stage, &set, &args.spec, &args.out, &bar)?;
     if let Some(env) = &env {
         let tdir = args.out.join("truth");
         crate::sim::capture::write_truth(&scene, &stage, env, &args.truth_at, &tdir)?;

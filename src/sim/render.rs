@@ -580,6 +580,12 @@ impl<'a> Renderer<'a> {
     /// Renders the OLAT stack (every LED at unit power), rows in parallel.
     #[must_use]
     pub fn render_olat(&self) -> OlatStack {
+        self.render_olat_with(&crate::progress::Progress::hidden())
+    }
+
+    /// [`Renderer::render_olat`], advancing `progress` by one per image row.
+    #[must_use]
+    pub fn render_olat_with(&self, progress: &crate::progress::Progress) -> OlatStack {
         let (w, h) = (self.scene.camera.width, self.scene.camera.height);
         let n = self.stage.len();
         let mut data = vec![[0.0f32; 3]; w * h * n];
@@ -589,6 +595,7 @@ impl<'a> Renderer<'a> {
                 self.transport_counted(x, y, None, &mut row[x * n..(x + 1) * n], &mut c);
             }
             self.counts.add(&c);
+            progress.inc(1);
         });
         OlatStack {
             width: w,
