@@ -13,9 +13,8 @@
 //! RELUME_BENCH_MODES=sliding to choose demux modes).
 
 use relume::process::{build_and_run, build_and_run_rgb, Overrides, RunFile};
-use relume_pipeline::frame::Label;
 use relume_pipeline::image::{Image, Layout};
-use relume_pipeline::recording::{write_synthetic, RecordingMeta};
+use relume_pipeline::recording::write_cycling;
 
 fn main() {
     let (w, h) = (1920usize, 1080usize);
@@ -31,24 +30,7 @@ fn main() {
     let n = names.len() as u64;
     let dir = tempfile::tempdir().unwrap();
     let rec = dir.path().join("rec");
-    let fps = 1000.0;
-    let meta = RecordingMeta {
-        width: w as u32,
-        height: h as u32,
-        fps,
-        conditions: names,
-        tracking_period: None,
-        write_exr: false,
-        write_fast: true,
-    };
-    write_synthetic(
-        &rec,
-        meta,
-        cycles * n,
-        |k| Label::Condition((k % n) as u32),
-        |k, i| ((i as u64 * 7 + k * 13) % 1000) as f32 / 1000.0,
-    )
-    .unwrap();
+    write_cycling(&rec, (w as u32, h as u32), names, cycles).unwrap();
     let triad = triad_bw();
     let plane = (w * h) as f64;
     // Per output frame in sliding mode: N f16 frames read, one f32 frame written by relight and

@@ -19,8 +19,7 @@
 //! sink's per-block deflate state was found).
 
 use relume::process::{Overrides, RunFile, RunPlan};
-use relume_pipeline::frame::Label;
-use relume_pipeline::recording::{write_synthetic, RecordingMeta};
+use relume_pipeline::recording::write_cycling;
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Mutex;
@@ -99,26 +98,9 @@ fn run(sink: &str, detail: bool, cycles: u64, (w, h): (usize, usize)) -> Counts 
         .unwrap()
         .build(&stage);
     let names: Vec<String> = set.conditions.iter().map(|c| c.name.clone()).collect();
-    let n = names.len() as u64;
     let dir = tempfile::tempdir().unwrap();
     let rec = dir.path().join("rec");
-    let meta = RecordingMeta {
-        width: w as u32,
-        height: h as u32,
-        fps: 1000.0,
-        conditions: names,
-        tracking_period: None,
-        write_exr: false,
-        write_fast: true,
-    };
-    write_synthetic(
-        &rec,
-        meta,
-        cycles * n,
-        |k| Label::Condition((k % n) as u32),
-        |k, i| ((i as u64 * 7 + k * 13) % 1000) as f32 / 1000.0,
-    )
-    .unwrap();
+    write_cycling(&rec, (w as u32, h as u32), names, cycles).unwrap();
     let out = match sink {
         "exr" => format!("exr:{}", dir.path().join("exr").display()),
         s => format!("{s}:{}", dir.path().join("o.y4m").display()),

@@ -75,7 +75,7 @@ mod writer;
 pub use exr_frames::{fps_rational, read_exr_frame};
 pub use manifest::{validate_manifest, ConditionInfo, Manifest, ManifestFrame};
 pub use reader::{Recording, ReplayForm};
-pub use writer::{write_synthetic, RecordingMeta, RecordingWriter};
+pub use writer::{write_cycling, write_synthetic, RecordingMeta, RecordingWriter};
 
 use crate::frame::Label;
 use std::io;

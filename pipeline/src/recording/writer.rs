@@ -276,3 +276,34 @@ pub fn write_synthetic(
     }
     wr.finish()
 }
+
+/// A synthetic fast-form recording that cycles through `conditions` (frame `k` is condition
+/// `k mod N`), `cycles` times, at 1000 fps, with the benchmarks' sample pattern
+/// `((7 i + 13 k) mod 1000) / 1000` (`benches/pipeline_e2e.rs`, `tests/issue_15_steady_alloc.rs`).
+///
+/// # Errors
+/// As [`write_synthetic`].
+pub fn write_cycling(
+    dir: impl AsRef<Path>,
+    (width, height): (u32, u32),
+    conditions: Vec<String>,
+    cycles: u64,
+) -> Result<Manifest, RecordingError> {
+    let n = conditions.len() as u64;
+    let meta = RecordingMeta {
+        width,
+        height,
+        fps: 1000.0,
+        conditions,
+        tracking_period: None,
+        write_exr: false,
+        write_fast: true,
+    };
+    write_synthetic(
+        dir,
+        meta,
+        cycles * n,
+        |k| crate::frame::Label::Condition((k % n.max(1)) as u32),
+        |k, i| ((i as u64 * 7 + k * 13) % 1000) as f32 / 1000.0,
+    )
+}
