@@ -60,6 +60,7 @@ fn check_report(s: &ReportSummary) {
         "7. Throughput",
         "8. Cost on a cluster",
         "9. Motion compensation",
+        "10. What accuracy costs in time, across the report",
     ];
     assert_eq!(s.sections.len(), headings.len());
     for h in headings {
@@ -277,6 +278,61 @@ fn resolution_lights_precision_temporal_throughput_tables() {
     finite_nonneg(ac, "error (codes RMS)");
     assert!(ac.rows.iter().any(|r| r[3] == "yes"));
     assert!(th.plots.iter().any(|p| p.contains("accuracy_cost")));
+}
+
+/// Issue 15: section 10 puts every configuration the sections measured against the ground truth
+/// on one table and plot: the budgets 10/15/20/25 and the N = 20 splits (section 1), every working
+/// resolution (section 3), and in a full report the motion rows. Its numbers are the sections':
+/// each row's relit error is the one its section printed, and the modelled time is the sum of its
+/// parts.
+#[test]
+fn issue_15_accuracy_against_time_across_the_report() {
+    let (_, s) = quick();
+    let sec = section(s, "10.");
+    assert!(sec.plots.iter().any(|p| p.contains("accuracy_cost_all")));
+    let t = &sec.tables[0];
+    let knob = |k: &str| t.rows.iter().filter(|r| r[0].starts_with(k)).count();
+    assert_eq!(knob("budget N"), 4);
+    assert_eq!(knob("SH/local split"), 4);
+    let res = &section(s, "3.").tables[0];
+    assert_eq!(knob("EM working resolution"), res.rows.len());
+    let budget = &section(s, "1.").tables[0];
+    for r in t.rows.iter().filter(|r| r[0].starts_with("budget N")) {
+        let n = r[1].trim_start_matches("N = ");
+        let row = budget
+            .rows
+            .iter()
+            .find(|b| b[0] == n)
+            .expect("the budget row");
+        let relit = budget.columns.iter().position(|c| c == "relit").unwrap();
+        let (a, b): (f64, f64) = (row[relit].parse().unwrap(), r[2].parse().unwrap());
+        assert!(
+            (a - b).abs() <= 5e-4 * a.max(1e-9) + 1e-4,
+            "N = {n}: {a} vs {b}"
+        );
+    }
+    for c in ["relit error", "modelled ms / frame", "modelled fps"] {
+        finite_nonneg(t, c);
+    }
+    let col = |c: &str| t.columns.iter().position(|x| x == c).unwrap();
+    for r in &t.rows {
+        let (ms, fps): (f64, f64) = (
+            r[col("modelled ms / frame")].parse().unwrap(),
+            r[col("modelled fps")].parse().unwrap(),
+        );
+        // Both printed to 4 significant figures.
+        assert!((ms * fps - 1e3).abs() <= 2e-3 * 1e3, "{r:?}");
+        assert!(
+            r[col("modelled ms / frame")].parse::<f64>().unwrap()
+                >= r[col("fit ms / step")].parse::<f64>().unwrap()
+        );
+    }
+    let front = t
+        .rows
+        .iter()
+        .filter(|r| r[col("on the Pareto front")] == "yes")
+        .count();
+    assert!(front >= 1, "{:?}", t.rows);
 }
 
 #[test]

@@ -14,6 +14,7 @@
 //! (default light layout), otherwise from [`sections::RelitBasis`], which uses the same core path
 //! (condition set on the stage → photographs from the OLAT stack → factorise, fit, plan, relight).
 
+pub mod across;
 pub mod cluster;
 pub mod motion;
 pub mod pareto;
@@ -223,9 +224,16 @@ pub struct Ctx {
     /// The stage's built-in name (what a run file names).
     pub stage_name: String,
     pub olat: OlatStack,
+    /// Configurations measured against the ground truth, with their cost (`across.rs`).
+    pub costs: std::sync::Mutex<Vec<across::CostPoint>>,
 }
 
 impl Ctx {
+    /// Records a configuration for the report's combined accuracy-against-time plot.
+    pub fn record_cost(&self, p: across::CostPoint) {
+        self.costs.lock().unwrap_or_else(|e| e.into_inner()).push(p);
+    }
+
     /// Caption for a plot or table.
     #[must_use]
     pub fn caption(&self) -> String {
@@ -366,6 +374,7 @@ pub fn run_report(args: &ReportArgs) -> anyhow::Result<ReportSummary> {
         stage,
         stage_name,
         olat,
+        costs: Default::default(),
     };
     let mut sections = Vec::new();
     type SectionFn = fn(&Ctx) -> anyhow::Result<Section>;
@@ -410,6 +419,9 @@ pub fn run_report(args: &ReportArgs) -> anyhow::Result<ReportSummary> {
         bar.inc(1);
     }
     bar.finish();
+    if let Some(s) = across::section(&ctx)? {
+        sections.push(s);
+    }
     let seconds = t0.elapsed().as_secs_f64();
     let mut md = String::new();
     let _ = writeln!(

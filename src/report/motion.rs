@@ -337,6 +337,7 @@ pub fn motion(ctx: &Ctx) -> Result<Section> {
         ),
         &["fps", "°/s", "none: whole", "none: band", "none: rest", "tracking: whole", "tracking: band", "tracking: rest", "whole cut", "vs truth: frozen / none / tracking", "unreliable / border %"],
     );
+    let mut truth_120: Option<[f64; 3]> = None;
     let mut s_none: Vec<Series> = Vec::new();
     let mut s_comp: Vec<Series> = Vec::new();
     let mut strip: Option<Vec<Image>> = None;
@@ -350,6 +351,9 @@ pub fn motion(ctx: &Ctx) -> Result<Section> {
             &dir.join(format!("c{i}")),
         )?;
         let _ = std::fs::remove_dir_all(dir.join(format!("c{i}")));
+        if (speed, fps) == (120.0, 1000.0) {
+            truth_120 = m.vs_truth;
+        }
         let cut = if m.none.whole > 0.0 {
             1.0 - m.tracking.whole / m.none.whole
         } else {
@@ -420,12 +424,38 @@ pub fn motion(ctx: &Ctx) -> Result<Section> {
             "Before/after at the fastest turn (frozen | none | tracking): ![motion strip]({f})"
         ));
     }
-    sec.tables.push(cost_table(ctx));
+    let (costs, sliding_1080_half) = cost_table(ctx);
+    sec.tables.push(costs);
+    // The combined accuracy-against-time plot (`across.rs`): the 120 °/s turn against the
+    // dense-stage truth, uncompensated and compensated, with the compensation's added cost of a
+    // sliding 1080p output frame at half-resolution flow (both need the full report's truth and
+    // 1080p cost rows).
+    if let (Some(v), Some(added)) = (truth_120, sliding_1080_half) {
+        for (name, relit, extra) in [
+            ("120 °/s, compensate = \"none\"", v[1], 0.0),
+            (
+                "120 °/s, compensate = \"tracking\" (paper fit)",
+                v[2],
+                added,
+            ),
+        ] {
+            ctx.record_cost(super::across::CostPoint {
+                family: "motion compensation (moving head)".into(),
+                name: name.into(),
+                relit,
+                photos: 20,
+                fit_ms: 0.0,
+                extra_ms: extra,
+                static_subject: false,
+            });
+        }
+    }
     Ok(sec)
 }
 
-/// The cost-per-output-frame table of the motion section.
-fn cost_table(ctx: &Ctx) -> Table {
+/// The cost-per-output-frame table of the motion section, and the added ms of a sliding 1080p
+/// frame with half-resolution flow (when measured).
+fn cost_table(ctx: &Ctx) -> (Table, Option<f64>) {
     let reps = ctx.reps.max(1);
     let sizes: &[(usize, usize, usize)] = if ctx.quick {
         &[(64, 64, 1)]
@@ -453,8 +483,12 @@ fn cost_table(ctx: &Ctx) -> Table {
             "added per frame, sliding (flow once per 21)",
         ],
     );
+    let mut sliding_1080_half = None;
     for &(w, h, scale) in sizes {
         let [f, sh, wr, pl] = cost_ms(w, h, scale, reps);
+        if (w, h, scale) == (1920, 1080, 2) {
+            sliding_1080_half = Some(f / 21.0 + sh + wr - pl);
+        }
         c.push(vec![
             format!("{w}×{h}"),
             format!("1/{scale}"),
@@ -466,7 +500,7 @@ fn cost_table(ctx: &Ctx) -> Table {
             num(f / 21.0 + sh + wr - pl),
         ]);
     }
-    c
+    (c, sliding_1080_half)
 }
 
 /// Writes the labelled before/after strip (frozen | none | tracking), returns its file name.

@@ -9,8 +9,9 @@
 //! scene with colour edges inside the 2×2 chroma blocks; fps counts the relight and the encode on
 //! all threads. The detail form is what `relume process` runs for a Y4M 4:2:0 sink (issue 15), so
 //! its point also pays what a sliding run pays per output frame: one arriving photograph's
-//! conversion to the form. Budget N, working resolution and flow change the fit, not this path:
-//! their relit errors are in the accuracy sections (and not on this plot).
+//! conversion to the form. Budget N, the SH/local split, working resolution and flow change the
+//! fit, not this path: their relit errors against the ground truth are on section 10's plot
+//! (`across.rs`).
 
 use super::svg::{Plot, Series};
 use super::{time_ms, Ctx};

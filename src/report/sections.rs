@@ -326,6 +326,17 @@ fn budget_sweep(
             },
         )?;
         t.push(split_row(n, o, nl, e, r[2], ms));
+        if n % 5 == 0 {
+            ctx.record_cost(super::across::CostPoint {
+                family: "budget N (joint fit)".into(),
+                name: format!("N = {n}"),
+                relit: r[2],
+                photos: n,
+                fit_ms: ms,
+                extra_ms: 0.0,
+                static_subject: true,
+            });
+        }
         for (i, v) in [e[0], e[1], e[2], r[2]].into_iter().enumerate() {
             pts[i].push((n as f64, v));
         }
@@ -366,6 +377,15 @@ fn split_sweep(ctx: &Ctx, works: &[EnvMap], cols: &[&str]) -> anyhow::Result<(Ta
             },
         )?;
         t.push(split_row(n, o, nl, e, r[2], ms));
+        ctx.record_cost(super::across::CostPoint {
+            family: "SH/local split at N = 20 (joint fit)".into(),
+            name: format!("{}+{nl}", num_coeffs(o)),
+            relit: r[2],
+            photos: n,
+            fit_ms: ms,
+            extra_ms: 0.0,
+            static_subject: true,
+        });
         for (i, v) in [e[0], e[1], e[2], r[2]].into_iter().enumerate() {
             pts[i].push((num_coeffs(o) as f64, v));
         }
@@ -751,6 +771,15 @@ fn resolution_table(
         ]);
         p1.push((r.factorise_ms, d));
         p2.push((r.factorise_ms, r.relit_vs_gt));
+        ctx.record_cost(super::across::CostPoint {
+            family: "EM working resolution (9+11, paper fit)".into(),
+            name: format!("{}×{}", r.width, r.width / 2),
+            relit: r.relit_vs_gt,
+            photos: 20,
+            fit_ms: r.factorise_ms + r.fit_ms,
+            extra_ms: 0.0,
+            static_subject: true,
+        });
     }
     t.knee("relit vs GT");
     (t, p1, p2)
