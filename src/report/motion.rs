@@ -300,6 +300,19 @@ pub fn cost_ms(w: usize, h: usize, scale: usize, reps: usize) -> [f64; 4] {
     [t_flow, t_shift, t_warp, t_plain]
 }
 
+/// `(°/s, fps)` of the full report's cases, and of the quick report's.
+const CASES: &[(f64, f64)] = &[
+    (0.0, 1000.0),
+    (30.0, 1000.0),
+    (120.0, 1000.0),
+    (360.0, 1000.0),
+    (0.0, 500.0),
+    (30.0, 500.0),
+    (120.0, 500.0),
+    (360.0, 500.0),
+];
+const QUICK_CASES: &[(f64, f64)] = &[(0.0, 1000.0), (120.0, 1000.0)];
+
 /// The motion section.
 ///
 /// # Errors
@@ -317,20 +330,7 @@ pub fn motion(ctx: &Ctx) -> Result<Section> {
     let res = if ctx.quick { 48 } else { 128 };
     scene.camera.width = res;
     scene.camera.height = res;
-    let cases: &[(f64, f64)] = if ctx.quick {
-        &[(0.0, 1000.0), (120.0, 1000.0)]
-    } else {
-        &[
-            (0.0, 1000.0),
-            (30.0, 1000.0),
-            (120.0, 1000.0),
-            (360.0, 1000.0),
-            (0.0, 500.0),
-            (30.0, 500.0),
-            (120.0, 500.0),
-            (360.0, 500.0),
-        ]
-    };
+    let cases: &[(f64, f64)] = if ctx.quick { QUICK_CASES } else { CASES };
     let mut t = Table::new(
         &format!("Relit error of block step 1 against the frozen subject's, {res}² px, flow at half resolution. {}",
             ctx.machine.line(1)
@@ -426,31 +426,36 @@ pub fn motion(ctx: &Ctx) -> Result<Section> {
     }
     let (costs, sliding_1080_half) = cost_table(ctx);
     sec.tables.push(costs);
-    // The combined accuracy-against-time plot (`across.rs`): the 120 °/s turn against the
-    // dense-stage truth, uncompensated and compensated, with the compensation's added cost of a
-    // sliding 1080p output frame at half-resolution flow (both need the full report's truth and
-    // 1080p cost rows).
-    if let (Some(v), Some(added)) = (truth_120, sliding_1080_half) {
-        for (name, relit, extra) in [
-            ("120 °/s, compensate = \"none\"", v[1], 0.0),
-            (
-                "120 °/s, compensate = \"tracking\" (paper fit)",
-                v[2],
-                added,
-            ),
-        ] {
-            ctx.record_cost(super::across::CostPoint {
-                family: "motion compensation (moving head)".into(),
-                name: name.into(),
-                relit,
-                photos: 20,
-                fit_ms: 0.0,
-                extra_ms: extra,
-                static_subject: false,
-            });
-        }
-    }
+    record_costs(ctx, truth_120, sliding_1080_half);
     Ok(sec)
+}
+
+/// Records the combined accuracy-against-time plot's motion points (`across.rs`): the 120 °/s turn
+/// against the dense-stage truth (`[frozen, none, tracking]`), uncompensated and compensated, with
+/// the compensation's added cost of a sliding 1080p output frame at half-resolution flow (both
+/// need the full report's truth and 1080p cost rows).
+fn record_costs(ctx: &Ctx, truth_120: Option<[f64; 3]>, sliding_1080_half: Option<f64>) {
+    let (Some(v), Some(added)) = (truth_120, sliding_1080_half) else {
+        return;
+    };
+    for (name, relit, extra) in [
+        ("120 °/s, compensate = \"none\"", v[1], 0.0),
+        (
+            "120 °/s, compensate = \"tracking\" (paper fit)",
+            v[2],
+            added,
+        ),
+    ] {
+        ctx.record_cost(super::across::CostPoint {
+            family: "motion compensation (moving head)".into(),
+            name: name.into(),
+            relit,
+            photos: 20,
+            fit_ms: 0.0,
+            extra_ms: extra,
+            static_subject: false,
+        });
+    }
 }
 
 /// The cost-per-output-frame table of the motion section, and the added ms of a sliding 1080p
