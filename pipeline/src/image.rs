@@ -288,8 +288,20 @@ impl<T: Sample> Image<T> {
 }
 
 impl<T: Sample> Clone for Image<T> {
-    /// Clones the pixels. The clone takes its buffer from the same pool (counted there).
+    /// Clones the pixels. The clone takes its buffer from the same pool (counted there); a view
+    /// clones as another view of the same bytes.
     fn clone(&self) -> Self {
+        if let Some((bytes, start)) = &self.view {
+            return Self {
+                width: self.width,
+                height: self.height,
+                layout: self.layout,
+                data: Vec::new(),
+                view: Some((bytes.clone(), *start)),
+                pool: None,
+                detail: self.detail.clone(),
+            };
+        }
         let mut out = match &self.pool {
             Some(p) => BufferPool { inner: p.clone() }.take(self.width, self.height, self.layout),
             None => Image::new(self.width, self.height, self.layout),

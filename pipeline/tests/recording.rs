@@ -95,6 +95,11 @@ fn issue_15_fast_replay_hands_out_views_that_copy_on_write() {
         rec.fast_samples(2).unwrap(),
         bytemuck::cast_slice::<f16, u8>(want.data())
     );
+    let c = f.clone();
+    assert!(
+        c.is_view() && c.data().as_ptr() == f.data().as_ptr(),
+        "a view clones as a view"
+    );
     f.set(0, 0, [9.0, 9.0, 9.0]);
     assert!(!f.is_view());
     assert_eq!(f.get(0, 0), [9.0; 3]);

@@ -79,10 +79,30 @@ fn ticks(lo: f64, hi: f64, log: bool) -> Vec<(f64, String)> {
     if log {
         let (a, b) = (lo.floor() as i32, hi.ceil() as i32);
         let step = ((b - a) / 6).max(1);
-        (a..=b)
+        let inside = |t: f64| t >= lo - 1e-9 && t <= hi + 1e-9;
+        let decades: Vec<(f64, String)> = (a..=b)
             .step_by(step as usize)
             .map(|e| (f64::from(e), fmt_tick(10f64.powi(e))))
-            .filter(|(t, _)| *t >= lo - 1e-9 && *t <= hi + 1e-9)
+            .filter(|(t, _)| inside(*t))
+            .collect();
+        if decades.len() >= 2 {
+            return decades;
+        }
+        // Less than a decade drawn: 1-2-5 steps within the decades, then (narrower still) the
+        // linear axis's ticks of the values, placed at their logarithms.
+        let sub: Vec<(f64, String)> = (a..=b)
+            .flat_map(|e| [1.0, 2.0, 5.0].map(|m| m * 10f64.powi(e)))
+            .map(|v| (v.log10(), fmt_tick(v)))
+            .filter(|(t, _)| inside(*t))
+            .collect();
+        if sub.len() >= 2 {
+            return sub;
+        }
+        ticks(10f64.powf(lo), 10f64.powf(hi), false)
+            .into_iter()
+            .filter(|(v, _)| *v > 0.0)
+            .map(|(v, l)| (v.log10(), l))
+            .filter(|(t, _)| inside(*t))
             .collect()
     } else {
         let span = (hi - lo).max(1e-300);
@@ -111,6 +131,8 @@ struct Frame {
     y1: f64,
     pw: f64,
     ph: f64,
+    /// The document's width: [`W`], wider when a legend name needs it.
+    width: f64,
 }
 
 impl Frame {
@@ -182,20 +204,33 @@ impl Plot {
             y1,
             pw: W - L - R,
             ph: H - T - B,
+            width: W + self.legend_extra(),
         }
+    }
+
+    /// Extra width for legend names longer than the right margin holds (about 6.2 px a
+    /// character at font size 11), so no name is clipped.
+    fn legend_extra(&self) -> f64 {
+        let longest = self
+            .series
+            .iter()
+            .map(|s| s.name.chars().count())
+            .max()
+            .unwrap_or(0);
+        (30.0 + 6.2 * longest as f64 + 8.0 - R).max(0.0).ceil()
     }
 
     /// The document header, background, title and plot border.
     fn write_header(&self, s: &mut String, f: &Frame) {
-        let (pw, ph) = (f.pw, f.ph);
+        let (pw, ph, w) = (f.pw, f.ph, f.width);
         let _ = writeln!(s, r#"<?xml version="1.0" encoding="UTF-8"?>"#);
         let _ = writeln!(
             s,
-            r#"<svg xmlns="http://www.w3.org/2000/svg" version="1.1" width="{W}" height="{H}" viewBox="0 0 {W} {H}" font-family="sans-serif" font-size="11">"#
+            r#"<svg xmlns="http://www.w3.org/2000/svg" version="1.1" width="{w}" height="{H}" viewBox="0 0 {w} {H}" font-family="sans-serif" font-size="11">"#
         );
         let _ = writeln!(
             s,
-            r#"<rect x="0" y="0" width="{W}" height="{H}" fill="white"/>"#
+            r#"<rect x="0" y="0" width="{w}" height="{H}" fill="white"/>"#
         );
         let _ = writeln!(
             s,
@@ -338,5 +373,53 @@ mod tests {
         assert!(s.starts_with("<?xml") && s.contains("<svg") && s.trim_end().ends_with("</svg>"));
         assert!(s.contains("t &lt;&amp;&gt;"));
         assert!(!s.contains("NaN"));
+    }
+
+    /// A log axis spanning less than a decade still gets at least two labelled ticks, all inside
+    /// the range and increasing (the report's section 10 plot spans 0.40–0.53).
+    #[test]
+    fn narrow_log_axes_get_ticks() {
+        for (lo, hi) in [
+            (0.40f64, 0.53f64),
+            (0.2, 0.7),
+            (3.0, 4.0),
+            (1.0, 1000.0),
+            (0.9, 1.1),
+        ] {
+            let (a, b) = (lo.log10(), hi.log10());
+            let t = ticks(a, b, true);
+            assert!(t.len() >= 2, "{lo}..{hi}: {t:?}");
+            assert!(
+                t.iter().all(|(v, _)| *v >= a - 1e-9 && *v <= b + 1e-9),
+                "{t:?}"
+            );
+            assert!(t.windows(2).all(|w| w[0].0 < w[1].0), "{t:?}");
+        }
+    }
+
+    /// A long legend name widens the document instead of being clipped; short names keep the
+    /// standard width.
+    #[test]
+    fn long_legend_names_widen_the_plot() {
+        let plot = |name: &str| Plot {
+            title: "t".into(),
+            x_label: "x".into(),
+            y_label: "y".into(),
+            log_x: false,
+            log_y: false,
+            caption: String::new(),
+            series: vec![Series {
+                name: name.into(),
+                points: vec![(0.0, 0.0), (1.0, 1.0)],
+            }],
+        };
+        assert!(plot("short").to_svg().contains(&format!("width=\"{W}\"")));
+        let long = "EM working resolution (9+11, paper fit)";
+        let svg = plot(long).to_svg();
+        let extra = plot(long).legend_extra();
+        assert!(extra > 0.0);
+        assert!(svg.contains(&format!("width=\"{}\"", W + extra)), "{svg}");
+        // The text ends inside the document: its start plus ~6.2 px a character.
+        assert!(L + (W - L - R) + 30.0 + 6.2 * long.len() as f64 <= W + extra);
     }
 }
