@@ -563,15 +563,16 @@ pub fn evaluate(
     let c_sh = cap(&b_sh, 0);
     let c_local = cap(&b_local, 1000);
     let c_comb = cap(&b_comb, 2000);
-    let ones = |c: &Captured| vec![1.0; c.basis.k()];
-    // SH only: projected, weight 1.
+    // The EM projected on a capture's SH photographs, weight 1 each (no fit).
+    let projected = |c: &Captured, f: &Factorization| {
+        c.relight(
+            &c.plan
+                .coefficients(&f.sh, &f.energies, &vec![1.0; c.basis.k()], true),
+        )
+    };
+    // SH only: projected.
     let f_sh = factorize(&c_sh.basis, &work, src);
-    let i_sh = c_sh.relight(&c_sh.plan.coefficients(
-        &f_sh.sh,
-        &f_sh.energies,
-        &ones(&c_sh),
-        true,
-    ))?;
+    let i_sh = projected(&c_sh, &f_sh)?;
     // Local only: the paper's fit.
     let f_local = factorize(&c_local.basis, &work, src);
     let e_work = if s.cells_at_source {
@@ -613,12 +614,7 @@ pub fn evaluate(
     let (keep, top) = sh_first_n(s.budget);
     let c_shn = cap(&(Some(top), vec![]), 3000).keep_sh(&keep);
     let f_shn = factorize(&c_shn.basis, &work, src);
-    let i_shn = c_shn.relight(&c_shn.plan.coefficients(
-        &f_shn.sh,
-        &f_shn.energies,
-        &ones(&c_shn),
-        true,
-    ))?;
+    let i_shn = projected(&c_shn, &f_shn)?;
     let g_shn = c_shn.photo_gram();
     let (k_shn, _) = c_shn.fit(
         FitKind::Joint,
