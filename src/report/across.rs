@@ -38,16 +38,11 @@ pub struct CostPoint {
     pub static_subject: bool,
 }
 
-/// Relight ms of `n` f16 planar photographs at `w × h` (synthetic values), median of `reps`.
+/// Relight ms of `n` f16 planar photographs at `w × h` (section 7's synthetic scene), median of
+/// `reps`.
 fn relight_ms(w: usize, h: usize, n: usize, reps: usize) -> anyhow::Result<f64> {
     let plane = w * h;
-    let photos: Vec<Vec<f16>> = (0..n)
-        .map(|k| {
-            (0..3 * plane)
-                .map(|i| f16::from_f32(((i * 7 + k * 13) % 1000) as f32 / 1000.0))
-                .collect()
-        })
-        .collect();
+    let photos = super::pareto::scene(w, h, n);
     let refs: Vec<&[f16]> = photos.iter().map(Vec::as_slice).collect();
     let coefs = vec![[0.05f32; 3]; n];
     let mut out = vec![0.0f32; 3 * plane];
