@@ -1,10 +1,12 @@
 //! Benchmark (issue 12): what motion compensation adds per output frame, N = 20 planar f16
 //! photographs, at 256² and 1080p: the Horn–Schunck flow between two tracking frames (at full,
-//! half or quarter resolution), moving it to the step's instant, and the compensated relight,
-//! against the plain relight measured in the same run. Block demux computes one flow per output
-//! frame; sliding demux one per tracking period (21 frames). Goal: at most 10 ms added per
-//! output frame at 1080p on 2 cores (sliding, flow at reduced resolution).
-//! Run: `cargo bench --bench motion`.
+//! half or quarter resolution), moving it to the step's instant, the warps of the reference
+//! warp (one photograph to the newest tracking frame, the relit frame to the step) and the
+//! direct compensated relight, against the plain relight measured in the same run. Sliding
+//! demux computes one flow per tracking period (21 frames) and, with the reference warp, warps
+//! each photograph about twice; block demux one flow and N photo warps per output frame.
+//! Goal: at most 10 ms added per output frame at 1080p on 2 cores (sliding, flow at reduced
+//! resolution). Run: `cargo bench --bench motion`.
 
 use relume::report::motion::cost_ms;
 
@@ -12,15 +14,21 @@ fn main() {
     let reps = 5;
     println!("rayon threads: {}", rayon::current_num_threads());
     println!(
-        "{:>10} {:>5} {:>9} {:>9} {:>11} {:>9} {:>13} {:>15}",
+        "{:>10} {:>5} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} | {:>10} {:>10} {:>10} {:>10}",
         "size",
         "flow",
-        "flow ms",
-        "shift ms",
-        "comp. ms",
-        "plain ms",
-        "added/block",
-        "added/sliding"
+        "flow",
+        "upsamp",
+        "inst.grd",
+        "inst.px",
+        "photo",
+        "relit",
+        "direct",
+        "plain",
+        "ref/slid",
+        "dir/slid",
+        "ref/block",
+        "dir/block"
     );
     for &(w, h, scale) in &[
         (256, 256, 1),
@@ -28,18 +36,25 @@ fn main() {
         (1920, 1080, 2),
         (1920, 1080, 4),
     ] {
-        let [f, sh, wr, pl] = cost_ms(w, h, scale, reps);
+        let c = cost_ms(w, h, scale, reps);
         println!(
-            "{:>10} {:>5} {:>9.2} {:>9.2} {:>11.2} {:>9.2} {:>13.2} {:>15.2}",
+            "{:>10} {:>5} {:>8.2} {:>8.2} {:>8.2} {:>8.2} {:>8.2} {:>8.2} {:>8.2} {:>8.2} | {:>10.2} {:>10.2} {:>10.2} {:>10.2}",
             format!("{w}x{h}"),
             format!("1/{scale}"),
-            f,
-            sh,
-            wr,
-            pl,
-            f + sh + wr - pl,
-            f / 21.0 + sh + wr - pl
+            c.flow,
+            c.upsample,
+            c.shift_grid,
+            c.shift_full,
+            c.photo_warp,
+            c.out_warp,
+            c.direct,
+            c.plain,
+            c.reference_sliding(),
+            c.direct_sliding(),
+            c.reference_block(),
+            c.direct_block()
         );
     }
-    println!("goal: added/sliding <= 10 ms at 1920x1080 (medians of {reps})");
+    println!("ms, medians of {reps}; columns after | are the added ms per output frame (sums of the parts)");
+    println!("goal: ref/slid (the default warp, sliding) <= 10 ms at 1920x1080");
 }

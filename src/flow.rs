@@ -21,6 +21,10 @@
 //!   `P_c(x + F(x) τ_c)` with `τ_c = (t_c − t_s) / (t_b − t_a)` (bilinear). A sample that would
 //!   fall outside the image uses the unwarped pixel (*border*). Both fallbacks are counted.
 
+pub mod grid;
+pub mod warp;
+
+pub use grid::FlowGrid;
 use half::f16;
 use rayon::prelude::*;
 
@@ -516,6 +520,37 @@ pub fn estimate_gray(
     height: usize,
     settings: &FlowSettings,
 ) -> Flow {
+    estimate_grid_gray(ga, gb, width, height, settings).to_flow()
+}
+
+/// Dense flow from tracking frame `a` to tracking frame `b` as [`estimate`] computes it, kept
+/// on the flow grid (not upsampled).
+///
+/// # Panics
+/// If either frame is not `3 × width × height` long, or `settings.scale` is 0.
+#[must_use]
+pub fn estimate_grid(
+    a: &[f16],
+    b: &[f16],
+    width: usize,
+    height: usize,
+    settings: &FlowSettings,
+) -> FlowGrid {
+    let s = settings.scale.max(1);
+    let ga = comparison_image(a, width, height, s);
+    let gb = comparison_image(b, width, height, s);
+    estimate_grid_gray(&ga, &gb, width, height, settings)
+}
+
+/// [`estimate_grid`] on comparison images already at the flow resolution.
+#[must_use]
+pub fn estimate_grid_gray(
+    ga: &Gray,
+    gb: &Gray,
+    width: usize,
+    height: usize,
+    settings: &FlowSettings,
+) -> FlowGrid {
     let fwd = pyramid_flow(ga, gb, settings);
     let (gw, gh) = (fwd.w, fwd.h);
     let mut ok = vec![true; gw * gh];
@@ -545,26 +580,19 @@ pub fn estimate_gray(
             }
         }
     }
+    // Grid pixels to full-resolution pixels.
     let k = settings.scale.max(1) as f32;
-    let full = if gw == width && gh == height {
-        fwd
-    } else {
-        fwd.upsample(width, height, k)
+    let to_full = |d: Vec<f32>| Gray {
+        width: gw,
+        height: gh,
+        data: d.into_iter().map(|x| k * x).collect(),
     };
-    let reliable = (0..width * height)
-        .map(|i| {
-            let (x, y) = (i % width, i / width);
-            let gx = ((x * gw) / width).min(gw - 1);
-            let gy = ((y * gh) / height).min(gh - 1);
-            ok[gy * gw + gx]
-        })
-        .collect();
-    Flow {
+    FlowGrid {
         width,
         height,
-        u: full.u,
-        v: full.v,
-        reliable,
+        u: to_full(fwd.u),
+        v: to_full(fwd.v),
+        reliable: ok,
     }
 }
 
@@ -591,7 +619,7 @@ impl std::ops::AddAssign for WarpCounts {
 }
 
 /// Errors of the compensated relight.
-#[derive(Debug, thiserror::Error, PartialEq, Eq)]
+#[derive(Clone, Debug, thiserror::Error, PartialEq, Eq)]
 #[non_exhaustive]
 pub enum WarpError {
     /// Photographs, coefficients and time offsets differ in number.
@@ -616,6 +644,9 @@ pub enum WarpError {
         /// Samples expected.
         expected: usize,
     },
+    /// The plain relight of the aligned photographs failed.
+    #[error("compensated relight: {0}")]
+    Relight(String),
 }
 
 /// f16 → f32 by table (65 536 entries, built once): the warp's inner loop converts four taps per

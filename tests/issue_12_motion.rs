@@ -3,7 +3,7 @@
 //! same run on a capture whose subject is frozen at the step's instant
 //! (`relume::report::motion::measure_case`, which the report's motion section uses too).
 
-use relume::process::config::FlowResolution;
+use relume::process::config::{FlowResolution, WarpMode};
 use relume::report::motion::{measure_case, region_errors, silhouette_band};
 use relume::sim::scene::Scene;
 use std::path::PathBuf;
@@ -30,47 +30,62 @@ fn issue_12_compensation_halves_the_ghosting_of_a_120_deg_per_s_head_turn() {
         120.0,
         1000.0,
         FlowResolution::Full,
+        &[WarpMode::Reference, WarpMode::Direct],
         false,
         &dir,
     )
     .unwrap();
     let _ = std::fs::remove_dir_all(&dir);
     eprintln!(
-        "none {:?}\ntracking {:?}\nfallback % {:?}",
+        "none {:?}\nreference, direct {:?}\nfallback % {:?}",
         m.none, m.tracking, m.fallback_pct
     );
     // The goal (issue 12): compensation cuts the motion error at least in half. Away from the
-    // silhouette (where flow can align what it can see) that holds; in the silhouette band the
-    // textureless head's rim shading changes with pose, which no warp of a photograph can undo
-    // (see the README's motion section), so the whole-image error must only fall.
-    assert!(
-        m.tracking.rest <= 0.5 * m.none.rest,
-        "error away from the silhouette: compensated {} vs none {}",
-        m.tracking.rest,
-        m.none.rest
-    );
-    assert!(
-        m.tracking.whole < m.none.whole,
-        "whole-image error: compensated {} vs none {}",
-        m.tracking.whole,
-        m.none.whole
-    );
+    // silhouette (where flow can align what it can see) that holds for both warps; in the
+    // silhouette band the textureless head's rim shading changes with pose, which no warp of a
+    // photograph can undo (see the README's motion section), so the whole-image error must
+    // only fall.
+    for (e, warp) in m.tracking.iter().zip(["reference", "direct"]) {
+        assert!(
+            e.rest <= 0.5 * m.none.rest,
+            "{warp}: error away from the silhouette: compensated {} vs none {}",
+            e.rest,
+            m.none.rest
+        );
+        assert!(
+            e.whole < m.none.whole,
+            "{warp}: whole-image error: compensated {} vs none {}",
+            e.whole,
+            m.none.whole
+        );
+    }
 }
 
 #[test]
 fn issue_12_compensation_leaves_a_static_subject_unchanged() {
     let dir = tmp("static");
-    let m = measure_case(&scene(64), 0.0, 1000.0, FlowResolution::Half, false, &dir).unwrap();
+    let m = measure_case(
+        &scene(64),
+        0.0,
+        1000.0,
+        FlowResolution::Half,
+        &[WarpMode::Reference, WarpMode::Direct],
+        false,
+        &dir,
+    )
+    .unwrap();
     let _ = std::fs::remove_dir_all(&dir);
     // Within 1e-3 relative (the issue's bound): a static subject's tracking frames are
     // identical, so the flow is zero and every photograph is sampled where it was taken.
     let band = silhouette_band(&m.images[1], 3);
-    let d = region_errors(&m.images[2], &m.images[1], &band);
-    assert!(
-        d.whole <= 1e-3,
-        "static subject changed by {} relative",
-        d.whole
-    );
+    for (im, warp) in m.images[2..].iter().zip(["reference", "direct"]) {
+        let d = region_errors(im, &m.images[1], &band);
+        assert!(
+            d.whole <= 1e-3,
+            "{warp}: static subject changed by {} relative",
+            d.whole
+        );
+    }
     // And the uncompensated run of a static subject is its frozen run.
     assert!(
         m.none.whole <= 1e-3,

@@ -1,12 +1,20 @@
 //! Motion compensation in `relume process` (`[motion] compensate = "tracking"`): the optical flow
 //! between a basis set's two newest tracking frames, computed once per pair and shared by every
-//! step (and worker) that needs it, and the compensated relight of [`crate::flow`] with each
-//! photograph's capture time. A step with fewer than two tracking frames behind it (the first
-//! period after the start or a lost lock) is relit unwarped and counted.
+//! step (and worker) that needs it, and the compensated relight with each photograph's capture
+//! time: `warp = "reference"` (default) warps each photograph once to the pair's second frame,
+//! cached and shared by the steps that use it, relights, and warps the relit frame to the step
+//! ([`crate::flow::warp`]); `warp = "direct"` samples all N photographs along the flow every
+//! step ([`crate::flow::relight_compensated`]). A step with fewer than two tracking frames behind
+//! it (the first period after the start or a lost lock) is relit unwarped and counted.
 
-use super::config::{Compensate, MotionCfg};
-use crate::flow::{estimate, relight_compensated, time_offsets, Flow, FlowSettings, WarpCounts};
-use relume_pipeline::demux::BasisSet;
+use super::config::{Compensate, MotionCfg, WarpMode};
+use crate::flow::warp::warp_planar;
+use crate::flow::{
+    estimate_grid, relight_compensated, time_offsets, Flow, FlowGrid, FlowSettings, WarpCounts,
+    WarpError,
+};
+use half::f16;
+use relume_pipeline::demux::{BasisSet, TrackingFrame};
 use relume_pipeline::sink::AttrValue;
 use relume_pipeline::source::BoxError;
 use std::collections::VecDeque;
@@ -16,7 +24,58 @@ use std::sync::{Arc, Mutex, OnceLock};
 /// at most a dispatch window apart, so a few pairs cover every step in flight.
 const CACHE_PAIRS: usize = 4;
 
-type Slot = Arc<OnceLock<Arc<Flow>>>;
+/// A bounded cache of values computed once, whoever asks first (oldest key evicted).
+struct OnceCache<K, V> {
+    slots: Mutex<VecDeque<(K, Arc<OnceLock<Arc<V>>>)>>,
+}
+
+impl<K: PartialEq + Copy, V> OnceCache<K, V> {
+    fn new() -> Self {
+        Self {
+            slots: Mutex::new(VecDeque::new()),
+        }
+    }
+
+    /// The value for `key` (computed by `compute` if absent) and whether this call computed it.
+    fn get(&self, key: K, cap: usize, compute: impl FnOnce() -> V) -> (Arc<V>, bool) {
+        let slot = {
+            let mut c = self.slots.lock().unwrap_or_else(|e| e.into_inner());
+            match c.iter().find(|(k, _)| *k == key) {
+                Some((_, s)) => s.clone(),
+                None => {
+                    while c.len() >= cap.max(1) {
+                        c.pop_front();
+                    }
+                    let s: Arc<OnceLock<Arc<V>>> = Arc::default();
+                    c.push_back((key, s.clone()));
+                    s
+                }
+            }
+        };
+        let mut fresh = false;
+        let v = slot
+            .get_or_init(|| {
+                fresh = true;
+                Arc::new(compute())
+            })
+            .clone();
+        (v, fresh)
+    }
+}
+
+/// The flow of one tracking pair: on its grid at the first frame's instant, moved to the second
+/// frame's (the reference instant), and upsampled to every pixel for the direct warp.
+struct PairFlow {
+    grid: FlowGrid,
+    at_b: OnceLock<FlowGrid>,
+    full: OnceLock<Flow>,
+}
+
+/// A photograph warped to its tracking pair's reference instant (`None`: it needed no warp).
+struct Aligned {
+    data: Option<Vec<f16>>,
+    counts: WarpCounts,
+}
 
 /// Whole-run counts of the compensation.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
@@ -27,6 +86,9 @@ pub struct CompensationTotals {
     pub steps_without_flow: u64,
     /// Flows computed (one per tracking pair).
     pub flows: u64,
+    /// Photographs warped to a reference instant (`warp = "reference"`: once per photograph
+    /// and tracking pair, shared by the steps that use it).
+    pub aligned_photos: u64,
     /// Sample counts summed over the compensated steps.
     pub counts: WarpCounts,
 }
@@ -34,7 +96,10 @@ pub struct CompensationTotals {
 /// The compensation stage state shared by the relight workers.
 pub struct Compensator {
     settings: FlowSettings,
-    cache: Mutex<VecDeque<((u64, u64), Slot)>>,
+    mode: WarpMode,
+    flows: OnceCache<(u64, u64), PairFlow>,
+    aligned: OnceCache<(u64, (u64, u64)), Result<Aligned, WarpError>>,
+    scratch: Mutex<Vec<Vec<f32>>>,
     totals: Mutex<CompensationTotals>,
 }
 
@@ -43,19 +108,25 @@ impl Compensator {
     #[must_use]
     pub fn for_run(cfg: &MotionCfg) -> Option<Self> {
         (cfg.compensate == Compensate::Tracking).then(|| {
-            Self::new(FlowSettings {
-                scale: cfg.flow_resolution.scale(),
-                ..FlowSettings::default()
-            })
+            Self::new(
+                FlowSettings {
+                    scale: cfg.flow_resolution.scale(),
+                    ..FlowSettings::default()
+                },
+                cfg.warp,
+            )
         })
     }
 
-    /// A compensator with these flow settings.
+    /// A compensator with these flow settings and warp.
     #[must_use]
-    pub fn new(settings: FlowSettings) -> Self {
+    pub fn new(settings: FlowSettings, mode: WarpMode) -> Self {
         Self {
             settings,
-            cache: Mutex::new(VecDeque::new()),
+            mode,
+            flows: OnceCache::new(),
+            aligned: OnceCache::new(),
+            scratch: Mutex::new(Vec::new()),
             totals: Mutex::new(CompensationTotals::default()),
         }
     }
@@ -63,36 +134,11 @@ impl Compensator {
     /// The whole run's counts so far.
     #[must_use]
     pub fn totals(&self) -> CompensationTotals {
-        *self.totals.lock().unwrap_or_else(|e| e.into_inner())
+        *self.lock_totals()
     }
 
-    /// The flow between tracking frames `ka` → `kb` (computed once, whoever asks first).
-    fn flow(&self, key: (u64, u64), compute: impl FnOnce() -> Flow) -> Arc<Flow> {
-        let slot = {
-            let mut c = self.cache.lock().unwrap_or_else(|e| e.into_inner());
-            match c.iter().find(|(k, _)| *k == key) {
-                Some((_, s)) => s.clone(),
-                None => {
-                    if c.len() == CACHE_PAIRS {
-                        c.pop_front();
-                    }
-                    let s: Slot = Arc::default();
-                    c.push_back((key, s.clone()));
-                    s
-                }
-            }
-        };
-        let mut fresh = false;
-        let f = slot
-            .get_or_init(|| {
-                fresh = true;
-                Arc::new(compute())
-            })
-            .clone();
-        if fresh {
-            self.totals.lock().unwrap_or_else(|e| e.into_inner()).flows += 1;
-        }
-        f
+    fn lock_totals(&self) -> std::sync::MutexGuard<'_, CompensationTotals> {
+        self.totals.lock().unwrap_or_else(|e| e.into_inner())
     }
 
     /// Relights `inputs` (the set's photographs, planar f16) into `out` along the flow between the
@@ -118,10 +164,7 @@ impl Compensator {
             None
         };
         let Some((taus, a, b)) = taus else {
-            self.totals
-                .lock()
-                .unwrap_or_else(|e| e.into_inner())
-                .steps_without_flow += 1;
+            self.lock_totals().steps_without_flow += 1;
             return Ok(None);
         };
         for f in [&a.frame, &b.frame] {
@@ -136,18 +179,115 @@ impl Compensator {
             }
         }
         let s = self.settings;
-        let flow = self.flow((a.index, b.index), || {
-            estimate(a.frame.data(), b.frame.data(), width, height, &s)
-        });
+        let (pair, fresh) = self
+            .flows
+            .get((a.index, b.index), CACHE_PAIRS, || PairFlow {
+                grid: estimate_grid(a.frame.data(), b.frame.data(), width, height, &s),
+                at_b: OnceLock::new(),
+                full: OnceLock::new(),
+            });
+        if fresh {
+            self.lock_totals().flows += 1;
+        }
         // The flow is measured at the first tracking frame's positions; move it to the step's.
         let sigma = ((set.timestamp - a.timestamp) / (b.timestamp - a.timestamp)) as f32;
-        let flow = flow.at_instant(sigma);
-        let counts = relight_compensated(inputs, coefs, &taus, &flow, out)
-            .map_err(|e| format!("step {}: {e}", set.step))?;
-        let mut t = self.totals.lock().unwrap_or_else(|e| e.into_inner());
+        let counts = match self.mode {
+            WarpMode::Direct => {
+                let full = pair.full.get_or_init(|| pair.grid.to_flow());
+                relight_compensated(inputs, coefs, &taus, &full.at_instant(sigma), out)
+            }
+            WarpMode::Reference => self.relight_reference(set, inputs, coefs, &pair, [a, b], out),
+        }
+        .map_err(|e| format!("step {}: {e}", set.step))?;
+        let mut t = self.lock_totals();
         t.steps += 1;
         t.counts += counts;
         Ok(Some(counts))
+    }
+
+    /// The reference-instant relight (see [`crate::flow::warp`]): each photograph warped to the
+    /// second tracking frame's instant `t_b` (cached per photograph and pair), relit by the plain
+    /// kernel, and the relit frame warped to the step's instant.
+    fn relight_reference(
+        &self,
+        set: &BasisSet,
+        inputs: &[&[f16]],
+        coefs: &[[f32; 3]],
+        pair: &PairFlow,
+        [a, b]: [&TrackingFrame; 2],
+        out: &mut [f32],
+    ) -> Result<WarpCounts, WarpError> {
+        let span = b.timestamp - a.timestamp;
+        let at_b = pair.at_b.get_or_init(|| pair.grid.at_instant(1.0));
+        let plane = out.len() / 3;
+        let cap = 2 * inputs.len() + 4;
+        let mut aligned = Vec::with_capacity(inputs.len());
+        for (c, img) in inputs.iter().enumerate() {
+            let tau = ((set.timestamps[c] - b.timestamp) / span) as f32;
+            let warp = || -> Result<Aligned, WarpError> {
+                if tau == 0.0 || at_b.is_zero() {
+                    return Ok(Aligned {
+                        data: None,
+                        counts: WarpCounts::default(),
+                    });
+                }
+                let mut d = vec![f16::ZERO; img.len()];
+                let counts = warp_planar(img, at_b, tau, &mut d)?;
+                Ok(Aligned {
+                    data: Some(d),
+                    counts,
+                })
+            };
+            // A width edit's replacement is not the frame's own photograph: warp it uncached.
+            let own = set
+                .frames
+                .get(c)
+                .is_some_and(|f| std::ptr::eq(f.data().as_ptr(), img.as_ptr()));
+            let (v, fresh) = if own {
+                self.aligned
+                    .get((set.indices[c], (a.index, b.index)), cap, warp)
+            } else {
+                (Arc::new(warp()), true)
+            };
+            if fresh && v.as_ref().as_ref().is_ok_and(|a| a.data.is_some()) {
+                self.lock_totals().aligned_photos += 1;
+            }
+            aligned.push(v);
+        }
+        let mut counts = WarpCounts::default();
+        let mut views: Vec<&[f16]> = Vec::with_capacity(inputs.len());
+        for (v, img) in aligned.iter().zip(inputs) {
+            let a = v.as_ref().as_ref().map_err(Clone::clone)?;
+            counts.border += a.counts.border;
+            counts.warped += a.counts.warped;
+            views.push(a.data.as_deref().unwrap_or(img));
+        }
+        let mut relit = self
+            .scratch
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .pop()
+            .unwrap_or_default();
+        relit.resize(3 * plane, 0.0);
+        let r = crate::relight::relight_planar_f16(&views, coefs, plane, &mut relit);
+        let result = match r {
+            Ok(()) => {
+                let sigma = ((set.timestamp - a.timestamp) / span) as f32;
+                let tau = ((b.timestamp - set.timestamp) / span) as f32;
+                warp_planar(&relit, &pair.grid.at_instant(sigma), tau, out)
+            }
+            Err(e) => Err(WarpError::Relight(e.to_string())),
+        };
+        self.scratch
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .push(relit);
+        let o = result?;
+        counts.pixels = o.pixels;
+        counts.unreliable = o.unreliable;
+        counts.border += o.border;
+        counts.warped += o.warped;
+        Ok(counts)
     }
 }
 

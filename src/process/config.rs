@@ -218,6 +218,21 @@ impl FlowResolution {
     }
 }
 
+choice!(
+    /// `[motion] warp`: how the photographs are brought to the step's instant.
+    WarpMode {
+        /// Each photograph is warped once to the newest tracking frame's instant (and reused by
+        /// every step that uses it), the aligned photographs are relit, and the relit frame is
+        /// warped to the step's instant: about three image warps a step in sliding demux,
+        /// two bilinear resamplings per sample.
+        #[default]
+        Reference,
+        /// Every photograph is sampled along the flow for every step (N warps a step, one
+        /// resampling per sample).
+        Direct,
+    }
+);
+
 /// `[motion]`: motion compensation of a moving subject (see `relume::flow`).
 #[derive(Clone, Copy, Debug, Deserialize, Default, PartialEq, Eq)]
 #[serde(deny_unknown_fields)]
@@ -226,6 +241,8 @@ pub struct MotionCfg {
     pub compensate: Compensate,
     #[serde(default)]
     pub flow_resolution: FlowResolution,
+    #[serde(default)]
+    pub warp: WarpMode,
 }
 
 /// A run file. Unknown keys are errors with their location.

@@ -9,8 +9,9 @@
 
 use super::svg::{Plot, Series};
 use super::{num, Ctx, Section, Table};
-use crate::flow::{estimate, relight_compensated, time_offsets, Flow, FlowSettings};
-use crate::process::config::FlowResolution;
+use crate::flow::warp::warp_planar;
+use crate::flow::{estimate_grid, relight_compensated, time_offsets, Flow, FlowGrid, FlowSettings};
+use crate::process::config::{FlowResolution, WarpMode};
 use crate::sim::capture::{write_capture, write_truth, CaptureSpec};
 use crate::sim::image::Image;
 use crate::sim::scene::Scene;
@@ -45,13 +46,15 @@ pub struct MotionMeasure {
     pub fps: f64,
     /// Uncompensated step against the frozen subject's.
     pub none: RegionErrors,
-    /// Compensated step against the frozen subject's.
-    pub tracking: RegionErrors,
-    /// Against the dense-stage ground truth (when a truth EM is given): frozen, none, tracking.
-    pub vs_truth: Option<[f64; 3]>,
-    /// Share of pixels whose flow was unreliable, and of samples outside the image, per cent.
+    /// Compensated step against the frozen subject's, one per warp asked for (in order).
+    pub tracking: Vec<RegionErrors>,
+    /// Against the dense-stage ground truth (when a truth EM is given): frozen, none, then each
+    /// warp's.
+    pub vs_truth: Option<Vec<f64>>,
+    /// The first warp's share of pixels whose flow was unreliable, and of samples outside the
+    /// image, per cent.
     pub fallback_pct: [f64; 2],
-    /// The three relit frames (frozen, none, tracking), for strips.
+    /// The relit frames (frozen, none, then each warp's), for strips.
     #[serde(skip)]
     pub images: Vec<Image>,
 }
@@ -121,7 +124,12 @@ fn run_file(
     out: &Path,
     compensate: &str,
     res: FlowResolution,
+    warp: WarpMode,
 ) -> Result<PathBuf> {
+    let warp = match warp {
+        WarpMode::Reference => "reference",
+        WarpMode::Direct => "direct",
+    };
     let res = match res {
         FlowResolution::Full => "full",
         FlowResolution::Half => "half",
@@ -133,7 +141,7 @@ fn run_file(
     let text = format!(
         "[source]\nrecording = {rec:?}\n[basis]\nstage = \"ls253\"\nconditions = \"9+11\"\n\
          [demux]\nmode = \"block\"\nphase = \"labels\"\n[env]\nfile = {em:?}\n[fit]\nmethod = \"paper\"\ntemporal = \"none\"\n\
-         [output]\nsink = \"exr:{out}\"\nworkers = 1\n[motion]\ncompensate = \"{compensate}\"\nflow_resolution = \"{res}\"\n",
+         [output]\nsink = \"exr:{out}\"\nworkers = 1\n[motion]\ncompensate = \"{compensate}\"\nflow_resolution = \"{res}\"\nwarp = \"{warp}\"\n",
         em = studio_em(),
         out = out.display(),
     );
@@ -176,6 +184,7 @@ pub fn measure_case(
     speed: f64,
     fps: f64,
     res: FlowResolution,
+    warps: &[WarpMode],
     truth: bool,
     dir: &Path,
 ) -> Result<MotionMeasure> {
@@ -208,28 +217,46 @@ pub fn measure_case(
     )?;
     let mut imgs = Vec::new();
     let mut motion = None;
-    for (rec, name, comp) in [
-        (&rec_f, "out-frozen", "none"),
-        (&rec_m, "out-none", "none"),
-        (&rec_m, "out-tracking", "tracking"),
-    ] {
+    let runs = [
+        (
+            &rec_f,
+            "out-frozen".to_string(),
+            "none",
+            WarpMode::default(),
+        ),
+        (&rec_m, "out-none".into(), "none", WarpMode::default()),
+    ]
+    .into_iter()
+    .chain(
+        warps
+            .iter()
+            .enumerate()
+            .map(|(i, &w)| (&rec_m, format!("out-tracking{i}"), "tracking", w)),
+    );
+    for (rec, name, comp, warp) in runs {
         let out = dir.join(name);
-        let run = run_file(dir, rec, &out, comp, res)?;
+        let run = run_file(dir, rec, &out, comp, res, warp)?;
         let (img, m) = process(&run, &out)?;
         imgs.push(img);
-        if m.is_some() {
+        if m.is_some() && motion.is_none() {
             motion = m;
         }
     }
     let band = silhouette_band(&imgs[0], BAND_PX);
     let none = region_errors(&imgs[1], &imgs[0], &band);
-    let tracking = region_errors(&imgs[2], &imgs[0], &band);
+    let tracking = imgs[2..]
+        .iter()
+        .map(|im| region_errors(im, &imgs[0], &band))
+        .collect();
     let vs_truth = if truth {
         let env = crate::sim::cli::load_env(&studio_em())?;
         let t = write_truth(&moving, &stage, &env, &[t_s], &dir.join("truth"))?;
         let gt = Image::read_exr(&dir.join("truth").join(&t[0].file))?;
-        let r = |a: &Image| crate::sim::image::relative_rmse(a, &gt);
-        Some([r(&imgs[0]), r(&imgs[1]), r(&imgs[2])])
+        Some(
+            imgs.iter()
+                .map(|a| crate::sim::image::relative_rmse(a, &gt))
+                .collect(),
+        )
     } else {
         None
     };
@@ -255,19 +282,75 @@ pub fn measure_case(
     })
 }
 
-/// Milliseconds per output frame of (flow, moving the flow to the step's instant, compensated
-/// relight, plain relight) at `w × h` with
-/// N = 20 synthetic photographs of a smooth moving pattern, flow at `1/scale`; medians of `reps`.
+/// What motion compensation costs, ms (medians), at one size and flow resolution.
+#[derive(Clone, Copy, Debug, Default, serde::Serialize)]
+pub struct MotionCost {
+    /// The flow between two tracking frames, on its grid (once per tracking pair).
+    pub flow: f64,
+    /// Upsampling it to every pixel (`warp = "direct"`, once per pair).
+    pub upsample: f64,
+    /// Moving it to a step's instant on the grid (`reference`, every step).
+    pub shift_grid: f64,
+    /// Moving it to a step's instant at every pixel (`direct`, every step).
+    pub shift_full: f64,
+    /// Warping one photograph to the reference instant (`reference`).
+    pub photo_warp: f64,
+    /// Warping the relit frame to the step's instant (`reference`, every step).
+    pub out_warp: f64,
+    /// The direct compensated relight of N photographs (every step).
+    pub direct: f64,
+    /// The plain relight of N photographs.
+    pub plain: f64,
+}
+
+impl MotionCost {
+    /// Photographs per output frame, and output frames per tracking pair, in sliding demux.
+    const N: f64 = 20.0;
+    const PERIOD: f64 = PERIOD as f64;
+
+    /// Added per output frame by `warp = "reference"` in sliding demux: the flow once per
+    /// period, each photograph warped once to the new pair's instant when it arrives and once
+    /// more when the pair changes (N per period), and the relit frame's warp.
+    #[must_use]
+    pub fn reference_sliding(&self) -> f64 {
+        self.flow / Self::PERIOD
+            + self.shift_grid
+            + (1.0 + Self::N / Self::PERIOD) * self.photo_warp
+            + self.out_warp
+    }
+
+    /// Added per output frame by `warp = "reference"` in block demux (N photo warps a step).
+    #[must_use]
+    pub fn reference_block(&self) -> f64 {
+        self.flow + self.shift_grid + Self::N * self.photo_warp + self.out_warp
+    }
+
+    /// Added per output frame by `warp = "direct"` in sliding demux.
+    #[must_use]
+    pub fn direct_sliding(&self) -> f64 {
+        (self.flow + self.upsample) / Self::PERIOD + self.shift_full + self.direct - self.plain
+    }
+
+    /// Added per output frame by `warp = "direct"` in block demux.
+    #[must_use]
+    pub fn direct_block(&self) -> f64 {
+        self.flow + self.upsample + self.shift_full + self.direct - self.plain
+    }
+}
+
+/// [`MotionCost`] at `w × h` with N = 20 synthetic photographs of a smooth pattern that
+/// stretches as it moves (the flow varies across the frame, as on a turning head), flow at
+/// `1/scale`; medians of `reps`.
 #[must_use]
-pub fn cost_ms(w: usize, h: usize, scale: usize, reps: usize) -> [f64; 4] {
+pub fn cost_ms(w: usize, h: usize, scale: usize, reps: usize) -> MotionCost {
     let plane = w * h;
     let frame = |shift: f32, k: usize| -> Vec<f16> {
         let mut v = vec![f16::ZERO; 3 * plane];
         for ch in 0..3 {
             for y in 0..h {
                 for x in 0..w {
-                    let (fx, fy) = (x as f32 - shift, y as f32);
-                    let s = 1.0 + 0.5 * (fx * 0.05 + k as f32).sin() * (fy * 0.04).cos();
+                    let fx = x as f32 - shift * (0.5 + x as f32 / w as f32);
+                    let s = 1.0 + 0.5 * (fx * 0.05 + k as f32).sin() * (y as f32 * 0.04).cos();
                     v[ch * plane + y * w + x] = f16::from_f32(s * (1.0 + 0.1 * ch as f32));
                 }
             }
@@ -286,18 +369,28 @@ pub fn cost_ms(w: usize, h: usize, scale: usize, reps: usize) -> [f64; 4] {
         ..FlowSettings::default()
     };
     let mut out = vec![0.0f32; 3 * plane];
+    let mut grid = FlowGrid::zero(w, h, 1, 1);
+    let mut c = MotionCost {
+        flow: super::time_ms(reps, || {
+            grid = estimate_grid(&a, &b, w, h, &s);
+        }),
+        ..MotionCost::default()
+    };
     let mut flow = Flow::zero(w, h);
-    let t_flow = super::time_ms(reps, || {
-        flow = estimate(&a, &b, w, h, &s);
-    });
-    let t_shift = super::time_ms(reps, || flow.at_instant(1.5));
-    let t_warp = super::time_ms(reps, || {
+    c.upsample = super::time_ms(reps, || flow = grid.to_flow());
+    c.shift_grid = super::time_ms(reps, || grid.at_instant(1.5));
+    c.shift_full = super::time_ms(reps, || flow.at_instant(1.5));
+    let mut aligned = vec![f16::ZERO; 3 * plane];
+    c.photo_warp = super::time_ms(reps, || warp_planar(&photos[3], &grid, -0.8, &mut aligned));
+    let relit = out.clone();
+    c.out_warp = super::time_ms(reps, || warp_planar(&relit, &grid, 0.5, &mut out));
+    c.direct = super::time_ms(reps, || {
         relight_compensated(&refs, &coefs, &taus, &flow, &mut out)
     });
-    let t_plain = super::time_ms(reps, || {
+    c.plain = super::time_ms(reps, || {
         crate::relight::relight_planar_f16(&refs, &coefs, plane, &mut out)
     });
-    [t_flow, t_shift, t_warp, t_plain]
+    c
 }
 
 /// `(°/s, fps)` of the full report's cases, and of the quick report's.
@@ -320,7 +413,7 @@ const QUICK_CASES: &[(f64, f64)] = &[(0.0, 1000.0), (120.0, 1000.0)];
 pub fn motion(ctx: &Ctx) -> Result<Section> {
     let mut sec = Section::new(
         "9. Motion compensation",
-        "A head turning about +Y at constant speed, captured time-multiplexed (9+11 on ls253, one tracking frame every 21), block demux, studio EM, no temporal filter. Block step 1 is relit without compensation (`[motion] compensate = \"none\"`) and with it (`\"tracking\"`: Horn–Schunck flow between the two newest tracking frames, each photograph warped to the step's instant), and compared with the same run on a capture whose subject is frozen at that instant (the motion-free relit frame). `band` = the share of the error within 3 px of the frozen subject's outline, `rest` = elsewhere (whole² = band² + rest²). `vs truth` compares with the dense-stage ground truth at the instant (it also holds the basis's own error).",
+        "A head turning about +Y at constant speed, captured time-multiplexed (9+11 on ls253, one tracking frame every 21), block demux, studio EM, no temporal filter. Block step 1 is relit without compensation (`[motion] compensate = \"none\"`) and with it (`\"tracking\"`: Horn–Schunck flow between the two newest tracking frames). `warp = \"reference\"` (the default) warps each photograph once to the newest tracking frame, relights, and warps the relit frame to the step's instant; `warp = \"direct\"` samples each photograph along the flow at the step's instant. Both are compared with the same run on a capture whose subject is frozen at that instant (the motion-free relit frame). `band` = the share of the error within 3 px of the frozen subject's outline, `rest` = elsewhere (whole² = band² + rest²). `vs truth` compares with the dense-stage ground truth at the instant (it also holds the basis's own error).",
     );
     let nanos = std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
@@ -331,15 +424,38 @@ pub fn motion(ctx: &Ctx) -> Result<Section> {
     scene.camera.width = res;
     scene.camera.height = res;
     let cases: &[(f64, f64)] = if ctx.quick { QUICK_CASES } else { CASES };
+    let warps: &[WarpMode] = if ctx.quick {
+        &[WarpMode::Reference]
+    } else {
+        &[WarpMode::Reference, WarpMode::Direct]
+    };
+    let mut head: Vec<String> = vec![
+        "fps".into(),
+        "°/s".into(),
+        "none: whole / band / rest".into(),
+    ];
+    for w in warps {
+        head.push(format!("{}: whole / band / rest", warp_name(*w)));
+    }
+    head.push(format!("whole cut ({})", warp_name(warps[0])));
+    head.push(format!(
+        "vs truth: frozen / none / {}",
+        warps
+            .iter()
+            .map(|w| warp_name(*w))
+            .collect::<Vec<_>>()
+            .join(" / ")
+    ));
+    head.push("unreliable / border %".into());
+    let head: Vec<&str> = head.iter().map(String::as_str).collect();
     let mut t = Table::new(
         &format!("Relit error of block step 1 against the frozen subject's, {res}² px, flow at half resolution. {}",
             ctx.machine.line(1)
         ),
-        &["fps", "°/s", "none: whole", "none: band", "none: rest", "tracking: whole", "tracking: band", "tracking: rest", "whole cut", "vs truth: frozen / none / tracking", "unreliable / border %"],
+        &head,
     );
-    let mut truth_120: Option<[f64; 3]> = None;
-    let mut s_none: Vec<Series> = Vec::new();
-    let mut s_comp: Vec<Series> = Vec::new();
+    let mut truth_120: Option<Vec<f64>> = None;
+    let mut series: Vec<Series> = Vec::new();
     let mut strip: Option<Vec<Image>> = None;
     for (i, &(speed, fps)) in cases.iter().enumerate() {
         let m = measure_case(
@@ -347,65 +463,38 @@ pub fn motion(ctx: &Ctx) -> Result<Section> {
             speed,
             fps,
             FlowResolution::Half,
+            warps,
             !ctx.quick,
             &dir.join(format!("c{i}")),
         )?;
         let _ = std::fs::remove_dir_all(dir.join(format!("c{i}")));
         if (speed, fps) == (120.0, 1000.0) {
-            truth_120 = m.vs_truth;
+            truth_120.clone_from(&m.vs_truth);
         }
-        let cut = if m.none.whole > 0.0 {
-            1.0 - m.tracking.whole / m.none.whole
-        } else {
-            0.0
-        };
-        t.push(vec![
-            num(fps),
-            num(speed),
-            num(m.none.whole),
-            num(m.none.band),
-            num(m.none.rest),
-            num(m.tracking.whole),
-            num(m.tracking.band),
-            num(m.tracking.rest),
-            if m.none.whole > 0.0 {
-                format!("{:.0}%", 100.0 * cut)
-            } else {
-                "–".into()
-            },
-            m.vs_truth.map_or("–".into(), |v| {
-                format!("{} / {} / {}", num(v[0]), num(v[1]), num(v[2]))
-            }),
-            format!("{:.1} / {:.1}", m.fallback_pct[0], m.fallback_pct[1]),
-        ]);
-        let key = format!("{fps:.0} fps");
-        let find = |v: &mut Vec<Series>, name: String| -> usize {
-            if let Some(k) = v.iter().position(|s| s.name == name) {
-                k
-            } else {
-                v.push(Series {
-                    name,
-                    points: vec![],
+        t.push(case_row(&m));
+        let mut add = |name: String, e: f64| {
+            let k = series
+                .iter()
+                .position(|s| s.name == name)
+                .unwrap_or_else(|| {
+                    series.push(Series {
+                        name,
+                        points: vec![],
+                    });
+                    series.len() - 1
                 });
-                v.len() - 1
-            }
+            series[k].points.push((speed.max(1.0), e.max(1e-6)));
         };
-        let k = find(&mut s_none, format!("none, {key}"));
-        s_none[k]
-            .points
-            .push((speed.max(1.0), m.none.whole.max(1e-6)));
-        let k = find(&mut s_comp, format!("tracking, {key}"));
-        s_comp[k]
-            .points
-            .push((speed.max(1.0), m.tracking.whole.max(1e-6)));
+        add(format!("none, {fps:.0} fps"), m.none.whole);
+        for (w, e) in warps.iter().zip(&m.tracking) {
+            add(format!("{}, {fps:.0} fps", warp_name(*w)), e.whole);
+        }
         if speed == cases.iter().map(|c| c.0).fold(0.0, f64::max) && strip.is_none() {
-            strip = Some(m.images.clone());
+            strip = Some(m.images[..3].to_vec());
         }
     }
     let _ = std::fs::remove_dir_all(&dir);
     sec.tables.push(t);
-    let mut series = s_none;
-    series.extend(s_comp);
     sec.plots.push(ctx.plot(
         "motion_error",
         Plot {
@@ -421,23 +510,54 @@ pub fn motion(ctx: &Ctx) -> Result<Section> {
     if let Some(imgs) = strip {
         let f = write_strip(ctx, &imgs)?;
         sec.notes.push(format!(
-            "Before/after at the fastest turn (frozen | none | tracking): ![motion strip]({f})"
+            "Before/after at the fastest turn (frozen | none | tracking, reference warp): ![motion strip]({f})"
         ));
     }
-    let (costs, sliding_1080_half) = cost_table(ctx);
+    let (costs, sliding_1080) = cost_table(ctx);
     sec.tables.push(costs);
-    record_costs(ctx, truth_120, sliding_1080_half);
+    record_costs(ctx, truth_120.as_deref(), sliding_1080);
     Ok(sec)
 }
 
+/// The `[motion] warp` value's name.
+fn warp_name(w: WarpMode) -> &'static str {
+    match w {
+        WarpMode::Reference => "reference",
+        WarpMode::Direct => "direct",
+    }
+}
+
+/// One case's row of the motion table.
+fn case_row(m: &MotionMeasure) -> Vec<String> {
+    let r = |e: &RegionErrors| format!("{} / {} / {}", num(e.whole), num(e.band), num(e.rest));
+    let mut row = vec![num(m.fps), num(m.speed), r(&m.none)];
+    row.extend(m.tracking.iter().map(r));
+    row.push(if m.none.whole > 0.0 {
+        format!("{:.0}%", 100.0 * (1.0 - m.tracking[0].whole / m.none.whole))
+    } else {
+        "–".into()
+    });
+    row.push(m.vs_truth.as_ref().map_or("–".into(), |v| {
+        v.iter().map(|x| num(*x)).collect::<Vec<_>>().join(" / ")
+    }));
+    row.push(format!(
+        "{:.1} / {:.1}",
+        m.fallback_pct[0], m.fallback_pct[1]
+    ));
+    row
+}
+
 /// Records the combined accuracy-against-time plot's motion points (`across.rs`): the 120 °/s turn
-/// against the dense-stage truth (`[frozen, none, tracking]`), uncompensated and compensated, with
-/// the compensation's added cost of a sliding 1080p output frame at half-resolution flow (both
-/// need the full report's truth and 1080p cost rows).
-fn record_costs(ctx: &Ctx, truth_120: Option<[f64; 3]>, sliding_1080_half: Option<f64>) {
+/// against the dense-stage truth (`[frozen, none, reference, direct]`), uncompensated and
+/// compensated (reference warp), with the compensation's added cost of a sliding 1080p output
+/// frame at half-resolution flow (both need the full report's truth and 1080p cost rows).
+fn record_costs(ctx: &Ctx, truth_120: Option<&[f64]>, sliding_1080_half: Option<f64>) {
     let (Some(v), Some(added)) = (truth_120, sliding_1080_half) else {
         return;
     };
+    if v.len() < 3 {
+        return;
+    }
     for (name, relit, extra) in [
         ("120 °/s, compensate = \"none\"", v[1], 0.0),
         (
@@ -459,7 +579,7 @@ fn record_costs(ctx: &Ctx, truth_120: Option<[f64; 3]>, sliding_1080_half: Optio
 }
 
 /// The cost-per-output-frame table of the motion section, and the added ms of a sliding 1080p
-/// frame with half-resolution flow (when measured).
+/// frame with half-resolution flow, reference warp (when measured).
 fn cost_table(ctx: &Ctx) -> (Table, Option<f64>) {
     let reps = ctx.reps.max(1);
     let sizes: &[(usize, usize, usize)] = if ctx.quick {
@@ -474,35 +594,36 @@ fn cost_table(ctx: &Ctx) -> (Table, Option<f64>) {
     };
     let mut c = Table::new(
         &format!(
-            "Cost per output frame, N = 20 photographs, ms (medians). {}",
+            "Cost of motion compensation, N = 20 photographs, ms (medians; the added cost per output frame is the sum of the measured parts, serial). {}",
             ctx.machine.line(reps)
         ),
         &[
             "size",
             "flow resolution",
-            "flow",
-            "flow to instant",
-            "relight, compensated",
-            "relight, plain",
-            "added per frame, block",
-            "added per frame, sliding (flow once per 21)",
+            "flow (per pair)",
+            "to instant: grid / every pixel",
+            "warp: one photograph / relit frame",
+            "relight: direct / plain",
+            "added per sliding frame: reference / direct",
+            "added per block frame: reference / direct",
         ],
     );
     let mut sliding_1080_half = None;
     for &(w, h, scale) in sizes {
-        let [f, sh, wr, pl] = cost_ms(w, h, scale, reps);
+        let m = cost_ms(w, h, scale, reps);
         if (w, h, scale) == (1920, 1080, 2) {
-            sliding_1080_half = Some(f / 21.0 + sh + wr - pl);
+            sliding_1080_half = Some(m.reference_sliding());
         }
+        let pair = |a: f64, b: f64| format!("{} / {}", num(a), num(b));
         c.push(vec![
             format!("{w}×{h}"),
             format!("1/{scale}"),
-            num(f),
-            num(sh),
-            num(wr),
-            num(pl),
-            num(f + sh + wr - pl),
-            num(f / 21.0 + sh + wr - pl),
+            num(m.flow),
+            pair(m.shift_grid, m.shift_full),
+            pair(m.photo_warp, m.out_warp),
+            pair(m.direct, m.plain),
+            pair(m.reference_sliding(), m.direct_sliding()),
+            pair(m.reference_block(), m.direct_block()),
         ]);
     }
     (c, sliding_1080_half)

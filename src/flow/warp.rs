@@ -1,0 +1,539 @@
+//! One bilinear warp of a planar RGB image along a [`FlowGrid`]: `dst(x) = src(x + τ F(x))`.
+//! The reference-instant compensation ([`crate::process::compensate`]) builds on it: relighting
+//! is linear, so instead of sampling all N photographs along the flow for every output frame
+//! ([`super::relight_compensated`]), each photograph is warped once to a reference instant (the
+//! newest tracking frame), the aligned photographs are relit by the plain kernel, and the relit
+//! frame is warped once to the step's instant. In sliding demux a photograph serves N steps,
+//! so a step costs about three warps instead of N.
+//!
+//! A sample that would fall outside the image, or a pixel whose grid cell failed the
+//! forward–backward check, takes the unwarped pixel; both are counted. With `τ = 0` or a zero
+//! field the warp is an exact copy.
+
+use super::{f16_table, FlowGrid, WarpCounts, WarpError};
+use half::f16;
+use rayon::prelude::*;
+
+/// A sample type the warp reads and writes.
+pub trait Texel: Copy + Send + Sync + 'static {
+    /// The value as f32 (`lut`: the f16 table, unused by f32).
+    fn get(self, lut: &[f32]) -> f32;
+    /// The value from f32 (rounded to nearest).
+    fn put(v: f32) -> Self;
+    /// The SIMD path of one output row ([`Row`]): writes pixels `0..k` and returns `k`, a
+    /// multiple of 8 (0 where the CPU has no AVX2/FMA/F16C, or `simd` is false).
+    fn row_simd(
+        r: &Row<'_, Self>,
+        out: &mut [&mut [Self]; 3],
+        n: &mut WarpCounts,
+        simd: bool,
+    ) -> usize;
+}
+
+impl Texel for f32 {
+    #[inline]
+    fn get(self, _: &[f32]) -> f32 {
+        self
+    }
+    #[inline]
+    fn put(v: f32) -> Self {
+        v
+    }
+    fn row_simd(
+        r: &Row<'_, Self>,
+        out: &mut [&mut [Self]; 3],
+        n: &mut WarpCounts,
+        simd: bool,
+    ) -> usize {
+        #[cfg(target_arch = "x86_64")]
+        if simd && r.simd_ok() && crate::relight::kernel::simd_available() {
+            // SAFETY: the CPU has AVX2, FMA and F16C; `simd_ok` checked the sizes.
+            return unsafe { avx::row_f32(r, out, n) };
+        }
+        let _ = (r, out, n, simd);
+        0
+    }
+}
+
+impl Texel for f16 {
+    #[inline]
+    fn get(self, lut: &[f32]) -> f32 {
+        lut[self.to_bits() as usize]
+    }
+    #[inline]
+    fn put(v: f32) -> Self {
+        f16::from_f32(v)
+    }
+    fn row_simd(
+        r: &Row<'_, Self>,
+        out: &mut [&mut [Self]; 3],
+        n: &mut WarpCounts,
+        simd: bool,
+    ) -> usize {
+        #[cfg(target_arch = "x86_64")]
+        if simd && r.simd_ok() && crate::relight::kernel::simd_available() {
+            // SAFETY: as for f32.
+            return unsafe { avx::row_f16(r, out, n) };
+        }
+        let _ = (r, out, n, simd);
+        0
+    }
+}
+
+/// One output row's inputs: the source image, its size, the row and its displacements.
+pub struct Row<'a, T> {
+    /// The planar RGB source (`3 × w × h`).
+    pub src: &'a [T],
+    /// Width.
+    pub w: usize,
+    /// Height.
+    pub h: usize,
+    /// The output row.
+    pub y: usize,
+    /// Horizontal displacement of each output pixel (`w`).
+    pub du: &'a [f32],
+    /// Vertical displacement of each output pixel (`w`).
+    pub dv: &'a [f32],
+}
+
+impl<T> Row<'_, T> {
+    /// Whether the SIMD path's assumptions hold (a 2×2 stencil fits, sizes agree, indices fit
+    /// in i32).
+    fn simd_ok(&self) -> bool {
+        self.w >= 2
+            && self.h >= 2
+            && self.du.len() >= self.w
+            && self.dv.len() >= self.w
+            && self.src.len() == 3 * self.w * self.h
+            && self.src.len() < i32::MAX as usize / 2
+    }
+}
+
+/// Warps the planar RGB image `src` (`3 × width × height` of `grid`) into `dst`:
+/// `dst(x) = src(x + tau · F(x))`, bilinear.
+///
+/// # Errors
+/// `src` or `dst` of the wrong size.
+pub fn warp_planar<T: Texel>(
+    src: &[T],
+    grid: &FlowGrid,
+    tau: f32,
+    dst: &mut [T],
+) -> Result<WarpCounts, WarpError> {
+    warp_planar_with(src, grid, tau, dst, true)
+}
+
+/// [`warp_planar`], with the SIMD path allowed or not (tests compare the two).
+///
+/// # Errors
+/// As [`warp_planar`].
+pub fn warp_planar_with<T: Texel>(
+    src: &[T],
+    grid: &FlowGrid,
+    tau: f32,
+    dst: &mut [T],
+    simd: bool,
+) -> Result<WarpCounts, WarpError> {
+    let (w, h) = (grid.width, grid.height);
+    let plane = w * h;
+    for (index, len) in [(0, src.len()), (usize::MAX, dst.len())] {
+        if len != 3 * plane {
+            return Err(WarpError::SizeMismatch {
+                index,
+                got: len,
+                expected: 3 * plane,
+            });
+        }
+    }
+    let lut = f16_table();
+    let mut counts = WarpCounts {
+        pixels: plane as u64,
+        ..WarpCounts::default()
+    };
+    if tau == 0.0 || grid.is_zero() {
+        dst.par_chunks_mut(w.max(1))
+            .zip(src.par_chunks(w.max(1)))
+            .for_each(|(d, s)| {
+                for (d, s) in d.iter_mut().zip(s) {
+                    *d = *s;
+                }
+            });
+        return Ok(counts);
+    }
+    let cols = grid.column_map();
+    let (d0, rest) = dst.split_at_mut(plane);
+    let (d1, d2) = rest.split_at_mut(plane);
+    let rows = d0
+        .par_chunks_mut(w)
+        .zip(d1.par_chunks_mut(w))
+        .zip(d2.par_chunks_mut(w))
+        .enumerate()
+        .map_init(
+            || (Vec::new(), vec![0.0f32; w], vec![0.0f32; w]),
+            |(scratch, du, dv), (y, ((r0, r1), r2))| {
+                let all_reliable = grid.row(y, tau, &cols, scratch, du, dv);
+                let mut n = WarpCounts::default();
+                let mut out: [&mut [T]; 3] = [r0, r1, r2];
+                let row = Row {
+                    src,
+                    w,
+                    h,
+                    y,
+                    du,
+                    dv,
+                };
+                let done = if all_reliable {
+                    T::row_simd(&row, &mut out, &mut n, simd)
+                } else {
+                    0
+                };
+                warp_row(&row, done, lut, out, &mut n, |x| {
+                    all_reliable || grid.reliable_at(x, y)
+                });
+                n
+            },
+        )
+        .reduce(WarpCounts::default, |mut a, b| {
+            a += b;
+            a
+        });
+    counts.unreliable = rows.unreliable;
+    counts.border = rows.border;
+    counts.warped = rows.warped;
+    Ok(counts)
+}
+
+/// Pixels `from..w` of one output row of [`warp_planar`] (portable).
+#[inline]
+fn warp_row<T: Texel>(
+    r: &Row<'_, T>,
+    from: usize,
+    lut: &[f32],
+    out: [&mut [T]; 3],
+    n: &mut WarpCounts,
+    reliable: impl Fn(usize) -> bool,
+) {
+    let (src, w, h, y, du, dv) = (r.src, r.w, r.h, r.y, r.du, r.dv);
+    let plane = w * h;
+    let (xmax, ymax) = ((w - 1) as f32, (h - 1) as f32);
+    let [o0, o1, o2] = out;
+    for x in from..w {
+        let (sx, sy) = (x as f32 + du[x], y as f32 + dv[x]);
+        let inside = (0.0..=xmax).contains(&sx) && (0.0..=ymax).contains(&sy);
+        let ok = reliable(x);
+        let i = y * w + x;
+        if !(inside && ok) {
+            if ok {
+                n.border += 1;
+            } else {
+                n.unreliable += 1;
+            }
+            o0[x] = src[i];
+            o1[x] = src[plane + i];
+            o2[x] = src[2 * plane + i];
+            continue;
+        }
+        n.warped += 1;
+        let x0 = (sx as usize).min(w.saturating_sub(2));
+        let y0 = (sy as usize).min(h.saturating_sub(2));
+        let (fx, fy) = (sx - x0 as f32, sy - y0 as f32);
+        let x1 = (x0 + 1).min(w - 1);
+        let y1 = (y0 + 1).min(h - 1);
+        let (a, b, c, d) = (y0 * w + x0, y0 * w + x1, y1 * w + x0, y1 * w + x1);
+        let tap = |o: usize| {
+            let p = |k: usize| src[o + k].get(lut);
+            let top = p(a) + fx * (p(b) - p(a));
+            let bot = p(c) + fx * (p(d) - p(c));
+            top + fy * (bot - top)
+        };
+        o0[x] = T::put(tap(0));
+        o1[x] = T::put(tap(plane));
+        o2[x] = T::put(tap(2 * plane));
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+mod avx {
+    //! The AVX2 row: 8 pixels at a time, the four taps of each channel gathered (f16: one
+    //! 32-bit gather fetches a tap and its right neighbour), FMA blends, the unwarped pixel
+    //! blended in where the sample falls outside.
+    use super::{Row, WarpCounts};
+    use half::f16;
+    use std::arch::x86_64::*;
+
+    /// Gather indices of the top-left taps, the fractions, and the inside mask of pixels
+    /// `x..x + 8`.
+    #[target_feature(enable = "avx2,fma,f16c")]
+    #[inline]
+    unsafe fn setup<T>(r: &Row<'_, T>, x: usize) -> (__m256i, __m256, __m256, __m256) {
+        let (xmax, ymax) = (
+            _mm256_set1_ps((r.w - 1) as f32),
+            _mm256_set1_ps((r.h - 1) as f32),
+        );
+        let zero = _mm256_setzero_ps();
+        let lane = _mm256_setr_ps(0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0);
+        let sx = _mm256_add_ps(
+            _mm256_add_ps(_mm256_set1_ps(x as f32), lane),
+            _mm256_loadu_ps(r.du.as_ptr().add(x)),
+        );
+        let sy = _mm256_add_ps(
+            _mm256_set1_ps(r.y as f32),
+            _mm256_loadu_ps(r.dv.as_ptr().add(x)),
+        );
+        // Ordered compares: a NaN displacement is outside.
+        let inside = _mm256_and_ps(
+            _mm256_and_ps(
+                _mm256_cmp_ps::<_CMP_GE_OQ>(sx, zero),
+                _mm256_cmp_ps::<_CMP_LE_OQ>(sx, xmax),
+            ),
+            _mm256_and_ps(
+                _mm256_cmp_ps::<_CMP_GE_OQ>(sy, zero),
+                _mm256_cmp_ps::<_CMP_LE_OQ>(sy, ymax),
+            ),
+        );
+        // max(NaN, 0) is 0 (the second operand): clamped coordinates index inside the image.
+        let cx = _mm256_min_ps(_mm256_max_ps(sx, zero), xmax);
+        let cy = _mm256_min_ps(_mm256_max_ps(sy, zero), ymax);
+        let x0 = _mm256_min_ps(_mm256_floor_ps(cx), _mm256_set1_ps((r.w - 2) as f32));
+        let y0 = _mm256_min_ps(_mm256_floor_ps(cy), _mm256_set1_ps((r.h - 2) as f32));
+        let idx = _mm256_add_epi32(
+            _mm256_mullo_epi32(_mm256_cvtps_epi32(y0), _mm256_set1_epi32(r.w as i32)),
+            _mm256_cvtps_epi32(x0),
+        );
+        (idx, _mm256_sub_ps(cx, x0), _mm256_sub_ps(cy, y0), inside)
+    }
+
+    #[target_feature(enable = "avx2,fma,f16c")]
+    #[inline]
+    unsafe fn bilinear(
+        a: __m256,
+        b: __m256,
+        c: __m256,
+        d: __m256,
+        fx: __m256,
+        fy: __m256,
+    ) -> __m256 {
+        let top = _mm256_fmadd_ps(fx, _mm256_sub_ps(b, a), a);
+        let bot = _mm256_fmadd_ps(fx, _mm256_sub_ps(d, c), c);
+        _mm256_fmadd_ps(fy, _mm256_sub_ps(bot, top), top)
+    }
+
+    /// The two f16 taps packed in each 32-bit lane, as f32 (left, right).
+    #[target_feature(enable = "avx2,fma,f16c")]
+    #[inline]
+    unsafe fn split_f16(g: __m256i) -> (__m256, __m256) {
+        let lo = _mm256_and_si256(g, _mm256_set1_epi32(0xFFFF));
+        let hi = _mm256_srli_epi32::<16>(g);
+        // Per 128-bit lane: lo 0-3, hi 0-3 | lo 4-7, hi 4-7; then qwords 0, 2, 1, 3.
+        let p = _mm256_permute4x64_epi64::<0b11_01_10_00>(_mm256_packus_epi32(lo, hi));
+        (
+            _mm256_cvtph_ps(_mm256_castsi256_si128(p)),
+            _mm256_cvtph_ps(_mm256_extracti128_si256::<1>(p)),
+        )
+    }
+
+    fn count(n: &mut WarpCounts, inside: __m256) {
+        // SAFETY: SSE (movemask) is baseline on x86-64 and AVX is implied by the callers.
+        let k = u64::from(unsafe { _mm256_movemask_ps(inside) }.count_ones());
+        n.warped += k;
+        n.border += 8 - k;
+    }
+
+    /// # Safety
+    /// AVX2, FMA and F16C; `r.simd_ok()`.
+    #[target_feature(enable = "avx2,fma,f16c")]
+    pub unsafe fn row_f16(
+        r: &Row<'_, f16>,
+        out: &mut [&mut [f16]; 3],
+        n: &mut WarpCounts,
+    ) -> usize {
+        let plane = r.w * r.h;
+        let wv = _mm256_set1_epi32(r.w as i32);
+        let end = r.w / 8 * 8;
+        for x in (0..end).step_by(8) {
+            let (idx, fx, fy, inside) = setup(r, x);
+            let idx1 = _mm256_add_epi32(idx, wv);
+            for (c, o) in out.iter_mut().enumerate() {
+                let base = r.src.as_ptr().add(c * plane).cast::<u16>();
+                let (a, b) = split_f16(_mm256_i32gather_epi32::<2>(base.cast(), idx));
+                let (cc, d) = split_f16(_mm256_i32gather_epi32::<2>(base.cast(), idx1));
+                let v = bilinear(a, b, cc, d, fx, fy);
+                let own =
+                    _mm256_cvtph_ps(_mm_loadu_si128(base.add(r.y * r.w + x).cast::<__m128i>()));
+                let res = _mm256_blendv_ps(own, v, inside);
+                _mm_storeu_si128(
+                    o.as_mut_ptr().add(x).cast::<__m128i>(),
+                    _mm256_cvtps_ph::<_MM_FROUND_TO_NEAREST_INT>(res),
+                );
+            }
+            count(n, inside);
+        }
+        end
+    }
+
+    /// # Safety
+    /// AVX2, FMA and F16C; `r.simd_ok()`.
+    #[target_feature(enable = "avx2,fma,f16c")]
+    pub unsafe fn row_f32(
+        r: &Row<'_, f32>,
+        out: &mut [&mut [f32]; 3],
+        n: &mut WarpCounts,
+    ) -> usize {
+        let plane = r.w * r.h;
+        let wv = _mm256_set1_epi32(r.w as i32);
+        let one = _mm256_set1_epi32(1);
+        let end = r.w / 8 * 8;
+        for x in (0..end).step_by(8) {
+            let (idx, fx, fy, inside) = setup(r, x);
+            let idx1 = _mm256_add_epi32(idx, wv);
+            for (c, o) in out.iter_mut().enumerate() {
+                let base = r.src.as_ptr().add(c * plane);
+                let a = _mm256_i32gather_ps::<4>(base, idx);
+                let b = _mm256_i32gather_ps::<4>(base, _mm256_add_epi32(idx, one));
+                let cc = _mm256_i32gather_ps::<4>(base, idx1);
+                let d = _mm256_i32gather_ps::<4>(base, _mm256_add_epi32(idx1, one));
+                let v = bilinear(a, b, cc, d, fx, fy);
+                let own = _mm256_loadu_ps(base.add(r.y * r.w + x));
+                _mm256_storeu_ps(o.as_mut_ptr().add(x), _mm256_blendv_ps(own, v, inside));
+            }
+            count(n, inside);
+        }
+        end
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn image(w: usize, h: usize) -> Vec<f32> {
+        (0..3 * w * h)
+            .map(|i| {
+                let (c, p) = (i / (w * h), i % (w * h));
+                let (x, y) = ((p % w) as f32, (p / w) as f32);
+                1.0 + 0.3 * c as f32 + 0.5 * (0.3 * x).sin() * (0.2 * y).cos()
+            })
+            .collect()
+    }
+
+    fn uniform(w: usize, h: usize, u: f32, v: f32) -> FlowGrid {
+        let mut g = FlowGrid::zero(w, h, w.div_ceil(4), h.div_ceil(4));
+        g.u.data.iter_mut().for_each(|d| *d = u);
+        g.v.data.iter_mut().for_each(|d| *d = v);
+        g
+    }
+
+    #[test]
+    fn zero_tau_or_zero_flow_copies_exactly() {
+        let (w, h) = (13, 9);
+        let src = image(w, h);
+        let mut dst = vec![0.0f32; src.len()];
+        let n = warp_planar(&src, &uniform(w, h, 1.5, 0.5), 0.0, &mut dst).unwrap();
+        assert_eq!(dst, src);
+        assert_eq!(n.warped, 0);
+        let n = warp_planar(&src, &uniform(w, h, 0.0, 0.0), 0.8, &mut dst).unwrap();
+        assert_eq!(dst, src);
+        assert_eq!(n.warped, 0);
+    }
+
+    #[test]
+    fn an_integer_shift_moves_pixels_and_counts_the_border() {
+        let (w, h) = (16, 12);
+        let src = image(w, h);
+        let mut dst = vec![0.0f32; src.len()];
+        // τ F = (2, −1): dst(x, y) = src(x + 2, y − 1).
+        let n = warp_planar(&src, &uniform(w, h, 4.0, -2.0), 0.5, &mut dst).unwrap();
+        let plane = w * h;
+        for c in 0..3 {
+            for y in 0..h {
+                for x in 0..w {
+                    let got = dst[c * plane + y * w + x];
+                    let want = if x + 2 < w && y >= 1 {
+                        src[c * plane + (y - 1) * w + x + 2]
+                    } else {
+                        src[c * plane + y * w + x]
+                    };
+                    assert!((got - want).abs() < 1e-6, "{c} {x} {y}: {got} vs {want}");
+                }
+            }
+        }
+        // Outside: the last two columns and the first row.
+        assert_eq!(n.border, (2 * h + w - 2) as u64);
+        assert_eq!(n.warped + n.border, plane as u64);
+    }
+
+    #[test]
+    fn a_warp_and_its_inverse_return_a_smooth_image() {
+        // Budget: bilinear interpolation of a band-limited image (frequencies ≤ 0.3 rad/px)
+        // twice at fractional offsets loses at most a few per cent of its amplitude; 2% of the
+        // mean here.
+        let (w, h) = (40, 32);
+        let src = image(w, h);
+        let g = uniform(w, h, 1.3, 0.7);
+        let mut a = vec![0.0f32; src.len()];
+        let mut b = vec![0.0f32; src.len()];
+        warp_planar(&src, &g, 1.0, &mut a).unwrap();
+        warp_planar(&a, &g, -1.0, &mut b).unwrap();
+        let plane = w * h;
+        for c in 0..3 {
+            for y in 3..h - 3 {
+                for x in 3..w - 3 {
+                    let i = c * plane + y * w + x;
+                    assert!((b[i] - src[i]).abs() < 0.02 * 1.3, "{c} {x} {y}");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn the_simd_rows_match_the_portable_rows() {
+        // A non-uniform field with samples outside the image and a NaN: the SIMD path differs
+        // from the portable one only by FMA rounding (a few ulps of the blended values) and,
+        // for f16, by at most one f16 rounding step of that.
+        let (w, h) = (37, 19);
+        let src = image(w, h);
+        let s16: Vec<f16> = src.iter().map(|&v| f16::from_f32(v)).collect();
+        let mut g = FlowGrid::zero(w, h, 7, 5);
+        for (i, (u, v)) in g.u.data.iter_mut().zip(&mut g.v.data).enumerate() {
+            *u = 6.0 * ((i as f32) * 0.7).sin();
+            *v = 4.0 * ((i as f32) * 0.3).cos();
+        }
+        g.u.data[3] = f32::NAN;
+        for tau in [1.0f32, -0.6, 2.5] {
+            let (mut a, mut b) = (vec![0.0f32; src.len()], vec![0.0f32; src.len()]);
+            let na = warp_planar_with(&src, &g, tau, &mut a, true).unwrap();
+            let nb = warp_planar_with(&src, &g, tau, &mut b, false).unwrap();
+            assert_eq!(na, nb, "counts, tau {tau}");
+            for (i, (p, q)) in a.iter().zip(&b).enumerate() {
+                assert!(
+                    (p - q).abs() <= 1e-5 * q.abs().max(1.0),
+                    "f32 {i}: {p} vs {q}"
+                );
+            }
+            let (mut a, mut b) = (vec![f16::ZERO; src.len()], vec![f16::ZERO; src.len()]);
+            let na = warp_planar_with(&s16, &g, tau, &mut a, true).unwrap();
+            let nb = warp_planar_with(&s16, &g, tau, &mut b, false).unwrap();
+            assert_eq!(na, nb, "counts, tau {tau}");
+            for (i, (p, q)) in a.iter().zip(&b).enumerate() {
+                let (p, q) = (p.to_f32(), q.to_f32());
+                assert!((p - q).abs() <= q.abs() / 1024.0, "f16 {i}: {p} vs {q}");
+            }
+        }
+    }
+
+    #[test]
+    fn f16_warps_match_f32_warps_to_half_precision() {
+        let (w, h) = (21, 17);
+        let src = image(w, h);
+        let s16: Vec<f16> = src.iter().map(|&v| f16::from_f32(v)).collect();
+        let g = uniform(w, h, 0.37, -0.81);
+        let mut a = vec![0.0f32; src.len()];
+        let mut b = vec![f16::ZERO; src.len()];
+        warp_planar(&src, &g, 1.0, &mut a).unwrap();
+        warp_planar(&s16, &g, 1.0, &mut b).unwrap();
+        // Two roundings to f16 (input, output): 2 × 2^-11 relative.
+        for (p, q) in a.iter().zip(&b) {
+            assert!((p - q.to_f32()).abs() <= 2.0 * p.abs() / 2048.0, "{p} {q}");
+        }
+    }
+}
