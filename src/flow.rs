@@ -26,6 +26,7 @@ pub mod warp;
 
 pub use grid::FlowGrid;
 use half::f16;
+use half::slice::HalfFloatSliceExt;
 use rayon::prelude::*;
 
 /// How flow is computed.
@@ -146,15 +147,29 @@ pub fn comparison_image(data: &[f16], width: usize, height: usize, scale: usize)
     let (w2, h2) = (width.div_ceil(scale), height.div_ceil(scale));
     let mut g = Gray::new(w2, h2);
     let mut count = vec![0u32; w2 * h2];
+    let mut rows = vec![0.0f32; 3 * width];
     for y in 0..height {
-        let row = (y / scale) * w2;
-        for x in 0..width {
-            let i = y * width + x;
-            let l = 0.2126 * data[i].to_f32()
-                + 0.7152 * data[plane + i].to_f32()
-                + 0.0722 * data[2 * plane + i].to_f32();
-            g.data[row + x / scale] += if l.is_finite() { l.max(0.0) } else { 0.0 };
-            count[row + x / scale] += 1;
+        let (r, gb) = (&mut rows, &data[y * width..]);
+        for ch in 0..3 {
+            gb[ch * plane..ch * plane + width]
+                .convert_to_f32_slice(&mut r[ch * width..(ch + 1) * width]);
+        }
+        let base = (y / scale) * w2;
+        let (rr, rest) = r.split_at(width);
+        let (rg, rb) = rest.split_at(width);
+        for (j, ((cr, cg), cb)) in rr
+            .chunks(scale)
+            .zip(rg.chunks(scale))
+            .zip(rb.chunks(scale))
+            .enumerate()
+        {
+            let mut sum = 0.0f32;
+            for ((&r, &g), &b) in cr.iter().zip(cg).zip(cb) {
+                let l = 0.2126 * r + 0.7152 * g + 0.0722 * b;
+                sum += if l.is_finite() { l.max(0.0) } else { 0.0 };
+            }
+            g.data[base + j] += sum;
+            count[base + j] += cr.len() as u32;
         }
     }
     for (v, c) in g.data.iter_mut().zip(&count) {
@@ -393,6 +408,59 @@ fn refine_level(a: &Gray, b: &Gray, f: &mut Field, s: &FlowSettings) {
 const HS_WARPS: usize = 3;
 const HS_SWEEPS: usize = 40;
 
+/// Row `y` of a `w`-wide image.
+#[inline]
+fn row_of(p: &[f32], w: usize, y: usize) -> &[f32] {
+    &p[y * w..(y + 1) * w]
+}
+
+/// One row of a Jacobi sweep of Horn–Schunck: the row's image gradients and the precomputed
+/// terms of the linearised data term.
+struct Sweep<'a> {
+    gx: &'a [f32],
+    gy: &'a [f32],
+    e: &'a [f32],
+    ka: &'a [f32],
+    kb: &'a [f32],
+}
+
+impl Sweep<'_> {
+    /// The new `u`, `v` of one row from the rows above, at and below (`[up, mid, down]`, the
+    /// border replicated); the interior is written as straight slices so that it vectorises.
+    #[inline]
+    fn row(&self, u: [&[f32]; 3], v: [&[f32]; 3], ru: &mut [f32], rv: &mut [f32]) {
+        let w = ru.len();
+        let at = |x: usize, xl: usize, xr: usize, ru: &mut [f32], rv: &mut [f32]| {
+            let ub = 0.25 * (u[1][xl] + u[1][xr] + u[0][x] + u[2][x]);
+            let vb = 0.25 * (v[1][xl] + v[1][xr] + v[0][x] + v[2][x]);
+            let r = self.gx[x] * ub + self.gy[x] * vb + self.e[x];
+            ru[x] = ub - self.ka[x] * r;
+            rv[x] = vb - self.kb[x] * r;
+        };
+        if w < 3 {
+            for x in 0..w {
+                at(x, x.saturating_sub(1), (x + 1).min(w - 1), ru, rv);
+            }
+            return;
+        }
+        at(0, 0, 1, ru, rv);
+        at(w - 1, w - 2, w - 1, ru, rv);
+        let m = w - 2;
+        let (ul, ur, uu, ud) = (&u[1][..m], &u[1][2..], &u[0][1..w - 1], &u[2][1..w - 1]);
+        let (vl, vr, vu, vd) = (&v[1][..m], &v[1][2..], &v[0][1..w - 1], &v[2][1..w - 1]);
+        let (gx, gy, e) = (&self.gx[1..w - 1], &self.gy[1..w - 1], &self.e[1..w - 1]);
+        let (ka, kb) = (&self.ka[1..w - 1], &self.kb[1..w - 1]);
+        let (ou, ov) = (&mut ru[1..w - 1], &mut rv[1..w - 1]);
+        for i in 0..m {
+            let ub = 0.25 * (ul[i] + ur[i] + uu[i] + ud[i]);
+            let vb = 0.25 * (vl[i] + vr[i] + vu[i] + vd[i]);
+            let r = gx[i] * ub + gy[i] * vb + e[i];
+            ou[i] = ub - ka[i] * r;
+            ov[i] = vb - kb[i] * r;
+        }
+    }
+}
+
 /// One pyramid level of Horn–Schunck with warping, refining `f` in place.
 fn horn_schunck_level(a: &Gray, b: &Gray, f: &mut Field, s: &FlowSettings) {
     let (w, h) = (a.width, a.height);
@@ -425,32 +493,45 @@ fn horn_schunck_level(a: &Gray, b: &Gray, f: &mut Field, s: &FlowSettings) {
             .sum::<f64>()
             / n.max(1) as f64;
         let alpha2 = (f64::from(s.smoothness) * mean_e) as f32 + 1e-12;
-        let (u0, v0) = (f.u.clone(), f.v.clone());
+        // r = ix ub + iy vb + e with e = it − ix u0 − iy v0; u ← ub − (ix/d) r, v ← vb − (iy/d) r.
+        let mut e = vec![0.0f32; n];
+        let mut ka = vec![0.0f32; n];
+        let mut kb = vec![0.0f32; n];
+        for i in 0..n {
+            let (ix, iy) = (gx[i], gy[i]);
+            let d = alpha2 + ix * ix + iy * iy;
+            e[i] = it[i] - ix * f.u[i] - iy * f.v[i];
+            ka[i] = ix / d;
+            kb[i] = iy / d;
+        }
+        let (gx, gy) = (&gx, &gy);
+        let (e, ka, kb) = (&e, &ka, &kb);
         let mut u = f.u.clone();
         let mut v = f.v.clone();
         let mut nu = vec![0.0f32; n];
         let mut nv = vec![0.0f32; n];
         for _ in 0..HS_SWEEPS {
+            let (u_, v_) = (&u, &v);
             nu.par_chunks_mut(w)
                 .zip(nv.par_chunks_mut(w))
                 .enumerate()
                 .for_each(|(y, (ru, rv))| {
                     let yu = y.saturating_sub(1);
                     let yd = (y + 1).min(h - 1);
-                    for x in 0..w {
-                        let xl = x.saturating_sub(1);
-                        let xr = (x + 1).min(w - 1);
-                        let i = y * w + x;
-                        let ub =
-                            0.25 * (u[y * w + xl] + u[y * w + xr] + u[yu * w + x] + u[yd * w + x]);
-                        let vb =
-                            0.25 * (v[y * w + xl] + v[y * w + xr] + v[yu * w + x] + v[yd * w + x]);
-                        let (ix, iy) = (gx[i], gy[i]);
-                        let r = ix * (ub - u0[i]) + iy * (vb - v0[i]) + it[i];
-                        let d = alpha2 + ix * ix + iy * iy;
-                        ru[x] = ub - ix * r / d;
-                        rv[x] = vb - iy * r / d;
-                    }
+                    let o = y * w;
+                    let k = Sweep {
+                        gx: &gx[o..o + w],
+                        gy: &gy[o..o + w],
+                        e: &e[o..o + w],
+                        ka: &ka[o..o + w],
+                        kb: &kb[o..o + w],
+                    };
+                    k.row(
+                        [row_of(u_, w, yu), row_of(u_, w, y), row_of(u_, w, yd)],
+                        [row_of(v_, w, yu), row_of(v_, w, y), row_of(v_, w, yd)],
+                        ru,
+                        rv,
+                    );
                 });
             std::mem::swap(&mut u, &mut nu);
             std::mem::swap(&mut v, &mut nv);
@@ -587,13 +668,7 @@ pub fn estimate_grid_gray(
         height: gh,
         data: d.into_iter().map(|x| k * x).collect(),
     };
-    FlowGrid {
-        width,
-        height,
-        u: to_full(fwd.u),
-        v: to_full(fwd.v),
-        reliable: ok,
-    }
+    FlowGrid::from_planes(width, height, to_full(fwd.u), to_full(fwd.v), ok)
 }
 
 /// What the compensated relight did with its samples.

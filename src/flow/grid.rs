@@ -5,6 +5,7 @@
 
 use super::{Flow, Gray};
 use rayon::prelude::*;
+use std::sync::OnceLock;
 
 /// A dense flow on a coarse grid over a `width × height` image.
 #[derive(Clone, Debug, PartialEq)]
@@ -13,12 +14,16 @@ pub struct FlowGrid {
     pub width: usize,
     /// Full-resolution height in pixels.
     pub height: usize,
-    /// Horizontal displacement at each grid point, in full-resolution pixels.
+    /// Horizontal displacement at each grid point, in full-resolution pixels. (A change to `u`
+    /// or `v` after the first [`Self::row`] is not seen by later rows: build a new field.)
     pub u: Gray,
     /// Vertical displacement at each grid point (down is +), in full-resolution pixels.
     pub v: Gray,
     /// Whether the forward–backward check passed at each grid point (always true without it).
     pub reliable: Vec<bool>,
+    /// The grid rows upsampled to full width (`u`, `v`; `gh × width` each), built on first use
+    /// by [`Self::row`]: a row is then one vertical blend of two of them.
+    hrows: OnceLock<(Vec<f32>, Vec<f32>)>,
 }
 
 impl FlowGrid {
@@ -31,6 +36,27 @@ impl FlowGrid {
             u: Gray::new(gw, gh),
             v: Gray::new(gw, gh),
             reliable: vec![true; gw * gh],
+            hrows: OnceLock::new(),
+        }
+    }
+
+    /// A field from its grid planes (full-resolution pixels) and reliability mask.
+    ///
+    /// # Panics
+    /// If the planes and the mask differ in size.
+    #[must_use]
+    pub fn from_planes(width: usize, height: usize, u: Gray, v: Gray, reliable: Vec<bool>) -> Self {
+        assert!(
+            u.width == v.width && u.height == v.height && reliable.len() == u.data.len(),
+            "flow grid planes differ in size"
+        );
+        Self {
+            width,
+            height,
+            u,
+            v,
+            reliable,
+            hrows: OnceLock::new(),
         }
     }
 
@@ -90,7 +116,31 @@ impl FlowGrid {
         }
         let (gw, gh) = (self.u.width, self.u.height);
         let (sx, sy) = (self.sx(), self.sy());
-        let mut out = self.clone();
+        let (uu, vv) = (&self.u.data, &self.v.data);
+        let (gxmax, gymax) = ((gw - 1) as f32, (gh - 1) as f32);
+        // Both planes at grid position (gx, gy), bilinear, clamped at the edge.
+        let bil = |gx: f32, gy: f32| -> (f32, f32) {
+            let (gx, gy) = (gx.clamp(0.0, gxmax), gy.clamp(0.0, gymax));
+            let i0 = (gx as usize).min(gw.saturating_sub(2));
+            let j0 = (gy as usize).min(gh.saturating_sub(2));
+            let (fx, fy) = (gx - i0 as f32, gy - j0 as f32);
+            let i1 = (i0 + 1).min(gw - 1);
+            let j1 = (j0 + 1).min(gh - 1);
+            let (a, b, c, d) = (j0 * gw + i0, j0 * gw + i1, j1 * gw + i0, j1 * gw + i1);
+            let lerp = |p: &[f32]| {
+                let top = p[a] + fx * (p[b] - p[a]);
+                let bot = p[c] + fx * (p[d] - p[c]);
+                top + fy * (bot - top)
+            };
+            (lerp(uu), lerp(vv))
+        };
+        let mut out = Self::from_planes(
+            self.width,
+            self.height,
+            self.u.clone(),
+            self.v.clone(),
+            self.reliable.clone(),
+        );
         let mut reliable = self.reliable.clone();
         out.u
             .data
@@ -99,14 +149,16 @@ impl FlowGrid {
             .zip(reliable.par_chunks_mut(gw))
             .enumerate()
             .for_each(|(j, ((ru, rv), rr))| {
-                let y = (j as f32 + 0.5) / sy - 0.5;
+                // Grid point (i, j) sits at full-resolution X; X − σu is at grid position
+                // (i − σ u sx, j − σ v sy).
+                let j_f = j as f32;
                 for i in 0..gw {
-                    let x = (i as f32 + 0.5) / sx - 0.5;
+                    let i_f = i as f32;
                     let (mut u, mut v) = (ru[i], rv[i]);
                     for _ in 0..3 {
-                        (u, v) = self.sample(x - sigma * u, y - sigma * v);
+                        (u, v) = bil(i_f - sigma * u * sx, j_f - sigma * v * sy);
                     }
-                    let (qx, qy) = self.grid_pos(x - sigma * u, y - sigma * v);
+                    let (qx, qy) = (i_f - sigma * u * sx, j_f - sigma * v * sy);
                     let qi = (qx.round().max(0.0) as usize).min(gw - 1);
                     let qj = (qy.round().max(0.0) as usize).min(gh - 1);
                     ru[i] = u;
@@ -121,7 +173,7 @@ impl FlowGrid {
     /// The column map of a full-resolution row: for each pixel `x`, the grid column to its left
     /// and the weight of the one to its right (the same for every row).
     #[must_use]
-    pub fn column_map(&self) -> Vec<(u32, f32)> {
+    fn column_map(&self) -> Vec<(u32, f32)> {
         let gw = self.u.width;
         let sx = self.sx();
         (0..self.width)
@@ -133,38 +185,41 @@ impl FlowGrid {
             .collect()
     }
 
-    /// Full-resolution row `y` of the field times `tau`, into `du`, `dv` (`width` each), using
-    /// `cols` from [`Self::column_map`]; `scratch` holds the two grid rows blended (`2 × gw`).
+    /// The grid rows upsampled to full width (bilinear in x), built once.
+    fn hrows(&self) -> &(Vec<f32>, Vec<f32>) {
+        self.hrows.get_or_init(|| {
+            let (gw, gh, w) = (self.u.width, self.u.height, self.width);
+            let cols = self.column_map();
+            let up = |g: &Gray| {
+                let mut out = vec![0.0f32; gh * w];
+                for (j, row) in out.chunks_mut(w.max(1)).enumerate() {
+                    let src = &g.data[j * gw..][..gw];
+                    for (o, &(i0, fx)) in row.iter_mut().zip(&cols) {
+                        let i0 = i0 as usize;
+                        let i1 = (i0 + 1).min(gw - 1);
+                        *o = src[i0] + fx * (src[i1] - src[i0]);
+                    }
+                }
+                out
+            };
+            (up(&self.u), up(&self.v))
+        })
+    }
+
+    /// Full-resolution row `y` of the field times `tau`, into `du`, `dv` (`width` each).
     /// Returns whether every grid point this row reads is reliable.
-    pub fn row(
-        &self,
-        y: usize,
-        tau: f32,
-        cols: &[(u32, f32)],
-        scratch: &mut Vec<f32>,
-        du: &mut [f32],
-        dv: &mut [f32],
-    ) -> bool {
-        let (gw, gh) = (self.u.width, self.u.height);
+    pub fn row(&self, y: usize, tau: f32, du: &mut [f32], dv: &mut [f32]) -> bool {
+        let (gw, gh, w) = (self.u.width, self.u.height, self.width);
         let g = ((y as f32 + 0.5) * self.sy() - 0.5).clamp(0.0, (gh - 1) as f32);
         let j0 = (g as usize).min(gh.saturating_sub(2));
         let j1 = (j0 + 1).min(gh - 1);
         let fy = if gh > 1 { g - j0 as f32 } else { 0.0 };
-        scratch.clear();
-        scratch.resize(2 * gw, 0.0);
-        let (su, sv) = scratch.split_at_mut(gw);
-        for (plane, out) in [(&self.u, su), (&self.v, sv)] {
-            let (r0, r1) = (&plane.data[j0 * gw..][..gw], &plane.data[j1 * gw..][..gw]);
+        let (hu, hv) = self.hrows();
+        for (plane, out) in [(hu, du), (hv, dv)] {
+            let (r0, r1) = (&plane[j0 * w..][..w], &plane[j1 * w..][..w]);
             for ((o, a), b) in out.iter_mut().zip(r0).zip(r1) {
                 *o = tau * (a + fy * (b - a));
             }
-        }
-        let (su, sv) = scratch.split_at(gw);
-        for (x, &(i0, fx)) in cols.iter().enumerate() {
-            let i0 = i0 as usize;
-            let i1 = (i0 + 1).min(gw - 1);
-            du[x] = su[i0] + fx * (su[i1] - su[i0]);
-            dv[x] = sv[i0] + fx * (sv[i1] - sv[i0]);
         }
         self.reliable[j0 * gw..][..gw].iter().all(|&r| r)
             && self.reliable[j1 * gw..][..gw].iter().all(|&r| r)
@@ -186,15 +241,17 @@ impl FlowGrid {
     pub fn to_flow(&self) -> Flow {
         let (w, h) = (self.width, self.height);
         let mut f = Flow::zero(w, h);
-        let cols = self.column_map();
+        let all = self.all_reliable();
         f.u.par_chunks_mut(w)
             .zip(f.v.par_chunks_mut(w))
             .zip(f.reliable.par_chunks_mut(w))
             .enumerate()
-            .for_each_init(Vec::new, |scratch, (y, ((ru, rv), rr))| {
-                self.row(y, 1.0, &cols, scratch, ru, rv);
-                for (x, r) in rr.iter_mut().enumerate() {
-                    *r = self.reliable_at(x, y);
+            .for_each(|(y, ((ru, rv), rr))| {
+                self.row(y, 1.0, ru, rv);
+                if !all {
+                    for (x, r) in rr.iter_mut().enumerate() {
+                        *r = self.reliable_at(x, y);
+                    }
                 }
             });
         f
@@ -219,11 +276,9 @@ mod tests {
     #[test]
     fn rows_match_pointwise_sampling() {
         let g = ramp(37, 23, 10, 6);
-        let cols = g.column_map();
         let (mut du, mut dv) = (vec![0.0; 37], vec![0.0; 37]);
-        let mut s = Vec::new();
         for y in 0..23 {
-            g.row(y, 0.7, &cols, &mut s, &mut du, &mut dv);
+            g.row(y, 0.7, &mut du, &mut dv);
             for x in 0..37 {
                 let (u, v) = g.sample(x as f32, y as f32);
                 assert!((du[x] - 0.7 * u).abs() < 1e-5, "{x},{y}");

@@ -160,7 +160,6 @@ pub fn warp_planar_with<T: Texel>(
             });
         return Ok(counts);
     }
-    let cols = grid.column_map();
     let (d0, rest) = dst.split_at_mut(plane);
     let (d1, d2) = rest.split_at_mut(plane);
     let rows = d0
@@ -169,9 +168,9 @@ pub fn warp_planar_with<T: Texel>(
         .zip(d2.par_chunks_mut(w))
         .enumerate()
         .map_init(
-            || (Vec::new(), vec![0.0f32; w], vec![0.0f32; w]),
-            |(scratch, du, dv), (y, ((r0, r1), r2))| {
-                let all_reliable = grid.row(y, tau, &cols, scratch, du, dv);
+            || (vec![0.0f32; w], vec![0.0f32; w]),
+            |(du, dv), (y, ((r0, r1), r2))| {
+                let all_reliable = grid.row(y, tau, du, dv);
                 let mut n = WarpCounts::default();
                 let mut out: [&mut [T]; 3] = [r0, r1, r2];
                 let row = Row {
@@ -254,18 +253,68 @@ fn warp_row<T: Texel>(
 
 #[cfg(target_arch = "x86_64")]
 mod avx {
-    //! The AVX2 row: 8 pixels at a time, the four taps of each channel gathered (f16: one
-    //! 32-bit gather fetches a tap and its right neighbour), FMA blends, the unwarped pixel
-    //! blended in where the sample falls outside.
+    //! The AVX2 row: 8 pixels at a time. Where the eight stencils share a row and lie within
+    //! a 16-sample window (a smooth flow), the taps are permuted out of two window loads per
+    //! channel and row; elsewhere they are gathered (f16: one 32-bit gather fetches a tap and
+    //! its right neighbour). FMA blends; the unwarped pixel is blended in where the sample
+    //! falls outside.
     use super::{Row, WarpCounts};
     use half::f16;
     use std::arch::x86_64::*;
 
-    /// Gather indices of the top-left taps, the fractions, and the inside mask of pixels
-    /// `x..x + 8`.
+    /// Eight pixels' stencils: the top-left taps' column and row, their gather indices, the
+    /// fractions, and the inside mask.
+    struct Block {
+        ix: __m256i,
+        iy: __m256i,
+        idx: __m256i,
+        fx: __m256,
+        fy: __m256,
+        inside: __m256,
+    }
+
+    /// Where the eight taps of a row fall in one 16-sample window: `Some((column, o, o + 1))`
+    /// when the stencils share their row and their columns lie within 8 of the first lane's
+    /// (smooth flow; the window must end inside the row), else `None` (gather instead).
     #[target_feature(enable = "avx2,fma,f16c")]
     #[inline]
-    unsafe fn setup<T>(r: &Row<'_, T>, x: usize) -> (__m256i, __m256, __m256, __m256) {
+    unsafe fn window(b: &Block, w: usize) -> Option<(usize, usize, __m256i, __m256i)> {
+        let y0 = _mm256_cvtsi256_si32(b.iy);
+        let x0 = _mm256_cvtsi256_si32(b.ix);
+        let same_row = _mm256_cmpeq_epi32(b.iy, _mm256_set1_epi32(y0));
+        let o = _mm256_sub_epi32(b.ix, _mm256_set1_epi32(x0));
+        let bad = _mm256_or_si256(
+            _mm256_cmpgt_epi32(_mm256_setzero_si256(), o),
+            _mm256_cmpgt_epi32(o, _mm256_set1_epi32(8)),
+        );
+        let ok = _mm256_andnot_si256(bad, same_row);
+        if _mm256_movemask_epi8(ok) != -1 || x0 as usize + 16 > w {
+            return None;
+        }
+        Some((
+            x0 as usize,
+            y0 as usize,
+            o,
+            _mm256_add_epi32(o, _mm256_set1_epi32(1)),
+        ))
+    }
+
+    /// Lanes `o` of the 16-sample window `w0 | w1` (`o` in 0..16).
+    #[target_feature(enable = "avx2,fma,f16c")]
+    #[inline]
+    unsafe fn pick(w0: __m256, w1: __m256, o: __m256i) -> __m256 {
+        let hi = _mm256_castsi256_ps(_mm256_cmpgt_epi32(o, _mm256_set1_epi32(7)));
+        _mm256_blendv_ps(
+            _mm256_permutevar8x32_ps(w0, o),
+            _mm256_permutevar8x32_ps(w1, o),
+            hi,
+        )
+    }
+
+    /// The stencils of pixels `x..x + 8`.
+    #[target_feature(enable = "avx2,fma,f16c")]
+    #[inline]
+    unsafe fn setup<T>(r: &Row<'_, T>, x: usize) -> Block {
         let (xmax, ymax) = (
             _mm256_set1_ps((r.w - 1) as f32),
             _mm256_set1_ps((r.h - 1) as f32),
@@ -296,11 +345,15 @@ mod avx {
         let cy = _mm256_min_ps(_mm256_max_ps(sy, zero), ymax);
         let x0 = _mm256_min_ps(_mm256_floor_ps(cx), _mm256_set1_ps((r.w - 2) as f32));
         let y0 = _mm256_min_ps(_mm256_floor_ps(cy), _mm256_set1_ps((r.h - 2) as f32));
-        let idx = _mm256_add_epi32(
-            _mm256_mullo_epi32(_mm256_cvtps_epi32(y0), _mm256_set1_epi32(r.w as i32)),
-            _mm256_cvtps_epi32(x0),
-        );
-        (idx, _mm256_sub_ps(cx, x0), _mm256_sub_ps(cy, y0), inside)
+        let (ix, iy) = (_mm256_cvtps_epi32(x0), _mm256_cvtps_epi32(y0));
+        Block {
+            ix,
+            iy,
+            idx: _mm256_add_epi32(_mm256_mullo_epi32(iy, _mm256_set1_epi32(r.w as i32)), ix),
+            fx: _mm256_sub_ps(cx, x0),
+            fy: _mm256_sub_ps(cy, y0),
+            inside,
+        }
     }
 
     #[target_feature(enable = "avx2,fma,f16c")]
@@ -351,22 +404,36 @@ mod avx {
         let wv = _mm256_set1_epi32(r.w as i32);
         let end = r.w / 8 * 8;
         for x in (0..end).step_by(8) {
-            let (idx, fx, fy, inside) = setup(r, x);
-            let idx1 = _mm256_add_epi32(idx, wv);
+            let b = setup(r, x);
+            let win = window(&b, r.w);
+            let idx1 = _mm256_add_epi32(b.idx, wv);
             for (c, o) in out.iter_mut().enumerate() {
                 let base = r.src.as_ptr().add(c * plane).cast::<u16>();
-                let (a, b) = split_f16(_mm256_i32gather_epi32::<2>(base.cast(), idx));
-                let (cc, d) = split_f16(_mm256_i32gather_epi32::<2>(base.cast(), idx1));
-                let v = bilinear(a, b, cc, d, fx, fy);
+                let v = if let Some((x0, y0, oa, ob)) = win {
+                    let row = |yy: usize| {
+                        let p = _mm256_loadu_si256(base.add(yy * r.w + x0).cast::<__m256i>());
+                        let (w0, w1) = (
+                            _mm256_cvtph_ps(_mm256_castsi256_si128(p)),
+                            _mm256_cvtph_ps(_mm256_extracti128_si256::<1>(p)),
+                        );
+                        (pick(w0, w1, oa), pick(w0, w1, ob))
+                    };
+                    let ((a, bb), (cc, d)) = (row(y0), row(y0 + 1));
+                    bilinear(a, bb, cc, d, b.fx, b.fy)
+                } else {
+                    let (a, bb) = split_f16(_mm256_i32gather_epi32::<2>(base.cast(), b.idx));
+                    let (cc, d) = split_f16(_mm256_i32gather_epi32::<2>(base.cast(), idx1));
+                    bilinear(a, bb, cc, d, b.fx, b.fy)
+                };
                 let own =
                     _mm256_cvtph_ps(_mm_loadu_si128(base.add(r.y * r.w + x).cast::<__m128i>()));
-                let res = _mm256_blendv_ps(own, v, inside);
+                let res = _mm256_blendv_ps(own, v, b.inside);
                 _mm_storeu_si128(
                     o.as_mut_ptr().add(x).cast::<__m128i>(),
                     _mm256_cvtps_ph::<_MM_FROUND_TO_NEAREST_INT>(res),
                 );
             }
-            count(n, inside);
+            count(n, b.inside);
         }
         end
     }
@@ -384,19 +451,30 @@ mod avx {
         let one = _mm256_set1_epi32(1);
         let end = r.w / 8 * 8;
         for x in (0..end).step_by(8) {
-            let (idx, fx, fy, inside) = setup(r, x);
-            let idx1 = _mm256_add_epi32(idx, wv);
+            let b = setup(r, x);
+            let win = window(&b, r.w);
+            let idx1 = _mm256_add_epi32(b.idx, wv);
             for (c, o) in out.iter_mut().enumerate() {
                 let base = r.src.as_ptr().add(c * plane);
-                let a = _mm256_i32gather_ps::<4>(base, idx);
-                let b = _mm256_i32gather_ps::<4>(base, _mm256_add_epi32(idx, one));
-                let cc = _mm256_i32gather_ps::<4>(base, idx1);
-                let d = _mm256_i32gather_ps::<4>(base, _mm256_add_epi32(idx1, one));
-                let v = bilinear(a, b, cc, d, fx, fy);
+                let v = if let Some((x0, y0, oa, ob)) = win {
+                    let row = |yy: usize| {
+                        let p = base.add(yy * r.w + x0);
+                        let (w0, w1) = (_mm256_loadu_ps(p), _mm256_loadu_ps(p.add(8)));
+                        (pick(w0, w1, oa), pick(w0, w1, ob))
+                    };
+                    let ((a, bb), (cc, d)) = (row(y0), row(y0 + 1));
+                    bilinear(a, bb, cc, d, b.fx, b.fy)
+                } else {
+                    let a = _mm256_i32gather_ps::<4>(base, b.idx);
+                    let bb = _mm256_i32gather_ps::<4>(base, _mm256_add_epi32(b.idx, one));
+                    let cc = _mm256_i32gather_ps::<4>(base, idx1);
+                    let d = _mm256_i32gather_ps::<4>(base, _mm256_add_epi32(idx1, one));
+                    bilinear(a, bb, cc, d, b.fx, b.fy)
+                };
                 let own = _mm256_loadu_ps(base.add(r.y * r.w + x));
-                _mm256_storeu_ps(o.as_mut_ptr().add(x), _mm256_blendv_ps(own, v, inside));
+                _mm256_storeu_ps(o.as_mut_ptr().add(x), _mm256_blendv_ps(own, v, b.inside));
             }
-            count(n, inside);
+            count(n, b.inside);
         }
         end
     }
@@ -490,7 +568,7 @@ mod tests {
         // A non-uniform field with samples outside the image and a NaN: the SIMD path differs
         // from the portable one only by FMA rounding (a few ulps of the blended values) and,
         // for f16, by at most one f16 rounding step of that.
-        let (w, h) = (37, 19);
+        let (w, h) = (53, 19);
         let src = image(w, h);
         let s16: Vec<f16> = src.iter().map(|&v| f16::from_f32(v)).collect();
         let mut g = FlowGrid::zero(w, h, 7, 5);
@@ -499,10 +577,22 @@ mod tests {
             *v = 4.0 * ((i as f32) * 0.3).cos();
         }
         g.u.data[3] = f32::NAN;
-        for tau in [1.0f32, -0.6, 2.5] {
+        // And a smooth field, whose blocks take the window path.
+        let mut smooth = FlowGrid::zero(w, h, 7, 5);
+        for (i, (u, v)) in smooth.u.data.iter_mut().zip(&mut smooth.v.data).enumerate() {
+            *u = 2.3 + 0.05 * i as f32;
+            *v = -1.1 + 0.02 * i as f32;
+        }
+        for (g, tau) in [
+            (&g, 1.0f32),
+            (&g, -0.6),
+            (&g, 2.5),
+            (&smooth, 1.0),
+            (&smooth, -0.7),
+        ] {
             let (mut a, mut b) = (vec![0.0f32; src.len()], vec![0.0f32; src.len()]);
-            let na = warp_planar_with(&src, &g, tau, &mut a, true).unwrap();
-            let nb = warp_planar_with(&src, &g, tau, &mut b, false).unwrap();
+            let na = warp_planar_with(&src, g, tau, &mut a, true).unwrap();
+            let nb = warp_planar_with(&src, g, tau, &mut b, false).unwrap();
             assert_eq!(na, nb, "counts, tau {tau}");
             for (i, (p, q)) in a.iter().zip(&b).enumerate() {
                 assert!(
@@ -511,8 +601,8 @@ mod tests {
                 );
             }
             let (mut a, mut b) = (vec![f16::ZERO; src.len()], vec![f16::ZERO; src.len()]);
-            let na = warp_planar_with(&s16, &g, tau, &mut a, true).unwrap();
-            let nb = warp_planar_with(&s16, &g, tau, &mut b, false).unwrap();
+            let na = warp_planar_with(&s16, g, tau, &mut a, true).unwrap();
+            let nb = warp_planar_with(&s16, g, tau, &mut b, false).unwrap();
             assert_eq!(na, nb, "counts, tau {tau}");
             for (i, (p, q)) in a.iter().zip(&b).enumerate() {
                 let (p, q) = (p.to_f32(), q.to_f32());
