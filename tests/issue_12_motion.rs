@@ -4,7 +4,7 @@
 //! (`relume::report::motion::measure_case`, which the report's motion section uses too).
 
 use relume::process::config::{FlowResolution, WarpMode};
-use relume::report::motion::{measure_case, region_errors, silhouette_band};
+use relume::report::motion::{measure_case, region_errors, silhouette_band, sliding_case};
 use relume::sim::scene::Scene;
 use std::path::PathBuf;
 
@@ -59,6 +59,38 @@ fn issue_12_compensation_halves_the_ghosting_of_a_120_deg_per_s_head_turn() {
             m.none.whole
         );
     }
+}
+
+#[test]
+fn issue_12_sliding_reference_warp_reuses_each_aligned_photograph_and_agrees_with_the_direct_warp()
+{
+    let dir = tmp("sliding");
+    let m = sliding_case(&scene(96), 360.0, 1000.0, &dir).unwrap();
+    let _ = std::fs::remove_dir_all(&dir);
+    let [none, reference, direct] = &m.images;
+    let [tr, td] = m.totals;
+    eprintln!("reference {tr:?}\ndirect {td:?}\nphotos {}", m.photos);
+    assert!(tr.steps > 0 && tr.steps == td.steps, "{tr:?} vs {td:?}");
+    // Each photograph is warped once for each tracking pair whose steps use it: a sliding
+    // step's 20 photographs span at most 21 frames, so at most two pairs (the bound), far below
+    // the direct warp's 20 per step.
+    assert!(
+        tr.aligned_photos <= 2 * m.photos,
+        "{} photographs warped for {} captured",
+        tr.aligned_photos,
+        m.photos
+    );
+    assert!(tr.aligned_photos > 0);
+    // The two warps align the same content: they differ by less than half of what the motion
+    // changes (the reference warp resamples twice, the direct warp once).
+    let band = silhouette_band(direct, 3);
+    let d_warps = region_errors(reference, direct, &band).whole;
+    let d_motion = region_errors(none, direct, &band).whole;
+    eprintln!("reference vs direct {d_warps}, none vs direct {d_motion}");
+    assert!(
+        d_warps <= 0.5 * d_motion,
+        "reference vs direct {d_warps}, none vs direct {d_motion}"
+    );
 }
 
 #[test]

@@ -126,6 +126,19 @@ fn run_file(
     res: FlowResolution,
     warp: WarpMode,
 ) -> Result<PathBuf> {
+    run_file_demux(dir, rec, out, compensate, res, warp, "block")
+}
+
+/// [`run_file`] with the demux mode (`"block"` or `"sliding"`).
+fn run_file_demux(
+    dir: &Path,
+    rec: &Path,
+    out: &Path,
+    compensate: &str,
+    res: FlowResolution,
+    warp: WarpMode,
+    demux: &str,
+) -> Result<PathBuf> {
     let warp = match warp {
         WarpMode::Reference => "reference",
         WarpMode::Direct => "direct",
@@ -140,7 +153,7 @@ fn run_file(
     // away from the outline falls to 0.52 of uncompensated with it, 0.44 with the paper's fit).
     let text = format!(
         "[source]\nrecording = {rec:?}\n[basis]\nstage = \"ls253\"\nconditions = \"9+11\"\n\
-         [demux]\nmode = \"block\"\nphase = \"labels\"\n[env]\nfile = {em:?}\n[fit]\nmethod = \"paper\"\ntemporal = \"none\"\n\
+         [demux]\nmode = \"{demux}\"\nphase = \"labels\"\n[env]\nfile = {em:?}\n[fit]\nmethod = \"paper\"\ntemporal = \"none\"\n\
          [output]\nsink = \"exr:{out}\"\nworkers = 1\n[motion]\ncompensate = \"{compensate}\"\nflow_resolution = \"{res}\"\nwarp = \"{warp}\"\n",
         em = studio_em(),
         out = out.display(),
@@ -162,6 +175,18 @@ fn process(
     Image,
     Option<crate::process::compensate::CompensationTotals>,
 )> {
+    process_step(run, out, STEP)
+}
+
+/// [`process`], returning step `step`'s frame.
+fn process_step(
+    run: &Path,
+    out: &Path,
+    step: u64,
+) -> Result<(
+    Image,
+    Option<crate::process::compensate::CompensationTotals>,
+)> {
     let file = crate::process::RunFile::load(run)?;
     let o = crate::process::build_and_run(
         file,
@@ -170,7 +195,7 @@ fn process(
         relume_pipeline::run::StopFlag::new(),
     )?;
     o.summary.check_accounting().context("run accounting")?;
-    let f = out.join(format!("frame.{STEP:06}.exr"));
+    let f = out.join(format!("frame.{step:06}.exr"));
     Ok((Image::read_exr(&f)?, o.motion))
 }
 
@@ -279,6 +304,72 @@ pub fn measure_case(
             pct(m.counts.border, m.counts.border + m.counts.warped),
         ],
         images: imgs,
+    })
+}
+
+/// A sliding run of a head turn with both warps.
+#[derive(Clone, Debug)]
+pub struct SlidingMeasure {
+    /// Step [`SLIDING_STEP`]'s frame: uncompensated, reference warp, direct warp.
+    pub images: [Image; 3],
+    /// The reference and direct runs' compensation counts.
+    pub totals: [crate::process::compensate::CompensationTotals; 2],
+    /// Photographs captured (tracking frames excluded).
+    pub photos: u64,
+}
+
+/// The sliding step [`sliding_case`] returns: three tracking periods in.
+pub const SLIDING_STEP: u64 = 3 * PERIOD as u64;
+
+/// Captures a head turn at `speed` °/s and `fps` (five tracking periods) and relights it in
+/// sliding demux without compensation and with each warp, in `dir` (created; left for the
+/// caller to remove).
+///
+/// # Errors
+/// Writing the capture, a run failing, reading its frames.
+pub fn sliding_case(scene: &Scene, speed: f64, fps: f64, dir: &Path) -> Result<SlidingMeasure> {
+    std::fs::create_dir_all(dir)?;
+    let stage = crate::sim::cli::load_stage("ls253")?;
+    let set = crate::sim::conditions::SetSpec::load("9+11")?.build(&stage);
+    let frames = 5 * u64::from(PERIOD);
+    let spec = CaptureSpec {
+        frames,
+        fps,
+        tracking_period: Some(PERIOD),
+        write_exr: false,
+        ..CaptureSpec::default()
+    };
+    let rec = dir.join("moving");
+    write_capture(
+        &scene.clone().with_yaw_speed(speed),
+        &stage,
+        &set,
+        &spec,
+        &rec,
+    )?;
+    let mut images = Vec::new();
+    let mut totals = Vec::new();
+    for (name, comp, warp) in [
+        ("none", "none", WarpMode::Reference),
+        ("reference", "tracking", WarpMode::Reference),
+        ("direct", "tracking", WarpMode::Direct),
+    ] {
+        let out = dir.join(format!("out-sliding-{name}"));
+        let run = run_file_demux(dir, &rec, &out, comp, FlowResolution::Half, warp, "sliding")?;
+        let (img, m) = process_step(&run, &out, SLIDING_STEP)?;
+        images.push(img);
+        totals.extend(m);
+    }
+    let [a, b, c]: [Image; 3] = images
+        .try_into()
+        .map_err(|_| anyhow::anyhow!("three runs"))?;
+    let totals: [_; 2] = totals
+        .try_into()
+        .map_err(|_| anyhow::anyhow!("two compensated runs"))?;
+    Ok(SlidingMeasure {
+        images: [a, b, c],
+        totals,
+        photos: frames - frames / u64::from(PERIOD),
     })
 }
 
