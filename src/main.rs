@@ -595,9 +595,10 @@ fn cmd_process(p: &ProcessArgs) -> Result<()> {
             }
         };
         eprintln!(
-            "motion compensation: {} steps along the flow ({} flows), {} unwarped for want of two tracking frames; unreliable flow {:.2}% of pixels (used unwarped), {:.2}% of samples outside the image (used unwarped)",
+            "motion compensation: {} steps along the flow ({} flows, {} photographs warped to a reference), {} unwarped for want of two tracking frames; unreliable flow {:.2}% of pixels (used unwarped), {:.2}% of samples outside the image (used unwarped)",
             m.steps,
             m.flows,
+            m.aligned_photos,
             m.steps_without_flow,
             pct(m.counts.unreliable, m.counts.pixels),
             pct(m.counts.border, m.counts.border + m.counts.warped)

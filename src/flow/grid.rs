@@ -111,6 +111,12 @@ impl FlowGrid {
     /// fixed-point steps, as [`Flow::at_instant`] does at every pixel.
     #[must_use]
     pub fn at_instant(&self, sigma: f32) -> Self {
+        self.at_instant_with(sigma, true)
+    }
+
+    /// [`Self::at_instant`] with the AVX2 rows allowed or not (tests compare the two).
+    #[must_use]
+    pub fn at_instant_with(&self, sigma: f32, simd: bool) -> Self {
         if sigma == 0.0 {
             return self.clone();
         }
@@ -142,6 +148,7 @@ impl FlowGrid {
             self.reliable.clone(),
         );
         let mut reliable = self.reliable.clone();
+        let all_reliable = self.all_reliable();
         out.u
             .data
             .par_chunks_mut(gw)
@@ -152,18 +159,23 @@ impl FlowGrid {
                 // Grid point (i, j) sits at full-resolution X; X − σu is at grid position
                 // (i − σ u sx, j − σ v sy).
                 let j_f = j as f32;
-                for i in 0..gw {
+                let done = simd_row(uu, vv, [gw, gh, j], [sigma, sx, sy], ru, rv, simd);
+                for i in done..gw {
                     let i_f = i as f32;
                     let (mut u, mut v) = (ru[i], rv[i]);
                     for _ in 0..3 {
                         (u, v) = bil(i_f - sigma * u * sx, j_f - sigma * v * sy);
                     }
-                    let (qx, qy) = (i_f - sigma * u * sx, j_f - sigma * v * sy);
-                    let qi = (qx.round().max(0.0) as usize).min(gw - 1);
-                    let qj = (qy.round().max(0.0) as usize).min(gh - 1);
                     ru[i] = u;
                     rv[i] = v;
-                    rr[i] = self.reliable[qj * gw + qi];
+                }
+                if !all_reliable {
+                    for i in 0..gw {
+                        let (qx, qy) = (i as f32 - sigma * ru[i] * sx, j_f - sigma * rv[i] * sy);
+                        let qi = (qx.round().max(0.0) as usize).min(gw - 1);
+                        let qj = (qy.round().max(0.0) as usize).min(gh - 1);
+                        rr[i] = self.reliable[qj * gw + qi];
+                    }
                 }
             });
         out.reliable = reliable;
@@ -258,6 +270,112 @@ impl FlowGrid {
     }
 }
 
+/// The AVX2 part of one row of [`FlowGrid::at_instant`]: grid points `0..k` of row `j`, `k` a
+/// multiple of 8 (0 without AVX2/FMA, on a grid narrower or lower than 2, or `simd` false).
+fn simd_row(
+    u: &[f32],
+    v: &[f32],
+    [gw, gh, j]: [usize; 3],
+    [sigma, sx, sy]: [f32; 3],
+    ru: &mut [f32],
+    rv: &mut [f32],
+    simd: bool,
+) -> usize {
+    #[cfg(target_arch = "x86_64")]
+    if simd
+        && gw >= 2
+        && gh >= 2
+        && u.len() == gw * gh
+        && v.len() == gw * gh
+        && ru.len() >= gw
+        && rv.len() >= gw
+        && u.len() < i32::MAX as usize
+        && crate::relight::kernel::simd_available()
+    {
+        // SAFETY: the CPU has AVX2 and FMA; the sizes were checked above.
+        return unsafe { avx::row(u, v, [gw, gh, j], [sigma, sx, sy], ru, rv) };
+    }
+    let _ = (u, v, gw, gh, j, sigma, sx, sy, ru, rv, simd);
+    0
+}
+
+#[cfg(target_arch = "x86_64")]
+mod avx {
+    //! Eight grid points at a time: the three fixed-point steps of `at_instant`, each a
+    //! bilinear sample of both planes by gathers.
+    use std::arch::x86_64::*;
+
+    /// # Safety
+    /// AVX2 and FMA; `gw, gh >= 2`; `u`, `v` hold `gw × gh`; `ru`, `rv` hold `gw`.
+    #[target_feature(enable = "avx2,fma")]
+    pub unsafe fn row(
+        u: &[f32],
+        v: &[f32],
+        [gw, gh, j]: [usize; 3],
+        [sigma, sx, sy]: [f32; 3],
+        ru: &mut [f32],
+        rv: &mut [f32],
+    ) -> usize {
+        let end = gw / 8 * 8;
+        let zero = _mm256_setzero_ps();
+        let (gxmax, gymax) = (
+            _mm256_set1_ps((gw - 1) as f32),
+            _mm256_set1_ps((gh - 1) as f32),
+        );
+        let (ilim, jlim) = (
+            _mm256_set1_ps((gw - 2) as f32),
+            _mm256_set1_ps((gh - 2) as f32),
+        );
+        let (gwv, one) = (_mm256_set1_epi32(gw as i32), _mm256_set1_epi32(1));
+        let (sg, vsx, vsy) = (
+            _mm256_set1_ps(sigma),
+            _mm256_set1_ps(sx),
+            _mm256_set1_ps(sy),
+        );
+        let jf = _mm256_set1_ps(j as f32);
+        let lane = _mm256_setr_ps(0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0);
+        for i in (0..end).step_by(8) {
+            let iv = _mm256_add_ps(_mm256_set1_ps(i as f32), lane);
+            let mut uu = _mm256_loadu_ps(ru.as_ptr().add(i));
+            let mut vv = _mm256_loadu_ps(rv.as_ptr().add(i));
+            for _ in 0..3 {
+                let gx = _mm256_sub_ps(iv, _mm256_mul_ps(_mm256_mul_ps(sg, uu), vsx));
+                let gy = _mm256_sub_ps(jf, _mm256_mul_ps(_mm256_mul_ps(sg, vv), vsy));
+                // max(NaN, 0) is 0 (the second operand).
+                let gx = _mm256_min_ps(_mm256_max_ps(gx, zero), gxmax);
+                let gy = _mm256_min_ps(_mm256_max_ps(gy, zero), gymax);
+                let i0 = _mm256_min_ps(_mm256_floor_ps(gx), ilim);
+                let j0 = _mm256_min_ps(_mm256_floor_ps(gy), jlim);
+                let (fx, fy) = (_mm256_sub_ps(gx, i0), _mm256_sub_ps(gy, j0));
+                let a = _mm256_add_epi32(
+                    _mm256_mullo_epi32(_mm256_cvtps_epi32(j0), gwv),
+                    _mm256_cvtps_epi32(i0),
+                );
+                let (b, c) = (_mm256_add_epi32(a, one), _mm256_add_epi32(a, gwv));
+                let d = _mm256_add_epi32(c, one);
+                let lerp = |p: *const f32| {
+                    let (pa, pb) = (
+                        _mm256_i32gather_ps::<4>(p, a),
+                        _mm256_i32gather_ps::<4>(p, b),
+                    );
+                    let (pc, pd) = (
+                        _mm256_i32gather_ps::<4>(p, c),
+                        _mm256_i32gather_ps::<4>(p, d),
+                    );
+                    let top = _mm256_fmadd_ps(fx, _mm256_sub_ps(pb, pa), pa);
+                    let bot = _mm256_fmadd_ps(fx, _mm256_sub_ps(pd, pc), pc);
+                    _mm256_fmadd_ps(fy, _mm256_sub_ps(bot, top), top)
+                };
+                uu = lerp(u.as_ptr());
+                vv = lerp(v.as_ptr());
+            }
+            _mm256_storeu_ps(ru.as_mut_ptr().add(i), uu);
+            _mm256_storeu_ps(rv.as_mut_ptr().add(i), vv);
+        }
+        end
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -294,6 +412,30 @@ mod tests {
         let b = g.to_flow().at_instant(0.6);
         for (p, q) in a.u.iter().zip(&b.u).chain(a.v.iter().zip(&b.v)) {
             assert!((p - q).abs() < 1e-5, "{p} vs {q}");
+        }
+    }
+
+    #[test]
+    fn the_simd_rows_of_at_instant_match_the_portable_rows() {
+        // FMA rounding only: a few ulps of displacements of a few pixels.
+        let mut g = FlowGrid::zero(90, 70, 23, 18);
+        for (i, (u, v)) in g.u.data.iter_mut().zip(&mut g.v.data).enumerate() {
+            *u = 5.0 * ((i as f32) * 0.37).sin() + 2.0;
+            *v = 3.0 * ((i as f32) * 0.11).cos();
+        }
+        for sigma in [0.4f32, 1.0, -1.3] {
+            let (a, b) = (
+                g.at_instant_with(sigma, true),
+                g.at_instant_with(sigma, false),
+            );
+            for (p, q) in
+                a.u.data
+                    .iter()
+                    .zip(&b.u.data)
+                    .chain(a.v.data.iter().zip(&b.v.data))
+            {
+                assert!((p - q).abs() <= 1e-4, "sigma {sigma}: {p} vs {q}");
+            }
         }
     }
 

@@ -38,13 +38,25 @@ impl<K: PartialEq + Copy, V> OnceCache<K, V> {
 
     /// The value for `key` (computed by `compute` if absent) and whether this call computed it.
     fn get(&self, key: K, cap: usize, compute: impl FnOnce() -> V) -> (Arc<V>, bool) {
+        let (v, fresh, _) = self.get_evicting(key, cap, compute);
+        (v, fresh)
+    }
+
+    /// [`Self::get`], also returning the values evicted to make room (for their buffers).
+    fn get_evicting(
+        &self,
+        key: K,
+        cap: usize,
+        compute: impl FnOnce() -> V,
+    ) -> (Arc<V>, bool, Vec<Arc<OnceLock<Arc<V>>>>) {
+        let mut evicted = Vec::new();
         let slot = {
             let mut c = self.slots.lock().unwrap_or_else(|e| e.into_inner());
             match c.iter().find(|(k, _)| *k == key) {
                 Some((_, s)) => s.clone(),
                 None => {
                     while c.len() >= cap.max(1) {
-                        c.pop_front();
+                        evicted.extend(c.pop_front().map(|(_, s)| s));
                     }
                     let s: Arc<OnceLock<Arc<V>>> = Arc::default();
                     c.push_back((key, s.clone()));
@@ -59,9 +71,13 @@ impl<K: PartialEq + Copy, V> OnceCache<K, V> {
                 Arc::new(compute())
             })
             .clone();
-        (v, fresh)
+        (v, fresh, evicted)
     }
 }
+
+/// Aligned photographs' buffers kept for reuse (a 1080p one is 12 MB: allocating it fresh for
+/// every warp costs its page faults).
+const FREE_BUFFERS: usize = 4;
 
 /// The flow of one tracking pair: on its grid at the first frame's instant, moved to the second
 /// frame's (the reference instant), and upsampled to every pixel for the direct warp.
@@ -100,6 +116,7 @@ pub struct Compensator {
     flows: OnceCache<(u64, u64), PairFlow>,
     aligned: OnceCache<(u64, (u64, u64)), Result<Aligned, WarpError>>,
     scratch: Mutex<Vec<Vec<f32>>>,
+    free: Mutex<Vec<Vec<f16>>>,
     totals: Mutex<CompensationTotals>,
 }
 
@@ -127,6 +144,7 @@ impl Compensator {
             flows: OnceCache::new(),
             aligned: OnceCache::new(),
             scratch: Mutex::new(Vec::new()),
+            free: Mutex::new(Vec::new()),
             totals: Mutex::new(CompensationTotals::default()),
         }
     }
@@ -205,6 +223,21 @@ impl Compensator {
         Ok(Some(counts))
     }
 
+    /// Keeps the buffers of evicted aligned photographs that no step holds any more.
+    fn recycle(&self, evicted: Vec<Arc<OnceLock<Arc<Result<Aligned, WarpError>>>>>) {
+        for slot in evicted {
+            let Some(v) = Arc::try_unwrap(slot).ok().and_then(OnceLock::into_inner) else {
+                continue;
+            };
+            if let Ok(Ok(Aligned { data: Some(d), .. })) = Arc::try_unwrap(v) {
+                let mut f = self.free.lock().unwrap_or_else(|e| e.into_inner());
+                if f.len() < FREE_BUFFERS {
+                    f.push(d);
+                }
+            }
+        }
+    }
+
     /// The reference-instant relight (see [`crate::flow::warp`]): each photograph warped to the
     /// second tracking frame's instant `t_b` (cached per photograph and pair), relit by the plain
     /// kernel, and the relit frame warped to the step's instant.
@@ -231,7 +264,13 @@ impl Compensator {
                         counts: WarpCounts::default(),
                     });
                 }
-                let mut d = vec![f16::ZERO; img.len()];
+                let mut d = self
+                    .free
+                    .lock()
+                    .unwrap_or_else(|e| e.into_inner())
+                    .pop()
+                    .unwrap_or_default();
+                d.resize(img.len(), f16::ZERO);
                 let counts = warp_planar(img, at_b, tau, &mut d)?;
                 Ok(Aligned {
                     data: Some(d),
@@ -244,8 +283,11 @@ impl Compensator {
                 .get(c)
                 .is_some_and(|f| std::ptr::eq(f.data().as_ptr(), img.as_ptr()));
             let (v, fresh) = if own {
-                self.aligned
-                    .get((set.indices[c], (a.index, b.index)), cap, warp)
+                let (v, fresh, evicted) =
+                    self.aligned
+                        .get_evicting((set.indices[c], (a.index, b.index)), cap, warp);
+                self.recycle(evicted);
+                (v, fresh)
             } else {
                 (Arc::new(warp()), true)
             };
