@@ -74,6 +74,30 @@ impl Default for FlowSettings {
     }
 }
 
+/// The bilinear stencil of `(x, y)`, within `[0, w − 1] × [0, h − 1]`, on a `w × h` row-major
+/// grid: the indices of the top-left tap, its right, lower and lower-right neighbours (clamped
+/// at the last row and column), and the fractions.
+#[inline]
+#[must_use]
+pub fn stencil(x: f32, y: f32, w: usize, h: usize) -> ([usize; 4], f32, f32) {
+    let x0 = (x as usize).min(w.saturating_sub(2));
+    let y0 = (y as usize).min(h.saturating_sub(2));
+    let (fx, fy) = (x - x0 as f32, y - y0 as f32);
+    let x1 = (x0 + 1).min(w - 1);
+    let y1 = (y0 + 1).min(h - 1);
+    ([y0 * w + x0, y0 * w + x1, y1 * w + x0, y1 * w + x1], fx, fy)
+}
+
+/// The bilinear blend of a stencil's four taps `[top-left, top-right, bottom-left,
+/// bottom-right]`.
+#[inline]
+#[must_use]
+pub fn blend([a, b, c, d]: [f32; 4], fx: f32, fy: f32) -> f32 {
+    let top = a + fx * (b - a);
+    let bot = c + fx * (d - c);
+    top + fy * (bot - top)
+}
+
 /// A single-channel f32 image.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Gray {
@@ -108,14 +132,8 @@ impl Gray {
         let (w, h) = (self.width, self.height);
         let x = x.clamp(0.0, (w - 1) as f32);
         let y = y.clamp(0.0, (h - 1) as f32);
-        let x0 = (x as usize).min(w.saturating_sub(2));
-        let y0 = (y as usize).min(h.saturating_sub(2));
-        let (fx, fy) = (x - x0 as f32, y - y0 as f32);
-        let x1 = (x0 + 1).min(w - 1);
-        let y1 = (y0 + 1).min(h - 1);
-        let a = self.at(x0, y0) + fx * (self.at(x1, y0) - self.at(x0, y0));
-        let b = self.at(x0, y1) + fx * (self.at(x1, y1) - self.at(x0, y1));
-        a + fy * (b - a)
+        let (t, fx, fy) = stencil(x, y, w, h);
+        blend(t.map(|i| self.data[i]), fx, fy)
     }
 
     /// Half size, 2×2 box average (an odd last row or column is averaged with itself).
@@ -586,10 +604,7 @@ pub fn estimate(
     height: usize,
     settings: &FlowSettings,
 ) -> Flow {
-    let s = settings.scale.max(1);
-    let ga = comparison_image(a, width, height, s);
-    let gb = comparison_image(b, width, height, s);
-    estimate_gray(&ga, &gb, width, height, settings)
+    estimate_grid(a, b, width, height, settings).to_flow()
 }
 
 /// [`estimate`] on comparison images already at the flow resolution.
@@ -860,17 +875,11 @@ impl WarpJob<'_> {
             return;
         }
         n.warped += 1;
-        let x0 = (sx as usize).min(w.saturating_sub(2));
-        let y0 = (sy as usize).min(h.saturating_sub(2));
-        let (fx, fy) = (sx - x0 as f32, sy - y0 as f32);
-        let x1 = (x0 + 1).min(w - 1);
-        let y1 = (y0 + 1).min(h - 1);
+        let (t, fx, fy) = stencil(sx, sy, w, h);
         for ch in 0..3 {
             let o = ch * plane;
-            let p = |yy: usize, xx: usize| lut[img[o + yy * w + xx].to_bits() as usize];
-            let top = p(y0, x0) + fx * (p(y0, x1) - p(y0, x0));
-            let bot = p(y1, x0) + fx * (p(y1, x1) - p(y1, x0));
-            acc[ch * w + x] += k[ch] * (top + fy * (bot - top));
+            let taps = t.map(|i| lut[img[o + i].to_bits() as usize]);
+            acc[ch * w + x] += k[ch] * blend(taps, fx, fy);
         }
     }
 }

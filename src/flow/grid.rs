@@ -3,7 +3,7 @@
 //! warp ([`super::warp`]) reads it row by row instead of upsampling it to every pixel, and moves
 //! it to a step's instant on the grid (16× fewer points at quarter resolution than at full).
 
-use super::{Flow, Gray};
+use super::{blend, stencil, Flow, Gray};
 use rayon::prelude::*;
 use std::sync::OnceLock;
 
@@ -127,18 +127,11 @@ impl FlowGrid {
         // Both planes at grid position (gx, gy), bilinear, clamped at the edge.
         let bil = |gx: f32, gy: f32| -> (f32, f32) {
             let (gx, gy) = (gx.clamp(0.0, gxmax), gy.clamp(0.0, gymax));
-            let i0 = (gx as usize).min(gw.saturating_sub(2));
-            let j0 = (gy as usize).min(gh.saturating_sub(2));
-            let (fx, fy) = (gx - i0 as f32, gy - j0 as f32);
-            let i1 = (i0 + 1).min(gw - 1);
-            let j1 = (j0 + 1).min(gh - 1);
-            let (a, b, c, d) = (j0 * gw + i0, j0 * gw + i1, j1 * gw + i0, j1 * gw + i1);
-            let lerp = |p: &[f32]| {
-                let top = p[a] + fx * (p[b] - p[a]);
-                let bot = p[c] + fx * (p[d] - p[c]);
-                top + fy * (bot - top)
-            };
-            (lerp(uu), lerp(vv))
+            let (t, fx, fy) = stencil(gx, gy, gw, gh);
+            (
+                blend(t.map(|i| uu[i]), fx, fy),
+                blend(t.map(|i| vv[i]), fx, fy),
+            )
         };
         let mut out = Self::from_planes(
             self.width,

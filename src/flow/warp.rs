@@ -10,7 +10,7 @@
 //! forward–backward check, takes the unwarped pixel; both are counted. With `τ = 0` or a zero
 //! field the warp is an exact copy.
 
-use super::{f16_table, FlowGrid, WarpCounts, WarpError};
+use super::{blend, f16_table, stencil, FlowGrid, WarpCounts, WarpError};
 use half::f16;
 use rayon::prelude::*;
 
@@ -20,6 +20,12 @@ pub trait Texel: Copy + Send + Sync + 'static {
     fn get(self, lut: &[f32]) -> f32;
     /// The value from f32 (rounded to nearest).
     fn put(v: f32) -> Self;
+    /// The AVX2 row.
+    ///
+    /// # Safety
+    /// AVX2, FMA and F16C; `r.simd_ok()`.
+    #[cfg(target_arch = "x86_64")]
+    unsafe fn avx_row(r: &Row<'_, Self>, out: &mut [&mut [Self]; 3], n: &mut WarpCounts) -> usize;
     /// The SIMD path of one output row ([`Row`]): writes pixels `0..k` and returns `k`, a
     /// multiple of 8 (0 where the CPU has no AVX2/FMA/F16C, or `simd` is false).
     fn row_simd(
@@ -27,7 +33,15 @@ pub trait Texel: Copy + Send + Sync + 'static {
         out: &mut [&mut [Self]; 3],
         n: &mut WarpCounts,
         simd: bool,
-    ) -> usize;
+    ) -> usize {
+        #[cfg(target_arch = "x86_64")]
+        if simd && r.simd_ok() && crate::relight::kernel::simd_available() {
+            // SAFETY: the CPU has AVX2, FMA and F16C; `simd_ok` checked the sizes.
+            return unsafe { Self::avx_row(r, out, n) };
+        }
+        let _ = (r, out, n, simd);
+        0
+    }
 }
 
 impl Texel for f32 {
@@ -39,19 +53,9 @@ impl Texel for f32 {
     fn put(v: f32) -> Self {
         v
     }
-    fn row_simd(
-        r: &Row<'_, Self>,
-        out: &mut [&mut [Self]; 3],
-        n: &mut WarpCounts,
-        simd: bool,
-    ) -> usize {
-        #[cfg(target_arch = "x86_64")]
-        if simd && r.simd_ok() && crate::relight::kernel::simd_available() {
-            // SAFETY: the CPU has AVX2, FMA and F16C; `simd_ok` checked the sizes.
-            return unsafe { avx::row_f32(r, out, n) };
-        }
-        let _ = (r, out, n, simd);
-        0
+    #[cfg(target_arch = "x86_64")]
+    unsafe fn avx_row(r: &Row<'_, Self>, out: &mut [&mut [Self]; 3], n: &mut WarpCounts) -> usize {
+        avx::row_f32(r, out, n)
     }
 }
 
@@ -64,19 +68,9 @@ impl Texel for f16 {
     fn put(v: f32) -> Self {
         f16::from_f32(v)
     }
-    fn row_simd(
-        r: &Row<'_, Self>,
-        out: &mut [&mut [Self]; 3],
-        n: &mut WarpCounts,
-        simd: bool,
-    ) -> usize {
-        #[cfg(target_arch = "x86_64")]
-        if simd && r.simd_ok() && crate::relight::kernel::simd_available() {
-            // SAFETY: as for f32.
-            return unsafe { avx::row_f16(r, out, n) };
-        }
-        let _ = (r, out, n, simd);
-        0
+    #[cfg(target_arch = "x86_64")]
+    unsafe fn avx_row(r: &Row<'_, Self>, out: &mut [&mut [Self]; 3], n: &mut WarpCounts) -> usize {
+        avx::row_f16(r, out, n)
     }
 }
 
@@ -233,18 +227,8 @@ fn warp_row<T: Texel>(
             continue;
         }
         n.warped += 1;
-        let x0 = (sx as usize).min(w.saturating_sub(2));
-        let y0 = (sy as usize).min(h.saturating_sub(2));
-        let (fx, fy) = (sx - x0 as f32, sy - y0 as f32);
-        let x1 = (x0 + 1).min(w - 1);
-        let y1 = (y0 + 1).min(h - 1);
-        let (a, b, c, d) = (y0 * w + x0, y0 * w + x1, y1 * w + x0, y1 * w + x1);
-        let tap = |o: usize| {
-            let p = |k: usize| src[o + k].get(lut);
-            let top = p(a) + fx * (p(b) - p(a));
-            let bot = p(c) + fx * (p(d) - p(c));
-            top + fy * (bot - top)
-        };
+        let (t, fx, fy) = stencil(sx, sy, w, h);
+        let tap = |o: usize| blend(t.map(|k| src[o + k].get(lut)), fx, fy);
         o0[x] = T::put(tap(0));
         o1[x] = T::put(tap(plane));
         o2[x] = T::put(tap(2 * plane));

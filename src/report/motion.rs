@@ -118,19 +118,9 @@ pub fn studio_em() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/envmaps/valid/studio.exr")
 }
 
+/// A run file for `rec` with this compensation, writing EXR frames to `out`, demux `"block"`
+/// or `"sliding"`.
 fn run_file(
-    dir: &Path,
-    rec: &Path,
-    out: &Path,
-    compensate: &str,
-    res: FlowResolution,
-    warp: WarpMode,
-) -> Result<PathBuf> {
-    run_file_demux(dir, rec, out, compensate, res, warp, "block")
-}
-
-/// [`run_file`] with the demux mode (`"block"` or `"sliding"`).
-fn run_file_demux(
     dir: &Path,
     rec: &Path,
     out: &Path,
@@ -199,6 +189,30 @@ fn process_step(
     Ok((Image::read_exr(&f)?, o.motion))
 }
 
+/// The motion captures' stage (ls253), condition set (9+11) and capture of `frames` at `fps`
+/// with a tracking frame every [`PERIOD`], fast form only; creates `dir`.
+fn capture_setup(
+    dir: &Path,
+    frames: u64,
+    fps: f64,
+) -> Result<(
+    crate::stage::Stage,
+    crate::sim::conditions::ConditionSet,
+    CaptureSpec,
+)> {
+    std::fs::create_dir_all(dir)?;
+    let stage = crate::sim::cli::load_stage("ls253")?;
+    let set = crate::sim::conditions::SetSpec::load("9+11")?.build(&stage);
+    let spec = CaptureSpec {
+        frames,
+        fps,
+        tracking_period: Some(PERIOD),
+        write_exr: false,
+        ..CaptureSpec::default()
+    };
+    Ok((stage, set, spec))
+}
+
 /// Captures a head turn at `speed` °/s and `fps`, relights block step [`STEP`] without and with
 /// compensation and with the subject frozen, in `dir` (created; left for the caller to remove).
 ///
@@ -213,21 +227,12 @@ pub fn measure_case(
     truth: bool,
     dir: &Path,
 ) -> Result<MotionMeasure> {
-    std::fs::create_dir_all(dir)?;
-    let stage = crate::sim::cli::load_stage("ls253")?;
-    let set = crate::sim::conditions::SetSpec::load("9+11")?.build(&stage);
     let moving = scene.clone().with_yaw_speed(speed);
     let frames = u64::from(PERIOD) * (STEP + 1);
     // Block step k uses frames kT+1 ..= kT+20; its timestamp is their centre.
     let first = STEP * u64::from(PERIOD) + 1;
     let t_s = (first as f64 + (first + 19) as f64) / 2.0 / fps;
-    let spec = CaptureSpec {
-        frames,
-        fps,
-        tracking_period: Some(PERIOD),
-        write_exr: false,
-        ..CaptureSpec::default()
-    };
+    let (stage, set, spec) = capture_setup(dir, frames, fps)?;
     let (rec_m, rec_f) = (dir.join("moving"), dir.join("frozen"));
     write_capture(&moving, &stage, &set, &spec, &rec_m)?;
     write_capture(
@@ -260,7 +265,7 @@ pub fn measure_case(
     );
     for (rec, name, comp, warp) in runs {
         let out = dir.join(name);
-        let run = run_file(dir, rec, &out, comp, res, warp)?;
+        let run = run_file(dir, rec, &out, comp, res, warp, "block")?;
         let (img, m) = process(&run, &out)?;
         imgs.push(img);
         if m.is_some() && motion.is_none() {
@@ -328,17 +333,8 @@ pub const SLIDING_STEP: u64 = 3 * PERIOD as u64;
 /// # Errors
 /// Writing the capture, a run failing, reading its frames.
 pub fn sliding_case(scene: &Scene, speed: f64, fps: f64, dir: &Path) -> Result<SlidingMeasure> {
-    std::fs::create_dir_all(dir)?;
-    let stage = crate::sim::cli::load_stage("ls253")?;
-    let set = crate::sim::conditions::SetSpec::load("9+11")?.build(&stage);
     let frames = 5 * u64::from(PERIOD);
-    let spec = CaptureSpec {
-        frames,
-        fps,
-        tracking_period: Some(PERIOD),
-        write_exr: false,
-        ..CaptureSpec::default()
-    };
+    let (stage, set, spec) = capture_setup(dir, frames, fps)?;
     let rec = dir.join("moving");
     write_capture(
         &scene.clone().with_yaw_speed(speed),
@@ -355,7 +351,7 @@ pub fn sliding_case(scene: &Scene, speed: f64, fps: f64, dir: &Path) -> Result<S
         ("direct", "tracking", WarpMode::Direct),
     ] {
         let out = dir.join(format!("out-sliding-{name}"));
-        let run = run_file_demux(dir, &rec, &out, comp, FlowResolution::Half, warp, "sliding")?;
+        let run = run_file(dir, &rec, &out, comp, FlowResolution::Half, warp, "sliding")?;
         let (img, m) = process_step(&run, &out, SLIDING_STEP)?;
         images.push(img);
         totals.extend(m);
