@@ -251,6 +251,13 @@ impl Compensator {
         out: &mut [f32],
     ) -> Result<WarpCounts, WarpError> {
         let span = b.timestamp - a.timestamp;
+        if set.timestamps.len() != inputs.len() || set.indices.len() != inputs.len() {
+            return Err(WarpError::CountMismatch {
+                photos: inputs.len(),
+                coefs: coefs.len(),
+                taus: set.timestamps.len().min(set.indices.len()),
+            });
+        }
         let at_b = pair.at_b.get_or_init(|| pair.grid.at_instant(1.0));
         let plane = out.len() / 3;
         let cap = 2 * inputs.len() + 4;
