@@ -139,8 +139,9 @@ fn run_file(
         FlowResolution::Quarter => "quarter",
     };
     // The paper's fit (non-negative weights): the joint fit's coefficients alternate in sign,
-    // which amplifies what misalignment the warp leaves (issue 12's test at 120 °/s: the error
-    // away from the outline falls to 0.52 of uncompensated with it, 0.44 with the paper's fit).
+    // which amplifies what misalignment the warp leaves (issue 12's test at 120 °/s: away from
+    // the outline the joint fit leaves 0.52 of uncompensated with the direct warp, 0.43 with
+    // the reference warp; the paper's fit 0.44 and 0.35).
     let text = format!(
         "[source]\nrecording = {rec:?}\n[basis]\nstage = \"ls253\"\nconditions = \"9+11\"\n\
          [demux]\nmode = \"{demux}\"\nphase = \"labels\"\n[env]\nfile = {em:?}\n[fit]\nmethod = \"paper\"\ntemporal = \"none\"\n\
