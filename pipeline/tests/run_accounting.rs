@@ -113,8 +113,9 @@ fn live_with_faults(phase_lock: bool) {
     let mut seen = [0u64; 3];
     // 48 seeds, then more (up to 192) until every path has been taken: whether a live queue
     // overflows or a stop finds work in flight depends on the machine's load at that instant (a
-    // CI run beside a busy build saw 5350 frame drops and not one step drop in 48 seeds). Every
-    // seed's accounting is checked either way.
+    // CI run beside a busy build saw 5350 frame drops and not one step drop in 48 seeds; one on
+    // an idle machine saw step drops and no frame drop in 192). Every seed's accounting is
+    // checked either way.
     for seed in 1..=192u64 {
         if seed > 48 && seen.iter().all(|&k| k > 0) {
             break;
@@ -148,10 +149,15 @@ fn live_with_faults(phase_lock: bool) {
             stop_at,
         });
         let src = FaultySource::new(source(n, t, count, 1, labelled), f.clone());
+        // Past the first 48 seeds, odd seeds pace the source 4× slower (a loaded machine keeps
+        // up enough to lock and to queue steps), even seeds do not pace it and queue one frame
+        // (an idle machine's demuxer keeps up with a paced source, so only a burst overflows the
+        // frame queue: a CI run on an idle machine saw no frame drop in 192 seeds).
+        let burst = seed > 48 && seed % 2 == 0;
         let run_cfg = RunConfig {
             mode: RunMode::Live,
             workers: 1 + rng.below(3) as usize,
-            queue_capacity: 1 + rng.below(3) as usize,
+            queue_capacity: if burst { 1 } else { 1 + rng.below(3) as usize },
             stop,
             ..Default::default()
         };
@@ -160,11 +166,11 @@ fn live_with_faults(phase_lock: bool) {
             cfg.mode, cfg.policy, run_cfg.workers, run_cfg.queue_capacity
         );
         let s = run(
-            // The extra seeds pace the source 4× slower, so that a loaded machine keeps up
-            // enough to lock and to queue steps.
             Box::new(paced(
                 src,
-                if seed > 48 {
+                if burst {
+                    0
+                } else if seed > 48 {
                     300 + 4 * rng.below(300)
                 } else {
                     rng.below(300)
