@@ -24,6 +24,11 @@ use std::sync::{Arc, Mutex, OnceLock};
 /// at most a dispatch window apart, so a few pairs cover every step in flight.
 const CACHE_PAIRS: usize = 4;
 
+/// `m` locked; a poisoned lock's data is still consistent here (counts and spare buffers).
+fn locked<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 /// A bounded cache of values computed once, whoever asks first (oldest key evicted).
 struct OnceCache<K, V> {
     slots: Mutex<VecDeque<(K, Arc<OnceLock<Arc<V>>>)>>,
@@ -51,7 +56,7 @@ impl<K: PartialEq + Copy, V> OnceCache<K, V> {
     ) -> (Arc<V>, bool, Vec<Arc<OnceLock<Arc<V>>>>) {
         let mut evicted = Vec::new();
         let slot = {
-            let mut c = self.slots.lock().unwrap_or_else(|e| e.into_inner());
+            let mut c = locked(&self.slots);
             match c.iter().find(|(k, _)| *k == key) {
                 Some((_, s)) => s.clone(),
                 None => {
@@ -156,7 +161,7 @@ impl Compensator {
     }
 
     fn lock_totals(&self) -> std::sync::MutexGuard<'_, CompensationTotals> {
-        self.totals.lock().unwrap_or_else(|e| e.into_inner())
+        locked(&self.totals)
     }
 
     /// Relights `inputs` (the set's photographs, planar f16) into `out` along the flow between the
@@ -230,7 +235,7 @@ impl Compensator {
                 continue;
             };
             if let Ok(Ok(Aligned { data: Some(d), .. })) = Arc::try_unwrap(v) {
-                let mut f = self.free.lock().unwrap_or_else(|e| e.into_inner());
+                let mut f = locked(&self.free);
                 if f.len() < FREE_BUFFERS {
                     f.push(d);
                 }
@@ -271,12 +276,7 @@ impl Compensator {
                         counts: WarpCounts::default(),
                     });
                 }
-                let mut d = self
-                    .free
-                    .lock()
-                    .unwrap_or_else(|e| e.into_inner())
-                    .pop()
-                    .unwrap_or_default();
+                let mut d = locked(&self.free).pop().unwrap_or_default();
                 d.resize(img.len(), f16::ZERO);
                 let counts = warp_planar(img, at_b, tau, &mut d)?;
                 Ok(Aligned {
@@ -311,26 +311,23 @@ impl Compensator {
             counts.warped += a.counts.warped;
             views.push(a.data.as_deref().unwrap_or(img));
         }
-        let mut relit = self
-            .scratch
-            .lock()
-            .unwrap_or_else(|e| e.into_inner())
-            .pop()
-            .unwrap_or_default();
-        relit.resize(3 * plane, 0.0);
-        let r = crate::relight::relight_planar_f16(&views, coefs, plane, &mut relit);
-        let result = match r {
-            Ok(()) => {
-                let sigma = ((set.timestamp - a.timestamp) / span) as f32;
-                let tau = ((b.timestamp - set.timestamp) / span) as f32;
-                warp_planar(&relit, &pair.grid.at_instant(sigma), tau, out)
-            }
-            Err(e) => Err(WarpError::Relight(e.to_string())),
+        let sigma = ((set.timestamp - a.timestamp) / span) as f32;
+        let tau = ((b.timestamp - set.timestamp) / span) as f32;
+        let to_step = pair.grid.at_instant(sigma);
+        let relight = |dst: &mut [f32]| {
+            crate::relight::relight_planar_f16(&views, coefs, plane, dst)
+                .map_err(|e| WarpError::Relight(e.to_string()))
         };
-        self.scratch
-            .lock()
-            .unwrap_or_else(|e| e.into_inner())
-            .push(relit);
+        if tau == 0.0 || to_step.is_zero() {
+            // The step's warp would be a copy: relight straight into the output.
+            relight(out)?;
+            counts.pixels = plane as u64;
+            return Ok(counts);
+        }
+        let mut relit = locked(&self.scratch).pop().unwrap_or_default();
+        relit.resize(3 * plane, 0.0);
+        let result = relight(&mut relit).and_then(|()| warp_planar(&relit, &to_step, tau, out));
+        locked(&self.scratch).push(relit);
         let o = result?;
         counts.pixels = o.pixels;
         counts.unreliable = o.unreliable;
