@@ -430,7 +430,10 @@ mod tests {
                 .zip(slow.pixels())
                 .flat_map(|(a, b)| (0..3).map(move |k| (a[k] - b[k]).abs()))
                 .fold(0.0f32, f32::max);
-            assert!(worst <= 8.0 * f32::EPSILON * peak, "{rot:?}: {worst} vs peak {peak}");
+            assert!(
+                worst <= 8.0 * f32::EPSILON * peak,
+                "{rot:?}: {worst} vs peak {peak}"
+            );
         }
         let tilted = to_mat3(&euler_deg(30.0, 12.0, 0.0));
         assert!(rem.yaw_shift(&basis, &tilted).is_none());
