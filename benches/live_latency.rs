@@ -1,7 +1,11 @@
 //! Benchmark (issue 11): live latency, from a frame entering the source to its relit frame leaving
 //! the sink, median and p99, at 256² and 1080p, on an idle machine and with both cores loaded by
 //! two busy threads. The replay is paced at the capture rate (`realtime`), labels stripped, tracking
-//! lock, block demux, live mode, Y4M sink. Run: `cargo bench --bench live_latency`.
+//! lock, block demux, live mode, Y4M sink. The recording (whole cycles) is replayed `repeat` times
+//! (`[source] repeat`, indices and timestamps continuing), so each case writes 100–200 frames and
+//! the p99 is a percentile, not the largest of a handful; the largest is printed beside it (it is
+//! the first step after the lock, which waits out the lock window). Run:
+//! `cargo bench --bench live_latency`.
 //!
 //! The bound live mode keeps (printed beside each measurement): a frame waits behind at most the
 //! frame queue (`queue` frames, one frame period each, `1/fps`) and at most `queue + workers`
@@ -57,10 +61,14 @@ fn main() {
     let dir = tempfile::tempdir().unwrap();
     println!("live latency, source to written (block demux, tracking lock, 9+11 + tracking, Y4M, workers 2, queue 2)");
     println!(
-        "{:>9} {:>6} {:>7} | {:>9} {:>9} {:>9} {:>7} | {:>9} {:>6}",
-        "size", "fps", "load", "median ms", "p99 ms", "bound ms", "holds", "written", "drops"
+        "{:>9} {:>6} {:>7} | {:>9} {:>9} {:>9} {:>9} {:>7} {:>12} | {:>9} {:>6}",
+        "size", "fps", "load", "median ms", "p99 ms", "max ms", "bound ms", "holds", "p99 frames", "written", "drops"
     );
-    for (w, h, fps, cycles) in [(256usize, 256usize, 420.0, 40u64), (1920, 1080, 210.0, 6)] {
+    // Cycles recorded and passes replayed: 200 steps at 256², 120 at 1080p (12 s of capture).
+    for (w, h, fps, cycles, repeat) in [
+        (256usize, 256usize, 420.0, 40u64, 5u64),
+        (1920, 1080, 210.0, 6, 20),
+    ] {
         let rec = record(dir.path(), w, h, fps, cycles);
         for loaded in [false, true] {
             let stop = Arc::new(AtomicBool::new(false));
@@ -78,7 +86,7 @@ fn main() {
                 .collect();
             let rf = dir.path().join("run.toml");
             let out = dir.path().join("o.y4m");
-            std::fs::write(&rf, format!("[source]\nrecording = {rec:?}\nform = \"fast\"\nrealtime = true\nstrip_labels = true\n[basis]\nstage = \"ls253\"\nconditions = \"9+11\"\n[demux]\nmode = \"block\"\nphase = \"tracking\"\n[env]\nspin_deg_per_s = 30.0\n[output]\nsink = \"y4m:{}\"\nmode = \"live\"\nworkers = 2\nqueue = 2\n", out.display())).unwrap();
+            std::fs::write(&rf, format!("[source]\nrecording = {rec:?}\nform = \"fast\"\nrealtime = true\nstrip_labels = true\nrepeat = {repeat}\n[basis]\nstage = \"ls253\"\nconditions = \"9+11\"\n[demux]\nmode = \"block\"\nphase = \"tracking\"\n[env]\nspin_deg_per_s = 30.0\n[output]\nsink = \"y4m:{}\"\nmode = \"live\"\nworkers = 2\nqueue = 2\n", out.display())).unwrap();
             let o = build_and_run(
                 RunFile::load(&rf).unwrap(),
                 &rf,
@@ -107,15 +115,19 @@ fn main() {
                 + r
                 + max("sink");
             let l = &m.latency;
+            // Issue 15's goal: p99 within 3 output frames (one block step per period of frames).
+            let frame_ms = period / fps * 1e3;
             println!(
-                "{:>9} {:>6} {:>7} | {:>9.1} {:>9.1} {:>9.1} {:>7} | {:>9} {:>6}",
+                "{:>9} {:>6} {:>7} | {:>9.1} {:>9.1} {:>9.1} {:>9.1} {:>7} {:>12.2} | {:>9} {:>6}",
                 format!("{w}x{h}"),
                 fps,
                 if loaded { "2 hogs" } else { "idle" },
                 l.median_ms,
                 l.p99_ms,
+                l.max_ms,
                 bound,
                 if l.p99_ms <= bound { "yes" } else { "NO" },
+                l.p99_ms / frame_ms,
                 s.output_frames,
                 s.dropped_frames
             );

@@ -79,6 +79,11 @@ pub struct ReplaySource {
     start: Option<(Instant, f64)>,
     pool: BufferPool<half::f16>,
     strip_labels: bool,
+    /// The first position replayed (where each pass starts).
+    first: usize,
+    /// Passes over `first..end` (1 unless [`Self::repeat`]) and the current one.
+    passes: u64,
+    pass: u64,
 }
 
 impl ReplaySource {
@@ -93,6 +98,9 @@ impl ReplaySource {
             start: None,
             pool,
             strip_labels: false,
+            first: 0,
+            passes: 1,
+            pass: 0,
         }
     }
     /// Paces frames by their timestamps (first frame at once).
@@ -105,7 +113,35 @@ impl ReplaySource {
     pub fn range(mut self, start: usize, end: usize) -> Self {
         self.end = end.min(self.rec.len());
         self.pos = start.min(self.end);
+        self.first = self.pos;
         self
+    }
+    /// Replays the frames `passes` times (at least once), each pass continuing the last one's
+    /// capture indices and timestamps: pass `p` adds `p` times the span's index count
+    /// (`last − first + 1`) and its duration (`last − first` timestamps plus one frame period),
+    /// as a camera that kept running would. A recording of whole lighting cycles loops without
+    /// a seam; any other length shows the demuxer a phase jump at each pass (a soak test of the
+    /// phase lock). For long runs from a short recording: soak tests, latency percentiles.
+    pub fn repeat(mut self, passes: u64) -> Self {
+        self.passes = passes.max(1);
+        self
+    }
+    /// Index and time offsets of pass `p`.
+    fn pass_offset(&self, p: u64) -> (u64, f64) {
+        if p == 0 || self.end <= self.first {
+            return (0, 0.0);
+        }
+        let meta = |pos| self.rec.frame_meta(pos);
+        match (meta(self.first), meta(self.end - 1)) {
+            (Some(a), Some(b)) => {
+                let fps = self.rec.manifest().fps;
+                let period = if fps > 0.0 { 1.0 / fps } else { 0.0 };
+                let count = b.index.saturating_sub(a.index) + 1;
+                let duration = (b.timestamp - a.timestamp) + period;
+                (p.saturating_mul(count), p as f64 * duration)
+            }
+            _ => (0, 0.0),
+        }
     }
     /// Yields every frame as `Label::Unknown`, as a camera would (to exercise the phase lock).
     pub fn strip_labels(mut self, on: bool) -> Self {
@@ -132,11 +168,18 @@ impl Source for ReplaySource {
     }
 
     fn next_frame(&mut self) -> Result<Option<(FrameMeta, Frame)>, SourceError> {
+        if self.pos >= self.end && self.pass + 1 < self.passes && self.end > self.first {
+            self.pass += 1;
+            self.pos = self.first;
+        }
         if self.pos >= self.end {
             return Ok(None);
         }
         let (mut meta, frame) = self.rec.read_frame(self.pos, self.form, &self.pool)?;
         self.pos += 1;
+        let (di, dt) = self.pass_offset(self.pass);
+        meta.index += di;
+        meta.timestamp += dt;
         if self.realtime {
             let (t0, ts0) = *self.start.get_or_insert((Instant::now(), meta.timestamp));
             // A timestamp span beyond what a Duration or an Instant holds (a broken manifest)

@@ -286,6 +286,10 @@ pub struct SourceCfg {
     /// Recording: ignore the manifest's labels (test the demuxer's phase lock).
     #[serde(default)]
     pub strip_labels: bool,
+    /// Recording: replay it this many times, indices and timestamps continuing (a long run from
+    /// a short recording of whole cycles: soak tests, latency percentiles). 1..=1000000.
+    #[serde(default)]
+    pub repeat: Option<u64>,
     /// A V4L2 capture device, e.g. `/dev/video0`.
     pub device: Option<String>,
     /// Device: pixel format.
@@ -359,6 +363,8 @@ pub enum SourceSpec {
         form: ReplayForm,
         strip_labels: bool,
         faults: Vec<relume_pipeline::source::Fault>,
+        /// Passes over the recording (`[source] repeat`, 1 by default).
+        repeat: u64,
     },
     Device(DeviceSpec),
 }
@@ -733,6 +739,7 @@ impl RunFile {
                 form: s.form.unwrap_or_default().into(),
                 strip_labels: s.strip_labels,
                 faults: s.faults.as_ref().map(FaultsCfg::faults).unwrap_or_default(),
+                repeat: s.repeat.unwrap_or(1),
             },
             (None, Some(dev)) => SourceSpec::Device(DeviceSpec {
                 device: dev.clone(),
@@ -848,6 +855,9 @@ impl RunFile {
                 if let Some((k, _)) = device_keys.iter().find(|(_, set)| *set) {
                     return bad(k, "(with source.recording)".into(), "only with source.device (a recording's manifest gives it)");
                 }
+                if let Some(r) = s.repeat.filter(|r| !(1..=1_000_000).contains(r)) {
+                    return bad("source.repeat", r.to_string(), "1..=1000000 passes");
+                }
                 if let Some(&(i, t)) = s.faults.iter().flat_map(|f| &f.stall).find(|(_, t)| *t > 60_000) {
                     return bad("source.faults.stall", format!("[{i}, {t}]"), "[index, ms] with ms <= 60000");
                 }
@@ -858,6 +868,7 @@ impl RunFile {
                     ("source.form", s.form.is_some()),
                     ("source.strip_labels", s.strip_labels),
                     ("source.faults", s.faults.is_some()),
+                    ("source.repeat", s.repeat.is_some()),
                 ];
                 if let Some((k, _)) = recording_keys.iter().find(|(_, set)| *set) {
                     return bad(k, "(with source.device)".into(), "only with source.recording");

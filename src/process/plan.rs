@@ -357,6 +357,7 @@ fn open_source(
             form,
             strip_labels,
             faults,
+            repeat,
         } => {
             let rec = Arc::new(Recording::open(&dir).map_err(|e| {
                 let hint = if dir.join("manifest.json").exists() {
@@ -378,14 +379,19 @@ fn open_source(
                     dir.display(), rec_names, run.basis.conditions, run.basis.stage, names
                 );
             }
-            let span = m
-                .frames
-                .first()
-                .zip(m.frames.last())
-                .map(|(a, b)| (a.timestamp, b.timestamp));
+            if repeat > 1 && range.is_some() {
+                bail!("[source] repeat replays the whole recording; a plan's chunks replay parts of it (set repeat = 1)");
+            }
+            // With repeats, the run spans every pass (each one recording span plus one frame).
+            let dt = if m.fps > 0.0 { 1.0 / m.fps } else { 0.0 };
+            let span = m.frames.first().zip(m.frames.last()).map(|(a, b)| {
+                let pass = b.timestamp - a.timestamp + dt;
+                (a.timestamp, b.timestamp + (repeat - 1) as f64 * pass)
+            });
             let source = ReplaySource::new(rec.clone(), form, BufferPool::new(4 * n + 8))
                 .realtime(realtime)
-                .strip_labels(strip_labels);
+                .strip_labels(strip_labels)
+                .repeat(repeat);
             let source = match range {
                 Some((a, b)) => source.range(a, b),
                 None => source,
