@@ -523,9 +523,10 @@ pub struct OutputCfg {
     #[serde(default)]
     pub resume: bool,
     /// `y4m420:` sinks: relight the 4:2:0 detail form (luma + 2×2 chroma means, converted once
-    /// per frame) fused with the 8-bit encode, instead of RGB then encode. Off by default: on
-    /// 2 cores it measured 0.7–1.1× the RGB path's frame rate (README, throughput).
-    #[serde(default)]
+    /// per frame) fused with the 8-bit encode, instead of RGB then encode. On by default since
+    /// the SIMD conversion and matrix: at 1080p on 2 cores it measured 1.2–1.4× the RGB path's
+    /// frame rate (README, throughput); `false` takes the RGB path (exact chroma detail).
+    #[serde(default = "yes")]
     pub detail_form: bool,
 }
 
@@ -534,6 +535,9 @@ fn default_sink() -> SinkSpec {
 }
 fn two() -> usize {
     2
+}
+fn yes() -> bool {
+    true
 }
 fn four() -> usize {
     4
@@ -549,7 +553,7 @@ impl Default for OutputCfg {
             tone_map: None,
             exposure: 0.0,
             resume: false,
-            detail_form: false,
+            detail_form: true,
         }
     }
 }

@@ -33,7 +33,7 @@ impl RelumeProcessor {
             return Err("no conditions".into());
         }
         if !self.detail_form {
-            return Err("[output] detail_form = false (the default)".into());
+            return Err("[output] detail_form = false".into());
         }
         if self.motion.is_some() {
             return Err("motion compensation ([motion]) warps the RGB photographs".into());
