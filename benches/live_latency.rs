@@ -2,7 +2,7 @@
 //! the sink, median and p99, at 256² and 1080p, on an idle machine and with both cores loaded by
 //! two busy threads. The replay is paced at the capture rate (`realtime`), labels stripped, tracking
 //! lock, block demux, live mode, Y4M sink. The recording (whole cycles) is replayed `repeat` times
-//! (`[source] repeat`, indices and timestamps continuing), so each case writes 100–200 frames and
+//! (`[source] repeat`, indices and timestamps continuing), so each case writes up to 200–240 frames and
 //! the p99 is a percentile, not the largest of a handful; the largest is printed beside it (it is
 //! the first step after the lock, which waits out the lock window). Run:
 //! `cargo bench --bench live_latency`.
@@ -62,12 +62,22 @@ fn main() {
     println!("live latency, source to written (block demux, tracking lock, 9+11 + tracking, Y4M, workers 2, queue 2)");
     println!(
         "{:>9} {:>6} {:>7} | {:>9} {:>9} {:>9} {:>9} {:>7} {:>12} | {:>9} {:>6}",
-        "size", "fps", "load", "median ms", "p99 ms", "max ms", "bound ms", "holds", "p99 frames", "written", "drops"
+        "size",
+        "fps",
+        "load",
+        "median ms",
+        "p99 ms",
+        "max ms",
+        "bound ms",
+        "holds",
+        "p99 frames",
+        "written",
+        "drops"
     );
-    // Cycles recorded and passes replayed: 200 steps at 256², 120 at 1080p (12 s of capture).
+    // Cycles recorded and passes replayed: 200 steps at 256², 240 at 1080p (24 s of capture).
     for (w, h, fps, cycles, repeat) in [
         (256usize, 256usize, 420.0, 40u64, 5u64),
-        (1920, 1080, 210.0, 6, 20),
+        (1920, 1080, 210.0, 6, 40),
     ] {
         let rec = record(dir.path(), w, h, fps, cycles);
         for loaded in [false, true] {

@@ -46,7 +46,11 @@ fn repeated_replay_continues_indices_and_timestamps_across_passes() {
     }
 }
 
-fn run(dir: &std::path::Path, repeat: &str, mode: &str) -> anyhow::Result<relume::process::RunOutcome> {
+fn run(
+    dir: &std::path::Path,
+    repeat: &str,
+    mode: &str,
+) -> anyhow::Result<relume::process::RunOutcome> {
     let rec = dir.join("rec");
     if !rec.exists() {
         write_cycling(&rec, (16, 8), conditions(), 3).unwrap();
