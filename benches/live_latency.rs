@@ -141,6 +141,18 @@ fn main() {
                 s.output_frames,
                 s.dropped_frames
             );
+            let stages: Vec<String> = m
+                .stages
+                .iter()
+                .map(|st| format!("{} {:.1}/{:.1} ms", st.name, st.mean_ms, st.max_ms))
+                .collect();
+            println!(
+                "{:>26} stages, mean/max: {}; frame drops {:?}; step skips {:?}",
+                "",
+                stages.join(", "),
+                s.frame_drops,
+                s.step_skips
+            );
         }
     }
 }

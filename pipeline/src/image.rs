@@ -27,6 +27,13 @@ pub trait Sample:
     fn to_f32(self) -> f32;
     /// Converts from `f32` (rounding to nearest for `f16`).
     fn from_f32(v: f32) -> Self;
+    /// Converts `src` into `dst` (equal lengths), the same values as [`Sample::to_f32`]
+    /// (F16C-vectorised for `f16` where the CPU has it).
+    fn slice_to_f32(src: &[Self], dst: &mut [f32]) {
+        for (d, s) in dst.iter_mut().zip(src) {
+            *d = s.to_f32();
+        }
+    }
 }
 
 impl Sample for f32 {
@@ -48,6 +55,10 @@ impl Sample for f16 {
     #[inline]
     fn from_f32(v: f32) -> Self {
         f16::from_f32(v)
+    }
+    fn slice_to_f32(src: &[Self], dst: &mut [f32]) {
+        use half::slice::HalfFloatSliceExt;
+        src.convert_to_f32_slice(dst);
     }
 }
 
@@ -265,15 +276,45 @@ impl<T: Sample> Image<T> {
     /// Mean luminance (`0.2126 R + 0.7152 G + 0.0722 B`) over a grid of every `stride`-th pixel
     /// in x and y. Used by the demuxer's phase lock; `stride` 1 is exact.
     pub fn mean_luminance(&self, stride: usize) -> f32 {
-        let stride = stride.max(1);
-        let (mut sum, mut n) = (0.0f64, 0u64);
-        for y in (0..self.height).step_by(stride) {
-            for x in (0..self.width).step_by(stride) {
-                let [r, g, b] = self.get(x, y);
-                sum += (0.2126 * r + 0.7152 * g + 0.0722 * b) as f64;
-                n += 1;
-            }
+        // Each sampled row is converted whole (contiguous slice conversions, F16C for f16: the
+        // per-sample `get` took 2.4 ms a 1080p frame at stride 4, most of the demuxer's time
+        // per frame under the phase lock), into a per-thread scratch row so nothing is allocated
+        // per frame; the sum is the per-pixel arithmetic it replaced, so the value is identical.
+        thread_local! {
+            static ROW: std::cell::RefCell<Vec<f32>> = const { std::cell::RefCell::new(Vec::new()) };
         }
+        let stride = stride.max(1);
+        let (w, h) = (self.width, self.height);
+        let plane = w * h;
+        let d = self.data();
+        let (mut sum, mut n) = (0.0f64, 0u64);
+        ROW.with(|row| {
+            let row = &mut *row.borrow_mut();
+            row.resize(3 * w, 0.0);
+            for y in (0..h).step_by(stride) {
+                match self.layout {
+                    Layout::Planar => {
+                        for c in 0..3 {
+                            let at = c * plane + y * w;
+                            T::slice_to_f32(&d[at..at + w], &mut row[c * w..(c + 1) * w]);
+                        }
+                        for x in (0..w).step_by(stride) {
+                            let (r, g, b) = (row[x], row[w + x], row[2 * w + x]);
+                            sum += (0.2126 * r + 0.7152 * g + 0.0722 * b) as f64;
+                            n += 1;
+                        }
+                    }
+                    Layout::Interleaved => {
+                        T::slice_to_f32(&d[3 * w * y..3 * w * (y + 1)], row);
+                        for x in (0..w).step_by(stride) {
+                            let (r, g, b) = (row[3 * x], row[3 * x + 1], row[3 * x + 2]);
+                            sum += (0.2126 * r + 0.7152 * g + 0.0722 * b) as f64;
+                            n += 1;
+                        }
+                    }
+                }
+            }
+        });
         if n == 0 {
             0.0
         } else {
@@ -472,6 +513,46 @@ impl<T: Sample> BufferPool<T> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The row-converting mean luminance equals the per-sample definition it replaced (bit for
+    /// bit: same conversions, same arithmetic, same order) for both layouts and sample types,
+    /// odd sizes and strides that do and do not divide them.
+    #[test]
+    fn mean_luminance_equals_the_per_sample_definition() {
+        fn reference<T: Sample>(img: &Image<T>, stride: usize) -> f32 {
+            let (mut sum, mut n) = (0.0f64, 0u64);
+            for y in (0..img.height()).step_by(stride.max(1)) {
+                for x in (0..img.width()).step_by(stride.max(1)) {
+                    let [r, g, b] = img.get(x, y);
+                    sum += (0.2126 * r + 0.7152 * g + 0.0722 * b) as f64;
+                    n += 1;
+                }
+            }
+            (sum / n as f64) as f32
+        }
+        fn check<T: Sample>(layout: Layout) {
+            for (w, h) in [(1, 1), (7, 5), (33, 17), (64, 48)] {
+                let mut img: Image<T> = Image::new(w, h, layout);
+                for y in 0..h {
+                    for x in 0..w {
+                        let v = ((x * 31 + y * 17) % 97) as f32 / 13.0;
+                        img.set(x, y, [v, 0.5 * v + 0.25, 3.0 - 0.1 * v]);
+                    }
+                }
+                for stride in [0, 1, 2, 3, 4, 5, 8] {
+                    assert_eq!(
+                        img.mean_luminance(stride).to_bits(),
+                        reference(&img, stride).to_bits(),
+                        "{w}x{h} {layout:?} stride {stride}"
+                    );
+                }
+            }
+        }
+        check::<f32>(Layout::Planar);
+        check::<f32>(Layout::Interleaved);
+        check::<f16>(Layout::Planar);
+        check::<f16>(Layout::Interleaved);
+    }
 
     #[test]
     fn layouts_agree_on_pixels() {

@@ -567,3 +567,47 @@ fn mismatched_source_and_demux_are_config_errors() {
         "{e}"
     );
 }
+
+/// Regression (live latency at 1080p, issue 15): when every step in flight is past the work
+/// queue (here: waiting on a slow sink), a live dispatcher drops the *new* step instead of
+/// waiting for a token. Waiting stopped it draining the frame queue for a whole sink write, so
+/// the camera's next frames overflowed it and broke the cycles after that too.
+///
+/// The bound: the sink takes 10 frame periods a write and the frame queue holds 1, so a
+/// dispatcher that waits for the sink loses at least 9 of every 10 frames that arrive while it
+/// waits (about half the stream here, once two steps are in the sink stage). One that never waits
+/// loses a frame only if its thread is not scheduled for a whole frame period (10 ms); the test
+/// allows a tenth of the frames for that.
+#[test]
+fn live_dispatch_drops_the_new_step_instead_of_blocking_frame_intake() {
+    let n = 2;
+    let collect = CollectSink::new(false);
+    let mut inner = source(n, None, 80, 0, true);
+    let paced = FnSource::new(info(n, None, 100.0, true), move || {
+        std::thread::sleep(Duration::from_millis(10));
+        inner.next_frame()
+    });
+    let s = run(
+        Box::new(paced),
+        DemuxConfig::new(n, None, 100.0),
+        processor(no_delay),
+        Box::new(slow(collect.clone(), 100)),
+        RunConfig {
+            mode: RunMode::Live,
+            workers: 1,
+            queue_capacity: 1,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    ok(&s);
+    assert!(s.step_skips.live_dropped > 0, "new steps dropped: {s:#?}");
+    assert!(
+        s.frame_drops.live_queue * 10 <= s.input_frames,
+        "frame intake blocked: {} of {} frames lost at the frame queue\n{s:#?}",
+        s.frame_drops.live_queue,
+        s.input_frames
+    );
+    let steps = steps_of(&collect);
+    assert!(steps.windows(2).all(|w| w[0] < w[1]), "still in step order");
+}

@@ -34,6 +34,11 @@ struct Dispatcher<'a> {
     results: Sender<Msg>,
     times: EntryTimes,
     tally: DispatchTally,
+    /// Live: skip notices the results queue had no room for, oldest first. A live dispatcher
+    /// never waits on the sink stage (a blocked send stopped it draining the frame queue for a
+    /// whole sink write); they go out as room appears, before anything new, and all of them
+    /// before the stage ends. The reorder buffer takes notices in any order.
+    pending: std::collections::VecDeque<Msg>,
 }
 
 /// Runs the dispatch stage until the frame queue closes; `work` closes when this returns.
@@ -50,9 +55,11 @@ pub(super) fn dispatch_stage(
         results,
         times: EntryTimes::new(sh.period),
         tally: DispatchTally::default(),
+        pending: std::collections::VecDeque::new(),
     };
     let mut events = Vec::new();
     for a in sh.frames_rx.iter() {
+        d.flush_pending();
         if sh.stopped() {
             d.tally.at_stop += 1;
             continue; // drain, so the source never blocks
@@ -65,6 +72,10 @@ pub(super) fn dispatch_stage(
     }
     demuxer.finish(&mut events);
     d.forward(&mut events);
+    // The last notices wait for room: the sink stage is still draining.
+    while let Some(msg) = d.pending.pop_front() {
+        d.send_notice(msg);
+    }
     d.tally.demux = *demuxer.stats();
     d.tally
 }
@@ -89,18 +100,58 @@ impl Dispatcher<'_> {
         }
     }
 
-    /// A skip notice for the sink stage (holds no token).
+    /// A skip notice for the sink stage (holds no token). Live, it never waits: a full results
+    /// queue keeps it in `pending`.
     fn notify(&mut self, step: u64, fresh: u32, kind: SkipKind) {
         let msg = Msg {
             step,
             outcome: Outcome::Skip { fresh, kind },
             token: false,
         };
-        if self.results.send(msg).is_err() {
+        if !self.sh.live {
+            self.send_notice(msg);
+            return;
+        }
+        self.flush_pending();
+        if self.pending.is_empty() {
+            match self.results.try_send(msg) {
+                Ok(()) => self.sh.metrics.result_queue.observe(self.results.len()),
+                Err(crossbeam_channel::TrySendError::Full(msg)) => self.pending.push_back(msg),
+                Err(crossbeam_channel::TrySendError::Disconnected(msg)) => self.lost(&msg),
+            }
+        } else {
+            self.pending.push_back(msg);
+        }
+    }
+
+    /// Sends the pending notices the results queue has room for, oldest first (live).
+    fn flush_pending(&mut self) {
+        while let Some(msg) = self.pending.pop_front() {
+            match self.results.try_send(msg) {
+                Ok(()) => self.sh.metrics.result_queue.observe(self.results.len()),
+                Err(crossbeam_channel::TrySendError::Full(msg)) => {
+                    self.pending.push_front(msg);
+                    return;
+                }
+                Err(crossbeam_channel::TrySendError::Disconnected(msg)) => self.lost(&msg),
+            }
+        }
+    }
+
+    /// A blocking send of a notice (offline, and live at the end of the stream).
+    fn send_notice(&mut self, msg: Msg) {
+        if let Err(e) = self.results.send(msg) {
+            self.lost(&e.0);
+        }
+        self.sh.metrics.result_queue.observe(self.results.len());
+    }
+
+    /// A notice the sink stage was gone for: counted as lost.
+    fn lost(&mut self, msg: &Msg) {
+        if let Outcome::Skip { fresh, .. } = msg.outcome {
             self.tally.lost_steps += 1;
             self.tally.lost_fresh += u64::from(fresh);
         }
-        self.sh.metrics.result_queue.observe(self.results.len());
     }
 
     fn live_drop(&mut self, old: Job, why: &str) {
@@ -111,27 +162,40 @@ impl Dispatcher<'_> {
         self.notify(old.set.step, old.set.fresh, SkipKind::LiveDrop);
     }
 
-    /// Takes a dispatch token: blocks while `window` steps are in flight. Live: rather than wait,
-    /// drops the oldest queued step and takes over its token (waits only if every step in flight
-    /// is past the work queue).
-    fn take_token(&mut self) {
+    /// Takes a dispatch token: blocks while `window` steps are in flight (offline). Live: rather
+    /// than wait, drops the oldest queued step and takes over its token; when every step in
+    /// flight is past the work queue (in a worker, the reorder buffer or the sink) there is none
+    /// to take over, and the new step is the one dropped (`false`). A live dispatcher that waited
+    /// there stopped draining the frame queue for up to a relight, so a camera's next frames
+    /// overflowed it and broke the following cycles too: at 1080p with both cores loaded, 6 of 240
+    /// steps were written (README, live latency).
+    fn take_token(&mut self) -> bool {
         let sh = self.sh;
         if sh.tokens_rx.try_recv().is_ok() {
-            return;
+            return true;
         }
         if sh.live {
             if let Ok(old) = sh.work_rx.try_recv() {
                 self.live_drop(old, "falling behind");
-                return;
+                return true;
             }
+            return false;
         }
         // `Shared` holds a token sender, so this cannot disconnect.
         let _ = sh.tokens_rx.recv();
+        true
     }
 
     fn dispatch(&mut self, set: BasisSet) {
         let entered = self.times.step_entered(&set, Instant::now());
-        self.take_token();
+        if !self.take_token() {
+            warn!(
+                step = set.step,
+                "live: every step in flight is past the work queue, new step dropped"
+            );
+            self.notify(set.step, set.fresh, SkipKind::LiveDrop);
+            return;
+        }
         let sh = self.sh;
         let mut dropped = Vec::new();
         let job = Job { set, entered };
