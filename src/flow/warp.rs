@@ -237,9 +237,10 @@ fn warp_row<T: Texel>(
 
 #[cfg(target_arch = "x86_64")]
 mod avx {
-    //! The AVX2 row: 8 pixels at a time. Where the eight stencils share a row and lie within
-    //! a 16-sample window (a smooth flow), the taps are permuted out of two window loads per
-    //! channel and row; elsewhere they are gathered (f16: one 32-bit gather fetches a tap and
+    //! The AVX2 row: 8 pixels at a time. Where the eight stencils' top rows are one row or
+    //! two neighbours and their columns lie within a 16-sample window (a smooth flow), the taps
+    //! are permuted out of two window loads per channel and window row (two rows, or three);
+    //! elsewhere they are gathered (f16: one 32-bit gather fetches a tap and
     //! its right neighbour). FMA blends; the unwarped pixel is blended in where the sample
     //! falls outside.
     use super::{Row, WarpCounts};
@@ -257,30 +258,86 @@ mod avx {
         inside: __m256,
     }
 
-    /// Where the eight taps of a row fall in one 16-sample window: `Some((column, o, o + 1))`
-    /// when the stencils share their row and their columns lie within 8 of the first lane's
-    /// (smooth flow; the window must end inside the row), else `None` (gather instead).
+    /// Where eight stencils' taps fall: a 16-column window starting at column `x0` (lane
+    /// offsets `oa`, and `ob = oa + 1` for the right taps) over the rows from `y0`. `up` is
+    /// `None` when every stencil's top row is `y0` (two window rows), else the lanes whose top
+    /// row is `y0 + 1` (three window rows): a nearly horizontal flow's vertical displacement
+    /// hovers around an integer, and its stencils' rows flip between two neighbours within a
+    /// block, which sent every such block to the gathers.
+    struct Window {
+        x0: usize,
+        y0: usize,
+        oa: __m256i,
+        ob: __m256i,
+        up: Option<__m256>,
+    }
+
+    /// The smallest and largest of eight lanes.
     #[target_feature(enable = "avx2,fma,f16c")]
     #[inline]
-    unsafe fn window(b: &Block, w: usize) -> Option<(usize, usize, __m256i, __m256i)> {
-        let y0 = _mm256_cvtsi256_si32(b.iy);
+    unsafe fn min_max(v: __m256i) -> (i32, i32) {
+        let swap = _mm256_permute2x128_si256::<1>(v, v);
+        let (mut lo, mut hi) = (_mm256_min_epi32(v, swap), _mm256_max_epi32(v, swap));
+        lo = _mm256_min_epi32(lo, _mm256_shuffle_epi32::<0b01_00_11_10>(lo));
+        hi = _mm256_max_epi32(hi, _mm256_shuffle_epi32::<0b01_00_11_10>(hi));
+        lo = _mm256_min_epi32(lo, _mm256_shuffle_epi32::<0b10_11_00_01>(lo));
+        hi = _mm256_max_epi32(hi, _mm256_shuffle_epi32::<0b10_11_00_01>(hi));
+        (_mm256_cvtsi256_si32(lo), _mm256_cvtsi256_si32(hi))
+    }
+
+    /// The [`Window`] of a block when its stencils' top rows span at most two adjacent rows and
+    /// their columns lie within 8 of the first lane's (smooth flow; the window must end inside
+    /// the row), else `None` (gather instead).
+    #[target_feature(enable = "avx2,fma,f16c")]
+    #[inline]
+    unsafe fn window(b: &Block, w: usize) -> Option<Window> {
+        let (ylo, yhi) = min_max(b.iy);
         let x0 = _mm256_cvtsi256_si32(b.ix);
-        let same_row = _mm256_cmpeq_epi32(b.iy, _mm256_set1_epi32(y0));
         let o = _mm256_sub_epi32(b.ix, _mm256_set1_epi32(x0));
         let bad = _mm256_or_si256(
             _mm256_cmpgt_epi32(_mm256_setzero_si256(), o),
             _mm256_cmpgt_epi32(o, _mm256_set1_epi32(8)),
         );
-        let ok = _mm256_andnot_si256(bad, same_row);
-        if _mm256_movemask_epi8(ok) != -1 || x0 as usize + 16 > w {
+        if yhi - ylo > 1 || _mm256_movemask_epi8(bad) != 0 || x0 as usize + 16 > w {
             return None;
         }
-        Some((
-            x0 as usize,
-            y0 as usize,
-            o,
-            _mm256_add_epi32(o, _mm256_set1_epi32(1)),
-        ))
+        // Lanes with top row `ylo + 1` exist only below the last row pair (taps are clamped to
+        // `h − 2`), so the third window row `ylo + 2` is inside the image.
+        let up = (yhi > ylo)
+            .then(|| _mm256_castsi256_ps(_mm256_cmpgt_epi32(b.iy, _mm256_set1_epi32(ylo))));
+        Some(Window {
+            x0: x0 as usize,
+            y0: ylo as usize,
+            oa: o,
+            ob: _mm256_add_epi32(o, _mm256_set1_epi32(1)),
+            up,
+        })
+    }
+
+    /// The bilinear blend from window rows: `rows(k)` gives the left and right taps of window
+    /// row `y0 + k`.
+    #[target_feature(enable = "avx2,fma,f16c")]
+    #[inline]
+    unsafe fn from_window(
+        wd: &Window,
+        b: &Block,
+        rows: impl Fn(usize) -> (__m256, __m256),
+    ) -> __m256 {
+        let ((a0, b0), (a1, b1)) = (rows(wd.y0), rows(wd.y0 + 1));
+        match wd.up {
+            None => bilinear(a0, b0, a1, b1, b.fx, b.fy),
+            Some(up) => {
+                let (a2, b2) = rows(wd.y0 + 2);
+                bilinear(
+                    _mm256_blendv_ps(a0, a1, up),
+                    _mm256_blendv_ps(b0, b1, up),
+                    _mm256_blendv_ps(a1, a2, up),
+                    _mm256_blendv_ps(b1, b2, up),
+                    b.fx,
+                    b.fy,
+                )
+            }
+        }
     }
 
     /// Lanes `o` of the 16-sample window `w0 | w1` (`o` in 0..16).
@@ -393,17 +450,15 @@ mod avx {
             let idx1 = _mm256_add_epi32(b.idx, wv);
             for (c, o) in out.iter_mut().enumerate() {
                 let base = r.src.as_ptr().add(c * plane).cast::<u16>();
-                let v = if let Some((x0, y0, oa, ob)) = win {
-                    let row = |yy: usize| {
-                        let p = _mm256_loadu_si256(base.add(yy * r.w + x0).cast::<__m256i>());
+                let v = if let Some(wd) = &win {
+                    from_window(wd, &b, |yy| {
+                        let p = _mm256_loadu_si256(base.add(yy * r.w + wd.x0).cast::<__m256i>());
                         let (w0, w1) = (
                             _mm256_cvtph_ps(_mm256_castsi256_si128(p)),
                             _mm256_cvtph_ps(_mm256_extracti128_si256::<1>(p)),
                         );
-                        (pick(w0, w1, oa), pick(w0, w1, ob))
-                    };
-                    let ((a, bb), (cc, d)) = (row(y0), row(y0 + 1));
-                    bilinear(a, bb, cc, d, b.fx, b.fy)
+                        (pick(w0, w1, wd.oa), pick(w0, w1, wd.ob))
+                    })
                 } else {
                     let (a, bb) = split_f16(_mm256_i32gather_epi32::<2>(base.cast(), b.idx));
                     let (cc, d) = split_f16(_mm256_i32gather_epi32::<2>(base.cast(), idx1));
@@ -440,14 +495,12 @@ mod avx {
             let idx1 = _mm256_add_epi32(b.idx, wv);
             for (c, o) in out.iter_mut().enumerate() {
                 let base = r.src.as_ptr().add(c * plane);
-                let v = if let Some((x0, y0, oa, ob)) = win {
-                    let row = |yy: usize| {
-                        let p = base.add(yy * r.w + x0);
+                let v = if let Some(wd) = &win {
+                    from_window(wd, &b, |yy| {
+                        let p = base.add(yy * r.w + wd.x0);
                         let (w0, w1) = (_mm256_loadu_ps(p), _mm256_loadu_ps(p.add(8)));
-                        (pick(w0, w1, oa), pick(w0, w1, ob))
-                    };
-                    let ((a, bb), (cc, d)) = (row(y0), row(y0 + 1));
-                    bilinear(a, bb, cc, d, b.fx, b.fy)
+                        (pick(w0, w1, wd.oa), pick(w0, w1, wd.ob))
+                    })
                 } else {
                     let a = _mm256_i32gather_ps::<4>(base, b.idx);
                     let bb = _mm256_i32gather_ps::<4>(base, _mm256_add_epi32(b.idx, one));
@@ -567,12 +620,22 @@ mod tests {
             *u = 2.3 + 0.05 * i as f32;
             *v = -1.1 + 0.02 * i as f32;
         }
+        // A nearly horizontal flow: the vertical displacement hovers around 0 (and, at tau 2,
+        // around ±0.01), so blocks' stencil rows flip between two neighbours: the three-row
+        // window path.
+        let mut level = FlowGrid::zero(w, h, 7, 5);
+        for (i, (u, v)) in level.u.data.iter_mut().zip(&mut level.v.data).enumerate() {
+            *u = 1.7 + 0.04 * i as f32;
+            *v = 0.004 * ((i as f32) * 1.3).sin();
+        }
         for (g, tau) in [
             (&g, 1.0f32),
             (&g, -0.6),
             (&g, 2.5),
             (&smooth, 1.0),
             (&smooth, -0.7),
+            (&level, 1.0),
+            (&level, -2.0),
         ] {
             let (mut a, mut b) = (vec![0.0f32; src.len()], vec![0.0f32; src.len()]);
             let na = warp_planar_with(&src, g, tau, &mut a, true).unwrap();
