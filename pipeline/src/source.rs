@@ -178,7 +178,8 @@ impl Source for ReplaySource {
         let (mut meta, frame) = self.rec.read_frame(self.pos, self.form, &self.pool)?;
         self.pos += 1;
         let (di, dt) = self.pass_offset(self.pass);
-        meta.index += di;
+        // Saturating: a manifest's indices near u64::MAX must not wrap (or panic) on a repeat.
+        meta.index = meta.index.saturating_add(di);
         meta.timestamp += dt;
         if self.realtime {
             let (t0, ts0) = *self.start.get_or_insert((Instant::now(), meta.timestamp));

@@ -1,7 +1,9 @@
 //! The dispatch stage: feeds frames to the demuxer and hands each step it makes on — a basis set
 //! to the workers (under a dispatch token), or a skip notice straight to the sink stage (demuxer
 //! skips, steps already written, steps made after a stop). Live, a full work queue loses its
-//! oldest step, which becomes a skip notice too, so every step number reaches the sink stage once.
+//! oldest step, which becomes a skip notice too, so every step number reaches the sink stage once;
+//! and a live dispatcher never waits on the stages after it (no token: the new step is dropped; a
+//! full results queue: the notice waits in a local queue), so it keeps draining the frame queue.
 //!
 //! Frames arriving after a stop are counted (`at_stop`) and discarded, so the source never blocks.
 //! The demuxer's counters are returned with the stage's own tally once the demuxer has finished,
@@ -11,9 +13,12 @@ use super::entry_times::EntryTimes;
 use super::queue::{send_or_drop_oldest, Disconnected};
 use super::shared::{Job, Msg, Outcome, Shared, SkipKind};
 use crate::demux::{BasisSet, DemuxEvent, DemuxStats, Demuxer};
-use crossbeam_channel::Sender;
+use crossbeam_channel::{RecvTimeoutError, Sender};
 use std::sync::Arc;
-use std::time::Instant;
+use std::time::{Duration, Instant};
+
+/// How often a live dispatcher with skip notices pending retries them while no frame arrives.
+const PENDING_RETRY: Duration = Duration::from_millis(2);
 use tracing::{info_span, warn};
 
 /// What the dispatch stage did.
@@ -58,7 +63,24 @@ pub(super) fn dispatch_stage(
         pending: std::collections::VecDeque::new(),
     };
     let mut events = Vec::new();
-    for a in sh.frames_rx.iter() {
+    loop {
+        // With notices pending, wake up every few ms to send them even when no frame comes (a
+        // stalled camera), so the reorder buffer is not left waiting for a skipped step.
+        let a = if d.pending.is_empty() {
+            match sh.frames_rx.recv() {
+                Ok(a) => a,
+                Err(_) => break,
+            }
+        } else {
+            match sh.frames_rx.recv_timeout(PENDING_RETRY) {
+                Ok(a) => a,
+                Err(RecvTimeoutError::Timeout) => {
+                    d.flush_pending();
+                    continue;
+                }
+                Err(RecvTimeoutError::Disconnected) => break,
+            }
+        };
         d.flush_pending();
         if sh.stopped() {
             d.tally.at_stop += 1;
