@@ -286,7 +286,7 @@ mod avx {
         rows: [&[f16]; 3],
         w: usize,
         y: &mut [f16],
-        low: [&mut [f16]; 3],
+        mut low: [&mut [f16]; 3],
     ) -> usize {
         let cw = w / 2;
         assert!(rows.iter().all(|r| r.len() >= 2 * w) && y.len() >= 2 * w);
@@ -328,7 +328,7 @@ mod avx {
                     st(y.as_mut_ptr().add(row * w + x + 8 * half), l);
                 }
             }
-            for (c, dst) in low.iter().enumerate() {
+            for (c, dst) in low.iter_mut().enumerate() {
                 // Column sums (t + b), then pair sums: hadd works within 128-bit lanes, so the
                 // 64-bit quarters come out as (h0 0-3, h1 0-3, h0 4-7, h1 4-7) and one permute
                 // restores the order.
@@ -338,10 +338,7 @@ mod avx {
                     _mm256_castps_pd(_mm256_hadd_ps(s0, s1)),
                     0xD8,
                 ));
-                st(
-                    dst.as_ptr().add(8 * gi).cast_mut(),
-                    _mm256_mul_ps(quarter, hs),
-                );
+                st(dst.as_mut_ptr().add(8 * gi), _mm256_mul_ps(quarter, hs));
             }
         }
         16 * groups
