@@ -258,7 +258,7 @@ impl RotatingEm {
     /// [`resample`](Self::resample) for a yaw: each supersample is a linear interpolation along its
     /// fine-map row with one fraction for the whole map (the general path's bilinear lookup with
     /// `fy = 0`), so no trigonometry per sample. Equal to the general path to a few f32 ulps
-    /// (tested); about 10× faster.
+    /// (tested).
     fn resample_yaw(&self, basis: &Basis, shift: f64) -> EnvMap {
         let (w, h) = (basis.width, basis.height);
         let ss = RESAMPLE_SS;
@@ -266,7 +266,6 @@ impl RotatingEm {
         let whole = shift.floor();
         let fx = (shift - whole) as f32;
         let off = whole as usize % wf;
-        // Row weights: sin(theta) of each supersample row, as in the general path.
         let mut data = Vec::with_capacity(w * h);
         let mut row_vals = vec![[0.0f32; 3]; wf];
         let mut acc_row = vec![[0.0f64; 3]; w];
@@ -276,6 +275,7 @@ impl RotatingEm {
             for sr in 0..ss {
                 let theta =
                     std::f64::consts::PI * (r as f64 + (sr as f64 + 0.5) / ss as f64) / h as f64;
+                // Row weight: sin(theta) of the supersample row, as in the general path.
                 let wt = theta.sin();
                 let fr = r * ss + sr;
                 for (j, v) in row_vals.iter_mut().enumerate() {
