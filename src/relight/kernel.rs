@@ -5,9 +5,10 @@
 //! Why it is shaped this way (issue 15): the old kernel added one photograph at a time into an
 //! output chunk, so each output sample was loaded and stored N times (from L1/L2) and each input
 //! was read in short runs, one stream after another. This one keeps a block of 48 output lanes in
-//! six AVX registers while it walks all N inputs, so the only memory traffic is one pass over each
-//! input and one store of the output, and the N input streams advance together (the hardware
-//! prefetchers see N steady streams, helped by one software prefetch per cache line).
+//! six AVX registers while it walks a group of at most 6 inputs, and adds the groups one after
+//! another into an L1-resident chunk of 3072 output samples: each input is read once, in 6–12 KB
+//! runs, with few streams in flight, which is what the hardware prefetchers follow (a single pass
+//! over all 20 inputs per block measured 0.52–0.72 of the triad for f32; see `avx`).
 //!
 //! The AVX2/FMA/F16C path is chosen at run time; the portable path (plain Rust the compiler
 //! vectorises for the baseline target) is the reference the tests compare it with.
@@ -179,9 +180,6 @@ mod avx {
     use half::f16;
     use std::arch::x86_64::*;
 
-    /// Bytes ahead of the current block that the software prefetch asks for.
-    const PREFETCH_BYTES: usize = 1024;
-
     pub fn available() -> bool {
         static OK: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
         *OK.get_or_init(|| {
@@ -191,7 +189,28 @@ mod avx {
         })
     }
 
-    /// One register block: six accumulators over all inputs. `$load(ptr)` loads 8 lanes as f32.
+    /// Output samples per chunk: each input is read in runs of `CHUNK` samples (6–12 KB), and
+    /// the chunk's f32 output (12 KB) stays in L1 while the input groups are added into it.
+    const CHUNK: usize = BLOCK * 64;
+    /// Most inputs read at once (one group).
+    const GROUP_MAX: usize = 6;
+
+    /// The inputs split into balanced groups of at most [`GROUP_MAX`] (20 → 4 × 5).
+    fn group_len(inputs: usize) -> usize {
+        inputs.div_ceil(inputs.div_ceil(GROUP_MAX).max(1)).max(1)
+    }
+
+    /// The span in chunks of [`CHUNK`] output samples. Within a chunk, each group of at most
+    /// [`GROUP_MAX`] inputs is added in register blocks of 48 lanes (six accumulators): the first
+    /// group starts from the bias, the others from the partial sums stored in the chunk (in L1).
+    /// The sums are the same FMAs in the same order as one pass over all inputs, so the result
+    /// does not depend on the grouping.
+    ///
+    /// Why (issue 15, measured at 1080p, N = 20): one pass over all 20 inputs per block keeps
+    /// 20 streams in flight and advances each by 3 cache lines between visits; the hardware
+    /// prefetchers lose them, and the f32 kernel ran at 0.52–0.72 of the triad on one thread
+    /// with or without software prefetch. A few streams at a time, each read for 6–12 KB, is how
+    /// a BLAS `gemv` reads its matrix: 1.07–1.24 of the triad on one thread in the same runs.
     macro_rules! span_avx {
         ($name:ident, $t:ty, $load:ident) => {
             /// # Safety
@@ -209,35 +228,60 @@ mod avx {
                 let b0 = _mm256_loadu_ps(bias.as_ptr());
                 let b1 = _mm256_loadu_ps(bias.as_ptr().add(8));
                 let b2 = _mm256_loadu_ps(bias.as_ptr().add(16));
-                let lines = (BLOCK * std::mem::size_of::<$t>()).div_ceil(64);
-                let ahead = PREFETCH_BYTES / std::mem::size_of::<$t>();
-                let mut i = 0;
-                while i + BLOCK <= n {
-                    let (mut a0, mut a1, mut a2, mut a3, mut a4, mut a5) = (b0, b1, b2, b0, b1, b2);
-                    for (x, p) in xs.iter().zip(pats) {
-                        let xp = x.as_ptr().add(start + i);
-                        let pf = xp.wrapping_add(ahead).cast::<i8>();
-                        for l in 0..lines {
-                            _mm_prefetch(pf.wrapping_add(64 * l), _MM_HINT_T0);
+                let full = n / BLOCK * BLOCK;
+                let g = group_len(xs.len());
+                let mut c0 = 0;
+                while c0 < full {
+                    let c1 = (c0 + CHUNK).min(full);
+                    if xs.is_empty() {
+                        let mut i = c0;
+                        while i < c1 {
+                            for (j, b) in [b0, b1, b2, b0, b1, b2].into_iter().enumerate() {
+                                _mm256_storeu_ps(op.add(i + 8 * j), b);
+                            }
+                            i += BLOCK;
                         }
-                        let p0 = _mm256_loadu_ps(p.as_ptr());
-                        let p1 = _mm256_loadu_ps(p.as_ptr().add(8));
-                        let p2 = _mm256_loadu_ps(p.as_ptr().add(16));
-                        a0 = _mm256_fmadd_ps(p0, $load(xp), a0);
-                        a1 = _mm256_fmadd_ps(p1, $load(xp.add(8)), a1);
-                        a2 = _mm256_fmadd_ps(p2, $load(xp.add(16)), a2);
-                        a3 = _mm256_fmadd_ps(p0, $load(xp.add(24)), a3);
-                        a4 = _mm256_fmadd_ps(p1, $load(xp.add(32)), a4);
-                        a5 = _mm256_fmadd_ps(p2, $load(xp.add(40)), a5);
                     }
-                    _mm256_storeu_ps(op.add(i), a0);
-                    _mm256_storeu_ps(op.add(i + 8), a1);
-                    _mm256_storeu_ps(op.add(i + 16), a2);
-                    _mm256_storeu_ps(op.add(i + 24), a3);
-                    _mm256_storeu_ps(op.add(i + 32), a4);
-                    _mm256_storeu_ps(op.add(i + 40), a5);
-                    i += BLOCK;
+                    for (gi, (xg, pg)) in xs.chunks(g).zip(pats.chunks(g)).enumerate() {
+                        let mut i = c0;
+                        while i < c1 {
+                            let o = op.add(i);
+                            let (mut a0, mut a1, mut a2, mut a3, mut a4, mut a5) = if gi == 0 {
+                                (b0, b1, b2, b0, b1, b2)
+                            } else {
+                                (
+                                    _mm256_loadu_ps(o),
+                                    _mm256_loadu_ps(o.add(8)),
+                                    _mm256_loadu_ps(o.add(16)),
+                                    _mm256_loadu_ps(o.add(24)),
+                                    _mm256_loadu_ps(o.add(32)),
+                                    _mm256_loadu_ps(o.add(40)),
+                                )
+                            };
+                            for (x, p) in xg.iter().zip(pg) {
+                                let xp = x.as_ptr().add(start + i);
+                                let p0 = _mm256_loadu_ps(p.as_ptr());
+                                let p1 = _mm256_loadu_ps(p.as_ptr().add(8));
+                                let p2 = _mm256_loadu_ps(p.as_ptr().add(16));
+                                a0 = _mm256_fmadd_ps(p0, $load(xp), a0);
+                                a1 = _mm256_fmadd_ps(p1, $load(xp.add(8)), a1);
+                                a2 = _mm256_fmadd_ps(p2, $load(xp.add(16)), a2);
+                                a3 = _mm256_fmadd_ps(p0, $load(xp.add(24)), a3);
+                                a4 = _mm256_fmadd_ps(p1, $load(xp.add(32)), a4);
+                                a5 = _mm256_fmadd_ps(p2, $load(xp.add(40)), a5);
+                            }
+                            _mm256_storeu_ps(o, a0);
+                            _mm256_storeu_ps(o.add(8), a1);
+                            _mm256_storeu_ps(o.add(16), a2);
+                            _mm256_storeu_ps(o.add(24), a3);
+                            _mm256_storeu_ps(o.add(32), a4);
+                            _mm256_storeu_ps(o.add(40), a5);
+                            i += BLOCK;
+                        }
+                    }
+                    c0 = c1;
                 }
+                let mut i = full;
                 while i < n {
                     let k = i % PATTERN;
                     let mut a = bias[k];
@@ -274,9 +318,22 @@ mod tests {
     use super::*;
 
     fn check<T: Sample>(make: impl Fn(usize) -> T) {
-        // Lengths around the block and span edges, so every tail path runs.
-        for len in [1, 47, 48, 49, 24 * 7 + 5, SPAN - 1, SPAN + 49, 2 * SPAN + 3] {
-            let n = 7;
+        // Lengths around the block, chunk and span edges, so every tail path runs; input counts
+        // of one group (7 with one zero pattern skipped), several groups, and uneven groups.
+        for (len, n) in [
+            1,
+            47,
+            48,
+            49,
+            24 * 7 + 5,
+            3072 + 48,
+            SPAN - 1,
+            SPAN + 49,
+            2 * SPAN + 3,
+        ]
+        .into_iter()
+        .flat_map(|len| [(len, 7), (len, 20), (len, 13)])
+        {
             let data: Vec<Vec<T>> = (0..n)
                 .map(|k| (0..len).map(|i| make(i * 31 + k * 7)).collect())
                 .collect();
@@ -302,6 +359,46 @@ mod tests {
                 assert!(
                     (p - q).abs() <= 16.0 * f32::EPSILON * scale.max(1e-30),
                     "len {len} lane {j}: simd {p} vs portable {q}"
+                );
+            }
+        }
+    }
+
+    /// The grouped SIMD sum is the FMA chain `bias, then + p_k·x_k for k = 0, 1, …` in input
+    /// order, bit for bit, whatever the grouping (20 inputs are 4 groups of 5; 0 inputs leave
+    /// the bias).
+    #[test]
+    fn grouped_simd_sum_is_the_in_order_fma_chain_bit_for_bit() {
+        if !simd_available() {
+            eprintln!("no AVX2/FMA/F16C here: the portable path is the only path");
+            return;
+        }
+        for n in [0usize, 1, 5, 6, 7, 20, 23] {
+            let len = SPAN + 3072 + 97;
+            let data: Vec<Vec<f32>> = (0..n)
+                .map(|k| {
+                    (0..len)
+                        .map(|i| ((i * 37 + k * 11) % 997) as f32 / 31.0 - 9.0)
+                        .collect()
+                })
+                .collect();
+            let xs: Vec<&[f32]> = data.iter().map(Vec::as_slice).collect();
+            let pats: Vec<Pattern> = (0..n)
+                .map(|k| {
+                    rgb_pattern([0.3 + k as f32, -1.0 / (k + 2) as f32, 0.01 * k as f32 + 0.5])
+                })
+                .collect();
+            let bias = rgb_pattern([0.125, -3.0, 7.5]);
+            let mut got = vec![f32::NAN; len];
+            weighted_sum(&xs, &pats, &bias, &mut got);
+            for (j, g) in got.iter().enumerate() {
+                let want = xs.iter().zip(&pats).fold(bias[j % PATTERN], |a, (x, p)| {
+                    p[j % PATTERN].mul_add(x[j], a)
+                });
+                assert_eq!(
+                    g.to_bits(),
+                    want.to_bits(),
+                    "n {n} sample {j}: {g} vs {want}"
                 );
             }
         }
