@@ -8,7 +8,7 @@
 //! six AVX registers while it walks a group of at most 6 inputs, and adds the groups one after
 //! another into an L1-resident chunk of 3072 output samples: each input is read once, in 6–12 KB
 //! runs, with few streams in flight, which is what the hardware prefetchers follow (a single pass
-//! over all 20 inputs per block measured 0.52–0.72 of the triad for f32; see `avx`).
+//! over all 20 inputs per block measured 0.46–0.84 of the triad for f32; see `avx`).
 //!
 //! The AVX2/FMA/F16C path is chosen at run time; the portable path (plain Rust the compiler
 //! vectorises for the baseline target) is the reference the tests compare it with.
@@ -208,8 +208,8 @@ mod avx {
     ///
     /// Why (issue 15, measured at 1080p, N = 20): one pass over all 20 inputs per block keeps
     /// 20 streams in flight and advances each by 3 cache lines between visits; the hardware
-    /// prefetchers lose them, and the f32 kernel ran at 0.52–0.72 of the triad on one thread
-    /// with or without software prefetch. A few streams at a time, each read for 6–12 KB, is how
+    /// prefetchers lose them, and the f32 kernel ran at 0.46–0.84 of the triad on one thread
+    /// over a sweep of software-prefetch distances and hints (none included). A few streams at a time, each read for 6–12 KB, is how
     /// a BLAS `gemv` reads its matrix: 1.07–1.24 of the triad on one thread in the same runs.
     macro_rules! span_avx {
         ($name:ident, $t:ty, $load:ident) => {
