@@ -136,17 +136,37 @@ impl Gray {
         blend(t.map(|i| self.data[i]), fx, fy)
     }
 
-    /// Half size, 2×2 box average (an odd last row or column is averaged with itself).
+    /// Half size: the 5-tap binomial low-pass `[1 4 6 4 1] / 16` in each direction (the
+    /// Burt–Adelson Gaussian pyramid's REDUCE, edges replicated), then every second sample.
+    ///
+    /// A 2×2 box average passes much of the band above the new Nyquist frequency: a texture of
+    /// period 2–4 px at the coarse level survives as an alias, the coarsest Horn–Schunck level
+    /// matches the alias (a flow off by a whole alias period), and the coarse-to-fine upsampling
+    /// multiplies that error by 16 (measured: a 4–12 px stretch at 1080p, quarter-resolution flow,
+    /// came out with a mean error of 13 px and vertical flow up to 209 px; with 4 levels, 0.04 px).
     #[must_use]
     pub fn half(&self) -> Self {
-        let (w2, h2) = (self.width.div_ceil(2), self.height.div_ceil(2));
+        const K: [f32; 5] = [1.0 / 16.0, 4.0 / 16.0, 6.0 / 16.0, 4.0 / 16.0, 1.0 / 16.0];
+        let (w, h) = (self.width, self.height);
+        let (w2, h2) = (w.div_ceil(2), h.div_ceil(2));
+        let clamp = |i: isize, n: usize| i.clamp(0, n as isize - 1) as usize;
+        // Horizontal pass at the kept columns, then vertical at the kept rows.
+        let mut tmp = vec![0.0f32; w2 * h];
+        for y in 0..h {
+            let row = &self.data[y * w..(y + 1) * w];
+            for x in 0..w2 {
+                let c = 2 * x as isize;
+                tmp[y * w2 + x] = (0..5)
+                    .map(|k| K[k] * row[clamp(c + k as isize - 2, w)])
+                    .sum();
+            }
+        }
         let mut out = Self::new(w2, h2);
         for y in 0..h2 {
-            let (ya, yb) = (2 * y, (2 * y + 1).min(self.height - 1));
+            let c = 2 * y as isize;
+            let rows: [usize; 5] = std::array::from_fn(|k| clamp(c + k as isize - 2, h));
             for x in 0..w2 {
-                let (xa, xb) = (2 * x, (2 * x + 1).min(self.width - 1));
-                out.data[y * w2 + x] =
-                    0.25 * (self.at(xa, ya) + self.at(xb, ya) + self.at(xa, yb) + self.at(xb, yb));
+                out.data[y * w2 + x] = (0..5).map(|k| K[k] * tmp[rows[k] * w2 + x]).sum();
             }
         }
         out
@@ -559,6 +579,16 @@ fn horn_schunck_level(a: &Gray, b: &Gray, f: &mut Field, s: &FlowSettings) {
     }
 }
 
+/// Mean squared gradient per pixel (central differences, as [`gradients`]).
+fn gradient_energy(g: &Gray) -> f64 {
+    let (gx, gy) = gradients(g);
+    gx.iter()
+        .zip(&gy)
+        .map(|(x, y)| f64::from(x * x + y * y))
+        .sum::<f64>()
+        / gx.len().max(1) as f64
+}
+
 /// Pyramidal flow from `a` to `b` on their own grid.
 fn pyramid_flow(a: &Gray, b: &Gray, s: &FlowSettings) -> Field {
     let min_side = match s.method {
@@ -567,12 +597,26 @@ fn pyramid_flow(a: &Gray, b: &Gray, s: &FlowSettings) -> Field {
     };
     let mut pa = vec![a.clone()];
     let mut pb = vec![b.clone()];
+    let mut energy = gradient_energy(a);
     while pa.len() < s.max_levels.max(1) {
         let last = pa.last().expect("non-empty");
         if last.width / 2 < min_side || last.height / 2 < min_side {
             break;
         }
         let na = last.half();
+        // Stop where the next level's gradient energy per pixel falls below a quarter of this
+        // one's. For a sinusoid of f cycles per pixel here, the reduce (gain cos⁴ πf) and the
+        // central differences (gain sin 2πf here, sin 4πf there) give the ratio
+        // R(f) = 4 cos²(2πf) cos⁸(πf), falling from 4 at f = 0 to 0 at f = ¼ (the next level's
+        // Nyquist limit); R = ¼ at f ≈ 0.17, where the next level would see a period under 3 px.
+        // It could tell displacements apart only up to half a period (1.5 px), which the finer
+        // levels resolve anyway, while matching the wrong period there puts the flow off by a
+        // whole period that every finer level doubles.
+        let next = gradient_energy(&na);
+        if next < 0.25 * energy {
+            break;
+        }
+        energy = next;
         let nb = pb.last().expect("non-empty").half();
         pa.push(na);
         pb.push(nb);
@@ -1003,6 +1047,47 @@ mod tests {
         }
         let epe = err / f64::from(n);
         assert!(epe < 0.1, "mean end-point error {epe} px");
+    }
+
+    /// Regression (issue 12's 1080p bench): a texture of period ~31 px on a 480×270 grid
+    /// (1080p at quarter-resolution flow), stretched by 1–3 px. Its period is 2 px at the
+    /// coarsest level of the default pyramid: with a 2×2 box reduce the alias survived, the
+    /// coarsest level matched it, and the upsampled error was 13 px on average (up to 209 px
+    /// vertically). Budget: the same 0.1 px mean end-point error as the translation test, and
+    /// no vertical flow above 1 px where the true one is zero.
+    #[test]
+    fn texture_near_the_coarse_levels_nyquist_does_not_corrupt_the_flow() {
+        let (w, h) = (480usize, 270usize);
+        let img = |shift: f32| {
+            let mut g = Gray::new(w, h);
+            for y in 0..h {
+                for x in 0..w {
+                    let fx = x as f32 - shift * (0.5 + x as f32 / w as f32);
+                    g.data[y * w + x] =
+                        (1.0 + 0.5 * (fx * 0.2).sin() * (y as f32 * 0.16).cos()).sqrt();
+                }
+            }
+            g
+        };
+        let (a, b) = (img(0.0), img(2.0));
+        let s = FlowSettings {
+            scale: 1,
+            ..FlowSettings::default()
+        };
+        let f = estimate_gray(&a, &b, w, h, &s);
+        let (mut err, mut n, mut vmax) = (0.0f64, 0usize, 0.0f32);
+        for y in 4..h - 4 {
+            for x in 8..w - 8 {
+                let i = y * w + x;
+                let want = 2.0 * (0.5 + x as f32 / w as f32);
+                err += f64::from((f.u[i] - want).hypot(f.v[i]));
+                vmax = vmax.max(f.v[i].abs());
+                n += 1;
+            }
+        }
+        let epe = err / n as f64;
+        assert!(epe < 0.1, "mean end-point error {epe} px");
+        assert!(vmax < 1.0, "largest vertical flow {vmax} px (true: 0)");
     }
 
     #[test]
