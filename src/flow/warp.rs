@@ -270,6 +270,10 @@ mod avx {
         oa: __m256i,
         ob: __m256i,
         up: Option<__m256>,
+        /// Lane `i`'s left tap is column `x0 + i` (`oa` is 0..8): the taps are two plain loads
+        /// at `x0` and `x0 + 1`, no permutes (a smooth flow whose horizontal displacement has
+        /// the same integer part across the block, the usual case).
+        straight: bool,
     }
 
     /// The smallest and largest of eight lanes.
@@ -305,12 +309,15 @@ mod avx {
         // `h − 2`), so the third window row `ylo + 2` is inside the image.
         let up = (yhi > ylo)
             .then(|| _mm256_castsi256_ps(_mm256_cmpgt_epi32(b.iy, _mm256_set1_epi32(ylo))));
+        let lanes = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
+        let straight = _mm256_movemask_epi8(_mm256_cmpeq_epi32(o, lanes)) == -1;
         Some(Window {
             x0: x0 as usize,
             y0: ylo as usize,
             oa: o,
             ob: _mm256_add_epi32(o, _mm256_set1_epi32(1)),
             up,
+            straight,
         })
     }
 
@@ -452,7 +459,14 @@ mod avx {
                 let base = r.src.as_ptr().add(c * plane).cast::<u16>();
                 let v = if let Some(wd) = &win {
                     from_window(wd, &b, |yy| {
-                        let p = _mm256_loadu_si256(base.add(yy * r.w + wd.x0).cast::<__m256i>());
+                        let q = base.add(yy * r.w + wd.x0);
+                        if wd.straight {
+                            return (
+                                _mm256_cvtph_ps(_mm_loadu_si128(q.cast::<__m128i>())),
+                                _mm256_cvtph_ps(_mm_loadu_si128(q.add(1).cast::<__m128i>())),
+                            );
+                        }
+                        let p = _mm256_loadu_si256(q.cast::<__m256i>());
                         let (w0, w1) = (
                             _mm256_cvtph_ps(_mm256_castsi256_si128(p)),
                             _mm256_cvtph_ps(_mm256_extracti128_si256::<1>(p)),
@@ -498,6 +512,9 @@ mod avx {
                 let v = if let Some(wd) = &win {
                     from_window(wd, &b, |yy| {
                         let p = base.add(yy * r.w + wd.x0);
+                        if wd.straight {
+                            return (_mm256_loadu_ps(p), _mm256_loadu_ps(p.add(1)));
+                        }
                         let (w0, w1) = (_mm256_loadu_ps(p), _mm256_loadu_ps(p.add(8)));
                         (pick(w0, w1, wd.oa), pick(w0, w1, wd.ob))
                     })
@@ -628,7 +645,15 @@ mod tests {
             *u = 1.7 + 0.04 * i as f32;
             *v = 0.004 * ((i as f32) * 1.3).sin();
         }
+        // A uniform fractional shift: every block's taps are consecutive columns (the straight
+        // window: two plain loads per row, no permutes).
+        let mut uniform = FlowGrid::zero(w, h, 7, 5);
+        for (u, v) in uniform.u.data.iter_mut().zip(&mut uniform.v.data) {
+            (*u, *v) = (1.4, 0.3);
+        }
         for (g, tau) in [
+            (&uniform, 1.0),
+            (&uniform, -1.0),
             (&g, 1.0f32),
             (&g, -0.6),
             (&g, 2.5),
