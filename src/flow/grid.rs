@@ -14,16 +14,14 @@ pub struct FlowGrid {
     pub width: usize,
     /// Full-resolution height in pixels.
     pub height: usize,
-    /// Horizontal displacement at each grid point, in full-resolution pixels. (A change to `u`
-    /// or `v` after the first [`Self::row`] is not seen by later rows: build a new field.)
+    /// Horizontal displacement at each grid point, in full-resolution pixels.
     pub u: Gray,
     /// Vertical displacement at each grid point (down is +), in full-resolution pixels.
     pub v: Gray,
     /// Whether the forward–backward check passed at each grid point (always true without it).
     pub reliable: Vec<bool>,
-    /// The grid rows upsampled to full width (`u`, `v`; `gh × width` each), built on first use
-    /// by [`Self::row`]: a row is then one vertical blend of two of them.
-    hrows: OnceLock<(Vec<f32>, Vec<f32>)>,
+    /// The column map ([`Self::column_map`]), built on first use by [`Self::row`].
+    cols: OnceLock<Vec<(u32, f32)>>,
 }
 
 impl FlowGrid {
@@ -36,7 +34,7 @@ impl FlowGrid {
             u: Gray::new(gw, gh),
             v: Gray::new(gw, gh),
             reliable: vec![true; gw * gh],
-            hrows: OnceLock::new(),
+            cols: OnceLock::new(),
         }
     }
 
@@ -56,7 +54,7 @@ impl FlowGrid {
             u,
             v,
             reliable,
-            hrows: OnceLock::new(),
+            cols: OnceLock::new(),
         }
     }
 
@@ -190,42 +188,35 @@ impl FlowGrid {
             .collect()
     }
 
-    /// The grid rows upsampled to full width (bilinear in x), built once.
-    fn hrows(&self) -> &(Vec<f32>, Vec<f32>) {
-        self.hrows.get_or_init(|| {
-            let (gw, gh, w) = (self.u.width, self.u.height, self.width);
-            let cols = self.column_map();
-            let up = |g: &Gray| {
-                let mut out = vec![0.0f32; gh * w];
-                for (j, row) in out.chunks_mut(w.max(1)).enumerate() {
-                    let src = &g.data[j * gw..][..gw];
-                    for (o, &(i0, fx)) in row.iter_mut().zip(&cols) {
-                        let i0 = i0 as usize;
-                        let i1 = (i0 + 1).min(gw - 1);
-                        *o = src[i0] + fx * (src[i1] - src[i0]);
-                    }
-                }
-                out
-            };
-            (up(&self.u), up(&self.v))
-        })
-    }
-
     /// Full-resolution row `y` of the field times `tau`, into `du`, `dv` (`width` each).
     /// Returns whether every grid point this row reads is reliable.
+    ///
+    /// The two grid rows around `y` are blended vertically (a grid-width row), then upsampled
+    /// along the column map. Before, the grid rows were upsampled to full width once per field
+    /// (a `gh × width` table per plane, 4 MB at 1080p) and each row blended two of them: every
+    /// step's field (moved to its instant) paid that build, ~4.5 ms serial at 1080p in the
+    /// first warp of each step, which the motion bench did not see because it reused one
+    /// field; and the table's rows came from L3 for every warped row.
     pub fn row(&self, y: usize, tau: f32, du: &mut [f32], dv: &mut [f32]) -> bool {
         let (gw, gh, w) = (self.u.width, self.u.height, self.width);
         let g = ((y as f32 + 0.5) * self.sy() - 0.5).clamp(0.0, (gh - 1) as f32);
         let j0 = (g as usize).min(gh.saturating_sub(2));
         let j1 = (j0 + 1).min(gh - 1);
         let fy = if gh > 1 { g - j0 as f32 } else { 0.0 };
-        let (hu, hv) = self.hrows();
-        for (plane, out) in [(hu, du), (hv, dv)] {
-            let (r0, r1) = (&plane[j0 * w..][..w], &plane[j1 * w..][..w]);
-            for ((o, a), b) in out.iter_mut().zip(r0).zip(r1) {
-                *o = tau * (a + fy * (b - a));
-            }
+        let cols = self.cols.get_or_init(|| self.column_map());
+        let ratio = (gw > 0 && w % gw == 0).then(|| w / gw).unwrap_or(0);
+        thread_local! {
+            static BLEND: std::cell::RefCell<Vec<f32>> = const { std::cell::RefCell::new(Vec::new()) };
         }
+        BLEND.with(|b| {
+            let vb = &mut *b.borrow_mut();
+            for (plane, out) in [(&self.u.data, &mut du[..w]), (&self.v.data, &mut dv[..w])] {
+                let (r0, r1) = (&plane[j0 * gw..][..gw], &plane[j1 * gw..][..gw]);
+                vb.clear();
+                vb.extend(r0.iter().zip(r1).map(|(a, b)| tau * (a + fy * (b - a))));
+                upsample_row(vb, cols, ratio, out, true);
+            }
+        });
         self.reliable[j0 * gw..][..gw].iter().all(|&r| r)
             && self.reliable[j1 * gw..][..gw].iter().all(|&r| r)
     }
@@ -261,6 +252,88 @@ impl FlowGrid {
             });
         f
     }
+}
+
+/// `out[x] = vb[i0] + fx (vb[i0 + 1] − vb[i0])` along the column map `cols` (`(i0, fx)` per
+/// pixel). Where the width is exactly `ratio` = 2 or 4 grid columns per pixel column, the map
+/// repeats every 8 pixels, and the AVX2 path takes each block's two taps with two permutes of
+/// one load of `vb` (no gathers), in the portable path's operations (no FMA), so the two agree
+/// bit for bit (tested); `simd` false forces the portable path.
+fn upsample_row(vb: &[f32], cols: &[(u32, f32)], ratio: usize, out: &mut [f32], simd: bool) {
+    let gw = vb.len();
+    let last = gw.saturating_sub(1);
+    let tap = |(i0, fx): (u32, f32)| {
+        let a = vb[i0 as usize];
+        let b = vb[(i0 as usize + 1).min(last)];
+        a + fx * (b - a)
+    };
+    let (start, end) = {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if simd && crate::relight::kernel::simd_available() {
+                // SAFETY: AVX2 is present (checked); `upsample_avx` checks its own bounds.
+                unsafe { upsample_avx(vb, ratio, out) }
+            } else {
+                (0, 0)
+            }
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        {
+            let _ = (ratio, simd);
+            (0, 0)
+        }
+    };
+    for x in (0..start).chain(end..out.len()) {
+        out[x] = tap(cols[x]);
+    }
+}
+
+/// The AVX2 blocks of [`upsample_row`]: writes `out[start..end]` (whole blocks of 8 where the
+/// map's pattern holds and the load stays inside `vb`) and returns `(start, end)`; `(0, 0)` for
+/// other ratios.
+///
+/// With pixel centres aligned, pixel `x = 8m + k` sits at grid position `(x + ½)/r − ½`: for
+/// `r = 4` that is `2m − 1 + (0.625, 0.875, 1.125, 1.375, 1.625, 1.875, 2.125, 2.375)`, for
+/// `r = 2` `4m − 1 + (0.75, 1.25, …, 4.25)`; the integer parts index the load at `2m − 1`
+/// (`4m − 1`), the fractions are exact in f32.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma,f16c")]
+unsafe fn upsample_avx(vb: &[f32], ratio: usize, out: &mut [f32]) -> (usize, usize) {
+    use std::arch::x86_64::*;
+    let gw = vb.len();
+    let (per, idx, fx) = match ratio {
+        4 => (
+            2usize,
+            [0, 0, 1, 1, 1, 1, 2, 2],
+            [0.625f32, 0.875, 0.125, 0.375, 0.625, 0.875, 0.125, 0.375],
+        ),
+        2 => (
+            4,
+            [0, 1, 1, 2, 2, 3, 3, 4],
+            [0.75, 0.25, 0.75, 0.25, 0.75, 0.25, 0.75, 0.25],
+        ),
+        _ => return (0, 0),
+    };
+    if out.len() != ratio * gw {
+        return (0, 0);
+    }
+    let ia = _mm256_loadu_si256(idx.as_ptr().cast());
+    let ib = _mm256_add_epi32(ia, _mm256_set1_epi32(1));
+    let f = _mm256_loadu_ps(fx.as_ptr());
+    // Block m loads vb[per·m − 1 .. per·m + 7): m ≥ 1 and per·m + 7 ≤ gw; then every tap is
+    // at most column gw − 2 (no clamp in the map) and the block ends inside `out`.
+    let last = gw.saturating_sub(7) / per;
+    if last < 1 {
+        return (0, 0);
+    }
+    for m in 1..=last {
+        let v = _mm256_loadu_ps(vb.as_ptr().add(per * m - 1));
+        let a = _mm256_permutevar8x32_ps(v, ia);
+        let b = _mm256_permutevar8x32_ps(v, ib);
+        let r = _mm256_add_ps(a, _mm256_mul_ps(f, _mm256_sub_ps(b, a)));
+        _mm256_storeu_ps(out.as_mut_ptr().add(8 * m), r);
+    }
+    (8, 8 * (last + 1))
 }
 
 /// The AVX2 part of one row of [`FlowGrid::at_instant`]: grid points `0..k` of row `j`, `k` a
@@ -394,6 +467,59 @@ mod tests {
                 let (u, v) = g.sample(x as f32, y as f32);
                 assert!((du[x] - 0.7 * u).abs() < 1e-5, "{x},{y}");
                 assert!((dv[x] - 0.7 * v).abs() < 1e-5, "{x},{y}");
+            }
+        }
+    }
+
+    /// Grids of exactly 2 and 4 pixel columns per grid column take the AVX2 upsample: the rows
+    /// equal the portable path's bit for bit and match pointwise sampling; other widths (and
+    /// grids too narrow for a block) take the portable path.
+    #[test]
+    fn integer_ratio_rows_match_the_portable_path_and_pointwise_sampling() {
+        for (w, gw) in [
+            (1920usize, 480usize),
+            (96, 24),
+            (96, 48),
+            (40, 10),
+            (16, 4),
+            (30, 8),
+        ] {
+            let (h, gh) = (20, 5);
+            let mut g = FlowGrid::zero(w, h, gw, gh);
+            for (i, (u, v)) in g.u.data.iter_mut().zip(&mut g.v.data).enumerate() {
+                *u = 3.0 * ((i as f32) * 0.37).sin() + 1.0;
+                *v = -2.0 * ((i as f32) * 0.21).cos();
+            }
+            let (mut du, mut dv) = (vec![0.0; w], vec![0.0; w]);
+            let cols = g.column_map();
+            for y in [0, 3, 11, 19] {
+                g.row(y, -0.8, &mut du, &mut dv);
+                // The same vertical blend, upsampled by the portable path.
+                let gy = ((y as f32 + 0.5) * g.sy() - 0.5).clamp(0.0, (gh - 1) as f32);
+                let j0 = (gy as usize).min(gh - 2);
+                let fy = gy - j0 as f32;
+                for (plane, got) in [(&g.u.data, &du), (&g.v.data, &dv)] {
+                    let vb: Vec<f32> = (0..gw)
+                        .map(|i| {
+                            -0.8 * (plane[j0 * gw + i]
+                                + fy * (plane[(j0 + 1) * gw + i] - plane[j0 * gw + i]))
+                        })
+                        .collect();
+                    let mut want = vec![0.0; w];
+                    upsample_row(&vb, &cols, w / gw, &mut want, false);
+                    for x in 0..w {
+                        assert_eq!(
+                            got[x].to_bits(),
+                            want[x].to_bits(),
+                            "{w}/{gw} row {y} px {x}"
+                        );
+                    }
+                }
+                for x in 0..w {
+                    let (u, v) = g.sample(x as f32, y as f32);
+                    assert!((du[x] + 0.8 * u).abs() < 1e-5, "{w}/{gw} {x},{y}");
+                    assert!((dv[x] + 0.8 * v).abs() < 1e-5, "{w}/{gw} {x},{y}");
+                }
             }
         }
     }
