@@ -454,6 +454,8 @@ mod avx {
         for x in (0..end).step_by(8) {
             let b = setup(r, x);
             let win = window(&b, r.w);
+            // Every sample inside (the usual case): the unwarped pixel is not needed.
+            let all_inside = _mm256_movemask_ps(b.inside) == 0xFF;
             let idx1 = _mm256_add_epi32(b.idx, wv);
             for (c, o) in out.iter_mut().enumerate() {
                 let base = r.src.as_ptr().add(c * plane).cast::<u16>();
@@ -478,9 +480,14 @@ mod avx {
                     let (cc, d) = split_f16(_mm256_i32gather_epi32::<2>(base.cast(), idx1));
                     bilinear(a, bb, cc, d, b.fx, b.fy)
                 };
-                let own =
-                    _mm256_cvtph_ps(_mm_loadu_si128(base.add(r.y * r.w + x).cast::<__m128i>()));
-                let res = _mm256_blendv_ps(own, v, b.inside);
+                let res = if all_inside {
+                    v
+                } else {
+                    let own = _mm256_cvtph_ps(_mm_loadu_si128(
+                        base.add(r.y * r.w + x).cast::<__m128i>(),
+                    ));
+                    _mm256_blendv_ps(own, v, b.inside)
+                };
                 _mm_storeu_si128(
                     o.as_mut_ptr().add(x).cast::<__m128i>(),
                     _mm256_cvtps_ph::<_MM_FROUND_TO_NEAREST_INT>(res),
@@ -506,6 +513,8 @@ mod avx {
         for x in (0..end).step_by(8) {
             let b = setup(r, x);
             let win = window(&b, r.w);
+            // Every sample inside (the usual case): the unwarped pixel is not needed.
+            let all_inside = _mm256_movemask_ps(b.inside) == 0xFF;
             let idx1 = _mm256_add_epi32(b.idx, wv);
             for (c, o) in out.iter_mut().enumerate() {
                 let base = r.src.as_ptr().add(c * plane);
@@ -525,8 +534,12 @@ mod avx {
                     let d = _mm256_i32gather_ps::<4>(base, _mm256_add_epi32(idx1, one));
                     bilinear(a, bb, cc, d, b.fx, b.fy)
                 };
-                let own = _mm256_loadu_ps(base.add(r.y * r.w + x));
-                _mm256_storeu_ps(o.as_mut_ptr().add(x), _mm256_blendv_ps(own, v, b.inside));
+                let res = if all_inside {
+                    v
+                } else {
+                    _mm256_blendv_ps(_mm256_loadu_ps(base.add(r.y * r.w + x)), v, b.inside)
+                };
+                _mm256_storeu_ps(o.as_mut_ptr().add(x), res);
             }
             count(n, b.inside);
         }
