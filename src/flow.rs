@@ -184,35 +184,39 @@ pub fn comparison_image(data: &[f16], width: usize, height: usize, scale: usize)
     let plane = width * height;
     let (w2, h2) = (width.div_ceil(scale), height.div_ceil(scale));
     let mut g = Gray::new(w2, h2);
-    let mut count = vec![0u32; w2 * h2];
-    let mut rows = vec![0.0f32; 3 * width];
-    for y in 0..height {
-        let (r, gb) = (&mut rows, &data[y * width..]);
-        for ch in 0..3 {
-            gb[ch * plane..ch * plane + width]
-                .convert_to_f32_slice(&mut r[ch * width..(ch + 1) * width]);
-        }
-        let base = (y / scale) * w2;
-        let (rr, rest) = r.split_at(width);
-        let (rg, rb) = rest.split_at(width);
-        for (j, ((cr, cg), cb)) in rr
-            .chunks(scale)
-            .zip(rg.chunks(scale))
-            .zip(rb.chunks(scale))
-            .enumerate()
-        {
-            let mut sum = 0.0f32;
-            for ((&r, &g), &b) in cr.iter().zip(cg).zip(cb) {
-                let l = 0.2126 * r + 0.7152 * g + 0.0722 * b;
-                sum += if l.is_finite() { l.max(0.0) } else { 0.0 };
+    // Parallel over output rows; each sums its input rows in order (as a serial pass would).
+    g.data.par_chunks_mut(w2.max(1)).enumerate().for_each_init(
+        || vec![0.0f32; 3 * width],
+        |r, (y2, out)| {
+            let mut count = vec![0u32; out.len()];
+            for y in y2 * scale..((y2 + 1) * scale).min(height) {
+                let gb = &data[y * width..];
+                for ch in 0..3 {
+                    gb[ch * plane..ch * plane + width]
+                        .convert_to_f32_slice(&mut r[ch * width..(ch + 1) * width]);
+                }
+                let (rr, rest) = r.split_at(width);
+                let (rg, rb) = rest.split_at(width);
+                for (j, ((cr, cg), cb)) in rr
+                    .chunks(scale)
+                    .zip(rg.chunks(scale))
+                    .zip(rb.chunks(scale))
+                    .enumerate()
+                {
+                    let mut sum = 0.0f32;
+                    for ((&r, &g), &b) in cr.iter().zip(cg).zip(cb) {
+                        let l = 0.2126 * r + 0.7152 * g + 0.0722 * b;
+                        sum += if l.is_finite() { l.max(0.0) } else { 0.0 };
+                    }
+                    out[j] += sum;
+                    count[j] += cr.len() as u32;
+                }
             }
-            g.data[base + j] += sum;
-            count[base + j] += cr.len() as u32;
-        }
-    }
-    for (v, c) in g.data.iter_mut().zip(&count) {
-        *v /= *c as f32;
-    }
+            for (v, c) in out.iter_mut().zip(&count) {
+                *v /= *c as f32;
+            }
+        },
+    );
     let mean = g.data.iter().map(|&v| f64::from(v)).sum::<f64>() / g.data.len().max(1) as f64;
     let inv = if mean > 0.0 { (1.0 / mean) as f32 } else { 0.0 };
     for v in &mut g.data {
@@ -358,16 +362,19 @@ fn gradients(a: &Gray) -> (Vec<f32>, Vec<f32>) {
     let (w, h) = (a.width, a.height);
     let mut gx = vec![0.0; w * h];
     let mut gy = vec![0.0; w * h];
-    for y in 0..h {
-        for x in 0..w {
-            let (xl, xr) = (x.saturating_sub(1), (x + 1).min(w - 1));
-            let (yu, yd) = (y.saturating_sub(1), (y + 1).min(h - 1));
-            let dx = (xr - xl).max(1) as f32;
-            let dy = (yd - yu).max(1) as f32;
-            gx[y * w + x] = (a.at(xr, y) - a.at(xl, y)) / dx;
-            gy[y * w + x] = (a.at(x, yd) - a.at(x, yu)) / dy;
-        }
-    }
+    gx.par_chunks_mut(w.max(1))
+        .zip(gy.par_chunks_mut(w.max(1)))
+        .enumerate()
+        .for_each(|(y, (rx, ry))| {
+            for x in 0..w {
+                let (xl, xr) = (x.saturating_sub(1), (x + 1).min(w - 1));
+                let (yu, yd) = (y.saturating_sub(1), (y + 1).min(h - 1));
+                let dx = (xr - xl).max(1) as f32;
+                let dy = (yd - yu).max(1) as f32;
+                rx[x] = (a.at(xr, y) - a.at(xl, y)) / dx;
+                ry[x] = (a.at(x, yd) - a.at(x, yu)) / dy;
+            }
+        });
     (gx, gy)
 }
 
@@ -506,12 +513,15 @@ fn horn_schunck_level(a: &Gray, b: &Gray, f: &mut Field, s: &FlowSettings) {
     for _ in 0..HS_WARPS.max(1) {
         // Warp b by the current flow; gradients of the mean of a and the warped b.
         let mut bw = Gray::new(w, h);
-        for y in 0..h {
-            for x in 0..w {
-                let i = y * w + x;
-                bw.data[i] = b.sample(x as f32 + f.u[i], y as f32 + f.v[i]);
-            }
-        }
+        bw.data
+            .par_chunks_mut(w.max(1))
+            .enumerate()
+            .for_each(|(y, row)| {
+                for (x, o) in row.iter_mut().enumerate() {
+                    let i = y * w + x;
+                    *o = b.sample(x as f32 + f.u[i], y as f32 + f.v[i]);
+                }
+            });
         let mean = Gray {
             width: w,
             height: h,
@@ -535,13 +545,20 @@ fn horn_schunck_level(a: &Gray, b: &Gray, f: &mut Field, s: &FlowSettings) {
         let mut e = vec![0.0f32; n];
         let mut ka = vec![0.0f32; n];
         let mut kb = vec![0.0f32; n];
-        for i in 0..n {
-            let (ix, iy) = (gx[i], gy[i]);
-            let d = alpha2 + ix * ix + iy * iy;
-            e[i] = it[i] - ix * f.u[i] - iy * f.v[i];
-            ka[i] = ix / d;
-            kb[i] = iy / d;
-        }
+        e.par_chunks_mut(w.max(1))
+            .zip(ka.par_chunks_mut(w.max(1)))
+            .zip(kb.par_chunks_mut(w.max(1)))
+            .enumerate()
+            .for_each(|(y, ((re, ra), rb))| {
+                for x in 0..re.len() {
+                    let i = y * w + x;
+                    let (ix, iy) = (gx[i], gy[i]);
+                    let d = alpha2 + ix * ix + iy * iy;
+                    re[x] = it[i] - ix * f.u[i] - iy * f.v[i];
+                    ra[x] = ix / d;
+                    rb[x] = iy / d;
+                }
+            });
         let (gx, gy) = (&gx, &gy);
         let (e, ka, kb) = (&e, &ka, &kb);
         let mut u = f.u.clone();
