@@ -483,9 +483,8 @@ mod avx {
                 let res = if all_inside {
                     v
                 } else {
-                    let own = _mm256_cvtph_ps(_mm_loadu_si128(
-                        base.add(r.y * r.w + x).cast::<__m128i>(),
-                    ));
+                    let own =
+                        _mm256_cvtph_ps(_mm_loadu_si128(base.add(r.y * r.w + x).cast::<__m128i>()));
                     _mm256_blendv_ps(own, v, b.inside)
                 };
                 _mm_storeu_si128(
