@@ -8,7 +8,7 @@ use rayon::prelude::*;
 use std::sync::OnceLock;
 
 /// A dense flow on a coarse grid over a `width × height` image.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug)]
 pub struct FlowGrid {
     /// Full-resolution width in pixels.
     pub width: usize,
@@ -20,8 +20,18 @@ pub struct FlowGrid {
     pub v: Gray,
     /// Whether the forward–backward check passed at each grid point (always true without it).
     pub reliable: Vec<bool>,
-    /// The column map ([`Self::column_map`]), built on first use by [`Self::row`].
-    cols: OnceLock<Vec<(u32, f32)>>,
+    /// The column map ([`Self::column_map`]), built on first use by [`Self::row`] (a cache:
+    /// not part of equality, and rebuilt there if the sizes changed since).
+    cols: OnceLock<(usize, Vec<(u32, f32)>)>,
+}
+
+impl PartialEq for FlowGrid {
+    fn eq(&self, o: &Self) -> bool {
+        (self.width, self.height) == (o.width, o.height)
+            && self.u == o.u
+            && self.v == o.v
+            && self.reliable == o.reliable
+    }
 }
 
 impl FlowGrid {
@@ -203,7 +213,14 @@ impl FlowGrid {
         let j0 = (g as usize).min(gh.saturating_sub(2));
         let j1 = (j0 + 1).min(gh - 1);
         let fy = if gh > 1 { g - j0 as f32 } else { 0.0 };
-        let cols = self.cols.get_or_init(|| self.column_map());
+        let owned;
+        let cols = match self.cols.get_or_init(|| (gw, self.column_map())) {
+            (g, c) if *g == gw && c.len() == w => c,
+            _ => {
+                owned = self.column_map();
+                &owned
+            }
+        };
         let ratio = (gw > 0 && w % gw == 0).then(|| w / gw).unwrap_or(0);
         thread_local! {
             static BLEND: std::cell::RefCell<Vec<f32>> = const { std::cell::RefCell::new(Vec::new()) };

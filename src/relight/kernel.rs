@@ -208,9 +208,11 @@ mod avx {
     ///
     /// Why (issue 15, measured at 1080p, N = 20): one pass over all 20 inputs per block keeps
     /// 20 streams in flight and advances each by 3 cache lines between visits; the hardware
-    /// prefetchers lose them, and the f32 kernel ran at 0.46–0.84 of the triad on one thread
-    /// over a sweep of software-prefetch distances and hints (none included). A few streams at a time, each read for 6–12 KB, is how
-    /// a BLAS `gemv` reads its matrix: 1.07–1.24 of the triad on one thread in the same runs.
+    /// prefetchers lose them, and in a standalone copy the f32 kernel ran at 0.46–0.84 of the
+    /// triad on one thread over a sweep of software-prefetch distances and hints (none
+    /// included). A few streams at a time, each read for 6–12 KB, is how a BLAS `gemv` reads
+    /// its matrix: 1.07–1.24 of the triad on one thread in the same copy's runs (and 1.06–1.07
+    /// in `cargo bench --bench relight`).
     macro_rules! span_avx {
         ($name:ident, $t:ty, $load:ident) => {
             /// # Safety
