@@ -386,11 +386,12 @@ fn simd_row(
 mod avx {
     //! Eight grid points at a time: the three fixed-point steps of `at_instant`, each a
     //! bilinear sample of both planes by gathers.
+    use crate::flow::warp::avx::{from_window, pick, window, Block};
     use std::arch::x86_64::*;
 
     /// # Safety
-    /// AVX2 and FMA; `gw, gh >= 2`; `u`, `v` hold `gw × gh`; `ru`, `rv` hold `gw`.
-    #[target_feature(enable = "avx2,fma")]
+    /// AVX2, FMA and F16C; `gw, gh >= 2`; `u`, `v` hold `gw × gh`; `ru`, `rv` hold `gw`.
+    #[target_feature(enable = "avx2,fma,f16c")]
     pub unsafe fn row(
         u: &[f32],
         v: &[f32],
@@ -434,6 +435,32 @@ mod avx {
                     _mm256_mullo_epi32(_mm256_cvtps_epi32(j0), gwv),
                     _mm256_cvtps_epi32(i0),
                 );
+                // A smooth field's samples lie within a 16-column window over two or three grid
+                // rows: the taps come from window loads and permutes (the warp's window, with
+                // its arithmetic, so the same values), else from gathers.
+                let blk = Block {
+                    ix: _mm256_cvtps_epi32(i0),
+                    iy: _mm256_cvtps_epi32(j0),
+                    idx: a,
+                    fx,
+                    fy,
+                    inside: _mm256_setzero_ps(),
+                };
+                if let Some(wd) = window(&blk, gw) {
+                    let taps = |p: *const f32| {
+                        from_window(&wd, &blk, |yy| {
+                            let q = p.add(yy * gw + wd.x0);
+                            if wd.straight {
+                                return (_mm256_loadu_ps(q), _mm256_loadu_ps(q.add(1)));
+                            }
+                            let (w0, w1) = (_mm256_loadu_ps(q), _mm256_loadu_ps(q.add(8)));
+                            (pick(w0, w1, wd.oa), pick(w0, w1, wd.ob))
+                        })
+                    };
+                    uu = taps(u.as_ptr());
+                    vv = taps(v.as_ptr());
+                    continue;
+                }
                 let (b, c) = (_mm256_add_epi32(a, one), _mm256_add_epi32(a, gwv));
                 let d = _mm256_add_epi32(c, one);
                 let lerp = |p: *const f32| {
@@ -559,7 +586,28 @@ mod tests {
             *u = 5.0 * ((i as f32) * 0.37).sin() + 2.0;
             *v = 3.0 * ((i as f32) * 0.11).cos();
         }
-        for sigma in [0.4f32, 1.0, -1.3] {
+        // And smooth fields on a wider grid, whose blocks take the window loads: a stretch with
+        // vertical motion near zero (rows flip between neighbours: the three-row window), and a
+        // uniform fractional shift (every block straight).
+        let (gw, gh) = (64, 20);
+        let mut stretch = FlowGrid::zero(4 * gw, 4 * gh, gw, gh);
+        let mut uniform = FlowGrid::zero(4 * gw, 4 * gh, gw, gh);
+        for (k, ((u, v), (uu, vu))) in stretch
+            .u
+            .data
+            .iter_mut()
+            .zip(&mut stretch.v.data)
+            .zip(uniform.u.data.iter_mut().zip(&mut uniform.v.data))
+            .enumerate()
+        {
+            let (i, j) = ((k % gw) as f32, (k / gw) as f32);
+            (*u, *v) = (4.0 + 0.1 * i, 0.05 * (0.7 * i + j).sin());
+            (*uu, *vu) = (2.6, -1.4);
+        }
+        let cases = [0.4f32, 1.0, -1.3]
+            .into_iter()
+            .flat_map(|s| [(&g, s), (&stretch, s), (&uniform, s)]);
+        for (g, sigma) in cases {
             let (a, b) = (
                 g.at_instant_with(sigma, true),
                 g.at_instant_with(sigma, false),

@@ -236,7 +236,7 @@ fn warp_row<T: Texel>(
 }
 
 #[cfg(target_arch = "x86_64")]
-mod avx {
+pub(crate) mod avx {
     //! The AVX2 row: 8 pixels at a time. Where the eight stencils' top rows are one row or
     //! two neighbours and their columns lie within a 16-sample window (a smooth flow), the taps
     //! are permuted out of two window loads per channel and window row (two rows, or three);
@@ -249,13 +249,13 @@ mod avx {
 
     /// Eight pixels' stencils: the top-left taps' column and row, their gather indices, the
     /// fractions, and the inside mask.
-    struct Block {
-        ix: __m256i,
-        iy: __m256i,
-        idx: __m256i,
-        fx: __m256,
-        fy: __m256,
-        inside: __m256,
+    pub(crate) struct Block {
+        pub(crate) ix: __m256i,
+        pub(crate) iy: __m256i,
+        pub(crate) idx: __m256i,
+        pub(crate) fx: __m256,
+        pub(crate) fy: __m256,
+        pub(crate) inside: __m256,
     }
 
     /// Where eight stencils' taps fall: a 16-column window starting at column `x0` (lane
@@ -264,16 +264,16 @@ mod avx {
     /// row is `y0 + 1` (three window rows): a nearly horizontal flow's vertical displacement
     /// hovers around an integer, and its stencils' rows flip between two neighbours within a
     /// block, which sent every such block to the gathers.
-    struct Window {
-        x0: usize,
+    pub(crate) struct Window {
+        pub(crate) x0: usize,
         y0: usize,
-        oa: __m256i,
-        ob: __m256i,
+        pub(crate) oa: __m256i,
+        pub(crate) ob: __m256i,
         up: Option<__m256>,
         /// Lane `i`'s left tap is column `x0 + i` (`oa` is 0..8): the taps are two plain loads
         /// at `x0` and `x0 + 1`, no permutes (a smooth flow whose horizontal displacement has
         /// the same integer part across the block, the usual case).
-        straight: bool,
+        pub(crate) straight: bool,
     }
 
     /// The smallest and largest of eight lanes.
@@ -294,7 +294,7 @@ mod avx {
     /// the row), else `None` (gather instead).
     #[target_feature(enable = "avx2,fma,f16c")]
     #[inline]
-    unsafe fn window(b: &Block, w: usize) -> Option<Window> {
+    pub(crate) unsafe fn window(b: &Block, w: usize) -> Option<Window> {
         let (ylo, yhi) = min_max(b.iy);
         let x0 = _mm256_cvtsi256_si32(b.ix);
         let o = _mm256_sub_epi32(b.ix, _mm256_set1_epi32(x0));
@@ -325,7 +325,7 @@ mod avx {
     /// row `y0 + k`.
     #[target_feature(enable = "avx2,fma,f16c")]
     #[inline]
-    unsafe fn from_window(
+    pub(crate) unsafe fn from_window(
         wd: &Window,
         b: &Block,
         rows: impl Fn(usize) -> (__m256, __m256),
@@ -350,7 +350,7 @@ mod avx {
     /// Lanes `o` of the 16-sample window `w0 | w1` (`o` in 0..16).
     #[target_feature(enable = "avx2,fma,f16c")]
     #[inline]
-    unsafe fn pick(w0: __m256, w1: __m256, o: __m256i) -> __m256 {
+    pub(crate) unsafe fn pick(w0: __m256, w1: __m256, o: __m256i) -> __m256 {
         let hi = _mm256_castsi256_ps(_mm256_cmpgt_epi32(o, _mm256_set1_epi32(7)));
         _mm256_blendv_ps(
             _mm256_permutevar8x32_ps(w0, o),
