@@ -126,7 +126,7 @@ impl Gray {
     }
 
     /// Bilinear sample with clamp-to-edge.
-    #[inline]
+    #[inline(always)]
     #[must_use]
     pub fn sample(&self, x: f32, y: f32) -> f32 {
         let (w, h) = (self.width, self.height);
@@ -570,6 +570,9 @@ fn horn_schunck_level(a: &Gray, b: &Gray, f: &mut Field, s: &FlowSettings) {
             nu.par_chunks_mut(w)
                 .zip(nv.par_chunks_mut(w))
                 .enumerate()
+                // At least ~16 K points per task: a coarse level's sweep is a few µs of work,
+                // which rayon's fork and wake-ups (40 sweeps × 3 warps per level) exceeded.
+                .with_min_len((1 << 14) / w.max(1) + 1)
                 .for_each(|(y, (ru, rv))| {
                     let yu = y.saturating_sub(1);
                     let yd = (y + 1).min(h - 1);
