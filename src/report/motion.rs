@@ -471,7 +471,15 @@ pub fn cost_ms(w: usize, h: usize, scale: usize, reps: usize) -> MotionCost {
     let mut aligned = vec![f16::ZERO; 3 * plane];
     c.photo_warp = super::time_ms(reps, || warp_planar(&photos[3], &grid, -0.8, &mut aligned));
     let relit = out.clone();
-    c.out_warp = super::time_ms(reps, || warp_planar(&relit, &grid, 0.5, &mut out));
+    // A fresh field per warp, as in a run (each step's field is moved to its own instant), so
+    // any state a field builds on first use is paid here too (a per-field table once hid ~5 ms
+    // a step from this column). The clone of the grid is inside the timing: a slight
+    // overestimate.
+    let fresh = grid.at_instant(0.5);
+    c.out_warp = super::time_ms(reps, || {
+        let g = fresh.clone();
+        warp_planar(&relit, &g, 0.5, &mut out)
+    });
     c.direct = super::time_ms(reps, || {
         relight_compensated(&refs, &coefs, &taus, &flow, &mut out)
     });
