@@ -386,7 +386,7 @@ fn simd_row(
 mod avx {
     //! Eight grid points at a time: the three fixed-point steps of `at_instant`, each a
     //! bilinear sample of both planes by gathers.
-    use crate::flow::warp::avx::{from_window, pick, window, Block};
+    use crate::flow::warp::avx::{from_window, taps_f32, window, Block};
     use std::arch::x86_64::*;
 
     /// # Safety
@@ -448,14 +448,7 @@ mod avx {
                 };
                 if let Some(wd) = window(&blk, gw) {
                     let taps = |p: *const f32| {
-                        from_window(&wd, &blk, |yy| {
-                            let q = p.add(yy * gw + wd.x0);
-                            if wd.straight {
-                                return (_mm256_loadu_ps(q), _mm256_loadu_ps(q.add(1)));
-                            }
-                            let (w0, w1) = (_mm256_loadu_ps(q), _mm256_loadu_ps(q.add(8)));
-                            (pick(w0, w1, wd.oa), pick(w0, w1, wd.ob))
-                        })
+                        from_window(&wd, &blk, |yy| taps_f32(&wd, p.add(yy * gw + wd.x0)))
                     };
                     uu = taps(u.as_ptr());
                     vv = taps(v.as_ptr());

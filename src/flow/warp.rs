@@ -267,13 +267,13 @@ pub(crate) mod avx {
     pub(crate) struct Window {
         pub(crate) x0: usize,
         y0: usize,
-        pub(crate) oa: __m256i,
-        pub(crate) ob: __m256i,
+        oa: __m256i,
+        ob: __m256i,
         up: Option<__m256>,
         /// Lane `i`'s left tap is column `x0 + i` (`oa` is 0..8): the taps are two plain loads
         /// at `x0` and `x0 + 1`, no permutes (a smooth flow whose horizontal displacement has
         /// the same integer part across the block, the usual case).
-        pub(crate) straight: bool,
+        straight: bool,
     }
 
     /// The smallest and largest of eight lanes.
@@ -347,10 +347,23 @@ pub(crate) mod avx {
         }
     }
 
+    /// The left and right taps of one f32 window row starting at `p` (column `wd.x0`): two
+    /// plain loads for a straight window, else a 16-sample load and the lane picks. Shared by
+    /// the f32 warp rows and the grid's move to an instant ([`crate::flow::grid`]).
+    #[target_feature(enable = "avx2,fma,f16c")]
+    #[inline]
+    pub(crate) unsafe fn taps_f32(wd: &Window, p: *const f32) -> (__m256, __m256) {
+        if wd.straight {
+            return (_mm256_loadu_ps(p), _mm256_loadu_ps(p.add(1)));
+        }
+        let (w0, w1) = (_mm256_loadu_ps(p), _mm256_loadu_ps(p.add(8)));
+        (pick(w0, w1, wd.oa), pick(w0, w1, wd.ob))
+    }
+
     /// Lanes `o` of the 16-sample window `w0 | w1` (`o` in 0..16).
     #[target_feature(enable = "avx2,fma,f16c")]
     #[inline]
-    pub(crate) unsafe fn pick(w0: __m256, w1: __m256, o: __m256i) -> __m256 {
+    unsafe fn pick(w0: __m256, w1: __m256, o: __m256i) -> __m256 {
         let hi = _mm256_castsi256_ps(_mm256_cmpgt_epi32(o, _mm256_set1_epi32(7)));
         _mm256_blendv_ps(
             _mm256_permutevar8x32_ps(w0, o),
@@ -518,14 +531,7 @@ pub(crate) mod avx {
             for (c, o) in out.iter_mut().enumerate() {
                 let base = r.src.as_ptr().add(c * plane);
                 let v = if let Some(wd) = &win {
-                    from_window(wd, &b, |yy| {
-                        let p = base.add(yy * r.w + wd.x0);
-                        if wd.straight {
-                            return (_mm256_loadu_ps(p), _mm256_loadu_ps(p.add(1)));
-                        }
-                        let (w0, w1) = (_mm256_loadu_ps(p), _mm256_loadu_ps(p.add(8)));
-                        (pick(w0, w1, wd.oa), pick(w0, w1, wd.ob))
-                    })
+                    from_window(wd, &b, |yy| taps_f32(wd, base.add(yy * r.w + wd.x0)))
                 } else {
                     let a = _mm256_i32gather_ps::<4>(base, b.idx);
                     let bb = _mm256_i32gather_ps::<4>(base, _mm256_add_epi32(b.idx, one));

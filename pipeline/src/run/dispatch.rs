@@ -16,10 +16,10 @@ use crate::demux::{BasisSet, DemuxEvent, DemuxStats, Demuxer};
 use crossbeam_channel::{RecvTimeoutError, Sender};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
+use tracing::{info_span, warn};
 
 /// How often a live dispatcher with skip notices pending retries them while no frame arrives.
 const PENDING_RETRY: Duration = Duration::from_millis(2);
-use tracing::{info_span, warn};
 
 /// What the dispatch stage did.
 #[derive(Debug, Default)]
