@@ -54,6 +54,8 @@ pub struct RenderFlags {
     pub interreflection: bool,
     /// Wrap lighting.
     pub subsurface: bool,
+    /// Primary rays per pixel (1 without the `antialias` effect).
+    pub pixel_samples: usize,
 }
 
 impl RenderFlags {
@@ -71,6 +73,11 @@ impl RenderFlags {
                     .any(super::scene::Material::has_specular),
             interreflection: e.interreflection && !single && scene.interreflection.samples > 0,
             subsurface: e.subsurface && scene.materials.iter().any(|m| m.wrap > 0.0),
+            pixel_samples: if e.antialias {
+                scene.antialias.samples.max(1)
+            } else {
+                1
+            },
         }
     }
 }
@@ -174,6 +181,8 @@ pub struct Renderer<'a> {
     aspect: f64,
     cells: Option<std::sync::Arc<CellLookup>>,
     bounce: Vec<(f64, f64)>,
+    /// Primary-ray positions inside a pixel (effect `antialias`; one centred ray without it).
+    subpixels: Vec<(f64, f64)>,
 }
 
 /// Stratified samples (per side) of each pixel's specular lobe: `LOBE_SIDE²` directions.
@@ -327,6 +336,27 @@ impl CellLookup {
 
 /// An orthonormal basis around `n`.
 #[inline]
+/// Stratified jittered positions in the unit square for `n` rays per pixel (a square, as the
+/// scene loader checks): `sqrt(n)` strata a side, each ray jittered inside its stratum (fixed
+/// seed), so every stratum has the same area and weight. One ray sits at the centre.
+fn subpixel_pattern(n: usize) -> Vec<(f64, f64)> {
+    if n <= 1 {
+        return vec![(0.5, 0.5)];
+    }
+    let side = (n as f64).sqrt().round() as usize;
+    debug_assert_eq!(side * side, n, "pixel samples must be a square");
+    let mut rng = Rng::new(0xA11A_5ED0);
+    (0..n)
+        .map(|i| {
+            let (a, b) = (i % side, i / side);
+            (
+                (a as f64 + rng.uniform()) / side as f64,
+                (b as f64 + rng.uniform()) / side as f64,
+            )
+        })
+        .collect()
+}
+
 fn basis(n: DVec3) -> (DVec3, DVec3) {
     let a = if n.x.abs() > 0.9 { DVec3::Y } else { DVec3::X };
     let t = n.cross(a).normalize();
@@ -375,6 +405,7 @@ impl<'a> Renderer<'a> {
             aspect: c.width as f64 / c.height as f64,
             cells: flags.specular.then(|| CellLookup::shared(stage)),
             bounce,
+            subpixels: subpixel_pattern(flags.pixel_samples),
         }
     }
 
@@ -397,9 +428,16 @@ impl<'a> Renderer<'a> {
     /// The primary ray through the centre of pixel (`x`, `y`).
     #[must_use]
     pub fn primary_ray(&self, x: usize, y: usize) -> Ray {
+        self.primary_ray_at(x, y, (0.5, 0.5))
+    }
+
+    /// The primary ray through point `(u, v)` of pixel (`x`, `y`), both in `[0, 1)` from its
+    /// top-left corner.
+    #[must_use]
+    pub fn primary_ray_at(&self, x: usize, y: usize, (u, v): (f64, f64)) -> Ray {
         let c = &self.scene.camera;
-        let sx = ((x as f64 + 0.5) / c.width as f64 * 2.0 - 1.0) * self.tan_half * self.aspect;
-        let sy = (1.0 - (y as f64 + 0.5) / c.height as f64 * 2.0) * self.tan_half;
+        let sx = ((x as f64 + u) / c.width as f64 * 2.0 - 1.0) * self.tan_half * self.aspect;
+        let sy = (1.0 - (y as f64 + v) / c.height as f64 * 2.0) * self.tan_half;
         Ray {
             o: self.eye,
             d: (self.fwd + self.right * sx + self.up * sy).normalize(),
@@ -430,20 +468,45 @@ impl<'a> Renderer<'a> {
         counts: &mut RayCounts,
     ) -> bool {
         out.fill([0.0; 3]);
-        counts.primary += 1;
-        let ray = self.primary_ray(x, y);
-        let Some(hit) = self.world.intersect(&ray, f64::INFINITY) else {
-            return false;
-        };
-        self.shade(
-            &hit,
-            -ray.d,
-            mask,
-            out,
-            (y * self.scene.camera.width + x) as u64,
-            counts,
-        );
-        true
+        let pixel = (y * self.scene.camera.width + x) as u64;
+        if self.subpixels.len() <= 1 {
+            counts.primary += 1;
+            let ray = self.primary_ray(x, y);
+            let Some(hit) = self.world.intersect(&ray, f64::INFINITY) else {
+                return false;
+            };
+            self.shade(&hit, -ray.d, mask, out, pixel, counts);
+            return true;
+        }
+        // Effect `antialias`: the pixel's value is the mean over its area (box filter) of the
+        // stratified rays'; a ray that sees nothing adds the black background. Each ray has its
+        // own stream for the lobe and bounce patterns (the pixel's key, then the ray's).
+        let inv = 1.0 / self.subpixels.len() as f32;
+        let mut one = vec![[0.0f32; 3]; out.len()];
+        let mut any = false;
+        for (k, &uv) in self.subpixels.iter().enumerate() {
+            counts.primary += 1;
+            let ray = self.primary_ray_at(x, y, uv);
+            let Some(hit) = self.world.intersect(&ray, f64::INFINITY) else {
+                continue;
+            };
+            one.fill([0.0; 3]);
+            self.shade(
+                &hit,
+                -ray.d,
+                mask,
+                &mut one,
+                hash(&[pixel, k as u64]),
+                counts,
+            );
+            for (o, v) in out.iter_mut().zip(&one) {
+                for c in 0..3 {
+                    o[c] += v[c] * inv;
+                }
+            }
+            any = true;
+        }
+        any
     }
 
     fn skip_of(&self, hit: &Hit) -> Option<usize> {

@@ -4,7 +4,7 @@
 //! Schema (every table rejects unknown keys; errors name the file, line and key):
 //! ```toml
 //! name = "head"
-//! effects = ["shadows", "specular", "subsurface"]   # also "interreflection", "motion", "noise", "exposure"
+//! effects = ["shadows", "specular", "subsurface"]   # also "interreflection", "motion", "noise", "exposure", "antialias"
 //! [camera]                  # pinhole, look-at
 //! eye = [0, 0, 4]
 //! target = [0, 0, 0]
@@ -21,6 +21,8 @@
 //! saturation = 1.0          # optional clip level (after scaling)
 //! [interreflection]         # used only if "interreflection" is listed
 //! samples = 16              # cosine-weighted bounce rays per pixel (fixed, seeded pattern)
+//! [antialias]               # used only if "antialias" is listed
+//! samples = 4               # primary rays per pixel, a square (stratified, jittered; box filter)
 //! [materials.skin]          # type = lambert | glossy | mirror | skin
 //! type = "skin"
 //! albedo = [0.8, 0.55, 0.45]
@@ -62,7 +64,7 @@ pub const BUILTIN_SCENES: [(&str, &str); 4] = [
 ];
 
 /// Names of the effects a scene may list.
-pub const EFFECT_NAMES: [&str; 7] = [
+pub const EFFECT_NAMES: [&str; 8] = [
     "shadows",
     "specular",
     "interreflection",
@@ -70,6 +72,7 @@ pub const EFFECT_NAMES: [&str; 7] = [
     "motion",
     "noise",
     "exposure",
+    "antialias",
 ];
 
 /// Which effects are simulated. Anything not listed costs nothing.
@@ -90,6 +93,10 @@ pub struct Effects {
     pub noise: bool,
     /// Exposure scale and saturation on photographs.
     pub exposure: bool,
+    /// Each pixel integrates its area (several primary rays, box filter), as a sensor's pixel
+    /// does; without it a pixel is one ray through its centre, so an outline is a hard staircase
+    /// that flips whole pixels under sub-pixel motion.
+    pub antialias: bool,
 }
 
 impl Effects {
@@ -108,6 +115,7 @@ impl Effects {
                 "motion" => &mut e.motion,
                 "noise" => &mut e.noise,
                 "exposure" => &mut e.exposure,
+                "antialias" => &mut e.antialias,
                 other => {
                     return Err(SimError::invalid(
                         path,
@@ -135,6 +143,7 @@ impl Effects {
             self.motion,
             self.noise,
             self.exposure,
+            self.antialias,
         ];
         EFFECT_NAMES
             .iter()
@@ -223,6 +232,29 @@ pub struct InterreflectionParams {
 
 fn default_samples() -> usize {
     16
+}
+
+/// Pixel-area integration (effect `antialias`).
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AntialiasParams {
+    /// Primary rays per pixel, a square number: a stratified jittered grid of `sqrt(samples)`
+    /// strata a side (fixed seed, the same pattern in every pixel and frame), averaged with equal
+    /// weights.
+    #[serde(default = "default_pixel_samples")]
+    pub samples: usize,
+}
+
+fn default_pixel_samples() -> usize {
+    4
+}
+
+impl Default for AntialiasParams {
+    fn default() -> Self {
+        Self {
+            samples: default_pixel_samples(),
+        }
+    }
 }
 
 impl Default for InterreflectionParams {
@@ -423,6 +455,8 @@ struct SceneFile {
     exposure: Option<ExposureParams>,
     #[serde(default)]
     interreflection: Option<InterreflectionParams>,
+    #[serde(default)]
+    antialias: Option<AntialiasParams>,
     materials: BTreeMap<String, MaterialSpec>,
     objects: Vec<ObjectSpec>,
     #[serde(default)]
@@ -469,6 +503,8 @@ pub struct Scene {
     pub exposure: ExposureParams,
     /// Bounce parameters.
     pub interreflection: InterreflectionParams,
+    /// Pixel-area parameters.
+    pub antialias: AntialiasParams,
     /// Where it came from (a path, or `<built-in NAME>`).
     pub source: PathBuf,
 }
@@ -537,6 +573,9 @@ fn check_color(c: [f64; 3], path: &Path, key: &str) -> Result<(), SimError> {
 pub const MAX_CAMERA_SIDE: usize = 8192;
 
 /// The camera's size in 1..=[`MAX_CAMERA_SIDE`] per side and its field of view in (0°, 180°).
+/// Most primary rays per pixel (`[antialias] samples`): 16 × 16 strata.
+pub const MAX_PIXEL_SAMPLES: usize = 256;
+
 fn check_camera(c: &Camera, path: &Path) -> Result<(), SimError> {
     for (key, v) in [("camera.width", c.width), ("camera.height", c.height)] {
         if !(1..=MAX_CAMERA_SIDE).contains(&v) {
@@ -739,6 +778,19 @@ impl Scene {
         let f: SceneFile = toml::from_str(text).map_err(|e| SimError::toml(path, text, e))?;
         let effects = Effects::parse(&f.effects, path)?;
         check_camera(&f.camera, path)?;
+        if let Some(a) = &f.antialias {
+            let side = (a.samples as f64).sqrt().round() as usize;
+            if !(1..=MAX_PIXEL_SAMPLES).contains(&a.samples) || side * side != a.samples {
+                return Err(SimError::invalid(
+                    path,
+                    "antialias.samples",
+                    &format!(
+                        "{}: must be a square number of rays per pixel (1, 4, 9, ... {MAX_PIXEL_SAMPLES})",
+                        a.samples
+                    ),
+                ));
+            }
+        }
         let mut materials = Vec::new();
         let mut material_names = Vec::new();
         for (name, spec) in &f.materials {
@@ -771,6 +823,7 @@ impl Scene {
             noise: f.noise.unwrap_or_default(),
             exposure: f.exposure.unwrap_or_default(),
             interreflection: f.interreflection.unwrap_or_default(),
+            antialias: f.antialias.unwrap_or_default(),
             source: path.to_path_buf(),
         })
     }
