@@ -4,15 +4,15 @@
 //! (`relume::report::motion::measure_case`, which the report's motion section uses too).
 
 use relume::process::config::{FlowResolution, WarpMode};
-use relume::report::motion::{measure_case, region_errors, silhouette_band, sliding_case};
+use relume::report::motion::{
+    measure_case, motion_scene, region_errors, silhouette_band, sliding_case, PIXEL_SAMPLES,
+};
 use relume::sim::scene::Scene;
 use std::path::PathBuf;
 
+/// The built-in head at `px`², its pixels integrating their area as the report's are.
 fn scene(px: usize) -> Scene {
-    let mut s = Scene::load("head").expect("built-in head");
-    s.camera.width = px;
-    s.camera.height = px;
-    s
+    motion_scene(&Scene::load("head").expect("built-in head"), px, PIXEL_SAMPLES)
 }
 
 fn tmp(name: &str) -> PathBuf {
@@ -40,25 +40,30 @@ fn issue_12_compensation_halves_the_ghosting_of_a_120_deg_per_s_head_turn() {
         "none {:?}\nreference, direct {:?}\nfallback % {:?}",
         m.none, m.tracking, m.fallback_pct
     );
-    // The goal (issue 12): compensation cuts the motion error at least in half. Away from the
-    // silhouette (where flow can align what it can see) that holds for both warps; in the
-    // silhouette band the textureless head's rim shading changes with pose, which no warp of a
-    // photograph can undo (see the README's motion section), so the whole-image error must
-    // only fall.
-    for (e, warp) in m.tracking.iter().zip(["reference", "direct"]) {
-        assert!(
-            e.rest <= 0.5 * m.none.rest,
-            "{warp}: error away from the silhouette: compensated {} vs none {}",
-            e.rest,
-            m.none.rest
-        );
-        assert!(
-            e.whole < m.none.whole,
-            "{warp}: whole-image error: compensated {} vs none {}",
-            e.whole,
-            m.none.whole
-        );
-    }
+    // The goal (issue 12): compensation (the default, reference warp) cuts the 120 °/s head
+    // turn's relit error at least in half over the whole image. The direct warp (one
+    // resampling of each of 20 photographs along a flow moved by up to a period) is held to
+    // half away from the silhouette, and to a smaller whole-image error than no compensation.
+    let [reference, direct] = [m.tracking[0], m.tracking[1]];
+    assert!(
+        reference.whole <= 0.5 * m.none.whole,
+        "reference warp, whole image: compensated {} vs none {}",
+        reference.whole,
+        m.none.whole
+    );
+    assert!(
+        reference.rest <= 0.5 * m.none.rest && direct.rest <= 0.5 * m.none.rest,
+        "away from the silhouette: reference {}, direct {} vs none {}",
+        reference.rest,
+        direct.rest,
+        m.none.rest
+    );
+    assert!(
+        direct.whole < m.none.whole,
+        "direct warp, whole image: compensated {} vs none {}",
+        direct.whole,
+        m.none.whole
+    );
 }
 
 #[test]

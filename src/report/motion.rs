@@ -25,6 +25,24 @@ pub const PERIOD: u32 = 21;
 pub const STEP: u64 = 1;
 /// Width of the silhouette band, pixels.
 pub const BAND_PX: usize = 3;
+/// Primary rays per pixel of the motion captures (the simulator's `antialias` effect): a
+/// sensor's pixel integrates its area, and with one ray through the centre the outline is a
+/// hard staircase that flips whole pixels under sub-pixel motion, which no camera records and
+/// no warp can undo (at 160², 120 °/s it held most of the silhouette band's error). 4 rays (2 × 2
+/// strata) is the cheapest stratified pattern; the report also measures 1 and 16.
+pub const PIXEL_SAMPLES: usize = 4;
+
+/// `scene` as the motion measurements render it: `px` × `px`, each pixel integrating its
+/// area with `samples` rays (1 = one centred ray, the simulator's default).
+#[must_use]
+pub fn motion_scene(scene: &Scene, px: usize, samples: usize) -> Scene {
+    let mut s = scene.clone();
+    s.camera.width = px;
+    s.camera.height = px;
+    s.effects.antialias = samples > 1;
+    s.antialias.samples = samples.max(1);
+    s
+}
 
 /// Relative errors against a reference, split by region.
 #[derive(Clone, Copy, Debug, Default, serde::Serialize)]
@@ -515,10 +533,8 @@ pub fn motion(ctx: &Ctx) -> Result<Section> {
         .duration_since(std::time::UNIX_EPOCH)
         .map_or(0, |d| d.as_nanos());
     let dir = std::env::temp_dir().join(format!("relume-motion-{}-{nanos}", std::process::id()));
-    let mut scene = ctx.scene.clone();
     let res = if ctx.quick { 48 } else { 128 };
-    scene.camera.width = res;
-    scene.camera.height = res;
+    let scene = motion_scene(&ctx.scene, res, PIXEL_SAMPLES);
     let cases: &[(f64, f64)] = if ctx.quick { QUICK_CASES } else { CASES };
     let warps: &[WarpMode] = if ctx.quick {
         &[WarpMode::Reference]
@@ -545,7 +561,7 @@ pub fn motion(ctx: &Ctx) -> Result<Section> {
     head.push("unreliable / border %".into());
     let head: Vec<&str> = head.iter().map(String::as_str).collect();
     let mut t = Table::new(
-        &format!("Relit error of block step 1 against the frozen subject's, {res}² px, flow at half resolution. {}",
+        &format!("Relit error of block step 1 against the frozen subject's, {res}² px, {PIXEL_SAMPLES} rays per pixel (effect `antialias`), flow at half resolution. {}",
             ctx.machine.line(1)
         ),
         &head,
@@ -589,8 +605,9 @@ pub fn motion(ctx: &Ctx) -> Result<Section> {
             strip = Some(m.images[..3].to_vec());
         }
     }
-    let _ = std::fs::remove_dir_all(&dir);
     sec.tables.push(t);
+    sec.tables.push(pixel_sampling_table(ctx, res, &dir)?);
+    let _ = std::fs::remove_dir_all(&dir);
     sec.plots.push(ctx.plot(
         "motion_error",
         Plot {
@@ -613,6 +630,49 @@ pub fn motion(ctx: &Ctx) -> Result<Section> {
     sec.tables.push(costs);
     record_costs(ctx, truth_120.as_deref(), sliding_1080);
     Ok(sec)
+}
+
+/// The 120 °/s, 1000 fps case with the simulated camera's pixels sampled by 1 ray (the
+/// simulator's default: a hard, aliased outline), [`PIXEL_SAMPLES`] and 16 rays, reference warp:
+/// how much of the measured error is the simulated camera's aliasing rather than motion.
+fn pixel_sampling_table(ctx: &Ctx, res: usize, dir: &Path) -> Result<Table> {
+    let mut t = Table::new(
+        &format!(
+            "Pixel sampling of the simulated camera: 120 °/s at 1000 fps, {res}² px, flow at half resolution, reference warp."
+        ),
+        &[
+            "rays per pixel",
+            "none: whole / band / rest",
+            "reference: whole / band / rest",
+            "whole cut",
+        ],
+    );
+    let counts: &[usize] = if ctx.quick {
+        &[1, PIXEL_SAMPLES]
+    } else {
+        &[1, PIXEL_SAMPLES, 16]
+    };
+    for &n in counts {
+        let sub = dir.join(format!("rays{n}"));
+        let m = measure_case(
+            &motion_scene(&ctx.scene, res, n),
+            120.0,
+            1000.0,
+            FlowResolution::Half,
+            &[WarpMode::Reference],
+            false,
+            &sub,
+        )?;
+        let _ = std::fs::remove_dir_all(&sub);
+        let r = |e: &RegionErrors| format!("{} / {} / {}", num(e.whole), num(e.band), num(e.rest));
+        t.push(vec![
+            n.to_string(),
+            r(&m.none),
+            r(&m.tracking[0]),
+            format!("{:.0}%", 100.0 * (1.0 - m.tracking[0].whole / m.none.whole)),
+        ]);
+    }
+    Ok(t)
 }
 
 /// The `[motion] warp` value's name.

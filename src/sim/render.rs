@@ -1,4 +1,5 @@
-//! The renderer: per pixel one primary ray, then per LED the BRDF × cosine × visibility, giving the
+//! The renderer: per pixel one primary ray (or, with the `antialias` effect, `samples` stratified
+//! rays over the pixel's area, averaged), then per LED the BRDF × cosine × visibility, giving the
 //! pixel's **light-transport vector** (its value in every OLAT image). The OLAT stack stores these
 //! vectors; a photograph under a pattern is their pattern-weighted sum; rendering with a pattern
 //! directly skips LEDs whose weight is zero.
