@@ -1386,7 +1386,7 @@ fn kernel_table(ctx: &Ctx) -> anyhow::Result<Table> {
 
 /// The simulator-cost configurations: no effect, each effect alone, and the scene's own list
 /// (motion off throughout).
-fn effect_configs(listed: Effects) -> [(&'static str, Effects); 6] {
+fn effect_configs(listed: Effects) -> [(&'static str, Effects); 7] {
     let none = Effects {
         noise: false,
         motion: false,
@@ -1428,6 +1428,13 @@ fn effect_configs(listed: Effects) -> [(&'static str, Effects); 6] {
                 ..none
             },
         ),
+        (
+            "antialias (4 rays per pixel)",
+            Effects {
+                antialias: true,
+                ..none
+            },
+        ),
         ("the scene's list", listed),
     ]
 }
@@ -1452,6 +1459,7 @@ fn simulator_cost_table(ctx: &Ctx) -> Table {
         let mut s = s0.clone();
         s.effects = e;
         s.interreflection.samples = 4;
+        s.antialias.samples = 4;
         let ms = time_ms(ctx.reps, || {
             Renderer::new(&s, &ctx.stage, 0.0).render_olat()
         });
