@@ -208,11 +208,35 @@ impl FlowGrid {
     /// first warp of each step, which the motion bench did not see because it reused one
     /// field; and the table's rows came from L3 for every warped row.
     pub fn row(&self, y: usize, tau: f32, du: &mut [f32], dv: &mut [f32]) -> bool {
-        let (gw, gh, w) = (self.u.width, self.u.height, self.width);
+        self.row_values(y, tau, du, dv);
+        self.row_reliable(y)
+    }
+
+    /// The two grid rows that full-resolution row `y` blends, and the blend weight.
+    #[inline]
+    fn row_pair(&self, y: usize) -> (usize, usize, f32) {
+        let gh = self.u.height;
         let g = ((y as f32 + 0.5) * self.sy() - 0.5).clamp(0.0, (gh - 1) as f32);
         let j0 = (g as usize).min(gh.saturating_sub(2));
         let j1 = (j0 + 1).min(gh - 1);
-        let fy = if gh > 1 { g - j0 as f32 } else { 0.0 };
+        (j0, j1, if gh > 1 { g - j0 as f32 } else { 0.0 })
+    }
+
+    /// Whether every grid point row `y` reads ([`Self::row`]) is reliable. A warp asks once per
+    /// field ([`Self::all_reliable`]) and per row only when that fails: this byte loop over two
+    /// grid rows had been 8% of a 1080p warp's time, for a check that is off by default.
+    #[must_use]
+    pub fn row_reliable(&self, y: usize) -> bool {
+        let gw = self.u.width;
+        let (j0, j1, _) = self.row_pair(y);
+        self.reliable[j0 * gw..][..gw].iter().all(|&r| r)
+            && self.reliable[j1 * gw..][..gw].iter().all(|&r| r)
+    }
+
+    /// [`Self::row`]'s values without the reliability check.
+    pub fn row_values(&self, y: usize, tau: f32, du: &mut [f32], dv: &mut [f32]) {
+        let (gw, w) = (self.u.width, self.width);
+        let (j0, j1, fy) = self.row_pair(y);
         let owned;
         let cols = match self.cols.get_or_init(|| (gw, self.column_map())) {
             (g, c) if *g == gw && c.len() == w => c,
@@ -227,15 +251,15 @@ impl FlowGrid {
         }
         BLEND.with(|b| {
             let vb = &mut *b.borrow_mut();
+            vb.resize(gw, 0.0);
             for (plane, out) in [(&self.u.data, &mut du[..w]), (&self.v.data, &mut dv[..w])] {
                 let (r0, r1) = (&plane[j0 * gw..][..gw], &plane[j1 * gw..][..gw]);
-                vb.clear();
-                vb.extend(r0.iter().zip(r1).map(|(a, b)| tau * (a + fy * (b - a))));
+                for ((o, a), b) in vb.iter_mut().zip(r0).zip(r1) {
+                    *o = tau * (a + fy * (b - a));
+                }
                 upsample_row(vb, cols, ratio, out, true);
             }
         });
-        self.reliable[j0 * gw..][..gw].iter().all(|&r| r)
-            && self.reliable[j1 * gw..][..gw].iter().all(|&r| r)
     }
 
     /// Whether the grid point nearest full-resolution pixel `(x, y)` is reliable.
@@ -311,8 +335,9 @@ fn upsample_row(vb: &[f32], cols: &[(u32, f32)], ratio: usize, out: &mut [f32], 
 ///
 /// With pixel centres aligned, pixel `x = 8m + k` sits at grid position `(x + ½)/r − ½`: for
 /// `r = 4` that is `2m − 1 + (0.625, 0.875, 1.125, 1.375, 1.625, 1.875, 2.125, 2.375)`, for
-/// `r = 2` `4m − 1 + (0.75, 1.25, …, 4.25)`; the integer parts index the load at `2m − 1`
-/// (`4m − 1`), the fractions are exact in f32.
+/// `r = 2` `4m − 1 + (0.75, 1.25, …, 4.25)`, for `r = 8` `m − 1 + (0.5625, 0.6875, …,
+/// 1.4375)`; the integer parts index the load at `2m − 1` (`4m − 1`, `m − 1`), the fractions
+/// are exact in f32.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma,f16c")]
 unsafe fn upsample_avx(vb: &[f32], ratio: usize, out: &mut [f32]) -> (usize, usize) {
@@ -328,6 +353,13 @@ unsafe fn upsample_avx(vb: &[f32], ratio: usize, out: &mut [f32]) -> (usize, usi
             4,
             [0, 1, 1, 2, 2, 3, 3, 4],
             [0.75, 0.25, 0.75, 0.25, 0.75, 0.25, 0.75, 0.25],
+        ),
+        8 => (
+            1,
+            [0, 0, 0, 0, 1, 1, 1, 1],
+            [
+                0.5625, 0.6875, 0.8125, 0.9375, 0.0625, 0.1875, 0.3125, 0.4375,
+            ],
         ),
         _ => return (0, 0),
     };
@@ -515,6 +547,9 @@ mod tests {
     fn integer_ratio_rows_match_the_portable_path_and_pointwise_sampling() {
         for (w, gw) in [
             (1920usize, 480usize),
+            (1920, 240),
+            (96, 12),
+            (64, 8),
             (96, 24),
             (96, 48),
             (40, 10),

@@ -156,6 +156,7 @@ pub fn warp_planar_with<T: Texel>(
     }
     let (d0, rest) = dst.split_at_mut(plane);
     let (d1, d2) = rest.split_at_mut(plane);
+    let all = grid.all_reliable();
     let rows = d0
         .par_chunks_mut(w)
         .zip(d1.par_chunks_mut(w))
@@ -164,7 +165,8 @@ pub fn warp_planar_with<T: Texel>(
         .map_init(
             || (vec![0.0f32; w], vec![0.0f32; w]),
             |(du, dv), (y, ((r0, r1), r2))| {
-                let all_reliable = grid.row(y, tau, du, dv);
+                grid.row_values(y, tau, du, dv);
+                let all_reliable = all || grid.row_reliable(y);
                 let mut n = WarpCounts::default();
                 let mut out: [&mut [T]; 3] = [r0, r1, r2];
                 let row = Row {

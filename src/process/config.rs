@@ -203,6 +203,9 @@ choice!(
         Half,
         /// A quarter in each direction.
         Quarter,
+        /// An eighth in each direction (at 1080p a 240 × 135 grid: what the flow needs is
+        /// enough grid points across the subject's features, not a fraction of the frame).
+        Eighth,
     }
 );
 
@@ -214,6 +217,7 @@ impl FlowResolution {
             Self::Full => 1,
             Self::Half => 2,
             Self::Quarter => 4,
+            Self::Eighth => 8,
         }
     }
 }

@@ -155,6 +155,7 @@ fn run_file(
         FlowResolution::Full => "full",
         FlowResolution::Half => "half",
         FlowResolution::Quarter => "quarter",
+        FlowResolution::Eighth => "eighth",
     };
     // The paper's fit (non-negative weights): the joint fit's coefficients alternate in sign,
     // which amplifies what misalignment the warp leaves (issue 12's test at 120 °/s: away from
@@ -746,6 +747,7 @@ fn cost_table(ctx: &Ctx) -> (Table, Option<f64>) {
             (256, 256, 2),
             (1920, 1080, 2),
             (1920, 1080, 4),
+            (1920, 1080, 8),
         ]
     };
     let mut c = Table::new(
