@@ -14,7 +14,7 @@ fn main() {
     let reps = 5;
     println!("rayon threads: {}", rayon::current_num_threads());
     println!(
-        "{:>10} {:>5} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} | {:>10} {:>10} {:>10} {:>10}",
+        "{:>10} {:>5} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} | {:>10} {:>10} {:>10} {:>10}",
         "size",
         "flow",
         "flow",
@@ -22,6 +22,7 @@ fn main() {
         "inst.grd",
         "inst.px",
         "photo",
+        "batch",
         "relit",
         "direct",
         "plain",
@@ -39,7 +40,7 @@ fn main() {
     ] {
         let c = cost_ms(w, h, scale, reps);
         println!(
-            "{:>10} {:>5} {:>8.2} {:>8.2} {:>8.2} {:>8.2} {:>8.2} {:>8.2} {:>8.2} {:>8.2} | {:>10.2} {:>10.2} {:>10.2} {:>10.2}",
+            "{:>10} {:>5} {:>8.2} {:>8.2} {:>8.2} {:>8.2} {:>8.2} {:>8.2} {:>8.2} {:>8.2} {:>8.2} | {:>10.2} {:>10.2} {:>10.2} {:>10.2}",
             format!("{w}x{h}"),
             format!("1/{scale}"),
             c.flow,
@@ -47,6 +48,7 @@ fn main() {
             c.shift_grid,
             c.shift_full,
             c.photo_warp,
+            c.photo_batch,
             c.out_warp,
             c.direct,
             c.plain,

@@ -233,7 +233,10 @@ impl FlowGrid {
             && self.reliable[j1 * gw..][..gw].iter().all(|&r| r)
     }
 
-    /// [`Self::row`]'s values without the reliability check.
+    /// [`Self::row`]'s values without the reliability check. `tau` scales the upsampled field
+    /// (the last operation), so a row at `tau` is bit for bit `tau` times the row at 1: a
+    /// batched warp ([`super::warp::warp_planar_many`]) upsamples each row once for all its
+    /// photographs.
     pub fn row_values(&self, y: usize, tau: f32, du: &mut [f32], dv: &mut [f32]) {
         let (gw, w) = (self.u.width, self.width);
         let (j0, j1, fy) = self.row_pair(y);
@@ -255,9 +258,9 @@ impl FlowGrid {
             for (plane, out) in [(&self.u.data, &mut du[..w]), (&self.v.data, &mut dv[..w])] {
                 let (r0, r1) = (&plane[j0 * gw..][..gw], &plane[j1 * gw..][..gw]);
                 for ((o, a), b) in vb.iter_mut().zip(r0).zip(r1) {
-                    *o = tau * (a + fy * (b - a));
+                    *o = a + fy * (b - a);
                 }
-                upsample_row(vb, cols, ratio, out, true);
+                upsample_row(vb, cols, ratio, tau, out, true);
             }
         });
     }
@@ -300,27 +303,34 @@ impl FlowGrid {
 /// repeats every 8 pixels, and the AVX2 path takes each block's two taps with two permutes of
 /// one load of `vb` (no gathers), in the portable path's operations (no FMA), so the two agree
 /// bit for bit (tested); `simd` false forces the portable path.
-fn upsample_row(vb: &[f32], cols: &[(u32, f32)], ratio: usize, out: &mut [f32], simd: bool) {
+fn upsample_row(
+    vb: &[f32],
+    cols: &[(u32, f32)],
+    ratio: usize,
+    tau: f32,
+    out: &mut [f32],
+    simd: bool,
+) {
     let gw = vb.len();
     let last = gw.saturating_sub(1);
     let tap = |(i0, fx): (u32, f32)| {
         let a = vb[i0 as usize];
         let b = vb[(i0 as usize + 1).min(last)];
-        a + fx * (b - a)
+        tau * (a + fx * (b - a))
     };
     let (start, end) = {
         #[cfg(target_arch = "x86_64")]
         {
             if simd && crate::relight::kernel::simd_available() {
                 // SAFETY: AVX2 is present (checked); `upsample_avx` checks its own bounds.
-                unsafe { upsample_avx(vb, ratio, out) }
+                unsafe { upsample_avx(vb, ratio, tau, out) }
             } else {
                 (0, 0)
             }
         }
         #[cfg(not(target_arch = "x86_64"))]
         {
-            let _ = (ratio, simd);
+            let _ = (ratio, simd, tau);
             (0, 0)
         }
     };
@@ -340,7 +350,7 @@ fn upsample_row(vb: &[f32], cols: &[(u32, f32)], ratio: usize, out: &mut [f32], 
 /// are exact in f32.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma,f16c")]
-unsafe fn upsample_avx(vb: &[f32], ratio: usize, out: &mut [f32]) -> (usize, usize) {
+unsafe fn upsample_avx(vb: &[f32], ratio: usize, tau: f32, out: &mut [f32]) -> (usize, usize) {
     use std::arch::x86_64::*;
     let gw = vb.len();
     let (per, idx, fx) = match ratio {
@@ -369,6 +379,7 @@ unsafe fn upsample_avx(vb: &[f32], ratio: usize, out: &mut [f32]) -> (usize, usi
     let ia = _mm256_loadu_si256(idx.as_ptr().cast());
     let ib = _mm256_add_epi32(ia, _mm256_set1_epi32(1));
     let f = _mm256_loadu_ps(fx.as_ptr());
+    let t = _mm256_set1_ps(tau);
     // Block m loads vb[per·m − 1 .. per·m + 7): m ≥ 1 and per·m + 7 ≤ gw; then every tap is
     // at most column gw − 2 (no clamp in the map) and the block ends inside `out`.
     let last = gw.saturating_sub(7) / per;
@@ -379,7 +390,7 @@ unsafe fn upsample_avx(vb: &[f32], ratio: usize, out: &mut [f32]) -> (usize, usi
         let v = _mm256_loadu_ps(vb.as_ptr().add(per * m - 1));
         let a = _mm256_permutevar8x32_ps(v, ia);
         let b = _mm256_permutevar8x32_ps(v, ib);
-        let r = _mm256_add_ps(a, _mm256_mul_ps(f, _mm256_sub_ps(b, a)));
+        let r = _mm256_mul_ps(t, _mm256_add_ps(a, _mm256_mul_ps(f, _mm256_sub_ps(b, a))));
         _mm256_storeu_ps(out.as_mut_ptr().add(8 * m), r);
     }
     (8, 8 * (last + 1))
@@ -573,12 +584,12 @@ mod tests {
                 for (plane, got) in [(&g.u.data, &du), (&g.v.data, &dv)] {
                     let vb: Vec<f32> = (0..gw)
                         .map(|i| {
-                            -0.8 * (plane[j0 * gw + i]
-                                + fy * (plane[(j0 + 1) * gw + i] - plane[j0 * gw + i]))
+                            plane[j0 * gw + i]
+                                + fy * (plane[(j0 + 1) * gw + i] - plane[j0 * gw + i])
                         })
                         .collect();
                     let mut want = vec![0.0; w];
-                    upsample_row(&vb, &cols, w / gw, &mut want, false);
+                    upsample_row(&vb, &cols, w / gw, -0.8, &mut want, false);
                     for x in 0..w {
                         assert_eq!(
                             got[x].to_bits(),

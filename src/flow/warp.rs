@@ -198,6 +198,132 @@ pub fn warp_planar_with<T: Texel>(
     Ok(counts)
 }
 
+/// [`warp_planar`] for several images along one field, image `i` by `taus[i]` into `dsts[i]`:
+/// each output row's field is upsampled once for all of them ([`FlowGrid::row_values`] at 1,
+/// then scaled by each image's `tau`, which is bit for bit the row at that `tau`), so the result
+/// is bit-identical to one [`warp_planar`] per image (tested). At a tracking-pair change the
+/// reference warp re-aligns a window's photographs this way: the row set-up had been ~20% of
+/// each warp.
+///
+/// # Errors
+/// Counts that differ, or an image of the wrong size (its index; `usize::MAX`: an output).
+pub fn warp_planar_many<T: Texel>(
+    srcs: &[&[T]],
+    grid: &FlowGrid,
+    taus: &[f32],
+    dsts: &mut [&mut [T]],
+) -> Result<Vec<WarpCounts>, WarpError> {
+    let (w, h) = (grid.width, grid.height);
+    let plane = w * h;
+    if srcs.len() != taus.len() || dsts.len() != taus.len() {
+        return Err(WarpError::CountMismatch {
+            photos: srcs.len(),
+            coefs: dsts.len(),
+            taus: taus.len(),
+        });
+    }
+    for (i, (s, d)) in srcs.iter().zip(dsts.iter()).enumerate() {
+        for (index, len) in [(i, s.len()), (usize::MAX, d.len())] {
+            if len != 3 * plane {
+                return Err(WarpError::SizeMismatch {
+                    index,
+                    got: len,
+                    expected: 3 * plane,
+                });
+            }
+        }
+    }
+    let mut counts = vec![
+        WarpCounts {
+            pixels: plane as u64,
+            ..WarpCounts::default()
+        };
+        srcs.len()
+    ];
+    let zero = grid.is_zero();
+    // Images that are copies (no displacement), then the rows of the others, image-minor.
+    let mut moved: Vec<usize> = Vec::with_capacity(srcs.len());
+    let mut rows: Vec<Vec<[&mut [T]; 3]>> = (0..h).map(|_| Vec::new()).collect();
+    for (i, d) in dsts.iter_mut().enumerate() {
+        if taus[i] == 0.0 || zero {
+            d.copy_from_slice(srcs[i]);
+            continue;
+        }
+        moved.push(i);
+        let (d0, rest) = d.split_at_mut(plane);
+        let (d1, d2) = rest.split_at_mut(plane);
+        for (y, ((r0, r1), r2)) in d0
+            .chunks_mut(w)
+            .zip(d1.chunks_mut(w))
+            .zip(d2.chunks_mut(w))
+            .enumerate()
+        {
+            rows[y].push([r0, r1, r2]);
+        }
+    }
+    if moved.is_empty() {
+        return Ok(counts);
+    }
+    let lut = f16_table();
+    let all = grid.all_reliable();
+    let per_row: Vec<Vec<WarpCounts>> = rows
+        .into_par_iter()
+        .enumerate()
+        .map_init(
+            || {
+                [
+                    vec![0.0f32; w],
+                    vec![0.0f32; w],
+                    vec![0.0f32; w],
+                    vec![0.0f32; w],
+                ]
+            },
+            |[du1, dv1, du, dv], (y, outs)| {
+                grid.row_values(y, 1.0, du1, dv1);
+                let all_reliable = all || grid.row_reliable(y);
+                outs.into_iter()
+                    .zip(&moved)
+                    .map(|(mut out, &i)| {
+                        let tau = taus[i];
+                        for (d, s) in du.iter_mut().zip(du1.iter()) {
+                            *d = tau * s;
+                        }
+                        for (d, s) in dv.iter_mut().zip(dv1.iter()) {
+                            *d = tau * s;
+                        }
+                        let mut n = WarpCounts::default();
+                        let row = Row {
+                            src: srcs[i],
+                            w,
+                            h,
+                            y,
+                            du,
+                            dv,
+                        };
+                        let done = if all_reliable {
+                            T::row_simd(&row, &mut out, &mut n, true)
+                        } else {
+                            0
+                        };
+                        warp_row(&row, done, lut, out, &mut n, |x| {
+                            all_reliable || grid.reliable_at(x, y)
+                        });
+                        n
+                    })
+                    .collect()
+            },
+        )
+        .collect();
+    for row in per_row {
+        for (n, &i) in row.iter().zip(&moved) {
+            counts[i].unreliable += n.unreliable;
+            counts[i].border += n.border;
+            counts[i].warped += n.warped;
+        }
+    }
+    Ok(counts)
+}
+
 /// Pixels `from..w` of one output row of [`warp_planar`] (portable).
 #[inline]
 fn warp_row<T: Texel>(
@@ -573,6 +699,44 @@ mod tests {
         g.u.data.iter_mut().for_each(|d| *d = u);
         g.v.data.iter_mut().for_each(|d| *d = v);
         g
+    }
+
+    /// The batched warp is bit for bit one warp per image, with the SIMD rows, a copy at
+    /// `tau = 0`, and rows whose grid cells failed the reliability check.
+    #[test]
+    fn the_batched_warp_is_bit_identical_to_one_warp_per_image() {
+        let (w, h) = (67, 41);
+        let src = image(w, h);
+        let other: Vec<f32> = src.iter().map(|v| 2.0 - 0.7 * v).collect();
+        for unreliable in [false, true] {
+            let mut g = FlowGrid::zero(w, h, w.div_ceil(4), h.div_ceil(4));
+            for (i, (u, v)) in g.u.data.iter_mut().zip(&mut g.v.data).enumerate() {
+                *u = 2.5 * ((i as f32) * 0.31).sin() + 0.7;
+                *v = -1.3 * ((i as f32) * 0.17).cos();
+            }
+            if unreliable {
+                g.reliable[5] = false;
+            }
+            let taus = [-0.8f32, 0.0, 0.35, -1.6];
+            let srcs: Vec<&[f32]> = vec![&src, &other, &other, &src];
+            let mut outs = vec![vec![0.0f32; src.len()]; taus.len()];
+            let mut views: Vec<&mut [f32]> = outs.iter_mut().map(Vec::as_mut_slice).collect();
+            let got = warp_planar_many(&srcs, &g, &taus, &mut views).unwrap();
+            for (i, tau) in taus.iter().enumerate() {
+                let mut want = vec![0.0f32; src.len()];
+                let n = warp_planar(srcs[i], &g, *tau, &mut want).unwrap();
+                assert_eq!(n, got[i], "image {i}");
+                assert!(
+                    want.iter()
+                        .zip(&outs[i])
+                        .all(|(a, b)| a.to_bits() == b.to_bits()),
+                    "image {i}, unreliable cells {unreliable}"
+                );
+            }
+        }
+        let mut short = vec![0.0f32; 3];
+        let mut views: Vec<&mut [f32]> = vec![&mut short];
+        assert!(warp_planar_many(&[&src], &uniform(w, h, 1.0, 0.0), &[0.5], &mut views).is_err());
     }
 
     #[test]

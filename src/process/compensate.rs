@@ -8,7 +8,7 @@
 //! it (the first period after the start or a lost lock) is relit unwarped and counted.
 
 use super::config::{Compensate, MotionCfg, WarpMode};
-use crate::flow::warp::warp_planar;
+use crate::flow::warp::{warp_planar, warp_planar_many};
 use crate::flow::{
     estimate_grid, relight_compensated, time_offsets, Flow, FlowGrid, FlowSettings, WarpCounts,
     WarpError,
@@ -29,9 +29,12 @@ fn locked<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
     m.lock().unwrap_or_else(|e| e.into_inner())
 }
 
+/// One cached value: filled once, shared by every step that asks.
+type Slot<V> = Arc<OnceLock<Arc<V>>>;
+
 /// A bounded cache of values computed once, whoever asks first (oldest key evicted).
 struct OnceCache<K, V> {
-    slots: Mutex<VecDeque<(K, Arc<OnceLock<Arc<V>>>)>>,
+    slots: Mutex<VecDeque<(K, Slot<V>)>>,
 }
 
 impl<K: PartialEq + Copy, V> OnceCache<K, V> {
@@ -47,13 +50,32 @@ impl<K: PartialEq + Copy, V> OnceCache<K, V> {
         (v, fresh)
     }
 
+    /// The slot for `key` (inserted empty if absent, evicting the oldest beyond `cap`), and
+    /// the slots evicted. The caller fills an empty slot with `set` (a batch computes several).
+    fn slot(&self, key: K, cap: usize) -> (Slot<V>, Vec<Slot<V>>) {
+        let mut evicted = Vec::new();
+        let mut c = locked(&self.slots);
+        let s = match c.iter().find(|(k, _)| *k == key) {
+            Some((_, s)) => s.clone(),
+            None => {
+                while c.len() >= cap.max(1) {
+                    evicted.extend(c.pop_front().map(|(_, s)| s));
+                }
+                let s: Slot<V> = Arc::default();
+                c.push_back((key, s.clone()));
+                s
+            }
+        };
+        (s, evicted)
+    }
+
     /// [`Self::get`], also returning the values evicted to make room (for their buffers).
     fn get_evicting(
         &self,
         key: K,
         cap: usize,
         compute: impl FnOnce() -> V,
-    ) -> (Arc<V>, bool, Vec<Arc<OnceLock<Arc<V>>>>) {
+    ) -> (Arc<V>, bool, Vec<Slot<V>>) {
         let mut evicted = Vec::new();
         let slot = {
             let mut c = locked(&self.slots);
@@ -63,7 +85,7 @@ impl<K: PartialEq + Copy, V> OnceCache<K, V> {
                     while c.len() >= cap.max(1) {
                         evicted.extend(c.pop_front().map(|(_, s)| s));
                     }
-                    let s: Arc<OnceLock<Arc<V>>> = Arc::default();
+                    let s: Slot<V> = Arc::default();
                     c.push_back((key, s.clone()));
                     s
                 }
@@ -123,6 +145,8 @@ pub struct Compensator {
     scratch: Mutex<Vec<Vec<f32>>>,
     free: Mutex<Vec<Vec<f16>>>,
     totals: Mutex<CompensationTotals>,
+    /// Held while a batch of photographs is aligned (see `relight_reference`).
+    align_lock: Mutex<()>,
 }
 
 impl Compensator {
@@ -151,6 +175,7 @@ impl Compensator {
             scratch: Mutex::new(Vec::new()),
             free: Mutex::new(Vec::new()),
             totals: Mutex::new(CompensationTotals::default()),
+            align_lock: Mutex::new(()),
         }
     }
 
@@ -229,7 +254,7 @@ impl Compensator {
     }
 
     /// Keeps the buffers of evicted aligned photographs that no step holds any more.
-    fn recycle(&self, evicted: Vec<Arc<OnceLock<Arc<Result<Aligned, WarpError>>>>>) {
+    fn recycle(&self, evicted: Vec<Slot<Result<Aligned, WarpError>>>) {
         for slot in evicted {
             let Some(v) = Arc::try_unwrap(slot).ok().and_then(OnceLock::into_inner) else {
                 continue;
@@ -266,43 +291,82 @@ impl Compensator {
         let at_b = pair.at_b.get_or_init(|| pair.grid.at_instant(1.0));
         let plane = out.len() / 3;
         let cap = 2 * inputs.len() + 4;
-        let mut aligned = Vec::with_capacity(inputs.len());
+        // Each photograph's slot: cached per photograph and pair, except a width edit's
+        // replacement (not the frame's own photograph), which gets a slot of its own.
+        let mut slots = Vec::with_capacity(inputs.len());
         for (c, img) in inputs.iter().enumerate() {
-            let tau = ((set.timestamps[c] - b.timestamp) / span) as f32;
-            let warp = || -> Result<Aligned, WarpError> {
-                if tau == 0.0 || at_b.is_zero() {
-                    return Ok(Aligned {
-                        data: None,
-                        counts: WarpCounts::default(),
-                    });
-                }
-                let mut d = locked(&self.free).pop().unwrap_or_default();
-                d.resize(img.len(), f16::ZERO);
-                let counts = warp_planar(img, at_b, tau, &mut d)?;
-                Ok(Aligned {
-                    data: Some(d),
-                    counts,
-                })
-            };
-            // A width edit's replacement is not the frame's own photograph: warp it uncached.
             let own = set
                 .frames
                 .get(c)
                 .is_some_and(|f| std::ptr::eq(f.data().as_ptr(), img.as_ptr()));
-            let (v, fresh) = if own {
-                let (v, fresh, evicted) =
-                    self.aligned
-                        .get_evicting((set.indices[c], (a.index, b.index)), cap, warp);
+            if own {
+                let (slot, evicted) = self.aligned.slot((set.indices[c], (a.index, b.index)), cap);
                 self.recycle(evicted);
-                (v, fresh)
+                slots.push(slot);
             } else {
-                (Arc::new(warp()), true)
-            };
-            if fresh && v.as_ref().as_ref().is_ok_and(|a| a.data.is_some()) {
-                self.lock_totals().aligned_photos += 1;
+                slots.push(Arc::default());
             }
-            aligned.push(v);
         }
+        // The photographs no step has aligned yet, warped in one batch (a pair change brings a
+        // window's worth: the field's rows are upsampled once for all of them).
+        // One batch at a time: a worker that finds a photograph missing waits for the batch in
+        // flight (which may hold it) instead of warping it a second time.
+        let tau_of = |c: usize| ((set.timestamps[c] - b.timestamp) / span) as f32;
+        let empty = |slots: &[Arc<OnceLock<_>>]| -> Vec<usize> {
+            (0..slots.len())
+                .filter(|&c| slots[c].get().is_none())
+                .collect()
+        };
+        let _batch = (!empty(&slots).is_empty()).then(|| locked(&self.align_lock));
+        let zero_field = at_b.is_zero();
+        let (copies, warps): (Vec<usize>, Vec<usize>) = empty(&slots)
+            .into_iter()
+            .partition(|&c| tau_of(c) == 0.0 || zero_field);
+        for c in copies {
+            let _ = slots[c].set(Arc::new(Ok(Aligned {
+                data: None,
+                counts: WarpCounts::default(),
+            })));
+        }
+        if !warps.is_empty() {
+            let mut bufs: Vec<Vec<f16>> = warps
+                .iter()
+                .map(|&c| {
+                    let mut d = locked(&self.free).pop().unwrap_or_default();
+                    d.resize(inputs[c].len(), f16::ZERO);
+                    d
+                })
+                .collect();
+            let srcs: Vec<&[f16]> = warps.iter().map(|&c| inputs[c]).collect();
+            let taus: Vec<f32> = warps.iter().map(|&c| tau_of(c)).collect();
+            let mut views: Vec<&mut [f16]> = bufs.iter_mut().map(Vec::as_mut_slice).collect();
+            let result = warp_planar_many(&srcs, at_b, &taus, &mut views);
+            drop(views);
+            match result {
+                Ok(counts) => {
+                    for ((&c, d), n) in warps.iter().zip(bufs).zip(counts) {
+                        let v = Arc::new(Ok(Aligned {
+                            data: Some(d),
+                            counts: n,
+                        }));
+                        // Filled meanwhile (only a slot of its own, which no other step sees,
+                        // could be, so this does not happen): keep its value.
+                        if slots[c].set(v).is_ok() {
+                            self.lock_totals().aligned_photos += 1;
+                        }
+                    }
+                }
+                Err(e) => {
+                    for &c in &warps {
+                        let _ = slots[c].set(Arc::new(Err(e.clone())));
+                    }
+                }
+            }
+        }
+        let aligned: Vec<Arc<Result<Aligned, WarpError>>> = slots
+            .iter()
+            .map(|s| s.get().cloned().expect("every slot was filled above"))
+            .collect();
         let mut counts = WarpCounts::default();
         let mut views: Vec<&[f16]> = Vec::with_capacity(inputs.len());
         for (v, img) in aligned.iter().zip(inputs) {

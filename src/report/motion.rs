@@ -9,7 +9,7 @@
 
 use super::svg::{Plot, Series};
 use super::{num, Ctx, Section, Table};
-use crate::flow::warp::warp_planar;
+use crate::flow::warp::{warp_planar, warp_planar_many};
 use crate::flow::{estimate_grid, relight_compensated, time_offsets, Flow, FlowGrid, FlowSettings};
 use crate::process::config::{FlowResolution, WarpMode};
 use crate::sim::capture::{write_capture, write_truth, CaptureSpec};
@@ -402,6 +402,9 @@ pub struct MotionCost {
     pub shift_full: f64,
     /// Warping one photograph to the reference instant (`reference`).
     pub photo_warp: f64,
+    /// Per photograph, re-aligning a window's N photographs to a new pair's instant in one
+    /// batch (`reference`, sliding: at every pair change; block: every step).
+    pub photo_batch: f64,
     /// Warping the relit frame to the step's instant (`reference`, every step).
     pub out_warp: f64,
     /// The direct compensated relight of N photographs (every step).
@@ -417,19 +420,22 @@ impl MotionCost {
 
     /// Added per output frame by `warp = "reference"` in sliding demux: the flow once per
     /// period, each photograph warped once to the new pair's instant when it arrives and once
-    /// more when the pair changes (N per period), and the relit frame's warp.
+    /// more, in the window's batch, when the pair changes (N per period), and the relit frame's
+    /// warp.
     #[must_use]
     pub fn reference_sliding(&self) -> f64 {
         self.flow / Self::PERIOD
             + self.shift_grid
-            + (1.0 + Self::N / Self::PERIOD) * self.photo_warp
+            + self.photo_warp
+            + Self::N / Self::PERIOD * self.photo_batch
             + self.out_warp
     }
 
-    /// Added per output frame by `warp = "reference"` in block demux (N photo warps a step).
+    /// Added per output frame by `warp = "reference"` in block demux (a batch of N photo warps
+    /// a step).
     #[must_use]
     pub fn reference_block(&self) -> f64 {
-        self.flow + self.shift_grid + Self::N * self.photo_warp + self.out_warp
+        self.flow + self.shift_grid + Self::N * self.photo_batch + self.out_warp
     }
 
     /// Added per output frame by `warp = "direct"` in sliding demux.
@@ -489,6 +495,13 @@ pub fn cost_ms(w: usize, h: usize, scale: usize, reps: usize) -> MotionCost {
     c.shift_full = super::time_ms(reps, || flow.at_instant(1.5));
     let mut aligned = vec![f16::ZERO; 3 * plane];
     c.photo_warp = super::time_ms(reps, || warp_planar(&photos[3], &grid, -0.8, &mut aligned));
+    // The batch at a pair change: the window's photographs, each with its own offset.
+    let batch_taus: Vec<f32> = (0..20).map(|k| -1.0 + k as f32 / 21.0).collect();
+    let mut batch_out: Vec<Vec<f16>> = (0..20).map(|_| vec![f16::ZERO; 3 * plane]).collect();
+    c.photo_batch = super::time_ms(reps, || {
+        let mut views: Vec<&mut [f16]> = batch_out.iter_mut().map(Vec::as_mut_slice).collect();
+        warp_planar_many(&refs, &grid, &batch_taus, &mut views)
+    }) / 20.0;
     let relit = out.clone();
     // A fresh field per warp, as in a run (each step's field is moved to its own instant), so
     // any state a field builds on first use is paid here too (a per-field table once hid ~5 ms
@@ -760,7 +773,7 @@ fn cost_table(ctx: &Ctx) -> (Table, Option<f64>) {
             "flow resolution",
             "flow (per pair)",
             "to instant: grid / every pixel",
-            "warp: one photograph / relit frame",
+            "warp: one photograph / per photograph in a batch of 20 / relit frame",
             "relight: direct / plain",
             "added per sliding frame: reference / direct",
             "added per block frame: reference / direct",
@@ -778,7 +791,12 @@ fn cost_table(ctx: &Ctx) -> (Table, Option<f64>) {
             format!("1/{scale}"),
             num(m.flow),
             pair(m.shift_grid, m.shift_full),
-            pair(m.photo_warp, m.out_warp),
+            format!(
+                "{} / {} / {}",
+                num(m.photo_warp),
+                num(m.photo_batch),
+                num(m.out_warp)
+            ),
             pair(m.direct, m.plain),
             pair(m.reference_sliding(), m.direct_sliding()),
             pair(m.reference_block(), m.direct_block()),
