@@ -12,7 +12,11 @@ use std::path::PathBuf;
 
 /// The built-in head at `px`², its pixels integrating their area as the report's are.
 fn scene(px: usize) -> Scene {
-    motion_scene(&Scene::load("head").expect("built-in head"), px, PIXEL_SAMPLES)
+    motion_scene(
+        &Scene::load("head").expect("built-in head"),
+        px,
+        PIXEL_SAMPLES,
+    )
 }
 
 fn tmp(name: &str) -> PathBuf {

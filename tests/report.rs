@@ -263,7 +263,8 @@ fn resolution_lights_precision_temporal_throughput_tables() {
     let names: Vec<&str> = k.rows.iter().map(|r| r[0].as_str()).collect();
     assert_eq!(names, ["triad", "relight f32", "relight f16"]);
     finite_nonneg(k, "GB/s");
-    assert_eq!(th.tables[1].rows.len(), 6, "simulator effects");
+    // none, shadows, specular, subsurface, interreflection + shadows, antialias, the scene's list
+    assert_eq!(th.tables[1].rows.len(), 7, "simulator effects");
     let pipe = th.tables.get(2).expect("pipeline table");
     let sinks: Vec<&str> = pipe.rows.iter().map(|r| r[0].as_str()).collect();
     assert_eq!(sinks, ["exr", "png", "y4m"]);

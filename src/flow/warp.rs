@@ -167,8 +167,6 @@ pub fn warp_planar_with<T: Texel>(
             |(du, dv), (y, ((r0, r1), r2))| {
                 grid.row_values(y, tau, du, dv);
                 let all_reliable = all || grid.row_reliable(y);
-                let mut n = WarpCounts::default();
-                let mut out: [&mut [T]; 3] = [r0, r1, r2];
                 let row = Row {
                     src,
                     w,
@@ -177,15 +175,7 @@ pub fn warp_planar_with<T: Texel>(
                     du,
                     dv,
                 };
-                let done = if all_reliable {
-                    T::row_simd(&row, &mut out, &mut n, simd)
-                } else {
-                    0
-                };
-                warp_row(&row, done, lut, out, &mut n, |x| {
-                    all_reliable || grid.reliable_at(x, y)
-                });
-                n
+                one_row(&row, [r0, r1, r2], grid, all_reliable, lut, simd)
             },
         )
         .reduce(WarpCounts::default, |mut a, b| {
@@ -283,7 +273,7 @@ pub fn warp_planar_many<T: Texel>(
                 let all_reliable = all || grid.row_reliable(y);
                 outs.into_iter()
                     .zip(&moved)
-                    .map(|(mut out, &i)| {
+                    .map(|(out, &i)| {
                         let tau = taus[i];
                         for (d, s) in du.iter_mut().zip(du1.iter()) {
                             *d = tau * s;
@@ -291,7 +281,6 @@ pub fn warp_planar_many<T: Texel>(
                         for (d, s) in dv.iter_mut().zip(dv1.iter()) {
                             *d = tau * s;
                         }
-                        let mut n = WarpCounts::default();
                         let row = Row {
                             src: srcs[i],
                             w,
@@ -300,15 +289,7 @@ pub fn warp_planar_many<T: Texel>(
                             du,
                             dv,
                         };
-                        let done = if all_reliable {
-                            T::row_simd(&row, &mut out, &mut n, true)
-                        } else {
-                            0
-                        };
-                        warp_row(&row, done, lut, out, &mut n, |x| {
-                            all_reliable || grid.reliable_at(x, y)
-                        });
-                        n
+                        one_row(&row, out, grid, all_reliable, lut, true)
                     })
                     .collect()
             },
@@ -322,6 +303,30 @@ pub fn warp_planar_many<T: Texel>(
         }
     }
     Ok(counts)
+}
+
+/// One output row: the SIMD blocks where the row's grid cells are all reliable, then the
+/// portable path for the rest (and for every pixel of a row with an unreliable cell).
+#[inline]
+fn one_row<T: Texel>(
+    row: &Row<'_, T>,
+    mut out: [&mut [T]; 3],
+    grid: &FlowGrid,
+    all_reliable: bool,
+    lut: &[f32],
+    simd: bool,
+) -> WarpCounts {
+    let mut n = WarpCounts::default();
+    let done = if all_reliable {
+        T::row_simd(row, &mut out, &mut n, simd)
+    } else {
+        0
+    };
+    let y = row.y;
+    warp_row(row, done, lut, out, &mut n, |x| {
+        all_reliable || grid.reliable_at(x, y)
+    });
+    n
 }
 
 /// Pixels `from..w` of one output row of [`warp_planar`] (portable).

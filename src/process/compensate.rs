@@ -76,21 +76,7 @@ impl<K: PartialEq + Copy, V> OnceCache<K, V> {
         cap: usize,
         compute: impl FnOnce() -> V,
     ) -> (Arc<V>, bool, Vec<Slot<V>>) {
-        let mut evicted = Vec::new();
-        let slot = {
-            let mut c = locked(&self.slots);
-            match c.iter().find(|(k, _)| *k == key) {
-                Some((_, s)) => s.clone(),
-                None => {
-                    while c.len() >= cap.max(1) {
-                        evicted.extend(c.pop_front().map(|(_, s)| s));
-                    }
-                    let s: Slot<V> = Arc::default();
-                    c.push_back((key, s.clone()));
-                    s
-                }
-            }
-        };
+        let (slot, evicted) = self.slot(key, cap);
         let mut fresh = false;
         let v = slot
             .get_or_init(|| {

@@ -652,7 +652,8 @@ pub fn motion(ctx: &Ctx) -> Result<Section> {
 fn pixel_sampling_table(ctx: &Ctx, res: usize, dir: &Path) -> Result<Table> {
     let mut t = Table::new(
         &format!(
-            "Pixel sampling of the simulated camera: 120 °/s at 1000 fps, {res}² px, flow at half resolution, reference warp."
+            "Pixel sampling of the simulated camera: 120 °/s at 1000 fps, {res}² px, flow at half resolution, reference warp. {}",
+            ctx.machine.line(1)
         ),
         &[
             "rays per pixel",
