@@ -294,16 +294,17 @@ impl Compensator {
             }
         }
         // The photographs no step has aligned yet, warped in one batch (a pair change brings a
-        // window's worth: the field's rows are upsampled once for all of them).
-        // One batch at a time: a worker that finds a photograph missing waits for the batch in
-        // flight (which may hold it) instead of warping it a second time.
+        // window's worth: the field's rows are upsampled once for all of them). One batch at a
+        // time: a worker that finds a photograph missing waits for the batch in flight (which
+        // may hold it) instead of warping it a second time; the lock is released before the
+        // relight.
         let tau_of = |c: usize| ((set.timestamps[c] - b.timestamp) / span) as f32;
         let empty = |slots: &[Arc<OnceLock<_>>]| -> Vec<usize> {
             (0..slots.len())
                 .filter(|&c| slots[c].get().is_none())
                 .collect()
         };
-        let _batch = (!empty(&slots).is_empty()).then(|| locked(&self.align_lock));
+        let batch = (!empty(&slots).is_empty()).then(|| locked(&self.align_lock));
         let zero_field = at_b.is_zero();
         let (copies, warps): (Vec<usize>, Vec<usize>) = empty(&slots)
             .into_iter()
@@ -349,6 +350,7 @@ impl Compensator {
                 }
             }
         }
+        drop(batch);
         let aligned: Vec<Arc<Result<Aligned, WarpError>>> = slots
             .iter()
             .map(|s| s.get().cloned().expect("every slot was filled above"))
