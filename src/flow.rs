@@ -948,6 +948,20 @@ impl WarpJob<'_> {
     }
 }
 
+/// `Ok` when buffer `index` (`usize::MAX`: the output) is `len` samples long, a planar RGB image
+/// of `plane` samples a channel; else the size error the warps and the compensated relight report.
+pub(crate) fn check_planar(index: usize, len: usize, plane: usize) -> Result<(), WarpError> {
+    if len == 3 * plane {
+        Ok(())
+    } else {
+        Err(WarpError::SizeMismatch {
+            index,
+            got: len,
+            expected: 3 * plane,
+        })
+    }
+}
+
 /// Relights planar f16 photographs (`3 × width × height` each) with per-photo RGB coefficients,
 /// sampling photograph `c` at `x + flow(x) · taus[c]` (see the module comment), into a planar
 /// f32 output. With zero flow or all `taus` 0 this is exactly the unwarped weighted sum.
@@ -971,21 +985,9 @@ pub fn relight_compensated(
         });
     }
     for (index, x) in inputs.iter().enumerate() {
-        if x.len() != 3 * plane {
-            return Err(WarpError::SizeMismatch {
-                index,
-                got: x.len(),
-                expected: 3 * plane,
-            });
-        }
+        check_planar(index, x.len(), plane)?;
     }
-    if out.len() != 3 * plane {
-        return Err(WarpError::SizeMismatch {
-            index: usize::MAX,
-            got: out.len(),
-            expected: 3 * plane,
-        });
-    }
+    check_planar(usize::MAX, out.len(), plane)?;
     let job = WarpJob {
         inputs,
         coefs,

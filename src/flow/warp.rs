@@ -10,7 +10,7 @@
 //! forward–backward check, takes the unwarped pixel; both are counted. With `τ = 0` or a zero
 //! field the warp is an exact copy.
 
-use super::{blend, f16_table, stencil, FlowGrid, WarpCounts, WarpError};
+use super::{blend, check_planar, f16_table, stencil, FlowGrid, WarpCounts, WarpError};
 use half::f16;
 use rayon::prelude::*;
 
@@ -130,15 +130,8 @@ pub fn warp_planar_with<T: Texel>(
 ) -> Result<WarpCounts, WarpError> {
     let (w, h) = (grid.width, grid.height);
     let plane = w * h;
-    for (index, len) in [(0, src.len()), (usize::MAX, dst.len())] {
-        if len != 3 * plane {
-            return Err(WarpError::SizeMismatch {
-                index,
-                got: len,
-                expected: 3 * plane,
-            });
-        }
-    }
+    check_planar(0, src.len(), plane)?;
+    check_planar(usize::MAX, dst.len(), plane)?;
     let lut = f16_table();
     let mut counts = WarpCounts {
         pixels: plane as u64,
@@ -213,15 +206,8 @@ pub fn warp_planar_many<T: Texel>(
         });
     }
     for (i, (s, d)) in srcs.iter().zip(dsts.iter()).enumerate() {
-        for (index, len) in [(i, s.len()), (usize::MAX, d.len())] {
-            if len != 3 * plane {
-                return Err(WarpError::SizeMismatch {
-                    index,
-                    got: len,
-                    expected: 3 * plane,
-                });
-            }
-        }
+        check_planar(i, s.len(), plane)?;
+        check_planar(usize::MAX, d.len(), plane)?;
     }
     let mut counts = vec![
         WarpCounts {

@@ -679,15 +679,19 @@ fn pixel_sampling_table(ctx: &Ctx, res: usize, dir: &Path) -> Result<Table> {
             &sub,
         )?;
         let _ = std::fs::remove_dir_all(&sub);
-        let r = |e: &RegionErrors| format!("{} / {} / {}", num(e.whole), num(e.band), num(e.rest));
         t.push(vec![
             n.to_string(),
-            r(&m.none),
-            r(&m.tracking[0]),
+            regions(&m.none),
+            regions(&m.tracking[0]),
             format!("{:.0}%", 100.0 * (1.0 - m.tracking[0].whole / m.none.whole)),
         ]);
     }
     Ok(t)
+}
+
+/// A table cell of region errors: `whole / band / rest`.
+fn regions(e: &RegionErrors) -> String {
+    format!("{} / {} / {}", num(e.whole), num(e.band), num(e.rest))
 }
 
 /// The `[motion] warp` value's name.
@@ -700,9 +704,8 @@ fn warp_name(w: WarpMode) -> &'static str {
 
 /// One case's row of the motion table.
 fn case_row(m: &MotionMeasure) -> Vec<String> {
-    let r = |e: &RegionErrors| format!("{} / {} / {}", num(e.whole), num(e.band), num(e.rest));
-    let mut row = vec![num(m.fps), num(m.speed), r(&m.none)];
-    row.extend(m.tracking.iter().map(r));
+    let mut row = vec![num(m.fps), num(m.speed), regions(&m.none)];
+    row.extend(m.tracking.iter().map(regions));
     row.push(if m.none.whole > 0.0 {
         format!("{:.0}%", 100.0 * (1.0 - m.tracking[0].whole / m.none.whole))
     } else {
