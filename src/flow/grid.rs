@@ -199,14 +199,9 @@ impl FlowGrid {
     }
 
     /// Full-resolution row `y` of the field times `tau`, into `du`, `dv` (`width` each).
-    /// Returns whether every grid point this row reads is reliable.
-    ///
-    /// The two grid rows around `y` are blended vertically (a grid-width row), then upsampled
-    /// along the column map. Before, the grid rows were upsampled to full width once per field
-    /// (a `gh × width` table per plane, 4 MB at 1080p) and each row blended two of them: every
-    /// step's field (moved to its instant) paid that build, ~4.5 ms serial at 1080p in the
-    /// first warp of each step, which the motion bench did not see because it reused one
-    /// field; and the table's rows came from L3 for every warped row.
+    /// Returns whether every grid point this row reads is reliable. One row alone: a warp
+    /// reads its rows through [`FieldRows`], which upsamples each grid row once for the
+    /// several full-resolution rows between it and the next.
     pub fn row(&self, y: usize, tau: f32, du: &mut [f32], dv: &mut [f32]) -> bool {
         self.row_values(y, tau, du, dv);
         self.row_reliable(y)
@@ -233,36 +228,10 @@ impl FlowGrid {
             && self.reliable[j1 * gw..][..gw].iter().all(|&r| r)
     }
 
-    /// [`Self::row`]'s values without the reliability check. `tau` scales the upsampled field
-    /// (the last operation), so a row at `tau` is bit for bit `tau` times the row at 1: a
-    /// batched warp ([`super::warp::warp_planar_many`]) upsamples each row once for all its
-    /// photographs.
+    /// [`Self::row`]'s values without the reliability check (the same values as
+    /// [`FieldRows::row`], bit for bit).
     pub fn row_values(&self, y: usize, tau: f32, du: &mut [f32], dv: &mut [f32]) {
-        let (gw, w) = (self.u.width, self.width);
-        let (j0, j1, fy) = self.row_pair(y);
-        let owned;
-        let cols = match self.cols.get_or_init(|| (gw, self.column_map())) {
-            (g, c) if *g == gw && c.len() == w => c,
-            _ => {
-                owned = self.column_map();
-                &owned
-            }
-        };
-        let ratio = (gw > 0 && w % gw == 0).then(|| w / gw).unwrap_or(0);
-        thread_local! {
-            static BLEND: std::cell::RefCell<Vec<f32>> = const { std::cell::RefCell::new(Vec::new()) };
-        }
-        BLEND.with(|b| {
-            let vb = &mut *b.borrow_mut();
-            vb.resize(gw, 0.0);
-            for (plane, out) in [(&self.u.data, &mut du[..w]), (&self.v.data, &mut dv[..w])] {
-                let (r0, r1) = (&plane[j0 * gw..][..gw], &plane[j1 * gw..][..gw]);
-                for ((o, a), b) in vb.iter_mut().zip(r0).zip(r1) {
-                    *o = a + fy * (b - a);
-                }
-                upsample_row(vb, cols, ratio, tau, out, true);
-            }
-        });
+        FieldRows::new(self).row(y, tau, du, dv);
     }
 
     /// Whether the grid point nearest full-resolution pixel `(x, y)` is reliable.
@@ -286,16 +255,118 @@ impl FlowGrid {
             .zip(f.v.par_chunks_mut(w))
             .zip(f.reliable.par_chunks_mut(w))
             .enumerate()
-            .for_each(|(y, ((ru, rv), rr))| {
-                self.row(y, 1.0, ru, rv);
-                if !all {
-                    for (x, r) in rr.iter_mut().enumerate() {
-                        *r = self.reliable_at(x, y);
+            .for_each_init(
+                || FieldRows::new(self),
+                |rows, (y, ((ru, rv), rr))| {
+                    rows.row(y, 1.0, ru, rv);
+                    if !all {
+                        for (x, r) in rr.iter_mut().enumerate() {
+                            *r = self.reliable_at(x, y);
+                        }
                     }
-                }
-            });
+                },
+            );
         f
     }
+}
+
+/// The full-resolution rows of a [`FlowGrid`], read in any order and fastest in row order:
+/// the two grid rows a row blends are upsampled to full width (along the column map, the AVX2
+/// upsample at integer ratios) and kept while the following rows blend the same pair, so a
+/// grid row is upsampled once for the `ratio` rows that read it instead of once per row (at an
+/// eighth of 1080p the per-row upsample had been a third of a warp). Row `y` is then
+/// `tau · (H₀ + fy (H₁ − H₀))`: `tau` is the last operation, so a row at `tau` is bit for bit
+/// `tau` times the row at 1 (a batched warp, [`super::warp::warp_planar_many`], upsamples
+/// each row once for all its photographs).
+pub struct FieldRows<'g> {
+    grid: &'g FlowGrid,
+    cols: std::borrow::Cow<'g, [(u32, f32)]>,
+    ratio: usize,
+    /// The grid rows held in `up` (`j0`, `j1`).
+    pair: Option<(usize, usize)>,
+    /// Grid rows `j0` and `j1` of u, then of v, upsampled to full width.
+    up: [Vec<f32>; 4],
+}
+
+impl<'g> FieldRows<'g> {
+    /// The rows of `grid` (nothing upsampled yet).
+    #[must_use]
+    pub fn new(grid: &'g FlowGrid) -> Self {
+        let (gw, w) = (grid.u.width, grid.width);
+        let cols = match grid.cols.get_or_init(|| (gw, grid.column_map())) {
+            (g, c) if *g == gw && c.len() == w => std::borrow::Cow::Borrowed(c.as_slice()),
+            _ => std::borrow::Cow::Owned(grid.column_map()),
+        };
+        Self {
+            grid,
+            cols,
+            ratio: (gw > 0 && w % gw == 0).then(|| w / gw).unwrap_or(0),
+            pair: None,
+            up: std::array::from_fn(|_| vec![0.0; w]),
+        }
+    }
+
+    /// Grid row `j` of both planes upsampled into `up[k]` (u) and `up[k + 2]` (v).
+    fn upsample(&mut self, j: usize, k: usize) {
+        let g = self.grid;
+        let gw = g.u.width;
+        for (plane, slot) in [(&g.u.data, k), (&g.v.data, k + 2)] {
+            upsample_row(
+                &plane[j * gw..][..gw],
+                &self.cols,
+                self.ratio,
+                1.0,
+                &mut self.up[slot],
+                true,
+            );
+        }
+    }
+
+    /// Full-resolution row `y` times `tau` into `du`, `dv` (at least `width` each).
+    pub fn row(&mut self, y: usize, tau: f32, du: &mut [f32], dv: &mut [f32]) {
+        let w = self.grid.width;
+        let (j0, j1, fy) = self.grid.row_pair(y);
+        match self.pair {
+            Some(p) if p == (j0, j1) => {}
+            // The next pair down: its first row is the held second one.
+            Some((_, b)) if b == j0 => {
+                self.up.swap(0, 1);
+                self.up.swap(2, 3);
+                self.upsample(j1, 1);
+            }
+            _ => {
+                self.upsample(j0, 0);
+                self.upsample(j1, 1);
+            }
+        }
+        self.pair = Some((j0, j1));
+        let [u0, u1, v0, v1] = &self.up;
+        for (out, a, b) in [(&mut du[..w], u0, u1), (&mut dv[..w], v0, v1)] {
+            blend_rows(out, a, b, fy, tau);
+        }
+    }
+}
+
+/// `out = tau · (a + fy (b − a))`, element-wise: AVX where the CPU has it (the same operations,
+/// unfused, so the same bits as the portable loop).
+fn blend_rows(out: &mut [f32], a: &[f32], b: &[f32], fy: f32, tau: f32) {
+    #[inline(always)]
+    fn each(out: &mut [f32], a: &[f32], b: &[f32], fy: f32, tau: f32) {
+        for ((o, a), b) in out.iter_mut().zip(a).zip(b) {
+            *o = tau * (a + fy * (b - a));
+        }
+    }
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn wide(out: &mut [f32], a: &[f32], b: &[f32], fy: f32, tau: f32) {
+        each(out, a, b, fy, tau);
+    }
+    #[cfg(target_arch = "x86_64")]
+    if crate::relight::kernel::simd_available() {
+        // SAFETY: the CPU has AVX2 (checked).
+        return unsafe { wide(out, a, b, fy, tau) };
+    }
+    each(out, a, b, fy, tau);
 }
 
 /// `out[x] = vb[i0] + fx (vb[i0 + 1] − vb[i0])` along the column map `cols` (`(i0, fx)` per
@@ -577,31 +648,62 @@ mod tests {
             let cols = g.column_map();
             for y in [0, 3, 11, 19] {
                 g.row(y, -0.8, &mut du, &mut dv);
-                // The same vertical blend, upsampled by the portable path.
+                // The two grid rows upsampled by the portable path, then blended vertically.
                 let gy = ((y as f32 + 0.5) * g.sy() - 0.5).clamp(0.0, (gh - 1) as f32);
                 let j0 = (gy as usize).min(gh - 2);
                 let fy = gy - j0 as f32;
                 for (plane, got) in [(&g.u.data, &du), (&g.v.data, &dv)] {
-                    let vb: Vec<f32> = (0..gw)
-                        .map(|i| {
-                            plane[j0 * gw + i]
-                                + fy * (plane[(j0 + 1) * gw + i] - plane[j0 * gw + i])
-                        })
-                        .collect();
-                    let mut want = vec![0.0; w];
-                    upsample_row(&vb, &cols, w / gw, -0.8, &mut want, false);
+                    let up = |j: usize| {
+                        let mut r = vec![0.0; w];
+                        upsample_row(&plane[j * gw..][..gw], &cols, w / gw, 1.0, &mut r, false);
+                        r
+                    };
+                    let (h0, h1) = (up(j0), up(j0 + 1));
                     for x in 0..w {
-                        assert_eq!(
-                            got[x].to_bits(),
-                            want[x].to_bits(),
-                            "{w}/{gw} row {y} px {x}"
-                        );
+                        let want = -0.8 * (h0[x] + fy * (h1[x] - h0[x]));
+                        assert_eq!(got[x].to_bits(), want.to_bits(), "{w}/{gw} row {y} px {x}");
                     }
                 }
                 for x in 0..w {
                     let (u, v) = g.sample(x as f32, y as f32);
                     assert!((du[x] + 0.8 * u).abs() < 1e-5, "{w}/{gw} {x},{y}");
                     assert!((dv[x] + 0.8 * v).abs() < 1e-5, "{w}/{gw} {x},{y}");
+                }
+            }
+        }
+    }
+
+    /// [`FieldRows`] keeps the upsampled grid rows between calls: rows read in order, in
+    /// reverse, in a scrambled order and one at a time (a fresh reader each) are the same bits.
+    #[test]
+    fn field_rows_in_any_order_are_the_same_rows() {
+        for (w, h, gw, gh) in [
+            (96usize, 40usize, 12usize, 5usize),
+            (37, 23, 10, 6),
+            (64, 9, 8, 1),
+        ] {
+            let mut g = FlowGrid::zero(w, h, gw, gh);
+            for (i, (u, v)) in g.u.data.iter_mut().zip(&mut g.v.data).enumerate() {
+                *u = 2.0 * ((i as f32) * 0.41).sin();
+                *v = -1.5 * ((i as f32) * 0.17).cos();
+            }
+            let alone: Vec<(Vec<f32>, Vec<f32>)> = (0..h)
+                .map(|y| {
+                    let (mut du, mut dv) = (vec![0.0; w], vec![0.0; w]);
+                    g.row_values(y, 0.6, &mut du, &mut dv);
+                    (du, dv)
+                })
+                .collect();
+            let scrambled: Vec<usize> = (0..h).map(|k| (k * 7 + 3) % h).collect();
+            let orders: [Vec<usize>; 3] = [(0..h).collect(), (0..h).rev().collect(), scrambled];
+            for order in orders {
+                let mut rows = FieldRows::new(&g);
+                let (mut du, mut dv) = (vec![0.0; w], vec![0.0; w]);
+                for &y in &order {
+                    rows.row(y, 0.6, &mut du, &mut dv);
+                    let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                    assert_eq!(bits(&du), bits(&alone[y].0), "{w}x{h} row {y}");
+                    assert_eq!(bits(&dv), bits(&alone[y].1), "{w}x{h} row {y}");
                 }
             }
         }

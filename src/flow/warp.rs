@@ -10,7 +10,12 @@
 //! forward–backward check, takes the unwarped pixel; both are counted. With `τ = 0` or a zero
 //! field the warp is an exact copy.
 
+use super::grid::FieldRows;
 use super::{blend, check_planar, f16_table, stencil, FlowGrid, WarpCounts, WarpError};
+
+/// The fewest consecutive rows a warp task takes: the field's grid rows are upsampled once per
+/// run of rows that read them ([`FieldRows`]), 8 rows per grid row at an eighth.
+const ROWS_PER_TASK: usize = 16;
 use half::f16;
 use rayon::prelude::*;
 
@@ -155,10 +160,11 @@ pub fn warp_planar_with<T: Texel>(
         .zip(d1.par_chunks_mut(w))
         .zip(d2.par_chunks_mut(w))
         .enumerate()
+        .with_min_len(ROWS_PER_TASK)
         .map_init(
-            || (vec![0.0f32; w], vec![0.0f32; w]),
-            |(du, dv), (y, ((r0, r1), r2))| {
-                grid.row_values(y, tau, du, dv);
+            || (vec![0.0f32; w], vec![0.0f32; w], FieldRows::new(grid)),
+            |(du, dv, field), (y, ((r0, r1), r2))| {
+                field.row(y, tau, du, dv);
                 let all_reliable = all || grid.row_reliable(y);
                 let row = Row {
                     src,
@@ -245,17 +251,21 @@ pub fn warp_planar_many<T: Texel>(
     let per_row: Vec<Vec<WarpCounts>> = rows
         .into_par_iter()
         .enumerate()
+        .with_min_len(ROWS_PER_TASK)
         .map_init(
             || {
-                [
-                    vec![0.0f32; w],
-                    vec![0.0f32; w],
-                    vec![0.0f32; w],
-                    vec![0.0f32; w],
-                ]
+                (
+                    [
+                        vec![0.0f32; w],
+                        vec![0.0f32; w],
+                        vec![0.0f32; w],
+                        vec![0.0f32; w],
+                    ],
+                    FieldRows::new(grid),
+                )
             },
-            |[du1, dv1, du, dv], (y, outs)| {
-                grid.row_values(y, 1.0, du1, dv1);
+            |([du1, dv1, du, dv], field), (y, outs)| {
+                field.row(y, 1.0, du1, dv1);
                 let all_reliable = all || grid.row_reliable(y);
                 outs.into_iter()
                     .zip(&moved)
@@ -491,6 +501,48 @@ pub(crate) mod avx {
         )
     }
 
+    /// The plain block: where the eight stencils share their top row `iy` and their left taps
+    /// are the consecutive columns `ix..ix + 8`, all inside the image with the right and lower
+    /// taps too (a smooth flow, the usual case), returns the source offset `iy · w + ix` and
+    /// the fractions. Each tap is then one plain load, and every result is bit for bit the one
+    /// [`setup`] and [`window`] would give: inside the image the clamps are identities, so the
+    /// fractions and taps are the same. Checked first, at a third of the cost of the general
+    /// set-up (a NaN or huge displacement converts to `i32::MIN` and fails the checks).
+    #[target_feature(enable = "avx2,fma,f16c")]
+    #[inline]
+    pub(crate) unsafe fn plain<T>(r: &Row<'_, T>, x: usize) -> Option<(usize, __m256, __m256)> {
+        let lane = _mm256_setr_ps(0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0);
+        let sx = _mm256_add_ps(
+            _mm256_add_ps(_mm256_set1_ps(x as f32), lane),
+            _mm256_loadu_ps(r.du.as_ptr().add(x)),
+        );
+        let sy = _mm256_add_ps(
+            _mm256_set1_ps(r.y as f32),
+            _mm256_loadu_ps(r.dv.as_ptr().add(x)),
+        );
+        let (x0, y0) = (_mm256_floor_ps(sx), _mm256_floor_ps(sy));
+        let (ix, iy) = (_mm256_cvtps_epi32(x0), _mm256_cvtps_epi32(y0));
+        let (ix0, iy0) = (_mm256_cvtsi256_si32(ix), _mm256_cvtsi256_si32(iy));
+        // Lane i's column is ix0 + i and every row is iy0 (the lane index subtracted).
+        let same = _mm256_and_si256(
+            _mm256_cmpeq_epi32(
+                _mm256_sub_epi32(ix, _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7)),
+                _mm256_set1_epi32(ix0),
+            ),
+            _mm256_cmpeq_epi32(iy, _mm256_set1_epi32(iy0)),
+        );
+        // Left taps from ix0 ≥ 0 to ix0 + 7 ≤ w − 2, top row from 0 to h − 2.
+        let fits = ix0 >= 0 && iy0 >= 0 && (ix0 as usize) + 9 <= r.w && (iy0 as usize) + 2 <= r.h;
+        if !fits || _mm256_movemask_epi8(same) != -1 {
+            return None;
+        }
+        Some((
+            iy0 as usize * r.w + ix0 as usize,
+            _mm256_sub_ps(sx, x0),
+            _mm256_sub_ps(sy, y0),
+        ))
+    }
+
     /// The stencils of pixels `x..x + 8`.
     #[target_feature(enable = "avx2,fma,f16c")]
     #[inline]
@@ -580,10 +632,38 @@ pub(crate) mod avx {
         out: &mut [&mut [f16]; 3],
         n: &mut WarpCounts,
     ) -> usize {
+        row_f16_with::<true>(r, out, n)
+    }
+
+    /// [`row_f16`], with the plain blocks ([`plain`]) taken or not (`PLAIN`; a test checks
+    /// that both give the same bits).
+    ///
+    /// # Safety
+    /// As [`row_f16`].
+    #[target_feature(enable = "avx2,fma,f16c")]
+    pub(crate) unsafe fn row_f16_with<const PLAIN: bool>(
+        r: &Row<'_, f16>,
+        out: &mut [&mut [f16]; 3],
+        n: &mut WarpCounts,
+    ) -> usize {
         let plane = r.w * r.h;
         let wv = _mm256_set1_epi32(r.w as i32);
         let end = r.w / 8 * 8;
+        let mut plains = 0u64;
         for x in (0..end).step_by(8) {
+            if let Some((at, fx, fy)) = PLAIN.then(|| plain(r, x)).flatten() {
+                for (c, o) in out.iter_mut().enumerate() {
+                    let q = r.src.as_ptr().add(c * plane + at).cast::<u16>();
+                    let ld = |k: usize| _mm256_cvtph_ps(_mm_loadu_si128(q.add(k).cast()));
+                    let v = bilinear(ld(0), ld(1), ld(r.w), ld(r.w + 1), fx, fy);
+                    _mm_storeu_si128(
+                        o.as_mut_ptr().add(x).cast::<__m128i>(),
+                        _mm256_cvtps_ph::<_MM_FROUND_TO_NEAREST_INT>(v),
+                    );
+                }
+                plains += 1;
+                continue;
+            }
             let b = setup(r, x);
             let win = window(&b, r.w);
             // Every sample inside (the usual case): the unwarped pixel is not needed.
@@ -626,6 +706,7 @@ pub(crate) mod avx {
             }
             count(n, b.inside);
         }
+        n.warped += 8 * plains;
         end
     }
 
@@ -637,11 +718,36 @@ pub(crate) mod avx {
         out: &mut [&mut [f32]; 3],
         n: &mut WarpCounts,
     ) -> usize {
+        row_f32_with::<true>(r, out, n)
+    }
+
+    /// [`row_f32`], with the plain blocks ([`plain`]) taken or not (`PLAIN`; a test checks
+    /// that both give the same bits).
+    ///
+    /// # Safety
+    /// As [`row_f32`].
+    #[target_feature(enable = "avx2,fma,f16c")]
+    pub(crate) unsafe fn row_f32_with<const PLAIN: bool>(
+        r: &Row<'_, f32>,
+        out: &mut [&mut [f32]; 3],
+        n: &mut WarpCounts,
+    ) -> usize {
         let plane = r.w * r.h;
         let wv = _mm256_set1_epi32(r.w as i32);
         let one = _mm256_set1_epi32(1);
         let end = r.w / 8 * 8;
+        let mut plains = 0u64;
         for x in (0..end).step_by(8) {
+            if let Some((at, fx, fy)) = PLAIN.then(|| plain(r, x)).flatten() {
+                for (c, o) in out.iter_mut().enumerate() {
+                    let q = r.src.as_ptr().add(c * plane + at);
+                    let ld = |k: usize| _mm256_loadu_ps(q.add(k));
+                    let v = bilinear(ld(0), ld(1), ld(r.w), ld(r.w + 1), fx, fy);
+                    _mm256_storeu_ps(o.as_mut_ptr().add(x), v);
+                }
+                plains += 1;
+                continue;
+            }
             let b = setup(r, x);
             let win = window(&b, r.w);
             // Every sample inside (the usual case): the unwarped pixel is not needed.
@@ -667,6 +773,7 @@ pub(crate) mod avx {
             }
             count(n, b.inside);
         }
+        n.warped += 8 * plains;
         end
     }
 }
@@ -856,6 +963,90 @@ mod tests {
                 assert!((p - q).abs() <= q.abs() / 1024.0, "f16 {i}: {p} vs {q}");
             }
         }
+    }
+
+    /// The plain blocks (consecutive columns, one top row, all inside) give the same bits as
+    /// the general AVX2 blocks would: on smooth fields most blocks are plain, on the rough one
+    /// and near the border few are, and every row is compared whole.
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn the_plain_blocks_are_bit_identical_to_the_general_blocks() {
+        if !crate::relight::kernel::simd_available() {
+            return;
+        }
+        let (w, h) = (64, 24);
+        let src = image(w, h);
+        let s16: Vec<f16> = src.iter().map(|&v| f16::from_f32(v)).collect();
+        let mut rough = FlowGrid::zero(w, h, 8, 6);
+        let mut smooth = FlowGrid::zero(w, h, 8, 6);
+        for (i, ((u, v), (su, sv))) in rough
+            .u
+            .data
+            .iter_mut()
+            .zip(&mut rough.v.data)
+            .zip(smooth.u.data.iter_mut().zip(&mut smooth.v.data))
+            .enumerate()
+        {
+            (*u, *v) = (
+                6.0 * ((i as f32) * 0.7).sin(),
+                4.0 * ((i as f32) * 0.3).cos(),
+            );
+            (*su, *sv) = (2.3 + 0.05 * i as f32, -0.6 + 0.02 * i as f32);
+        }
+        let mut plains = 0;
+        for (g, tau) in [
+            (&smooth, 1.0f32),
+            (&smooth, -0.7),
+            (&rough, 1.0),
+            (&rough, -2.0),
+        ] {
+            let mut field = FieldRows::new(g);
+            let (mut du, mut dv) = (vec![0.0f32; w], vec![0.0f32; w]);
+            for y in 0..h {
+                field.row(y, tau, &mut du, &mut dv);
+                let r32 = Row {
+                    src: &src[..],
+                    w,
+                    h,
+                    y,
+                    du: &du,
+                    dv: &dv,
+                };
+                let r16 = Row {
+                    src: &s16[..],
+                    w,
+                    h,
+                    y,
+                    du: &du,
+                    dv: &dv,
+                };
+                let mut o32 = [[0.0f32; 64]; 6];
+                let mut o16 = [[f16::ZERO; 64]; 6];
+                let (mut n, mut m) = (WarpCounts::default(), WarpCounts::default());
+                // SAFETY: the CPU has AVX2/FMA/F16C (checked); the rows fit (`simd_ok`).
+                unsafe {
+                    assert!(r32.simd_ok());
+                    let [a0, a1, a2, b0, b1, b2] = &mut o32;
+                    avx::row_f32_with::<true>(&r32, &mut [a0, a1, a2], &mut n);
+                    avx::row_f32_with::<false>(&r32, &mut [b0, b1, b2], &mut m);
+                    let [a0, a1, a2, b0, b1, b2] = &mut o16;
+                    avx::row_f16_with::<true>(&r16, &mut [a0, a1, a2], &mut n);
+                    avx::row_f16_with::<false>(&r16, &mut [b0, b1, b2], &mut m);
+                    plains += (0..w)
+                        .step_by(8)
+                        .filter(|&x| avx::plain(&r32, x).is_some())
+                        .count();
+                }
+                assert_eq!(n, m, "counts, row {y} tau {tau}");
+                for c in 0..3 {
+                    let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                    assert_eq!(bits(&o32[c]), bits(&o32[c + 3]), "f32 row {y} tau {tau}");
+                    assert_eq!(o16[c], o16[c + 3], "f16 row {y} tau {tau}");
+                }
+            }
+        }
+        // The smooth field's blocks are mostly plain: the fast path was exercised.
+        assert!(plains > 2 * h * w / 8 / 2, "{plains} plain blocks");
     }
 
     #[test]
