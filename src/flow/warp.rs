@@ -501,19 +501,30 @@ pub(crate) mod avx {
         )
     }
 
-    /// The plain block: where the eight stencils share their top row `iy` and their left taps
-    /// are the consecutive columns `ix..ix + 8`, all inside the image with the right and lower
-    /// taps too (a smooth flow, the usual case), returns the source offset `iy · w + ix` and
-    /// the fractions. Each tap is then one plain load, and every result is bit for bit the one
-    /// [`setup`] and [`window`] would give: inside the image the clamps are identities, so the
-    /// fractions and taps are the same. Checked first, at a third of the cost of the general
-    /// set-up (a NaN or huge displacement converts to `i32::MIN` and fails the checks).
+    /// A plain block's taps: the source offset `iy · w + k` of lane 0's left tap when every
+    /// lane's is one column further (`k` the block's smallest column offset), `step` the lanes
+    /// whose taps are one column further still (`None`: none), and the fractions.
+    pub(crate) struct Plain {
+        pub(crate) at: usize,
+        pub(crate) step: Option<__m256>,
+        pub(crate) fx: __m256,
+        pub(crate) fy: __m256,
+    }
+
+    /// The plain block: where the eight stencils share their top row `iy` and lane `i`'s left
+    /// tap is column `k + i` or, past a step in the horizontal displacement's integer part,
+    /// `k + i + 1`, all inside the image with the right and lower taps too (a smooth flow, the
+    /// usual case: 99% of the motion bench's blocks), returns the taps' place ([`Plain`]). Each
+    /// tap is then one plain load (or, past a step, a blend of two neighbouring loads), and
+    /// every result is bit for bit the one [`setup`] and [`window`] would give: inside the
+    /// image the clamps are identities, so the fractions and taps are the same. A NaN or huge
+    /// displacement converts to `i32::MIN` and fails the checks.
     #[target_feature(enable = "avx2,fma,f16c")]
     #[inline]
-    pub(crate) unsafe fn plain<T>(r: &Row<'_, T>, x: usize) -> Option<(usize, __m256, __m256)> {
-        let lane = _mm256_setr_ps(0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0);
+    pub(crate) unsafe fn plain<T>(r: &Row<'_, T>, x: usize) -> Option<Plain> {
+        let lanes = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
         let sx = _mm256_add_ps(
-            _mm256_add_ps(_mm256_set1_ps(x as f32), lane),
+            _mm256_add_ps(_mm256_set1_ps(x as f32), _mm256_cvtepi32_ps(lanes)),
             _mm256_loadu_ps(r.du.as_ptr().add(x)),
         );
         let sy = _mm256_add_ps(
@@ -522,25 +533,54 @@ pub(crate) mod avx {
         );
         let (x0, y0) = (_mm256_floor_ps(sx), _mm256_floor_ps(sy));
         let (ix, iy) = (_mm256_cvtps_epi32(x0), _mm256_cvtps_epi32(y0));
-        let (ix0, iy0) = (_mm256_cvtsi256_si32(ix), _mm256_cvtsi256_si32(iy));
-        // Lane i's column is ix0 + i and every row is iy0 (the lane index subtracted).
-        let same = _mm256_and_si256(
-            _mm256_cmpeq_epi32(
-                _mm256_sub_epi32(ix, _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7)),
-                _mm256_set1_epi32(ix0),
-            ),
-            _mm256_cmpeq_epi32(iy, _mm256_set1_epi32(iy0)),
-        );
-        // Left taps from ix0 ≥ 0 to ix0 + 7 ≤ w − 2, top row from 0 to h − 2.
-        let fits = ix0 >= 0 && iy0 >= 0 && (ix0 as usize) + 9 <= r.w && (iy0 as usize) + 2 <= r.h;
-        if !fits || _mm256_movemask_epi8(same) != -1 {
+        // Lane i's column less i: one value (no step) or two neighbours (one step).
+        let k = _mm256_sub_epi32(ix, lanes);
+        let (k0, iy0) = (_mm256_cvtsi256_si32(k), _mm256_cvtsi256_si32(iy));
+        if _mm256_movemask_epi8(_mm256_cmpeq_epi32(iy, _mm256_set1_epi32(iy0))) != -1 {
             return None;
         }
-        Some((
-            iy0 as usize * r.w + ix0 as usize,
-            _mm256_sub_ps(sx, x0),
-            _mm256_sub_ps(sy, y0),
-        ))
+        let (lo, step) = if _mm256_movemask_epi8(_mm256_cmpeq_epi32(k, _mm256_set1_epi32(k0))) == -1
+        {
+            (k0, None)
+        } else {
+            let (lo, hi) = min_max(k);
+            if hi - lo != 1 {
+                return None;
+            }
+            let up = _mm256_cmpgt_epi32(k, _mm256_set1_epi32(lo));
+            (lo, Some(_mm256_castsi256_ps(up)))
+        };
+        // Left taps from column lo ≥ 0 to lo + 7 (+ 1 past a step) ≤ w − 2, the loads to
+        // lo + 9 (+ 1) ≤ w − 1; top row from 0 to h − 2.
+        let reach = 9 + usize::from(step.is_some());
+        let fits = lo >= 0 && iy0 >= 0 && (lo as usize) + reach <= r.w && (iy0 as usize) + 2 <= r.h;
+        if !fits {
+            return None;
+        }
+        Some(Plain {
+            at: iy0 as usize * r.w + lo as usize,
+            step,
+            fx: _mm256_sub_ps(sx, x0),
+            fy: _mm256_sub_ps(sy, y0),
+        })
+    }
+
+    /// The bilinear blend of a [`Plain`] block, `ld(k)` loading eight samples from offset `k`
+    /// past its first tap.
+    #[target_feature(enable = "avx2,fma,f16c")]
+    #[inline]
+    pub(crate) unsafe fn plain_blend(p: &Plain, w: usize, ld: impl Fn(usize) -> __m256) -> __m256 {
+        match p.step {
+            None => bilinear(ld(0), ld(1), ld(w), ld(w + 1), p.fx, p.fy),
+            Some(m) => {
+                let row = |o: usize| {
+                    let (a, b, c) = (ld(o), ld(o + 1), ld(o + 2));
+                    (_mm256_blendv_ps(a, b, m), _mm256_blendv_ps(b, c, m))
+                };
+                let ((a, b), (c, d)) = (row(0), row(w));
+                bilinear(a, b, c, d, p.fx, p.fy)
+            }
+        }
     }
 
     /// The stencils of pixels `x..x + 8`.
@@ -651,11 +691,11 @@ pub(crate) mod avx {
         let end = r.w / 8 * 8;
         let mut plains = 0u64;
         for x in (0..end).step_by(8) {
-            if let Some((at, fx, fy)) = PLAIN.then(|| plain(r, x)).flatten() {
+            if let Some(p) = PLAIN.then(|| plain(r, x)).flatten() {
                 for (c, o) in out.iter_mut().enumerate() {
-                    let q = r.src.as_ptr().add(c * plane + at).cast::<u16>();
+                    let q = r.src.as_ptr().add(c * plane + p.at).cast::<u16>();
                     let ld = |k: usize| _mm256_cvtph_ps(_mm_loadu_si128(q.add(k).cast()));
-                    let v = bilinear(ld(0), ld(1), ld(r.w), ld(r.w + 1), fx, fy);
+                    let v = plain_blend(&p, r.w, ld);
                     _mm_storeu_si128(
                         o.as_mut_ptr().add(x).cast::<__m128i>(),
                         _mm256_cvtps_ph::<_MM_FROUND_TO_NEAREST_INT>(v),
@@ -738,11 +778,11 @@ pub(crate) mod avx {
         let end = r.w / 8 * 8;
         let mut plains = 0u64;
         for x in (0..end).step_by(8) {
-            if let Some((at, fx, fy)) = PLAIN.then(|| plain(r, x)).flatten() {
+            if let Some(p) = PLAIN.then(|| plain(r, x)).flatten() {
                 for (c, o) in out.iter_mut().enumerate() {
-                    let q = r.src.as_ptr().add(c * plane + at);
+                    let q = r.src.as_ptr().add(c * plane + p.at);
                     let ld = |k: usize| _mm256_loadu_ps(q.add(k));
-                    let v = bilinear(ld(0), ld(1), ld(r.w), ld(r.w + 1), fx, fy);
+                    let v = plain_blend(&p, r.w, ld);
                     _mm256_storeu_ps(o.as_mut_ptr().add(x), v);
                 }
                 plains += 1;
@@ -965,9 +1005,9 @@ mod tests {
         }
     }
 
-    /// The plain blocks (consecutive columns, one top row, all inside) give the same bits as
-    /// the general AVX2 blocks would: on smooth fields most blocks are plain, on the rough one
-    /// and near the border few are, and every row is compared whole.
+    /// The plain blocks (consecutive columns, at most one step, one top row, all inside) give
+    /// the same bits as the general AVX2 blocks would: on smooth fields most blocks are plain,
+    /// on the rough one and near the border few are, and every row is compared whole.
     #[cfg(target_arch = "x86_64")]
     #[test]
     fn the_plain_blocks_are_bit_identical_to_the_general_blocks() {
@@ -993,7 +1033,7 @@ mod tests {
             );
             (*su, *sv) = (2.3 + 0.05 * i as f32, -0.6 + 0.02 * i as f32);
         }
-        let mut plains = 0;
+        let (mut plains, mut steps) = (0, 0);
         for (g, tau) in [
             (&smooth, 1.0f32),
             (&smooth, -0.7),
@@ -1032,10 +1072,12 @@ mod tests {
                     let [a0, a1, a2, b0, b1, b2] = &mut o16;
                     avx::row_f16_with::<true>(&r16, &mut [a0, a1, a2], &mut n);
                     avx::row_f16_with::<false>(&r16, &mut [b0, b1, b2], &mut m);
-                    plains += (0..w)
-                        .step_by(8)
-                        .filter(|&x| avx::plain(&r32, x).is_some())
-                        .count();
+                    for x in (0..w).step_by(8) {
+                        if let Some(p) = avx::plain(&r32, x) {
+                            plains += 1;
+                            steps += usize::from(p.step.is_some());
+                        }
+                    }
                 }
                 assert_eq!(n, m, "counts, row {y} tau {tau}");
                 for c in 0..3 {
@@ -1045,8 +1087,9 @@ mod tests {
                 }
             }
         }
-        // The smooth field's blocks are mostly plain: the fast path was exercised.
+        // The smooth field's blocks are mostly plain, some past a step: both fast paths ran.
         assert!(plains > 2 * h * w / 8 / 2, "{plains} plain blocks");
+        assert!(steps > 0, "no plain block with a step");
     }
 
     #[test]
