@@ -88,9 +88,13 @@ impl<K: PartialEq + Copy, V> OnceCache<K, V> {
     }
 }
 
-/// Aligned photographs' buffers kept for reuse (a 1080p one is 12 MB: allocating it fresh for
-/// every warp costs its page faults).
-const FREE_BUFFERS: usize = 4;
+/// Aligned photographs' buffers kept for reuse beyond a window's worth (a 1080p one is 12 MB:
+/// allocating it fresh costs its page faults and a zero fill, ~1 ms). A pair change re-aligns
+/// a whole window while the previous pair's photographs are evicted, so the spare list holds
+/// up to N + this many (N = photographs per step); with 4 in all, as before, most of each
+/// period's N new buffers were fresh allocations: 120 000 more page faults in the motion
+/// bench's end-to-end runs (`cargo bench --bench motion`), ~0.4 ms a step.
+const FREE_SPARE: usize = 4;
 
 /// The flow of one tracking pair: on its grid at the first frame's instant, moved to the second
 /// frame's (the reference instant), and upsampled to every pixel for the direct warp.
@@ -240,14 +244,14 @@ impl Compensator {
     }
 
     /// Keeps the buffers of evicted aligned photographs that no step holds any more.
-    fn recycle(&self, evicted: Vec<Slot<Result<Aligned, WarpError>>>) {
+    fn recycle(&self, evicted: Vec<Slot<Result<Aligned, WarpError>>>, keep: usize) {
         for slot in evicted {
             let Some(v) = Arc::try_unwrap(slot).ok().and_then(OnceLock::into_inner) else {
                 continue;
             };
             if let Ok(Ok(Aligned { data: Some(d), .. })) = Arc::try_unwrap(v) {
                 let mut f = locked(&self.free);
-                if f.len() < FREE_BUFFERS {
+                if f.len() < keep {
                     f.push(d);
                 }
             }
@@ -287,7 +291,7 @@ impl Compensator {
                 .is_some_and(|f| std::ptr::eq(f.data().as_ptr(), img.as_ptr()));
             if own {
                 let (slot, evicted) = self.aligned.slot((set.indices[c], (a.index, b.index)), cap);
-                self.recycle(evicted);
+                self.recycle(evicted, inputs.len() + FREE_SPARE);
                 slots.push(slot);
             } else {
                 slots.push(Arc::default());
