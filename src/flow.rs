@@ -185,8 +185,10 @@ pub fn comparison_image(data: &[f16], width: usize, height: usize, scale: usize)
     let (w2, h2) = (width.div_ceil(scale), height.div_ceil(scale));
     let mut g = Gray::new(w2, h2);
     // Parallel over output rows; each sums its input rows in order (as a serial pass would).
+    // Each input row's luma is computed in one vectorisable pass, then summed per box column
+    // in the same order as before (the same bits, a third of the time at 1080p).
     g.data.par_chunks_mut(w2.max(1)).enumerate().for_each_init(
-        || vec![0.0f32; 3 * width],
+        || vec![0.0f32; 4 * width],
         |r, (y2, out)| {
             let mut count = vec![0u32; out.len()];
             for y in y2 * scale..((y2 + 1) * scale).min(height) {
@@ -195,21 +197,17 @@ pub fn comparison_image(data: &[f16], width: usize, height: usize, scale: usize)
                     gb[ch * plane..ch * plane + width]
                         .convert_to_f32_slice(&mut r[ch * width..(ch + 1) * width]);
                 }
-                let (rr, rest) = r.split_at(width);
-                let (rg, rb) = rest.split_at(width);
-                for (j, ((cr, cg), cb)) in rr
-                    .chunks(scale)
-                    .zip(rg.chunks(scale))
-                    .zip(rb.chunks(scale))
-                    .enumerate()
-                {
+                let (rr, rest) = r.split_at_mut(width);
+                let (rg, rest) = rest.split_at_mut(width);
+                let (rb, lum) = rest.split_at_mut(width);
+                luma_row(rr, rg, rb, lum);
+                for (j, c) in lum.chunks(scale).enumerate() {
                     let mut sum = 0.0f32;
-                    for ((&r, &g), &b) in cr.iter().zip(cg).zip(cb) {
-                        let l = 0.2126 * r + 0.7152 * g + 0.0722 * b;
-                        sum += if l.is_finite() { l.max(0.0) } else { 0.0 };
+                    for &l in c {
+                        sum += l;
                     }
                     out[j] += sum;
-                    count[j] += cr.len() as u32;
+                    count[j] += c.len() as u32;
                 }
             }
             for (v, c) in out.iter_mut().zip(&count) {
@@ -223,6 +221,29 @@ pub fn comparison_image(data: &[f16], width: usize, height: usize, scale: usize)
         *v = (*v * inv).sqrt();
     }
     g
+}
+
+/// `lum = max(0.2126 r + 0.7152 g + 0.0722 b, 0)`, 0 where that is not finite: AVX where
+/// the CPU has it (the same operations, unfused, so the same bits as the portable loop).
+fn luma_row(r: &[f32], g: &[f32], b: &[f32], lum: &mut [f32]) {
+    #[inline(always)]
+    fn each(r: &[f32], g: &[f32], b: &[f32], lum: &mut [f32]) {
+        for (((o, &r), &g), &b) in lum.iter_mut().zip(r).zip(g).zip(b) {
+            let l = 0.2126 * r + 0.7152 * g + 0.0722 * b;
+            *o = if l.is_finite() { l.max(0.0) } else { 0.0 };
+        }
+    }
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn wide(r: &[f32], g: &[f32], b: &[f32], lum: &mut [f32]) {
+        each(r, g, b, lum);
+    }
+    #[cfg(target_arch = "x86_64")]
+    if crate::relight::kernel::simd_available() {
+        // SAFETY: the CPU has AVX2 (checked).
+        return unsafe { wide(r, g, b, lum) };
+    }
+    each(r, g, b, lum);
 }
 
 /// A dense flow field at full resolution, in full-resolution pixels.
@@ -1044,6 +1065,58 @@ mod tests {
             }
         }
         g
+    }
+
+    /// The comparison image equals the plain per-pixel definition bit for bit (a box mean of
+    /// the clamped finite luma, in row order, then `sqrt(v / mean)`), with NaN, infinite and
+    /// negative samples, boxes cut by the border, and widths that leave an AVX remainder.
+    #[test]
+    fn the_comparison_image_is_the_box_mean_of_clamped_luma() {
+        for (w, h, scale) in [
+            (37usize, 11usize, 4usize),
+            (64, 16, 8),
+            (21, 9, 1),
+            (19, 7, 2),
+        ] {
+            let plane = w * h;
+            let data: Vec<f16> = (0..3 * plane)
+                .map(|i| match i % 97 {
+                    5 => f16::NAN,
+                    17 => f16::INFINITY,
+                    29 => f16::from_f32(-3.0),
+                    _ => f16::from_f32(0.1 + ((i * 37) % 101) as f32 / 50.0),
+                })
+                .collect();
+            let got = comparison_image(&data, w, h, scale);
+            let (w2, h2) = (w.div_ceil(scale), h.div_ceil(scale));
+            let mut want = vec![0.0f32; w2 * h2];
+            for y2 in 0..h2 {
+                for x2 in 0..w2 {
+                    let (mut acc, mut n) = (0.0f32, 0u32);
+                    for y in y2 * scale..((y2 + 1) * scale).min(h) {
+                        let mut sum = 0.0f32;
+                        for x in x2 * scale..((x2 + 1) * scale).min(w) {
+                            let c = |ch: usize| data[ch * plane + y * w + x].to_f32();
+                            let l = 0.2126 * c(0) + 0.7152 * c(1) + 0.0722 * c(2);
+                            sum += if l.is_finite() { l.max(0.0) } else { 0.0 };
+                            n += 1;
+                        }
+                        acc += sum;
+                    }
+                    want[y2 * w2 + x2] = acc / n as f32;
+                }
+            }
+            let mean = want.iter().map(|&v| f64::from(v)).sum::<f64>() / want.len() as f64;
+            let inv = (1.0 / mean) as f32;
+            for (i, (g, v)) in got.data.iter().zip(&want).enumerate() {
+                let v = (v * inv).sqrt();
+                assert_eq!(
+                    g.to_bits(),
+                    v.to_bits(),
+                    "{w}x{h}/{scale} point {i}: {g} vs {v}"
+                );
+            }
+        }
     }
 
     #[test]
