@@ -145,7 +145,7 @@ fn end_to_end() {
     for (label, motion) in [
         ("none", "compensate = \"none\""),
         (
-            "tracking, eighth",
+            "tracking, eighth (= auto)",
             "compensate = \"tracking\"\nflow_resolution = \"eighth\"",
         ),
         (
@@ -193,7 +193,7 @@ fn end_to_end() {
             )
         });
         println!(
-            "{label:>18}: {} frames, output {:.1} fps ({frame_ms:.2} ms a frame{added}){counts}",
+            "{label:>26}: {} frames, output {:.1} fps ({frame_ms:.2} ms a frame{added}){counts}",
             o.summary.output_frames, m.output_fps
         );
     }

@@ -7,7 +7,7 @@
 //! step ([`crate::flow::relight_compensated`]). A step with fewer than two tracking frames behind
 //! it (the first period after the start or a lost lock) is relit unwarped and counted.
 
-use super::config::{Compensate, MotionCfg, WarpMode};
+use super::config::{Compensate, FlowResolution, MotionCfg, WarpMode};
 use crate::flow::warp::{warp_planar, warp_planar_many};
 use crate::flow::{
     estimate_grid, relight_compensated, time_offsets, Flow, FlowGrid, FlowSettings, WarpCounts,
@@ -137,6 +137,9 @@ pub struct Compensator {
     totals: Mutex<CompensationTotals>,
     /// Held while a batch of photographs is aligned (see `relight_reference`).
     align_lock: Mutex<()>,
+    /// `[motion] flow_resolution`, resolved against the photographs' width per flow (`None`:
+    /// `settings.scale` as given).
+    resolution: Option<FlowResolution>,
 }
 
 impl Compensator {
@@ -146,11 +149,12 @@ impl Compensator {
         (cfg.compensate == Compensate::Tracking).then(|| {
             Self::new(
                 FlowSettings {
-                    scale: cfg.flow_resolution.scale(),
+                    scale: cfg.flow_resolution.scale_for(0),
                     ..FlowSettings::default()
                 },
                 cfg.warp,
             )
+            .with_resolution(cfg.flow_resolution)
         })
     }
 
@@ -166,7 +170,23 @@ impl Compensator {
             free: Mutex::new(Vec::new()),
             totals: Mutex::new(CompensationTotals::default()),
             align_lock: Mutex::new(()),
+            resolution: None,
         }
+    }
+
+    /// The flow grid chosen per run from `[motion] flow_resolution` and the photographs' width
+    /// (`auto` depends on it), instead of the settings' fixed scale.
+    #[must_use]
+    pub fn with_resolution(mut self, r: FlowResolution) -> Self {
+        self.resolution = Some(r);
+        self
+    }
+
+    /// The flow resolution divisor for `width`-pixel-wide photographs.
+    #[must_use]
+    pub fn flow_scale(&self, width: usize) -> usize {
+        self.resolution
+            .map_or(self.settings.scale, |r| r.scale_for(width))
     }
 
     /// The whole run's counts so far.
@@ -216,7 +236,10 @@ impl Compensator {
                 .into());
             }
         }
-        let s = self.settings;
+        let s = FlowSettings {
+            scale: self.flow_scale(width),
+            ..self.settings
+        };
         let (pair, fresh) = self
             .flows
             .get((a.index, b.index), CACHE_PAIRS, || PairFlow {

@@ -196,10 +196,14 @@ choice!(
 choice!(
     /// `[motion] flow_resolution`: the grid the optical flow is computed on (then upsampled).
     FlowResolution {
+        /// The coarsest of half, quarter and eighth whose grid is still at least
+        /// [`FlowResolution::AUTO_MIN_WIDTH`] points wide, and half below that
+        /// ([`FlowResolution::scale_for`]): at 1080p an eighth, at 960 wide a quarter.
+        #[default]
+        Auto,
         /// The photographs' resolution.
         Full,
         /// Half in each direction (a quarter of the work).
-        #[default]
         Half,
         /// A quarter in each direction.
         Quarter,
@@ -210,10 +214,21 @@ choice!(
 );
 
 impl FlowResolution {
-    /// The divisor of the photographs' resolution.
+    /// The narrowest grid `auto` picks above half resolution. At 1080p this is an eighth
+    /// (240 × 135), where the motion bench measures the 10 ms cost goal. The accuracy evidence
+    /// is the 256² head study (README, motion section): a 32-point-wide grid across the head
+    /// (an eighth there) still cut the 120 °/s error by 57%, against 56% at full resolution,
+    /// and a 1080p frame's head spans more grid points than that at 240 across the frame.
+    pub const AUTO_MIN_WIDTH: usize = 240;
+
+    /// The divisor of the photographs' resolution for `width`-pixel-wide photographs.
     #[must_use]
-    pub fn scale(self) -> usize {
+    pub fn scale_for(self, width: usize) -> usize {
         match self {
+            Self::Auto => [8, 4]
+                .into_iter()
+                .find(|&d| width / d >= Self::AUTO_MIN_WIDTH)
+                .unwrap_or(2),
             Self::Full => 1,
             Self::Half => 2,
             Self::Quarter => 4,
@@ -980,5 +995,46 @@ mod tests {
         let off = t.find("reinhardt").unwrap();
         assert_eq!(key_at(t, off).as_deref(), Some("output.tone_map"));
         assert_eq!(key_at(t, 1), None);
+    }
+
+    /// `flow_resolution = "auto"` (the default) picks the coarsest grid at least 240 wide above
+    /// half resolution, and half below; the named resolutions ignore the width.
+    #[test]
+    fn auto_flow_resolution_follows_the_width() {
+        use super::{FlowResolution, MotionCfg};
+        assert_eq!(MotionCfg::default().flow_resolution, FlowResolution::Auto);
+        for (w, d) in [
+            (3840, 8),
+            (1920, 8),
+            (1919, 4),
+            (1280, 4),
+            (960, 4),
+            (959, 2),
+            (640, 2),
+            (96, 2),
+            (0, 2),
+        ] {
+            assert_eq!(FlowResolution::Auto.scale_for(w), d, "width {w}");
+        }
+        for (r, d) in [
+            (FlowResolution::Full, 1),
+            (FlowResolution::Half, 2),
+            (FlowResolution::Quarter, 4),
+            (FlowResolution::Eighth, 8),
+        ] {
+            assert_eq!(r.scale_for(1920), d);
+            assert_eq!(r.scale_for(64), d);
+        }
+        // The compensator resolves it against the photographs' width.
+        let cfg = |flow_resolution| MotionCfg {
+            compensate: super::Compensate::Tracking,
+            flow_resolution,
+            ..MotionCfg::default()
+        };
+        let c = crate::process::compensate::Compensator::for_run(&cfg(FlowResolution::Auto));
+        let c = c.expect("tracking compensates");
+        assert_eq!((c.flow_scale(1920), c.flow_scale(160)), (8, 2));
+        let c = crate::process::compensate::Compensator::for_run(&cfg(FlowResolution::Quarter));
+        assert_eq!(c.expect("tracking compensates").flow_scale(1920), 4);
     }
 }

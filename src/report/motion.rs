@@ -152,6 +152,7 @@ fn run_file(
         WarpMode::Direct => "direct",
     };
     let res = match res {
+        FlowResolution::Auto => "auto",
         FlowResolution::Full => "full",
         FlowResolution::Half => "half",
         FlowResolution::Quarter => "quarter",
