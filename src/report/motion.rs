@@ -725,9 +725,10 @@ fn case_row(m: &MotionMeasure) -> Vec<String> {
 /// Records the combined accuracy-against-time plot's motion points (`across.rs`): the 120 °/s turn
 /// against the dense-stage truth (`[frozen, none, reference, direct]`), uncompensated and
 /// compensated (reference warp), with the compensation's added cost of a sliding 1080p output
-/// frame at half-resolution flow (both need the full report's truth and 1080p cost rows).
-fn record_costs(ctx: &Ctx, truth_120: Option<&[f64]>, sliding_1080_half: Option<f64>) {
-    let (Some(v), Some(added)) = (truth_120, sliding_1080_half) else {
+/// frame at the flow resolution `auto` picks there, an eighth (both need the full report's
+/// truth and 1080p cost rows).
+fn record_costs(ctx: &Ctx, truth_120: Option<&[f64]>, sliding_1080_auto: Option<f64>) {
+    let (Some(v), Some(added)) = (truth_120, sliding_1080_auto) else {
         return;
     };
     if v.len() < 3 {
@@ -754,7 +755,7 @@ fn record_costs(ctx: &Ctx, truth_120: Option<&[f64]>, sliding_1080_half: Option<
 }
 
 /// The cost-per-output-frame table of the motion section, and the added ms of a sliding 1080p
-/// frame with half-resolution flow, reference warp (when measured).
+/// frame with the flow at the resolution `auto` picks there, reference warp (when measured).
 fn cost_table(ctx: &Ctx) -> (Table, Option<f64>) {
     let reps = ctx.reps.max(1);
     let sizes: &[(usize, usize, usize)] = if ctx.quick {
@@ -784,11 +785,11 @@ fn cost_table(ctx: &Ctx) -> (Table, Option<f64>) {
             "added per block frame: reference / direct",
         ],
     );
-    let mut sliding_1080_half = None;
+    let mut sliding_1080_auto = None;
     for &(w, h, scale) in sizes {
         let m = cost_ms(w, h, scale, reps);
-        if (w, h, scale) == (1920, 1080, 2) {
-            sliding_1080_half = Some(m.reference_sliding());
+        if (w, h, scale) == (1920, 1080, FlowResolution::Auto.scale_for(1920)) {
+            sliding_1080_auto = Some(m.reference_sliding());
         }
         let pair = |a: f64, b: f64| format!("{} / {}", num(a), num(b));
         c.push(vec![
@@ -807,7 +808,7 @@ fn cost_table(ctx: &Ctx) -> (Table, Option<f64>) {
             pair(m.reference_block(), m.direct_block()),
         ]);
     }
-    (c, sliding_1080_half)
+    (c, sliding_1080_auto)
 }
 
 /// Writes the labelled before/after strip (frozen | none | tracking), returns its file name.
