@@ -544,7 +544,9 @@ pub(crate) mod avx {
             (k0, None)
         } else {
             let (lo, hi) = min_max(k);
-            if hi - lo != 1 {
+            // In i64: a NaN or huge lane converts to i32::MIN, and the difference would
+            // overflow i32.
+            if i64::from(hi) - i64::from(lo) != 1 {
                 return None;
             }
             let up = _mm256_cmpgt_epi32(k, _mm256_set1_epi32(lo));
