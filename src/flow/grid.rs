@@ -315,7 +315,6 @@ impl<'g> FieldRows<'g> {
                 &plane[j * gw..][..gw],
                 &self.cols,
                 self.ratio,
-                1.0,
                 &mut self.up[slot],
                 true,
             );
@@ -370,38 +369,31 @@ fn blend_rows(out: &mut [f32], a: &[f32], b: &[f32], fy: f32, tau: f32) {
 }
 
 /// `out[x] = vb[i0] + fx (vb[i0 + 1] − vb[i0])` along the column map `cols` (`(i0, fx)` per
-/// pixel). Where the width is exactly `ratio` = 2 or 4 grid columns per pixel column, the map
+/// pixel). Where the width is exactly `ratio` = 2, 4 or 8 pixel columns per grid column, the map
 /// repeats every 8 pixels, and the AVX2 path takes each block's two taps with two permutes of
 /// one load of `vb` (no gathers), in the portable path's operations (no FMA), so the two agree
 /// bit for bit (tested); `simd` false forces the portable path.
-fn upsample_row(
-    vb: &[f32],
-    cols: &[(u32, f32)],
-    ratio: usize,
-    tau: f32,
-    out: &mut [f32],
-    simd: bool,
-) {
+fn upsample_row(vb: &[f32], cols: &[(u32, f32)], ratio: usize, out: &mut [f32], simd: bool) {
     let gw = vb.len();
     let last = gw.saturating_sub(1);
     let tap = |(i0, fx): (u32, f32)| {
         let a = vb[i0 as usize];
         let b = vb[(i0 as usize + 1).min(last)];
-        tau * (a + fx * (b - a))
+        a + fx * (b - a)
     };
     let (start, end) = {
         #[cfg(target_arch = "x86_64")]
         {
             if simd && crate::relight::kernel::simd_available() {
                 // SAFETY: AVX2 is present (checked); `upsample_avx` checks its own bounds.
-                unsafe { upsample_avx(vb, ratio, tau, out) }
+                unsafe { upsample_avx(vb, ratio, out) }
             } else {
                 (0, 0)
             }
         }
         #[cfg(not(target_arch = "x86_64"))]
         {
-            let _ = (ratio, simd, tau);
+            let _ = (ratio, simd);
             (0, 0)
         }
     };
@@ -421,7 +413,7 @@ fn upsample_row(
 /// are exact in f32.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma,f16c")]
-unsafe fn upsample_avx(vb: &[f32], ratio: usize, tau: f32, out: &mut [f32]) -> (usize, usize) {
+unsafe fn upsample_avx(vb: &[f32], ratio: usize, out: &mut [f32]) -> (usize, usize) {
     use std::arch::x86_64::*;
     let gw = vb.len();
     let (per, idx, fx) = match ratio {
@@ -450,7 +442,6 @@ unsafe fn upsample_avx(vb: &[f32], ratio: usize, tau: f32, out: &mut [f32]) -> (
     let ia = _mm256_loadu_si256(idx.as_ptr().cast());
     let ib = _mm256_add_epi32(ia, _mm256_set1_epi32(1));
     let f = _mm256_loadu_ps(fx.as_ptr());
-    let t = _mm256_set1_ps(tau);
     // Block m loads vb[per·m − 1 .. per·m + 7): m ≥ 1 and per·m + 7 ≤ gw; then every tap is
     // at most column gw − 2 (no clamp in the map) and the block ends inside `out`.
     let last = gw.saturating_sub(7) / per;
@@ -461,7 +452,7 @@ unsafe fn upsample_avx(vb: &[f32], ratio: usize, tau: f32, out: &mut [f32]) -> (
         let v = _mm256_loadu_ps(vb.as_ptr().add(per * m - 1));
         let a = _mm256_permutevar8x32_ps(v, ia);
         let b = _mm256_permutevar8x32_ps(v, ib);
-        let r = _mm256_mul_ps(t, _mm256_add_ps(a, _mm256_mul_ps(f, _mm256_sub_ps(b, a))));
+        let r = _mm256_add_ps(a, _mm256_mul_ps(f, _mm256_sub_ps(b, a)));
         _mm256_storeu_ps(out.as_mut_ptr().add(8 * m), r);
     }
     (8, 8 * (last + 1))
@@ -655,7 +646,7 @@ mod tests {
                 for (plane, got) in [(&g.u.data, &du), (&g.v.data, &dv)] {
                     let up = |j: usize| {
                         let mut r = vec![0.0; w];
-                        upsample_row(&plane[j * gw..][..gw], &cols, w / gw, 1.0, &mut r, false);
+                        upsample_row(&plane[j * gw..][..gw], &cols, w / gw, &mut r, false);
                         r
                     };
                     let (h0, h1) = (up(j0), up(j0 + 1));

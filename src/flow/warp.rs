@@ -12,12 +12,12 @@
 
 use super::grid::FieldRows;
 use super::{blend, check_planar, f16_table, stencil, FlowGrid, WarpCounts, WarpError};
+use half::f16;
+use rayon::prelude::*;
 
 /// The fewest consecutive rows a warp task takes: the field's grid rows are upsampled once per
 /// run of rows that read them ([`FieldRows`]), 8 rows per grid row at an eighth.
 const ROWS_PER_TASK: usize = 16;
-use half::f16;
-use rayon::prelude::*;
 
 /// A sample type the warp reads and writes.
 pub trait Texel: Copy + Send + Sync + 'static {
@@ -188,8 +188,8 @@ pub fn warp_planar_with<T: Texel>(
 }
 
 /// [`warp_planar`] for several images along one field, image `i` by `taus[i]` into `dsts[i]`:
-/// each output row's field is upsampled once for all of them ([`FlowGrid::row_values`] at 1,
-/// then scaled by each image's `tau`, which is bit for bit the row at that `tau`), so the result
+/// each output row's field is computed once for all of them ([`FieldRows::row`] at 1, then
+/// scaled by each image's `tau`, which is bit for bit the row at that `tau`), so the result
 /// is bit-identical to one [`warp_planar`] per image (tested). At a tracking-pair change the
 /// reference warp re-aligns a window's photographs this way: the row set-up had been ~20% of
 /// each warp.

@@ -46,7 +46,14 @@ impl<K: PartialEq + Copy, V> OnceCache<K, V> {
 
     /// The value for `key` (computed by `compute` if absent) and whether this call computed it.
     fn get(&self, key: K, cap: usize, compute: impl FnOnce() -> V) -> (Arc<V>, bool) {
-        let (v, fresh, _) = self.get_evicting(key, cap, compute);
+        let (slot, _) = self.slot(key, cap);
+        let mut fresh = false;
+        let v = slot
+            .get_or_init(|| {
+                fresh = true;
+                Arc::new(compute())
+            })
+            .clone();
         (v, fresh)
     }
 
@@ -67,24 +74,6 @@ impl<K: PartialEq + Copy, V> OnceCache<K, V> {
             }
         };
         (s, evicted)
-    }
-
-    /// [`Self::get`], also returning the values evicted to make room (for their buffers).
-    fn get_evicting(
-        &self,
-        key: K,
-        cap: usize,
-        compute: impl FnOnce() -> V,
-    ) -> (Arc<V>, bool, Vec<Slot<V>>) {
-        let (slot, evicted) = self.slot(key, cap);
-        let mut fresh = false;
-        let v = slot
-            .get_or_init(|| {
-                fresh = true;
-                Arc::new(compute())
-            })
-            .clone();
-        (v, fresh, evicted)
     }
 }
 
@@ -147,14 +136,7 @@ impl Compensator {
     #[must_use]
     pub fn for_run(cfg: &MotionCfg) -> Option<Self> {
         (cfg.compensate == Compensate::Tracking).then(|| {
-            Self::new(
-                FlowSettings {
-                    scale: cfg.flow_resolution.scale_for(0),
-                    ..FlowSettings::default()
-                },
-                cfg.warp,
-            )
-            .with_resolution(cfg.flow_resolution)
+            Self::new(FlowSettings::default(), cfg.warp).with_resolution(cfg.flow_resolution)
         })
     }
 
