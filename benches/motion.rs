@@ -90,7 +90,7 @@ fn end_to_end() {
         .ok()
         .and_then(|v| v.parse().ok())
         .unwrap_or(10);
-    let stage = relume::sim::cli::load_stage("ls253").unwrap();
+    let stage = relume::stage::load_stage("ls253").unwrap();
     let set = relume::sim::conditions::SetSpec::load("9+11")
         .unwrap()
         .build(&stage);

@@ -22,7 +22,7 @@ fn main() {
         .ok()
         .and_then(|v| v.parse().ok())
         .unwrap_or(3);
-    let stage = relume::sim::cli::load_stage("ls253").unwrap();
+    let stage = relume::stage::load_stage("ls253").unwrap();
     let set = relume::sim::conditions::SetSpec::load("9+11")
         .unwrap()
         .build(&stage);

@@ -4,7 +4,7 @@
 //! Run: `cargo bench --bench sim_effects`.
 
 use criterion::{criterion_group, criterion_main, Criterion};
-use relume::sim::cli::load_stage;
+use relume::stage::load_stage;
 use relume::sim::conditions::Condition;
 use relume::sim::render::{photograph, Renderer};
 use relume::sim::scene::{Effects, Scene};

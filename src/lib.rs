@@ -1,27 +1,19 @@
-//! relume: image-based relighting of light-stage captures with low-order spherical harmonics plus a few
-//! Gaussian local lights (Tunwattanapong, Ghosh, Debevec), carried to time-multiplexed performances.
+//! relume: the application around [`relume_core`] (the numerics), [`relume_sim`] (the simulator)
+//! and [`relume_pipeline`] (the streaming runtime): the typed run file and its plan
+//! ([`process`]), chunked runs, the live control server ([`control`]), the report ([`report`]),
+//! basis photographs on disk ([`photos`]) and the command line ([`cli`]).
 //!
-//! The crate holds the relighting core (EMs, SH, local lights, factorisation, fitting, relighting
-//! kernels), the light-stage simulator and the `relume` command-line program. The streaming runtime
-//! lives in the `relume-pipeline` crate.
+//! The core's modules are re-exported under their own names (`relume::sh`, `relume::envmap`, …)
+//! and the simulator as `relume::sim`, so the application and its tests have one path for each.
 
+pub use relume_core::{
+    edits, envmap, factor, fit, fit_joint, flow, image, lights, method, relight, rotation, sh, stage, temporal,
+};
+pub use relume_sim as sim;
+pub use relume_sim::progress;
+
+pub mod cli;
 pub mod control;
-pub mod edits;
-pub mod envmap;
-pub mod factor;
-pub mod fit;
-pub mod fit_joint;
-pub mod flow;
-pub mod image;
-pub mod lights;
-pub mod method;
-pub mod motion;
 pub mod photos;
 pub mod process;
-pub mod progress;
-pub mod relight;
 pub mod report;
-pub mod sh;
-pub mod sim;
-pub mod stage;
-pub mod temporal;

@@ -7,7 +7,7 @@ use relume::factor::{Basis, BasisConfig, Space};
 use relume::fit::solve_exact;
 use relume::lights::default_lights;
 use relume::method::procedural_em;
-use relume::motion::{euler_deg, slerp, to_mat3, RotatingEm, RotationKey, RotationTrack};
+use relume::rotation::{euler_deg, slerp, to_mat3, RotatingEm, RotationKey, RotationTrack};
 use relume::sh::ShRotation;
 use relume::temporal::{
     sequence_objective, smooth_sequence, weight_flicker, CausalFit, SmootherSettings,

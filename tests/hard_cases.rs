@@ -12,7 +12,7 @@ use relume::factor::{Basis, BasisConfig, Space};
 use relume::fit::{self, nelder_mead, solve_exact, NmSettings, PcaObjective, Quadratic, Solver};
 use relume::lights::{default_lights, LocalLight};
 use relume::method::{procedural_em, FitSettings, Fitter};
-use relume::motion::{euler_deg, slerp, to_mat3, RotationKey, RotationTrack};
+use relume::rotation::{euler_deg, slerp, to_mat3, RotationKey, RotationTrack};
 use relume::relight::{relight, relight_reference, BasisPhotos, PhotoData, RelightError};
 use relume::sh::{self, ShRotation};
 use relume::temporal::{smooth_sequence, weight_flicker, CausalFit, SmootherSettings};

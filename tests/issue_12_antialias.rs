@@ -3,7 +3,7 @@
 //! flips whole pixels under sub-pixel motion: the motion measurements' silhouette band was
 //! dominated by that, not by anything a camera would record (README, motion section).
 
-use relume::sim::cli::load_stage;
+use relume::stage::load_stage;
 use relume::sim::conditions::Condition;
 use relume::sim::image::Image;
 use relume::sim::render::Renderer;

@@ -1,7 +1,7 @@
 //! Issue 14: time spans from a manifest are data, not trusted: a long span neither allocates a key
 //! per 90° of spin, nor an unbounded smoother grid, nor panics the paced replay.
 
-use relume::motion::{euler_deg, RotationTrack};
+use relume::rotation::{euler_deg, RotationTrack};
 use relume_pipeline::frame::{FrameMeta, Label};
 use relume_pipeline::image::{Image, Layout};
 use relume_pipeline::recording::{RecordingMeta, RecordingWriter};

@@ -10,7 +10,7 @@ use relume_pipeline::source::{ReplaySource, Source};
 use std::sync::Arc;
 
 fn conditions() -> Vec<String> {
-    let stage = relume::sim::cli::load_stage("ls253").unwrap();
+    let stage = relume::stage::load_stage("ls253").unwrap();
     let set = relume::sim::conditions::SetSpec::load("9+11")
         .unwrap()
         .build(&stage);

@@ -93,7 +93,7 @@ struct Counts {
 
 fn run(sink: &str, detail: bool, cycles: u64, (w, h): (usize, usize)) -> Counts {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
-    let stage = relume::sim::cli::load_stage("ls253").unwrap();
+    let stage = relume::stage::load_stage("ls253").unwrap();
     let set = relume::sim::conditions::SetSpec::load("9+11")
         .unwrap()
         .build(&stage);

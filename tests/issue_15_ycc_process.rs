@@ -32,7 +32,7 @@ fn recording(dir: &Path, cycles: u64) {
     };
     let names = relume::sim::conditions::SetSpec::load(SET)
         .unwrap()
-        .build(&relume::sim::cli::load_stage(STAGE).unwrap())
+        .build(&relume::stage::load_stage(STAGE).unwrap())
         .conditions
         .into_iter()
         .map(|c| c.name)

@@ -24,7 +24,7 @@ fn capture(dir: &Path, frames: u64) {
     let mut scene = Scene::load("head").expect("built-in scene");
     scene.camera.width = 16;
     scene.camera.height = 16;
-    let stage = relume::sim::cli::load_stage(STAGE).unwrap();
+    let stage = relume::stage::load_stage(STAGE).unwrap();
     let set = SetSpec::load(SET).unwrap().build(&stage);
     let spec = CaptureSpec {
         frames,

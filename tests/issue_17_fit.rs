@@ -239,7 +239,7 @@ fn sh_projection_at_source_resolution_matches_an_exact_quadrature() {
     use std::f64::consts::PI;
     let p = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR"))
         .join("tests/data/envmaps/valid/city.exr");
-    let em = relume::sim::cli::load_env(&p).unwrap();
+    let em = relume::cli::simulate::load_env(&p).unwrap();
     let (w, h) = (em.width(), em.height());
     let order = 3;
     let ours = band_energies(&project(&em, order));

@@ -49,7 +49,7 @@ fn issue_17_process_joint_fit_relights_closer_to_the_truth_than_the_paper_fit() 
     let mut scene = Scene::load("head").unwrap();
     scene.camera.width = 64;
     scene.camera.height = 64;
-    let stage = relume::sim::cli::load_stage("ls253").unwrap();
+    let stage = relume::stage::load_stage("ls253").unwrap();
     let set = relume::sim::conditions::SetSpec::load("9+11")
         .unwrap()
         .build(&stage);
@@ -66,7 +66,7 @@ fn issue_17_process_joint_fit_relights_closer_to_the_truth_than_the_paper_fit() 
     let mut logs = [0.0f64; 2];
     let mut wins = 0;
     for map in MAPS {
-        let env = relume::sim::cli::load_env(&em(map)).unwrap();
+        let env = relume::cli::simulate::load_env(&em(map)).unwrap();
         let t = write_truth(&scene, &stage, &env, &[0.0], &dir.path().join("truth")).unwrap();
         let gt = Image::read_exr(&dir.path().join("truth").join(&t[0].file)).unwrap();
         let (joint, s) = relit(dir.path(), &rec, map, "joint");

@@ -18,7 +18,7 @@ fn capture(dir: &Path, cycles: u64, tracking: Option<u32>) -> usize {
     let mut scene = Scene::load("head").expect("built-in scene");
     scene.camera.width = 24;
     scene.camera.height = 24;
-    let stage = relume::sim::cli::load_stage(STAGE).unwrap();
+    let stage = relume::stage::load_stage(STAGE).unwrap();
     let set = SetSpec::load(SET).unwrap().build(&stage);
     let n = set.conditions.len();
     let period = tracking.map_or(n as u64, |t| t as u64);
@@ -297,7 +297,7 @@ fn shipped_run_files_parse_and_validate() {
 #[test]
 fn fixed_yaw_composes_with_spin_and_keys() {
     use relume::process::{weight_track, CaptureBasis, EnvCfg};
-    let stage = relume::sim::cli::load_stage(STAGE).unwrap();
+    let stage = relume::stage::load_stage(STAGE).unwrap();
     let cb = CaptureBasis::new(&stage, SetSpec::load(SET).unwrap().build(&stage)).unwrap();
     let track = |env: EnvCfg| {
         let run = RunFile {
@@ -327,7 +327,7 @@ fn fixed_yaw_composes_with_spin_and_keys() {
     assert_ne!(yaw_and_spin.rotation, spin_only.rotation);
     // Rotation keys (yaw 30° at t = 0 to 90° at t = 1, both about +Y): the fixed yaw adds to
     // them, so at every t the track is the plain yaw 40° + the keys' yaw at t (30° + 60°·t).
-    let key = |t: f64, yaw: f64| relume::motion::RotationKey {
+    let key = |t: f64, yaw: f64| relume::rotation::RotationKey {
         t,
         yaw_deg: Some(yaw),
         euler_deg: None,

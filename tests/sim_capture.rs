@@ -4,7 +4,7 @@
 
 use half::f16;
 use relume::sim::capture::{render_frame, write_capture, CaptureSpec};
-use relume::sim::cli::load_stage;
+use relume::stage::load_stage;
 use relume::sim::conditions::SetSpec;
 use relume::sim::scene::Scene;
 use relume_pipeline::{BufferPool, Label, Recording, ReplayForm};

@@ -3,7 +3,7 @@
 
 use glam::DVec3;
 use relume::sh::eval_basis;
-use relume::sim::cli::load_stage;
+use relume::stage::load_stage;
 use relume::sim::conditions::{ConditionKind, SetSpec};
 use relume::sim::obj::parse_obj;
 use relume::sim::scene::{Scene, BUILTIN_SCENES};

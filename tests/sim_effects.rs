@@ -2,7 +2,7 @@
 //! bit-identical (and costs nothing), a listed effect changes the image where it should, noise is
 //! seeded and deterministic, motion moves the subject only when listed.
 
-use relume::sim::cli::load_stage;
+use relume::stage::load_stage;
 use relume::sim::conditions::Condition;
 use relume::sim::image::{relative_rmse, Image};
 use relume::sim::render::{photograph, OlatStack, Renderer};

@@ -2,7 +2,8 @@
 //! ceiling on simulated subjects at one budget against the dense-stage ground truth, noise-free and
 //! with the stated camera sensor.
 
-use relume::sim::cli::{load_env, load_stage, run_eval, EvalArgs};
+use relume::cli::eval::{run_eval, EvalArgs};
+use relume::cli::simulate::{load_env, load_stage};
 use relume::sim::eval::{evaluate, EvalReport, EvalSettings};
 use relume::sim::render::{Renderer, SensorNoise};
 use relume::sim::scene::Scene;
@@ -194,7 +195,7 @@ fn run_eval_writes_the_six_labelled_panels_png() {
 
 #[test]
 fn run_simulate_writes_photos_olat_ground_truth_and_an_index() {
-    use relume::sim::cli::{run_simulate, SimulateArgs};
+    use relume::cli::simulate::{run_simulate, SimulateArgs};
     use relume::sim::image::Image;
     let dir = tempfile::tempdir().unwrap();
     let scene_file = dir.path().join("small.toml");

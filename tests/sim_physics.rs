@@ -5,7 +5,7 @@
 use glam::DVec3;
 use relume::envmap::EnvMap;
 use relume::sh::{clamped_cosine_band, eval_basis, num_coeffs, project};
-use relume::sim::cli::{load_env, load_stage};
+use relume::cli::simulate::{load_env, load_stage};
 use relume::sim::conditions::SetSpec;
 use relume::sim::image::{relative_rmse, Image};
 use relume::sim::render::ground_truth;

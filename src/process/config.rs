@@ -8,7 +8,7 @@
 
 use crate::envmap::io as emio;
 use crate::factor::Space;
-use crate::motion::RotationKey;
+use crate::rotation::RotationKey;
 use relume_pipeline::demux::{DemuxMode, GapPolicy};
 use relume_pipeline::recording::ReplayForm;
 use relume_pipeline::run::RunMode;
@@ -735,6 +735,9 @@ impl RunFile {
         }
         if ov.realtime {
             self.source.realtime = true;
+        }
+        if ov.resume {
+            self.output.resume = true;
         }
         if let Some(m) = ov.mode {
             self.output.mode = m;

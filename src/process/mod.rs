@@ -43,6 +43,8 @@ pub struct Overrides {
     pub temporal: Option<Temporal>,
     /// `--edit SPEC` (static edits added after the run file's).
     pub edits: Vec<String>,
+    /// `--resume`: skip the steps an earlier, interrupted run already wrote (`[output] resume`).
+    pub resume: bool,
     /// Live controls shared with a control server.
     pub controls: Option<Arc<LiveControls>>,
 }

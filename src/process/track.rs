@@ -16,7 +16,7 @@ use super::config::{FitMethod, RunFile, Temporal};
 use super::plan::CaptureBasis;
 use crate::envmap::{io as emio, EnvMap};
 use crate::factor::{Basis, Factorization, Space};
-use crate::motion::{euler_deg, to_mat3, EmSequence, RotatingEm, RotationTrack};
+use crate::rotation::{euler_deg, to_mat3, EmSequence, RotatingEm, RotationTrack};
 use crate::temporal::{smooth_sequence, CausalFit, SmootherSettings};
 use anyhow::{bail, Context, Result};
 use nalgebra::UnitQuaternion;

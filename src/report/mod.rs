@@ -361,7 +361,7 @@ pub fn run_report(args: &ReportArgs) -> anyhow::Result<ReportSummary> {
     scene.camera.height = res;
     scene.effects.motion = false;
     let stage_name = if quick { "ls156" } else { "ls253" }.to_string();
-    let stage = crate::sim::cli::load_stage(&stage_name)?;
+    let stage = crate::stage::load_stage(&stage_name)?;
     let olat = Renderer::new(&scene, &stage, 0.0).render_olat();
     let ctx = Ctx {
         quick,

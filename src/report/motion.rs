@@ -222,7 +222,7 @@ fn capture_setup(
     CaptureSpec,
 )> {
     std::fs::create_dir_all(dir)?;
-    let stage = crate::sim::cli::load_stage("ls253")?;
+    let stage = crate::stage::load_stage("ls253")?;
     let set = crate::sim::conditions::SetSpec::load("9+11")?.build(&stage);
     let spec = CaptureSpec {
         frames,
@@ -300,7 +300,7 @@ pub fn measure_case(
         .map(|im| region_errors(im, &imgs[0], &band))
         .collect();
     let vs_truth = if truth {
-        let env = crate::sim::cli::load_env(&studio_em())?;
+        let env = crate::cli::simulate::load_env(&studio_em())?;
         let t = write_truth(&moving, &stage, &env, &[t_s], &dir.join("truth"))?;
         let gt = Image::read_exr(&dir.join("truth").join(&t[0].file))?;
         Some(

@@ -8,7 +8,7 @@ use crate::factor::{Basis, BasisConfig, Factorization, LsProblem, Space};
 use crate::fit::{fit, NmSettings, Solver};
 use crate::lights::{default_lights, LocalLight};
 use crate::method::{FitSettings, Fitter, DEFAULT_WIDTH_DEG, DEFAULT_W_MAX};
-use crate::motion::{euler_deg, to_mat3, RotatingEm};
+use crate::rotation::{euler_deg, to_mat3, RotatingEm};
 use crate::process::CaptureBasis;
 use crate::relight::{relight, relight_reference, BasisPhotos, PhotoData, RelightPlan};
 use crate::sh::{largest_order_within, num_coeffs};

@@ -24,7 +24,7 @@ pub fn recording(dir: &Path, frames: u64) -> PathBuf {
     let mut scene = relume::sim::scene::Scene::load("sphere").unwrap();
     scene.camera.width = 32;
     scene.camera.height = 32;
-    let stage = relume::sim::cli::load_stage(STAGE).unwrap();
+    let stage = relume::stage::load_stage(STAGE).unwrap();
     let set = relume::sim::conditions::SetSpec::load(CONDITIONS)
         .unwrap()
         .build(&stage);
@@ -57,7 +57,7 @@ pub fn run_file(dir: &Path, rec: &Path, out: &Path) -> PathBuf {
 
 /// The lights of the test condition set and whether it has an SH weight.
 pub fn lights() -> (Vec<LocalLight>, bool) {
-    let stage = relume::sim::cli::load_stage(STAGE).unwrap();
+    let stage = relume::stage::load_stage(STAGE).unwrap();
     let set = relume::sim::conditions::SetSpec::load(CONDITIONS)
         .unwrap()
         .build(&stage);

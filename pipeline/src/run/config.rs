@@ -6,7 +6,7 @@ use crate::demux::{DemuxConfig, PhaseSource};
 use crate::image::Layout;
 use crate::source::SourceInfo;
 use serde::Serialize;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::Arc;
 
 /// Offline or live scheduling.
@@ -20,7 +20,11 @@ pub enum RunMode {
 
 /// A shared stop request. Cloning shares the flag.
 #[derive(Debug, Clone, Default)]
-pub struct StopFlag(Arc<AtomicBool>);
+pub struct StopFlag {
+    set: Arc<AtomicBool>,
+    /// The signal that set the flag (0: none, or a stop asked for in code).
+    signal: Arc<AtomicUsize>,
+}
 
 impl StopFlag {
     /// A flag that is not set.
@@ -29,19 +33,28 @@ impl StopFlag {
     }
     /// Asks the run to stop.
     pub fn stop(&self) {
-        self.0.store(true, Ordering::SeqCst);
+        self.set.store(true, Ordering::SeqCst);
     }
     /// Whether a stop was asked for.
     pub fn is_stopped(&self) -> bool {
-        self.0.load(Ordering::SeqCst)
+        self.set.load(Ordering::SeqCst)
     }
-    /// Sets this flag on SIGINT and SIGTERM (a second signal of the same kind terminates at once).
+    /// The signal (`SIGINT` = 2, `SIGTERM` = 15) that asked for the stop, if one did.
+    pub fn signal(&self) -> Option<i32> {
+        match self.signal.load(Ordering::SeqCst) {
+            0 => None,
+            s => i32::try_from(s).ok(),
+        }
+    }
+    /// Sets this flag on SIGINT and SIGTERM and records which one ([`StopFlag::signal`]); a
+    /// second signal terminates at once, with status 1.
     pub fn install_signal_handlers(&self) -> std::io::Result<()> {
         use signal_hook::consts::{SIGINT, SIGTERM};
         for sig in [SIGINT, SIGTERM] {
             // Second signal: exit with status 1 even if the run is stuck.
-            signal_hook::flag::register_conditional_shutdown(sig, 1, self.0.clone())?;
-            signal_hook::flag::register(sig, self.0.clone())?;
+            signal_hook::flag::register_conditional_shutdown(sig, 1, self.set.clone())?;
+            signal_hook::flag::register_usize(sig, self.signal.clone(), sig as usize)?;
+            signal_hook::flag::register(sig, self.set.clone())?;
         }
         Ok(())
     }

@@ -14,12 +14,12 @@
 //! camera frames whose *lighting* is lost in the stage (the LEDs did not fire: the frame is black but
 //! for noise), the simulator's own fault model.
 
-use crate::sim::conditions::{Condition, ConditionSet};
-use crate::sim::image::Image;
-use crate::sim::render::{photograph, OlatStack, Renderer};
-use crate::sim::scene::Scene;
-use crate::sim::stage::Stage;
-use crate::sim::SimError;
+use crate::conditions::{Condition, ConditionSet};
+use crate::image::Image;
+use crate::render::{photograph, OlatStack, Renderer};
+use crate::scene::Scene;
+use crate::stage::Stage;
+use crate::SimError;
 use relume_pipeline::recording::schedule_label;
 use relume_pipeline::{FrameMeta, Label, Layout, RecordingMeta, RecordingWriter};
 use std::path::Path;
@@ -265,7 +265,7 @@ pub struct TruthFrame {
 pub fn write_truth(
     scene: &Scene,
     stage: &Stage,
-    env: &crate::envmap::EnvMap,
+    env: &relume_core::envmap::EnvMap,
     times: &[f64],
     dir: &Path,
 ) -> Result<Vec<TruthFrame>, SimError> {
@@ -280,7 +280,7 @@ pub fn write_truth(
         let olat = Renderer::new(scene, stage, t).render_olat();
         let gt = photograph(
             &quiet,
-            &crate::sim::render::ground_truth(stage, &olat, env),
+            &crate::render::ground_truth(stage, &olat, env),
             u64::MAX,
         );
         let file = format!("gt_{i:03}.exr");

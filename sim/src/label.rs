@@ -1,7 +1,7 @@
 //! Text labels on comparison panels: a 5×7 bitmap font (capitals, digits, a few signs) drawn in
 //! white on a dark strip at the top of an image, scaled for the PNG's exposure.
 
-use crate::sim::image::Image;
+use crate::image::Image;
 
 /// Rows of a glyph, 5 bits each (bit 4 = leftmost column).
 fn glyph(c: char) -> [u8; 7] {

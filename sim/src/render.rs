@@ -29,12 +29,12 @@
 //!
 //! Pixels that see no object are black (the stage's dark background).
 
-use crate::envmap::luminance;
-use crate::sim::geometry::{Hit, Ray, World};
-use crate::sim::image::Image;
-use crate::sim::rng::{hash, Rng};
-use crate::sim::scene::Scene;
-use crate::sim::stage::Stage;
+use relume_core::envmap::luminance;
+use crate::geometry::{Hit, Ray, World};
+use crate::image::Image;
+use crate::rng::{hash, Rng};
+use crate::scene::Scene;
+use crate::stage::Stage;
 use glam::DVec3;
 use rayon::prelude::*;
 use std::f64::consts::PI;
@@ -211,11 +211,11 @@ impl CellLookup {
         let led = (0..w * h)
             .into_par_iter()
             .map(|i| {
-                let d = crate::envmap::pixel_dir(w, h, i / w, i % w);
+                let d = relume_core::envmap::pixel_dir(w, h, i / w, i % w);
                 if d.y < stage.y_min {
                     u32::MAX
                 } else {
-                    crate::stage::layout::nearest(&stage.dirs, d) as u32
+                    relume_core::stage::layout::nearest(&stage.dirs, d) as u32
                 }
             })
             .collect();
@@ -264,7 +264,7 @@ impl CellLookup {
     #[inline]
     #[must_use]
     pub fn cell(&self, d: DVec3) -> Option<usize> {
-        let (theta, phi) = crate::envmap::dir_to_angles(d);
+        let (theta, phi) = relume_core::envmap::dir_to_angles(d);
         let r = ((theta / PI * self.height as f64) as usize).min(self.height - 1);
         let c = ((phi / (2.0 * PI) * self.width as f64) as usize).min(self.width - 1);
         let j = self.led[r * self.width + c];
@@ -765,11 +765,11 @@ pub fn olat_mean_luminance(stack: &OlatStack) -> Vec<f64> {
 /// photograph its pattern-weighted sum, then the camera response (noise stream = condition index).
 #[must_use]
 pub fn photographs(
-    scene: &crate::sim::scene::Scene,
-    stage: &crate::stage::Stage,
-    set: &crate::stage::ConditionSet,
+    scene: &crate::scene::Scene,
+    stage: &relume_core::stage::Stage,
+    set: &relume_core::stage::ConditionSet,
     olat: &OlatStack,
-) -> Vec<crate::image::Image> {
+) -> Vec<relume_core::image::Image> {
     set.conditions
         .iter()
         .enumerate()
@@ -780,10 +780,10 @@ pub fn photographs(
 /// The ground truth under an EM: `Σ_j E_j OLAT_j` with `E_j` the EM integrated over LED `j`'s cell.
 #[must_use]
 pub fn ground_truth(
-    stage: &crate::stage::Stage,
+    stage: &relume_core::stage::Stage,
     olat: &OlatStack,
-    env: &crate::envmap::EnvMap,
-) -> crate::image::Image {
+    env: &relume_core::envmap::EnvMap,
+) -> relume_core::image::Image {
     let e = stage.integrate_env(env);
     let w: Vec<[f32; 3]> = e
         .iter()

@@ -42,26 +42,26 @@ pub const MAX_SET_LIGHTS: usize = 512;
 pub const BUILTIN_SETS: [(&str, &str); 8] = [
     (
         "9+11",
-        include_str!("../../configs/conditions/budget_9_11.toml"),
+        include_str!("../../../configs/conditions/budget_9_11.toml"),
     ),
     (
         "4+6",
-        include_str!("../../configs/conditions/budget_4_6.toml"),
+        include_str!("../../../configs/conditions/budget_4_6.toml"),
     ),
     (
         "4+16",
-        include_str!("../../configs/conditions/budget_4_16.toml"),
+        include_str!("../../../configs/conditions/budget_4_16.toml"),
     ),
     (
         "16+4",
-        include_str!("../../configs/conditions/budget_16_4.toml"),
+        include_str!("../../../configs/conditions/budget_16_4.toml"),
     ),
-    ("olat", include_str!("../../configs/conditions/olat.toml")),
-    ("sh2", include_str!("../../configs/conditions/sh2.toml")),
-    ("sh4", include_str!("../../configs/conditions/sh4.toml")),
+    ("olat", include_str!("../../../configs/conditions/olat.toml")),
+    ("sh2", include_str!("../../../configs/conditions/sh2.toml")),
+    ("sh4", include_str!("../../../configs/conditions/sh4.toml")),
     (
         "uniform",
-        include_str!("../../configs/conditions/uniform.toml"),
+        include_str!("../../../configs/conditions/uniform.toml"),
     ),
 ];
 

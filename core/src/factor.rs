@@ -32,7 +32,6 @@ use std::sync::Arc;
     Deserialize,
     PartialOrd,
     Ord,
-    clap::ValueEnum,
 )]
 #[serde(rename_all = "kebab-case")]
 pub enum Space {

@@ -14,19 +14,19 @@
 
 pub mod analytic;
 pub mod capture;
-pub mod cli;
 pub mod eval;
 pub mod geometry;
 pub mod label;
 pub mod obj;
+pub mod progress;
 pub mod render;
 pub mod rng;
 pub mod scene;
 
 // The capture description (stage layouts, condition sets) and the RGB image type are the core's
-// (`crate::stage`, `crate::image`): they describe real hardware and files, not a simulation. The
+// (`relume_core::stage`, `relume_core::image`): they describe real hardware and files, not a simulation. The
 // simulator keeps its old paths for them.
-pub use crate::image;
-pub use crate::stage::conditions;
-pub use crate::stage::layout as stage;
-pub use crate::stage::ConfigError as SimError;
+pub use relume_core::image;
+pub use relume_core::stage::conditions;
+pub use relume_core::stage::layout as stage;
+pub use relume_core::stage::ConfigError as SimError;

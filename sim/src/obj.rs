@@ -2,8 +2,8 @@
 //! references (1-based, negative = relative to the end). Polygons are triangulated as fans. Every
 //! other statement (`vt`, `o`, `g`, `s`, `usemtl`, `mtllib`, comments) is ignored.
 
-use crate::sim::geometry::Mesh;
-use crate::sim::SimError;
+use crate::geometry::Mesh;
+use crate::SimError;
 use glam::DVec3;
 use std::path::Path;
 

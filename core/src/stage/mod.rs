@@ -66,14 +66,14 @@ pub enum ConfigError {
 }
 
 impl ConfigError {
-    pub(crate) fn io(path: &Path, source: std::io::Error) -> Self {
+    pub fn io(path: &Path, source: std::io::Error) -> Self {
         Self::Io {
             path: path.to_path_buf(),
             source,
         }
     }
     /// A TOML error; `text` is the document, used to name the table the error sits in.
-    pub(crate) fn toml(path: &Path, text: &str, e: toml::de::Error) -> Self {
+    pub fn toml(path: &Path, text: &str, e: toml::de::Error) -> Self {
         let mut message = e.to_string().trim_end().to_string();
         if let Some(table) = e.span().and_then(|s| table_at(text, s.start)) {
             message.push_str(&format!(" (in table {table})"));
@@ -83,7 +83,7 @@ impl ConfigError {
             message,
         }
     }
-    pub(crate) fn invalid(path: &Path, key: &str, message: &str) -> Self {
+    pub fn invalid(path: &Path, key: &str, message: &str) -> Self {
         Self::Invalid {
             path: path.to_path_buf(),
             key: key.to_string(),
@@ -116,8 +116,8 @@ fn table_at(text: &str, offset: usize) -> Option<String> {
 
 /// The built-in stage layouts, by name (the paper's devices).
 pub const BUILTIN_STAGES: [(&str, &str); 2] = [
-    ("ls156", include_str!("../../configs/stages/ls156.toml")),
-    ("ls253", include_str!("../../configs/stages/ls253.toml")),
+    ("ls156", include_str!("../../../configs/stages/ls156.toml")),
+    ("ls253", include_str!("../../../configs/stages/ls253.toml")),
 ];
 
 /// Loads a stage file or a built-in stage by name.

@@ -88,7 +88,6 @@ pub enum EnvError {
     Default,
     serde::Deserialize,
     serde::Serialize,
-    clap::ValueEnum,
 )]
 #[serde(rename_all = "kebab-case")]
 pub enum NonFinitePolicy {

@@ -7,31 +7,31 @@
 //! - the combination: SH of the largest order with `(order+1)² ≤ N/2` (N = 20 → 9 + 11,
 //!   N = 10 → 4 + 6) plus the remaining local lights, factorised and fitted by the core with the
 //!   paper's 12-weight fit (`paper`) and with the selected fit (`fitted`, default the joint fit of
-//!   [`crate::fit_joint`], calibrated on the photographs' Gram matrix);
+//!   [`relume_core::fit_joint`], calibrated on the photographs' Gram matrix);
 //! - ceilings (`*_oracle`): for each basis, the least-squares combination of its photographs against
 //!   the ground truth (per channel) — what no fit of that basis can beat.
 //!
 //! Photographs are the simulator's (pattern-weighted sums of the OLAT stack, with the scene's camera
 //! effects and, with [`EvalSettings::noise`], a stated camera sensor), relit by the core's kernel
-//! ([`crate::relight::relight`]) with coefficients from [`crate::relight::RelightPlan`]; the ground
+//! ([`relume_core::relight::relight`]) with coefficients from [`relume_core::relight::RelightPlan`]; the ground
 //! truth integrates the EM into the stage's LED cells and is noise-free.
 //! Errors: relative RMSE (`‖relit − gt‖ / ‖gt‖` over pixels and channels) and PSNR (peak = the
 //! ground truth's maximum).
 
-use crate::envmap::EnvMap;
-use crate::factor::{Basis, BasisConfig, Factorization, Space};
-use crate::fit::{fit, NmSettings, Solver};
-use crate::fit_joint::{plan_inputs, Estimate, FitKind, StageFit};
-use crate::lights::{default_lights, LocalLight};
-use crate::method::{DEFAULT_OBJECTIVE, DEFAULT_WIDTH_DEG, DEFAULT_WORK_WIDTH, DEFAULT_W_MAX};
-use crate::relight::{relight, BasisPhotos, Condition as PlanCondition, PhotoData, RelightPlan};
-use crate::sh::{largest_order_within, StagePattern};
-use crate::sim::conditions::{ConditionKind, SetSpec};
-use crate::sim::image::{psnr, relative_rmse, Image};
-use crate::sim::render::{photograph, OlatStack, SensorNoise};
-use crate::sim::scene::Scene;
-use crate::sim::stage::Stage;
-use crate::sim::SimError;
+use relume_core::envmap::EnvMap;
+use relume_core::factor::{Basis, BasisConfig, Factorization, Space};
+use relume_core::fit::{fit, NmSettings, Solver};
+use relume_core::fit_joint::{plan_inputs, Estimate, FitKind, StageFit};
+use relume_core::lights::{default_lights, LocalLight};
+use relume_core::method::{DEFAULT_OBJECTIVE, DEFAULT_WIDTH_DEG, DEFAULT_WORK_WIDTH, DEFAULT_W_MAX};
+use relume_core::relight::{relight, BasisPhotos, Condition as PlanCondition, PhotoData, RelightPlan};
+use relume_core::sh::{largest_order_within, StagePattern};
+use crate::conditions::{ConditionKind, SetSpec};
+use crate::image::{psnr, relative_rmse, Image};
+use crate::render::{photograph, OlatStack, SensorNoise};
+use crate::scene::Scene;
+use crate::stage::Stage;
+use crate::SimError;
 use nalgebra::{DMatrix, DVector};
 use serde::Serialize;
 
@@ -113,7 +113,7 @@ pub struct Relit {
     /// Ceiling of local-only's photographs.
     pub local_only_oracle: Score,
     /// N local lights between the horizon and 45° elevation
-    /// ([`crate::lights::horizon_band_layout`]), the paper's fit.
+    /// ([`relume_core::lights::horizon_band_layout`]), the paper's fit.
     pub local_band: Score,
     /// Ceiling of those photographs.
     pub local_band_oracle: Score,
@@ -400,7 +400,7 @@ impl Captured {
         let ones = vec![1.0; self.basis.k()];
         let through_plan = |sf: &StageFit| {
             let c = sf.coefficients(e);
-            let nc = self.basis.sh.as_ref().map_or(0, crate::sh::ShGrid::nc);
+            let nc = self.basis.sh.as_ref().map_or(0, relume_core::sh::ShGrid::nc);
             let (sh, en) = plan_inputs(&self.plan, &c, nc, self.basis.profiles.len());
             self.plan.coefficients(&sh, &en, &ones, self.has_sh())
         };
@@ -451,7 +451,7 @@ fn solve_sym(g: &DMatrix<f64>, b: &DVector<f64>) -> DVector<f64> {
 #[must_use]
 pub fn factorize(basis: &Basis, work: &EnvMap, source: Option<&EnvMap>) -> Factorization {
     match (source, basis.config.sh_order) {
-        (Some(src), Some(order)) => basis.factorize_with_sh(work, crate::sh::project(src, order)),
+        (Some(src), Some(order)) => basis.factorize_with_sh(work, relume_core::sh::project(src, order)),
         _ => basis.factorize(work),
     }
 }
@@ -481,7 +481,7 @@ pub fn bases(s: &EvalSettings) -> Result<[BasisSpec; 3], SimError> {
         .sh_order
         .unwrap_or_else(|| largest_order_within((n / 2).max(1)).unwrap_or(0));
     let n_comb = n
-        .checked_sub(crate::sh::num_coeffs(comb_order))
+        .checked_sub(relume_core::sh::num_coeffs(comb_order))
         .ok_or_else(|| {
             SimError::Other(format!(
                 "eval: SH order {comb_order} needs more than the budget of {n} photographs"
@@ -510,7 +510,7 @@ fn pick<T>(v: Vec<T>, mask: &[bool]) -> Vec<T> {
 #[must_use]
 pub fn sh_first_n(n: usize) -> (Vec<usize>, usize) {
     let full = largest_order_within(n.max(1)).unwrap_or(0);
-    let mut idx: Vec<usize> = (0..crate::sh::num_coeffs(full)).collect();
+    let mut idx: Vec<usize> = (0..relume_core::sh::num_coeffs(full)).collect();
     let rest = n.max(1) - idx.len();
     if rest == 0 {
         return (idx, full);
@@ -549,7 +549,7 @@ pub fn evaluate(
     gt_scene.effects.noise = false;
     let gt = photograph(
         &gt_scene,
-        &crate::sim::render::ground_truth(stage, olat, env),
+        &crate::render::ground_truth(stage, olat, env),
         u64::MAX,
     );
     let (w, h) = (s.work_width.max(2), (s.work_width / 2).max(1));
@@ -576,9 +576,9 @@ pub fn evaluate(
     // Local only: the paper's fit.
     let f_local = factorize(&c_local.basis, &work, src);
     let e_work = if s.cells_at_source {
-        crate::fit_joint::CellIndex::new(stage, env.width(), env.height()).integrate(env)
+        relume_core::fit_joint::CellIndex::new(stage, env.width(), env.height()).integrate(env)
     } else {
-        crate::fit_joint::CellIndex::new(stage, w, h).integrate(&work)
+        relume_core::fit_joint::CellIndex::new(stage, w, h).integrate(&work)
     };
     let e_in = |f| (&work, f, e_work.as_slice());
     let (k_local, x_local) =
@@ -626,7 +626,7 @@ pub fn evaluate(
     let i_shn_oracle = c_shn.oracle(&g_shn, &gt)?;
     // N local lights placed where EMs are usually bright: the paper's fit, and the ceiling.
     let band =
-        crate::lights::named_lights(crate::lights::horizon_band_layout(s.budget), s.width_deg);
+        relume_core::lights::named_lights(relume_core::lights::horizon_band_layout(s.budget), s.width_deg);
     let c_band = cap(&(None, band), 4000);
     let f_band = factorize(&c_band.basis, &work, src);
     let (k_band, x_band) = c_band.fit(FitKind::Paper, e_in(&f_band), s.objective, (stage, None));

@@ -26,7 +26,7 @@ use serde::{Deserialize, Serialize};
 
 /// Which fit turns an EM into photograph coefficients.
 #[derive(
-    Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, Default, clap::ValueEnum,
+    Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, Default,
 )]
 #[serde(rename_all = "kebab-case")]
 pub enum FitKind {

@@ -46,9 +46,9 @@
 //! transform `T · Rz · Ry · Rx · S`. An object's world transform at time `t` is
 //! `scene_motion(t) · object_motion(t) · base`. Motion is ignored unless `"motion"` is listed.
 
-use crate::sim::geometry::{Instance, Shape, World};
-use crate::sim::obj::load_obj;
-use crate::sim::SimError;
+use crate::geometry::{Instance, Shape, World};
+use crate::obj::load_obj;
+use crate::SimError;
 use glam::{DAffine3, DQuat, DVec3};
 use serde::Deserialize;
 use std::collections::BTreeMap;
