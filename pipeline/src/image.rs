@@ -9,11 +9,13 @@
 //! frame in a basis set goes away). The pool counts what it does ([`PoolStats`]), and tests check
 //! that, after warm-up, `allocations` stops growing.
 //!
-//! A frame may carry its 4:2:0 detail form ([`DetailForm`], `image/detail.rs`), converted once
-//! when it arrives; any change to the frame's samples drops it.
+//! A frame may carry its 4:2:0 detail form ([`DetailForm`], `image/detail.rs`; the conversion is
+//! `relume_color`'s [`detail_form_into`]), converted once when it arrives; any change to the
+//! frame's samples drops it.
 
 mod detail;
-pub use detail::{detail_form_into, DetailForm, PooledVec, VecPool, LUMA};
+pub use detail::{DetailForm, PooledVec, VecPool};
+pub use relume_color::detail::{detail_form_into, LUMA};
 
 use half::f16;
 use std::fmt;

@@ -3,8 +3,8 @@
 
 use relume_pipeline::recording::read_exr_frame;
 use relume_pipeline::sink::{
-    open_sink, srgb_encode, Display8, ExrCompression, ExrSequenceSink, PngSequenceSink, ToneMap,
-    Y4mChroma, Y4mSink,
+    open_sink, srgb_encode, Display8, ExrCompression, ExrSequenceSink, PngSequenceSink, SinkError,
+    ToneMap, Y4mChroma, Y4mSink,
 };
 use relume_pipeline::{AttrValue, BufferPool, Image, Layout, OutputFrame, Sink};
 use std::process::Command;
@@ -141,6 +141,17 @@ fn png_sink_tone_maps_and_encodes_srgb() {
         .unwrap_err()
         .to_string()
         .contains("reinhard"));
+    // As a sink error, the unknown name reads as it always has.
+    let e = SinkError::from("bogus".parse::<ToneMap>().unwrap_err());
+    assert!(
+        matches!(&e, SinkError::InvalidOption { option, value, .. }
+            if option == "tonemap" && value == "bogus"),
+        "{e:?}"
+    );
+    assert_eq!(
+        e.to_string(),
+        "sink: `tonemap` = \"bogus\": `clamp` or `reinhard`"
+    );
 }
 
 fn q_mid() -> u8 {

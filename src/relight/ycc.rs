@@ -1,4 +1,4 @@
-//! The reduced relight for 4:2:0 outputs (issue 15): each planar f16 photograph is converted once,
+//! The reduced relight for 4:2:0 outputs: each planar f16 photograph is converted once,
 //! when it arrives, into a *detail form* — linear luma at full resolution plus the linear R, G, B
 //! means of each 2×2 block — 1.75 planes instead of 3, so a relight reads 58% of the bytes. The
 //! relight of that form is fused with the display transform and the 8-bit Y'CbCr 4:2:0 encode, one
@@ -16,10 +16,10 @@
 use super::kernel::{Pattern, Sample, PATTERN};
 use half::f16;
 use rayon::prelude::*;
-use relume_pipeline::sink::{encode_420_band, Encode8};
+use relume_color::{encode_420_band, Encode8};
 
-/// BT.709 luma weights of linear RGB (the runtime's, which converts the frames).
-pub use relume_pipeline::image::LUMA;
+/// BT.709 luma weights of linear RGB (the ones the runtime's conversion of the frames uses).
+pub use relume_color::LUMA;
 
 /// Chroma rows per band of the fused relight-and-encode (16 luma rows).
 const BAND: usize = 8;
@@ -38,8 +38,7 @@ pub struct DetailPhoto {
 
 /// Converts a planar f16 RGB photograph (`RRR…GGG…BBB…`, `w·h` each; `w`, `h` even) into `out`,
 /// reusing its buffers. Parallel over row pairs (the runtime's conversion,
-/// [`relume_pipeline::image::detail_form_into`], which `relume process` runs once per arriving
-/// frame).
+/// [`relume_color::detail_form_into`], which `relume process` runs once per arriving frame).
 ///
 /// # Panics
 /// If `w` or `h` is odd or `planar` is not `3·w·h` samples.
@@ -49,7 +48,7 @@ pub fn to_detail_form(planar: &[f16], w: usize, h: usize, out: &mut DetailPhoto)
     out.height = h;
     out.luma.resize(w * h, f16::ZERO);
     out.low.resize(3 * (w / 2) * (h / 2), f16::ZERO);
-    relume_pipeline::image::detail_form_into(planar, w, h, &mut out.luma, &mut out.low);
+    relume_color::detail_form_into(planar, w, h, &mut out.luma, &mut out.low);
 }
 
 /// Relights photographs in the detail form with RGB coefficients and encodes the result as a

@@ -87,7 +87,7 @@ pub use relume_pipeline::sink::rgb8_to_yuyv;
 
 /// A linear image → the YUYV bytes the loopback sink writes for it.
 pub fn encode_like_sink(enc: &Encode8, img: &Image<f32>, rgb: &mut Vec<u8>, out: &mut Vec<u8>) {
-    enc.to_rgb8(img, rgb);
+    relume_pipeline::sink::to_rgb8(enc, img, rgb);
     rgb8_to_yuyv(rgb, out);
 }
 

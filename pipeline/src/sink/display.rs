@@ -1,145 +1,40 @@
-//! Linear to display for the 8-bit sinks: exposure (stops), a named tone map ([`ToneMap`]), the
-//! piecewise sRGB encoding ([`srgb_encode`]) through a lookup table ([`Encode8`]).
+//! The 8-bit sinks' display transform on the runtime's images: [`to_rgb8`] (the PNG sink's
+//! interleaved sRGB) and the V4L2 sink's YUYV ([`rgb8_to_yuyv`]). The transform itself (exposure,
+//! [`ToneMap`](super::ToneMap), the sRGB code table of [`Encode8`]) is `relume_color`'s, shared with the fused
+//! relight-and-encode of the numerics; a tone map that does not parse becomes a
+//! [`SinkError::InvalidOption`] here.
 
 use super::SinkError;
 use crate::image::{Image, Layout};
-use serde::{Deserialize, Serialize};
+use relume_color::{Encode8, UnknownToneMap};
 
-/// Tone-mapping operator for 8-bit sinks, applied after exposure and before sRGB encoding.
-/// Serde (and `FromStr`) use the lowercase names `clamp` and `reinhard`, so a run file can hold it
-/// typed.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum ToneMap {
-    /// Clip to [0, 1].
-    #[default]
-    Clamp,
-    /// Reinhard `x / (1 + x)` per channel.
-    Reinhard,
-}
-
-impl std::str::FromStr for ToneMap {
-    type Err = SinkError;
-    fn from_str(s: &str) -> Result<Self, SinkError> {
-        match s {
-            "clamp" => Ok(ToneMap::Clamp),
-            "reinhard" => Ok(ToneMap::Reinhard),
-            _ => Err(SinkError::InvalidOption {
-                option: "tonemap".into(),
-                value: s.into(),
-                expected: "`clamp` or `reinhard`".into(),
-            }),
+/// An unknown tone map name as the sinks report it (option `tonemap`, the allowed names).
+impl From<UnknownToneMap> for SinkError {
+    fn from(e: UnknownToneMap) -> Self {
+        SinkError::InvalidOption {
+            option: "tonemap".into(),
+            value: e.value,
+            expected: "`clamp` or `reinhard`".into(),
         }
     }
 }
 
-/// Linear → display: exposure (stops), tone map, piecewise sRGB encode, 8 bits.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
-pub struct Display8 {
-    /// Tone-mapping operator.
-    pub tonemap: ToneMap,
-    /// Exposure in stops (multiplies by `2^exposure`).
-    pub exposure: f32,
-}
-
-impl Default for Display8 {
-    fn default() -> Self {
-        Self {
-            tonemap: ToneMap::Clamp,
-            exposure: 0.0,
-        }
-    }
-}
-
-/// Piecewise sRGB encoding of a linear value in [0, 1].
-pub fn srgb_encode(v: f32) -> f32 {
-    if v <= 0.003_130_8 {
-        12.92 * v
-    } else {
-        1.055 * v.powf(1.0 / 2.4) - 0.055
-    }
-}
-
-/// A [`Display8`] ready to apply: exposure and tone map, then the 8-bit sRGB code through an
-/// 8 KB table ([`super::srgb8`], equal to the 65 536-entry table of `round(srgb(i/65535)·255)`
-/// at every index; AVX2 for slices).
-#[derive(Clone)]
-pub struct Encode8 {
-    display: Display8,
-    scale: f32,
-    table: super::srgb8::CodeTable,
-}
-
-impl Encode8 {
-    /// Builds the table.
-    pub fn new(display: Display8) -> Self {
-        Self {
-            display,
-            scale: display.exposure.exp2(),
-            table: super::srgb8::CodeTable::new(),
-        }
-    }
-
-    /// The settings.
-    pub fn display(&self) -> Display8 {
-        self.display
-    }
-
-    /// One linear sample to 8-bit sRGB (NaN and negatives to 0).
-    #[inline]
-    pub fn encode(&self, v: f32) -> u8 {
-        self.table
-            .code(super::srgb8::index(v, self.scale, self.display.tonemap))
-    }
-
-    /// Encodes linear samples `v` into `out` (the same bytes as [`Encode8::encode`] on each),
-    /// 8 at a time with AVX2 where the CPU has it.
-    ///
-    /// # Panics
-    /// If `out.len() != v.len()`.
-    pub fn encode_slice(&self, v: &[f32], out: &mut [u8]) {
-        super::srgb8::encode_slice(&self.table, self.scale, self.display.tonemap, v, out);
-    }
-
-    /// Interleaved 8-bit sRGB of an image.
-    pub fn to_rgb8(&self, img: &Image<f32>, out: &mut Vec<u8>) {
-        let (w, h) = (img.width(), img.height());
-        out.clear();
-        out.reserve(w * h * 3);
-        match img.layout() {
-            Layout::Interleaved => out.extend(img.data().iter().map(|&v| self.encode(v))),
-            Layout::Planar => {
-                let n = w * h;
-                let d = img.data();
-                let (r, rest) = d.split_at(n);
-                let (g, b) = rest.split_at(n);
-                for ((&r, &g), &b) in r.iter().zip(g).zip(b) {
-                    out.extend_from_slice(&[self.encode(r), self.encode(g), self.encode(b)]);
-                }
+/// Interleaved 8-bit sRGB of an image through `enc` (`out` is cleared first).
+pub fn to_rgb8(enc: &Encode8, img: &Image<f32>, out: &mut Vec<u8>) {
+    let (w, h) = (img.width(), img.height());
+    out.clear();
+    out.reserve(w * h * 3);
+    match img.layout() {
+        Layout::Interleaved => out.extend(img.data().iter().map(|&v| enc.encode(v))),
+        Layout::Planar => {
+            let n = w * h;
+            let d = img.data();
+            let (r, rest) = d.split_at(n);
+            let (g, b) = rest.split_at(n);
+            for ((&r, &g), &b) in r.iter().zip(g).zip(b) {
+                out.extend_from_slice(&[enc.encode(r), enc.encode(g), enc.encode(b)]);
             }
         }
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[derive(Debug, Deserialize)]
-    struct Holder {
-        tone_map: ToneMap,
-    }
-
-    #[test]
-    fn tone_map_deserializes_from_lowercase_names_only() {
-        for (text, want) in [("clamp", ToneMap::Clamp), ("reinhard", ToneMap::Reinhard)] {
-            let h: Holder = serde_json::from_str(&format!("{{\"tone_map\": \"{text}\"}}")).unwrap();
-            assert_eq!(h.tone_map, want);
-            assert_eq!(text.parse::<ToneMap>().unwrap(), want);
-            assert_eq!(serde_json::to_string(&want).unwrap(), format!("\"{text}\""));
-        }
-        let e = serde_json::from_str::<Holder>("{\"tone_map\": \"Reinhard\"}").unwrap_err();
-        assert!(e.to_string().contains("clamp"), "{e}");
     }
 }
 

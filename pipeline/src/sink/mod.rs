@@ -11,8 +11,10 @@
 //!
 //! Where frames go is a [`SinkSpec`] (parsed once from `exr:DIR`, `png:DIR`, `y4m:FILE`, …) that
 //! [`open`] turns into a sink; [`open_sink`] does both. One file per sink: `exr` (its parallel ZIP writer in `exr_zip`), `png`, `y4m`,
-//! `v4l2`, `collect`; `display` holds the 8-bit display transform, `ycbcr` the one-pass row-parallel Y'CbCr
-//! encode of the Y4M and V4L2 sinks, and `spec` the spec grammar.
+//! `v4l2`, `collect`; `display` holds the 8-bit display transform of whole images, `ycbcr` the
+//! one-pass row-parallel Y'CbCr encode of the Y4M and V4L2 sinks, and `spec` the spec grammar.
+//! The pixel arithmetic under them (exposure, tone map, the sRGB code table, the BT.709 4:2:0
+//! matrix, the 4:2:0 band encode of the detail form) is `relume_color`'s, re-exported here.
 
 mod collect;
 mod display;
@@ -20,7 +22,6 @@ mod exr;
 mod exr_zip;
 mod png;
 mod spec;
-mod srgb8;
 #[cfg(feature = "v4l2")]
 mod v4l2;
 mod y4m;
@@ -28,13 +29,14 @@ mod ycbcr;
 
 pub use self::exr::{rec709_chromaticities, ExrCompression, ExrSequenceSink};
 pub use collect::{CollectSink, Collected};
-pub use display::{rgb8_to_yuyv, srgb_encode, Display8, Encode8, ToneMap};
+pub use display::{rgb8_to_yuyv, to_rgb8};
 pub use png::PngSequenceSink;
+pub use relume_color::{encode_420_band, srgb_encode, Display8, Encode8, ToneMap, UnknownToneMap};
 pub use spec::{SinkSpec, SINK_SPEC_FORMS};
 #[cfg(feature = "v4l2")]
 pub use v4l2::V4l2LoopbackSink;
 pub use y4m::{to_ycbcr_planes, Y4mChroma, Y4mSink};
-pub use ycbcr::{encode_420_band, encode_420_two_pass};
+pub use ycbcr::encode_420_two_pass;
 
 use crate::image::Image;
 use crate::util::write_atomic;
@@ -72,7 +74,7 @@ pub struct OutputFrame<'a> {
 /// One relit frame already encoded as full-range BT.709 Y'CbCr 4:2:0 (the Y4M sink's `C420jpeg`
 /// planes: Y' `width·height`, then Cb and Cr, each `width/2·height/2`) after the display transform
 /// the sink named in [`Sink::takes_ycc420`]: what the fused relight-and-encode of the 4:2:0 detail
-/// form hands a sink (issue 15).
+/// form hands a sink.
 #[derive(Debug, Clone, Copy)]
 pub struct EncodedFrame<'a> {
     /// Time step number.

@@ -2,7 +2,8 @@
 //! written atomically.
 
 use super::{
-    check_name, sequence_file_name, write_file, Display8, Encode8, OutputFrame, Sink, SinkError,
+    check_name, sequence_file_name, to_rgb8, write_file, Display8, Encode8, OutputFrame, Sink,
+    SinkError,
 };
 use std::path::{Path, PathBuf};
 
@@ -42,7 +43,7 @@ impl PngSequenceSink {
 impl Sink for PngSequenceSink {
     fn write(&mut self, f: &OutputFrame<'_>) -> Result<(), SinkError> {
         let path = self.dir.join(sequence_file_name(&self.name, f.step, "png"));
-        self.display.to_rgb8(f.image, &mut self.buf);
+        to_rgb8(&self.display, f.image, &mut self.buf);
         let (w, h) = (f.image.width() as u32, f.image.height() as u32);
         let step = f.step;
         let buf = &self.buf;

@@ -1,8 +1,8 @@
-//! The 8-bit sRGB encode of the sinks' display transform (issue 15's SIMD Y'CbCr encode): a
-//! linear sample → table index `i ∈ [0, 65535]` (exposure, tone map, `·65535 + 0.5`) → 8-bit code,
-//! through a table that stays in L1.
+//! The 8-bit sRGB code of the display transform: a linear sample → table index
+//! `i ∈ [0, 65535]` (exposure, tone map, `·65535 + 0.5`) → 8-bit code, through a table that stays
+//! in L1.
 //!
-//! The reference is the 65 536-entry table `round(srgb(i / 65535) · 255)` the sinks used before.
+//! The reference is the 65 536-entry table `round(srgb(i / 65535) · 255)`.
 //! Its steepest slope (12.92 · 255 / 65535 ≈ 0.050 codes per index, the linear toe) means a run
 //! of 16 consecutive indices crosses at most one code boundary (15 · 0.050 = 0.75 < 1). So a
 //! 4096-entry table of `u16` (8 KB) holds, for each bucket `i >> 4`, the code at the bucket's
@@ -14,7 +14,7 @@
 //! in the same f32 operations as the scalar path (no FMA contraction, so the same bits), a
 //! gather from the table, and a pack to bytes; the portable path is checked against it.
 
-use super::display::{srgb_encode, ToneMap};
+use crate::display::{srgb_encode, ToneMap};
 
 /// Entries in the bucket table (`65536 / 16`), plus one of padding so a 4-byte gather of the
 /// last entry stays in bounds.
@@ -22,7 +22,7 @@ const BUCKETS: usize = 4096;
 
 /// The compact code table (see the module comment).
 #[derive(Clone)]
-pub(super) struct CodeTable {
+pub(crate) struct CodeTable {
     buckets: Vec<u16>,
 }
 
@@ -31,7 +31,7 @@ impl CodeTable {
     ///
     /// # Panics
     /// If a bucket crossed two code boundaries (it cannot, by the slope bound above).
-    pub(super) fn new() -> Self {
+    pub(crate) fn new() -> Self {
         let reference = |i: usize| (srgb_encode(i as f32 / 65535.0) * 255.0 + 0.5) as u8;
         let mut buckets = Vec::with_capacity(BUCKETS + 1);
         for b in 0..BUCKETS {
@@ -51,7 +51,7 @@ impl CodeTable {
 
     /// The code of table index `i` (`i ≤ 65535`).
     #[inline]
-    pub(super) fn code(&self, i: u32) -> u8 {
+    pub(crate) fn code(&self, i: u32) -> u8 {
         let e = self.buckets[(i >> 4) as usize];
         (e as u8).wrapping_add(u8::from((i & 15) as u16 >= e >> 8))
     }
@@ -60,7 +60,7 @@ impl CodeTable {
 /// The table index of one linear sample: exposure `scale`, tone map, `·65535 + 0.5`, NaN and
 /// negatives to 0 (the arithmetic every encode path shares).
 #[inline]
-pub(super) fn index(v: f32, scale: f32, tonemap: ToneMap) -> u32 {
+pub(crate) fn index(v: f32, scale: f32, tonemap: ToneMap) -> u32 {
     let x = (v * scale).max(0.0);
     let x = match tonemap {
         ToneMap::Clamp => x.min(1.0),
@@ -76,7 +76,7 @@ pub(super) fn index(v: f32, scale: f32, tonemap: ToneMap) -> u32 {
 
 /// Encodes `v` into `out` (equal lengths): the AVX2 path where the CPU has it, else the portable
 /// one; both give [`CodeTable::code`] of [`index`] for every sample.
-pub(super) fn encode_slice(
+pub(crate) fn encode_slice(
     table: &CodeTable,
     scale: f32,
     tonemap: ToneMap,
@@ -94,13 +94,7 @@ pub(super) fn encode_slice(
 }
 
 /// The portable path of [`encode_slice`] (and the reference of its tests).
-pub(super) fn encode_portable(
-    table: &CodeTable,
-    scale: f32,
-    tonemap: ToneMap,
-    v: &[f32],
-    out: &mut [u8],
-) {
+fn encode_portable(table: &CodeTable, scale: f32, tonemap: ToneMap, v: &[f32], out: &mut [u8]) {
     for (o, &x) in out.iter_mut().zip(v) {
         *o = table.code(index(x, scale, tonemap));
     }
@@ -119,6 +113,10 @@ mod avx {
     use std::arch::x86_64::*;
 
     /// 8 samples → 8 codes in the low bytes of `i32` lanes.
+    ///
+    /// # Safety
+    /// The CPU must have AVX2, and `table` must point to the [`CodeTable`]'s buckets (4097
+    /// entries: the gather reads 4 bytes at entry `i >> 4`, so the last bucket reads the padding).
     #[inline]
     #[target_feature(enable = "avx2")]
     unsafe fn codes8(table: *const i32, x: __m256, scale: __m256, reinhard: bool) -> __m256i {
