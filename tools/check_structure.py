@@ -3,8 +3,9 @@
 
 1. Layering: `crate::sim` (and `relume::sim` inside the crate) is used only in `src/sim`, `src/report`
    and the CLI (`src/main.rs`): the production path never depends on the simulator.
-2. Function length: no function in `src/` or `pipeline/src/` is longer than MAX_LINES lines, unless
-   the line right above it (or its doc comment block) contains `long-fn:` with the reason.
+2. Function length: no function in `src/`, `color/src/` or `pipeline/src/` is longer than MAX_LINES
+   lines, unless the line right above it (or its doc comment block) contains `long-fn:` with the
+   reason.
 
 Exit status 1 when anything is found. Usage: tools/check_structure.py [repo root]
 """
@@ -27,7 +28,7 @@ for p in sorted((root / "src").rglob("*.rs")):
             bad.append(f"{rel}:{i}: uses the simulator outside src/sim, src/report and the CLI: {line.strip()}")
 
 fn_re = re.compile(r"^\s*(pub(\([^)]*\))?\s+)?(const\s+)?(async\s+)?(unsafe\s+)?(extern\s+\"C\"\s+)?fn\s+(\w+)")
-for base in ("src", "pipeline/src"):
+for base in ("src", "color/src", "pipeline/src"):
     for p in sorted((root / base).rglob("*.rs")):
         rel = p.relative_to(root).as_posix()
         lines = p.read_text().splitlines()
