@@ -1,10 +1,13 @@
 #!/usr/bin/env python3
-"""Structure checks run by CI (issue 13), printing each violation with its location:
+"""Structure checks run by CI, printing each violation with its location:
 
-1. Layering: `crate::sim` (and `relume::sim` inside the crate) is used only in `src/sim`, `src/report`
-   and the CLI (`src/main.rs`): the production path never depends on the simulator.
-2. Function length: no function in `src/` or `pipeline/src/` is longer than MAX_LINES lines, unless
+1. Function length: no function in the workspace's crates is longer than MAX_LINES lines, unless
    the line right above it (or its doc comment block) contains `long-fn:` with the reason.
+2. Unsafe code: every `unsafe {` block has a `// SAFETY:` comment on one of the SAFETY_LOOKBACK
+   lines above it, saying why it is sound.
+
+The layering between crates is Cargo's (each crate's declared dependencies), checked by the
+`crate_layering` test from `cargo metadata`, not here.
 
 Exit status 1 when anything is found. Usage: tools/check_structure.py [repo root]
 """
@@ -13,21 +16,24 @@ import re
 import sys
 
 MAX_LINES = 120
+SAFETY_LOOKBACK = 4
+CRATES = ("src", "core/src", "sim/src", "color/src", "pipeline/src")
 root = pathlib.Path(sys.argv[1] if len(sys.argv) > 1 else pathlib.Path(__file__).resolve().parent.parent)
 bad = []
 
-allowed = ("src/sim/", "src/report/", "src/main.rs")
-for p in sorted((root / "src").rglob("*.rs")):
-    rel = p.relative_to(root).as_posix()
-    if rel.startswith(allowed):
-        continue
-    for i, line in enumerate(p.read_text().splitlines(), 1):
-        code = line.split("//")[0]
-        if re.search(r"\bcrate::sim\b|\brelume::sim\b|\bsuper::sim\b", code):
-            bad.append(f"{rel}:{i}: uses the simulator outside src/sim, src/report and the CLI: {line.strip()}")
+for base in CRATES:
+    for p in sorted((root / base).rglob("*.rs")):
+        rel = p.relative_to(root).as_posix()
+        lines = p.read_text().splitlines()
+        for i, line in enumerate(lines):
+            code = line.split("//")[0]
+            if re.search(r"\bunsafe\s*\{", code):
+                above = lines[max(0, i - SAFETY_LOOKBACK):i] + [line]
+                if not any("SAFETY:" in a for a in above):
+                    bad.append(f"{rel}:{i + 1}: an unsafe block without a `// SAFETY:` comment above it")
 
 fn_re = re.compile(r"^\s*(pub(\([^)]*\))?\s+)?(const\s+)?(async\s+)?(unsafe\s+)?(extern\s+\"C\"\s+)?fn\s+(\w+)")
-for base in ("src", "pipeline/src"):
+for base in CRATES:
     for p in sorted((root / base).rglob("*.rs")):
         rel = p.relative_to(root).as_posix()
         lines = p.read_text().splitlines()
@@ -68,4 +74,4 @@ for b in bad:
 if bad:
     print(f"check_structure: {len(bad)} problem(s)")
     sys.exit(1)
-print("check_structure: layering and function lengths ok")
+print("check_structure: function lengths and SAFETY comments ok")

@@ -8,7 +8,6 @@
 //!   sine transform), started at all ones, on an objective measured either in the PCA space of the
 //!   basis ([`PcaObjective`]) or in the original space ([`OriginalObjective`]).
 
-use crate::factor::LsProblem;
 use nalgebra::{DMatrix, DVector};
 use serde::{Deserialize, Serialize};
 
@@ -524,5 +523,56 @@ pub fn fit(p: &LsProblem, solver: Solver, w_max: f64, nm: NmSettings) -> FitResu
             r.effective_rank = effective_rank(&q);
             r
         }
+    }
+}
+
+/// `min_x ‖W^½ (A x − y)‖²`: a weighted linear least-squares problem.
+#[derive(Clone, Debug)]
+pub struct LsProblem {
+    pub a: DMatrix<f64>,
+    pub y: DVector<f64>,
+    pub w: DVector<f64>,
+}
+
+impl LsProblem {
+    /// Relative error `‖W^½(Ax − y)‖ / ‖W^½ y‖` (0 when `y` is 0 and `Ax` is 0; the absolute norm
+    /// when `y` is 0).
+    #[must_use]
+    pub fn relative_error(&self, x: &[f64]) -> f64 {
+        let ax = &self.a * DVector::from_column_slice(x);
+        let mut num = 0.0;
+        let mut den = 0.0;
+        for i in 0..self.y.len() {
+            let r = ax[i] - self.y[i];
+            num += self.w[i] * r * r;
+            den += self.w[i] * self.y[i] * self.y[i];
+        }
+        if den > 0.0 {
+            (num / den).sqrt()
+        } else {
+            num.sqrt()
+        }
+    }
+
+    /// The normal equations `(AᵀWA, AᵀWy, yᵀWy)`.
+    #[must_use]
+    pub fn normal(&self) -> Quadratic {
+        let k = self.a.ncols();
+        let mut aw = self.a.clone();
+        for i in 0..aw.nrows() {
+            let s = self.w[i];
+            for j in 0..k {
+                aw[(i, j)] *= s;
+            }
+        }
+        let g = self.a.transpose() * &aw;
+        let b = aw.transpose() * &self.y;
+        let yy = self
+            .y
+            .iter()
+            .zip(self.w.iter())
+            .map(|(y, w)| y * y * w)
+            .sum();
+        Quadratic { g, b, yy }
     }
 }

@@ -7,6 +7,7 @@
 //! the EM alone, so it is computed on a fixed time grid in time order, whatever order the relight
 //! workers finish in.
 
+pub mod basis;
 pub mod chunk;
 pub mod compensate;
 pub mod config;
@@ -22,7 +23,8 @@ pub use config::{
     PhaseCfg, PixelFormat, RunFile, RunFileError, RunModeCfg, SequenceEntry, SourceCfg, SourceSpec,
     Temporal,
 };
-pub use plan::{CaptureBasis, RunPlan, Schedule};
+pub use basis::CaptureBasis;
+pub use plan::{RunPlan, Schedule};
 pub use processor::{FrameHook, LiveControls, RelumeProcessor, StepReport};
 pub use track::{weight_track, TrackPoint, WeightTrack};
 pub use ycc_stage::build_and_run_rgb;

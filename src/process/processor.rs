@@ -153,7 +153,7 @@ impl StepProcessor for RelumeProcessor {
         }
         if self.track.needs_calibration() {
             // A camera's joint fit: calibrated on the first step to get here (a recording's is
-            // calibrated before the run, see `plan::calibrate_from_recording`).
+            // calibrated before the run, see `basis::calibration_photographs`).
             let photos: Vec<&[half::f16]> = set.frames.iter().map(|f| f.data()).collect();
             self.track
                 .calibrate(&photos, out.width() * out.height())

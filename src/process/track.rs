@@ -9,11 +9,11 @@
 //!
 //! With `[fit] method = "joint"` (the default) a grid point is a fixed linear map of the EM's LED
 //! powers at that time (no state, nothing to regularise): the map is calibrated once, before the
-//! run, on the recording's photographs (`plan::calibrate_from_recording`), or on a camera's first
+//! run, on the recording's photographs (`basis::calibration_photographs`), or on a camera's first
 //! step.
 
 use super::config::{FitMethod, RunFile, Temporal};
-use super::plan::CaptureBasis;
+use super::basis::CaptureBasis;
 use crate::envmap::{io as emio, EnvMap};
 use crate::factor::{Basis, Factorization, Space};
 use crate::rotation::{euler_deg, to_mat3, EmSequence, RotatingEm, RotationTrack};
@@ -344,7 +344,12 @@ pub fn weight_track(
             // From the recording's first photograph of each condition, so that every run and
             // every chunk of the same capture fits the same way; a camera calibrates on its
             // first step (`RelumeProcessor`).
-            super::plan::calibrate_from_recording(&wt, run, cb.set.conditions.len())?;
+            if let Some((frames, pixels)) =
+                super::basis::calibration_photographs(run, cb.set.conditions.len())?
+            {
+                let data: Vec<&[half::f16]> = frames.iter().map(|f| f.data()).collect();
+                wt.calibrate(&data, pixels)?;
+            }
             if let Some(j) = wt.joint.as_ref().filter(|j| j.fit.get().is_none()) {
                 tracing::warn!("joint fit: the recording's manifest does not label one lit photograph of each condition");
                 j.fit_or_prior();
