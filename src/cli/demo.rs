@@ -1,15 +1,16 @@
 //! `relume demo`: the main job on built-in defaults, no files needed.
 
 use super::fit::{run_fit, settings, FitArgs};
-use anyhow::{bail, Context, Result};
 use crate::envmap::io;
 use crate::method::procedural_em;
+use anyhow::{bail, Context, Result};
 
-/// `relume demo`: every stage of the product on built-in inputs.
 /// The demo's performance: at least one cycle of its 20 conditions (9 + 11), at most a minute at
 /// its 240 fps (each frame of the moving head is rendered).
 const DEMO_FRAMES: std::ops::RangeInclusive<u64> = 20..=14_400;
 
+/// `relume demo`: every stage of the product on built-in inputs (the procedural EM, the built-in
+/// scene, stage and condition set), writing only into `out`, so it runs from any directory.
 pub fn demo(out: &std::path::Path, frames: u64, fit: &FitArgs) -> Result<()> {
     use super::eval as simeval;
     use crate::sim::{capture, conditions::SetSpec, scene::Scene};
@@ -48,7 +49,7 @@ pub fn demo(out: &std::path::Path, frames: u64, fit: &FitArgs) -> Result<()> {
         "  wrote {} (labelled: SH only | local only | paper fit | default fit | ceiling | ground truth)",
         png.display()
     );
-    // The same with the stated camera sensor (issue 17): the ranking can change with noise.
+    // The same with the stated camera sensor: the ranking can change with noise.
     simeval::run_eval(&simeval::EvalArgs {
         scene: "head".into(),
         stage: "ls253".into(),

@@ -1,4 +1,4 @@
-//! "What accuracy costs in time" across the report (issue 15): every section that measures a
+//! "What accuracy costs in time" across the report: every section that measures a
 //! configuration's relit error against the ground truth and its per-step cost records a
 //! [`CostPoint`] ([`super::Ctx::record_cost`]): budget N (section 1), EM working resolution
 //! (section 3), motion compensation on or off (section 9). After the sections run, [`section`]

@@ -1,4 +1,4 @@
-//! The report's cluster cost model (issue 16): frames per node-hour of a chunked run
+//! The report's cluster cost model: frames per node-hour of a chunked run
 //! (`relume plan` + `relume process --plan --chunk`) against one `relume process` run on the same
 //! machine, at 256² and 1080p, and what an hour of capture at 1000 fps costs in node-hours.
 

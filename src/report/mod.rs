@@ -11,15 +11,23 @@
 //! relative (`‖approx − ref‖ / ‖ref‖`) in the space named by the column; the **knee** of a curve is
 //! the first row, in the table's order (cheapest first), whose error is within [`KNEE_TOLERANCE`]
 //! of the best row's. Relit-image errors come from [`crate::sim::eval::evaluate`] where it applies
-//! (default light layout), otherwise from [`sections::RelitBasis`], which uses the same core path
+//! (default light layout), otherwise from [`common::RelitBasis`], which uses the same core path
 //! (condition set on the stage → photographs from the OLAT stack → factorise, fit, plan, relight).
 
 pub mod across;
+pub mod budget;
 pub mod cluster;
+pub mod common;
+pub mod ems;
+pub mod lights;
 pub mod motion;
 pub mod pareto;
-pub mod sections;
+pub mod precision;
+pub mod resolution;
+pub mod solver;
 pub mod svg;
+pub mod temporal;
+pub mod throughput;
 
 use crate::envmap::EnvMap;
 use crate::sim::image::Image;
@@ -29,7 +37,7 @@ use crate::sim::stage::Stage;
 use anyhow::Context;
 use serde::Serialize;
 use std::fmt::Write as _;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::time::Instant;
 
 /// The knee rule: within 5% (relative) of the best error.
@@ -40,7 +48,7 @@ pub const KNEE_TOLERANCE: f64 = 0.05;
 pub struct ReportArgs {
     /// Output directory (created).
     pub out: PathBuf,
-    /// Seconds instead of minutes: one EM, tiny resolutions, one repeat.
+    /// Seconds instead of minutes: two EMs, tiny resolutions, one repeat.
     pub quick: bool,
     /// Only these sections (by name: budget, solver, resolution, lights, precision, temporal,
     /// throughput, cluster, motion); empty = all.
@@ -214,10 +222,9 @@ pub struct Ctx {
     pub reps: usize,
     pub out: PathBuf,
     pub machine: Machine,
-    /// `(name, map)` of the shared real EMs used (all five, or one in quick mode).
+    /// `(name, map)` of the shared real EMs used (all five, or two in quick mode); the name is
+    /// the one [`ems`] knows the map by.
     pub ems: Vec<(String, EnvMap)>,
-    /// Their files.
-    pub em_paths: Vec<PathBuf>,
     /// The scene relit (camera resolution reduced in quick mode), its stage and OLAT stack.
     pub scene: Scene,
     pub stage: Stage,
@@ -316,32 +323,22 @@ pub fn num(v: f64) -> String {
     }
 }
 
-/// The shared real EMs (`tests/data/envmaps/valid/*.exr`).
-fn em_dir() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/envmaps/valid")
-}
-
-/// Named EMs and their files.
-type Ems = (Vec<(String, EnvMap)>, Vec<PathBuf>);
-
-fn load_ems(quick: bool) -> anyhow::Result<Ems> {
+/// The shared real EMs used: all five, or two in quick mode (decoded from the copies embedded in
+/// the binary, see [`ems`]).
+fn load_ems(quick: bool) -> anyhow::Result<Vec<(String, EnvMap)>> {
     let names: &[&str] = if quick {
         &["studio", "sunrise"]
     } else {
         &["city", "forest", "interior", "studio", "sunrise"]
     };
     let mut out = Vec::new();
-    let mut paths = Vec::new();
     for n in names {
-        let p = em_dir().join(format!("{n}.exr"));
-        let (m, _) = crate::envmap::io::load(&p, &crate::envmap::io::LoadOptions::default())
-            .with_context(|| format!("loading the shared EM {}", p.display()))?;
+        let m = ems::load(n)?;
         // Quick mode works from a small copy; the full report keeps the maps' own resolution.
         let m = if quick { m.downsample(128, 64) } else { m };
         out.push(((*n).to_string(), m));
-        paths.push(p);
     }
-    Ok((out, paths))
+    Ok(out)
 }
 
 /// Runs every section and writes `args.out/report.md`.
@@ -354,7 +351,7 @@ pub fn run_report(args: &ReportArgs) -> anyhow::Result<ReportSummary> {
         .with_context(|| format!("creating {}", args.out.display()))?;
     let quick = args.quick;
     let machine = Machine::detect();
-    let (ems, em_paths) = load_ems(quick)?;
+    let ems = load_ems(quick)?;
     let mut scene = Scene::load("head")?;
     let res = if quick { 24 } else { 64 };
     scene.camera.width = res;
@@ -369,7 +366,6 @@ pub fn run_report(args: &ReportArgs) -> anyhow::Result<ReportSummary> {
         out: args.out.clone(),
         machine,
         ems,
-        em_paths,
         scene,
         stage,
         stage_name,
@@ -379,13 +375,13 @@ pub fn run_report(args: &ReportArgs) -> anyhow::Result<ReportSummary> {
     let mut sections = Vec::new();
     type SectionFn = fn(&Ctx) -> anyhow::Result<Section>;
     let all: [(&str, SectionFn); 9] = [
-        ("budget", sections::budget),
-        ("solver", sections::solver),
-        ("resolution", sections::resolution),
-        ("lights", sections::lights),
-        ("precision", sections::precision),
-        ("temporal", sections::temporal),
-        ("throughput", sections::throughput),
+        ("budget", budget::budget),
+        ("solver", solver::solver),
+        ("resolution", resolution::resolution),
+        ("lights", lights::lights),
+        ("precision", precision::precision),
+        ("temporal", temporal::temporal),
+        ("throughput", throughput::throughput),
         ("cluster", cluster::cluster_cost),
         ("motion", motion::motion),
     ];

@@ -1,11 +1,11 @@
-//! The report's motion section (issue 12), and the measurement the motion tests share: a head
+//! The report's motion section, and the measurement the motion tests share: a head
 //! turning at a stated speed is captured time-multiplexed (9+11 on ls253, a tracking frame every
 //! 21 frames), relit by `relume process` without and with motion compensation, and compared with
 //! the same run on a capture whose subject is frozen at the step's instant (the motion-free relit
 //! frame: same photographs' lighting, same fit, no motion). Errors are split into the whole image,
 //! the silhouette band (pixels within 3 px of the frozen subject's outline) and the rest.
 //! With a truth EM, the dense-stage ground truth at the step's instant is compared as well (that
-//! error also holds the basis's own error, issue 17's subject).
+//! error also holds the basis's own error).
 
 use super::svg::{Plot, Series};
 use super::{num, Ctx, Section, Table};
@@ -130,10 +130,22 @@ pub fn region_errors(a: &Image, reference: &Image, band: &[bool]) -> RegionError
     }
 }
 
-/// The shared studio EM of the motion runs.
+/// The shared EM the motion runs are lit by ([`super::ems`]).
+const EM: &str = "studio";
+
+/// Where a measurement in `dir` finds its EM: [`capture_setup`] writes it there.
+fn em_in(dir: &Path) -> PathBuf {
+    dir.join(format!("{EM}.exr"))
+}
+
+/// The shared studio EM of the motion runs as a file, for callers outside a measurement's
+/// directory (tests, tools): see [`super::ems::shared_file`].
+///
+/// # Panics
+/// When the system temporary directory cannot be written.
 #[must_use]
 pub fn studio_em() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/envmaps/valid/studio.exr")
+    super::ems::shared_file(EM).unwrap_or_else(|e| panic!("the studio EM as a file: {e:#}"))
 }
 
 /// A run file for `rec` with this compensation, writing EXR frames to `out`, demux `"block"`
@@ -159,14 +171,14 @@ fn run_file(
         FlowResolution::Eighth => "eighth",
     };
     // The paper's fit (non-negative weights): the joint fit's coefficients alternate in sign,
-    // which amplifies what misalignment the warp leaves (issue 12's test at 120 °/s: away from
+    // which amplifies what misalignment the warp leaves (the motion test at 120 °/s: away from
     // the outline the joint fit leaves 0.52 of uncompensated with the direct warp, 0.43 with
     // the reference warp; the paper's fit 0.44 and 0.35).
     let text = format!(
         "[source]\nrecording = {rec:?}\n[basis]\nstage = \"ls253\"\nconditions = \"9+11\"\n\
          [demux]\nmode = \"{demux}\"\nphase = \"labels\"\n[env]\nfile = {em:?}\n[fit]\nmethod = \"paper\"\ntemporal = \"none\"\n\
          [output]\nsink = \"exr:{out}\"\nworkers = 1\n[motion]\ncompensate = \"{compensate}\"\nflow_resolution = \"{res}\"\nwarp = \"{warp}\"\n",
-        em = studio_em(),
+        em = em_in(dir),
         out = out.display(),
     );
     let p = dir.join(format!(
@@ -211,7 +223,8 @@ fn process_step(
 }
 
 /// The motion captures' stage (ls253), condition set (9+11) and capture of `frames` at `fps`
-/// with a tracking frame every [`PERIOD`], fast form only; creates `dir`.
+/// with a tracking frame every [`PERIOD`], fast form only; creates `dir` and writes the EM of the
+/// runs into it ([`em_in`]).
 fn capture_setup(
     dir: &Path,
     frames: u64,
@@ -222,6 +235,7 @@ fn capture_setup(
     CaptureSpec,
 )> {
     std::fs::create_dir_all(dir)?;
+    super::ems::write(EM, dir)?;
     let stage = crate::stage::load_stage("ls253")?;
     let set = crate::sim::conditions::SetSpec::load("9+11")?.build(&stage);
     let spec = CaptureSpec {
@@ -300,7 +314,7 @@ pub fn measure_case(
         .map(|im| region_errors(im, &imgs[0], &band))
         .collect();
     let vs_truth = if truth {
-        let env = crate::cli::simulate::load_env(&studio_em())?;
+        let env = crate::cli::simulate::load_env(&em_in(dir))?;
         let t = write_truth(&moving, &stage, &env, &[t_s], &dir.join("truth"))?;
         let gt = Image::read_exr(&dir.join("truth").join(&t[0].file))?;
         Some(

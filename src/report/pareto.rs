@@ -1,4 +1,4 @@
-//! "What accuracy costs in time" (issue 15): configurations of the relight-to-output path as
+//! "What accuracy costs in time": configurations of the relight-to-output path as
 //! points of error vs frames per second, with their Pareto front (the points no other point beats
 //! on both), for the throughput section.
 //!
@@ -7,7 +7,7 @@
 //! (`relight::ycc`), each ending in the Y4M sink's 8-bit 4:2:0 frame. Error is the RMS difference
 //! in 8-bit codes of that frame against the one an f64 relight of the f32 photographs gives, on a
 //! scene with colour edges inside the 2×2 chroma blocks; fps counts the relight and the encode on
-//! all threads. The detail form is what `relume process` runs for a Y4M 4:2:0 sink (issue 15), so
+//! all threads. The detail form is what `relume process` runs for a Y4M 4:2:0 sink, so
 //! its point also pays what a sliding run pays per output frame: one arriving photograph's
 //! conversion to the form. Budget N, the SH/local split, working resolution and flow change the
 //! fit, not this path: their relit errors against the ground truth are on section 10's plot
