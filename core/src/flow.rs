@@ -1,4 +1,4 @@
-//! Motion compensation for time-multiplexed captures (issue 12): dense optical flow between two
+//! Motion compensation for time-multiplexed captures: dense optical flow between two
 //! tracking frames, and the relight that samples every basis photograph along that flow, scaled
 //! to the photograph's capture time, so that all N photographs show the subject where it is at the
 //! output instant.
@@ -21,6 +21,8 @@
 //!   `P_c(x + F(x) τ_c)` with `τ_c = (t_c − t_s) / (t_b − t_a)` (bilinear). A sample that would
 //!   fall outside the image uses the unwarped pixel (*border*). Both fallbacks are counted.
 
+#[cfg(target_arch = "x86_64")]
+mod avx2;
 pub mod grid;
 pub mod warp;
 
@@ -223,27 +225,26 @@ pub fn comparison_image(data: &[f16], width: usize, height: usize, scale: usize)
     g
 }
 
-/// `lum = max(0.2126 r + 0.7152 g + 0.0722 b, 0)`, 0 where that is not finite: AVX where
-/// the CPU has it (the same operations, unfused, so the same bits as the portable loop).
+/// `lum = max(0.2126 r + 0.7152 g + 0.0722 b, 0)`, 0 where that is not finite: the portable
+/// loop compiled for AVX2 where the CPU has it (`avx2::luma_row`: the same operations,
+/// unfused, so the same bits), else as it is.
 fn luma_row(r: &[f32], g: &[f32], b: &[f32], lum: &mut [f32]) {
-    #[inline(always)]
-    fn each(r: &[f32], g: &[f32], b: &[f32], lum: &mut [f32]) {
-        for (((o, &r), &g), &b) in lum.iter_mut().zip(r).zip(g).zip(b) {
-            let l = 0.2126 * r + 0.7152 * g + 0.0722 * b;
-            *o = if l.is_finite() { l.max(0.0) } else { 0.0 };
-        }
-    }
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2")]
-    unsafe fn wide(r: &[f32], g: &[f32], b: &[f32], lum: &mut [f32]) {
-        each(r, g, b, lum);
-    }
     #[cfg(target_arch = "x86_64")]
     if crate::relight::kernel::simd_available() {
-        // SAFETY: the CPU has AVX2 (checked).
-        return unsafe { wide(r, g, b, lum) };
+        // SAFETY: the CPU has AVX2 (`simd_available`, just above, checks AVX2, FMA and F16C):
+        // all that `avx2::luma_row` needs.
+        return unsafe { avx2::luma_row(r, g, b, lum) };
     }
-    each(r, g, b, lum);
+    luma_row_portable(r, g, b, lum);
+}
+
+/// [`luma_row`]'s portable loop (also the body of its AVX2 version).
+#[inline(always)]
+fn luma_row_portable(r: &[f32], g: &[f32], b: &[f32], lum: &mut [f32]) {
+    for (((o, &r), &g), &b) in lum.iter_mut().zip(r).zip(g).zip(b) {
+        let l = 0.2126 * r + 0.7152 * g + 0.0722 * b;
+        *o = if l.is_finite() { l.max(0.0) } else { 0.0 };
+    }
 }
 
 /// A dense flow field at full resolution, in full-resolution pixels.
@@ -1144,7 +1145,7 @@ mod tests {
         assert!(epe < 0.1, "mean end-point error {epe} px");
     }
 
-    /// Regression (issue 12's 1080p bench): a texture of period ~31 px on a 480×270 grid
+    /// Regression (seen in the 1080p motion bench): a texture of period ~31 px on a 480×270 grid
     /// (1080p at quarter-resolution flow), stretched by 1–3 px. Its period is 2 px at the
     /// coarsest level of the default pyramid: with a 2×2 box reduce the alias survived, the
     /// coarsest level matched it, and the upsampled error was 13 px on average (up to 209 px

@@ -36,6 +36,10 @@
 //! assert!((coeffs[0][0] - want).abs() < 1e-3 * want);
 //! ```
 
+// Every unsafe operation inside an `unsafe fn` (the SIMD backends of `relight` and `flow`)
+// stands in its own `unsafe` block, with a `// SAFETY:` comment saying why it is sound.
+#![deny(unsafe_op_in_unsafe_fn)]
+
 pub mod edits;
 pub mod envmap;
 pub mod factor;

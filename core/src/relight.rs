@@ -128,6 +128,8 @@ impl BasisPhotos {
     }
 }
 
+#[cfg(target_arch = "x86_64")]
+mod avx2;
 pub mod kernel;
 pub mod ycc;
 
@@ -199,10 +201,10 @@ pub fn relight(
     Ok(())
 }
 
-/// The kernel before issue 15, kept for mixed f32/f16 bases and as the benchmarks' baseline: one
-/// photograph at a time is added into an L2-sized output chunk (each output sample is loaded and
-/// stored N times, the inputs are read in short runs one after another). No size checks: `out`
-/// must hold `width·height·3` samples.
+/// The kernel the register-blocked one ([`kernel`]) replaced, kept for mixed f32/f16 bases and
+/// as the benchmarks' baseline: one photograph at a time is added into an L2-sized output chunk
+/// (each output sample is loaded and stored N times, the inputs are read in short runs one after
+/// another). No size checks: `out` must hold `width·height·3` samples.
 pub fn relight_photo_at_a_time(photos: &BasisPhotos, coefs: &[[f32; 3]], out: &mut [f32]) {
     let chunk = CHUNK_PIXELS * 3;
     out.par_chunks_mut(chunk).enumerate().for_each_init(
@@ -341,15 +343,16 @@ fn accumulate(o: &mut [f32], x: &[f32], c: &[f32; 3]) {
 }
 
 /// `o += c ⊙ x` for f16 `x`: fused F16C conversion + FMA where the CPU has them (detected at run
-/// time), else convert to f32 through `scratch` and use [`accumulate`]. Both paths are checked
-/// against the f64 reference in the tests.
+/// time; the AVX2 backend is `avx2::accumulate_f16`), else convert to f32 through `scratch` and use
+/// [`accumulate`]. Both paths are checked against the f64 reference in the tests.
 #[inline]
 fn accumulate_f16(o: &mut [f32], x: &[f16], c: &[f32; 3], scratch: &mut [f32]) {
     #[cfg(target_arch = "x86_64")]
     {
-        if simd::available() {
-            // SAFETY: the CPU supports AVX2, FMA and F16C (checked at run time just above).
-            unsafe { simd::accumulate_f16_avx2(o, x, c) };
+        if kernel::simd_available() {
+            // SAFETY: the CPU has AVX2, FMA and F16C (`kernel::simd_available`, just above):
+            // all that `avx2::accumulate_f16` needs (it bounds its reads by both lengths).
+            unsafe { avx2::accumulate_f16(o, x, c) };
             return;
         }
     }
@@ -367,57 +370,6 @@ pub fn accumulate_f16_portable(o: &mut [f32], x: &[f16], c: &[f32; 3], scratch: 
 pub fn accumulate_f16_dispatch(o: &mut [f32], x: &[f16], c: &[f32; 3]) {
     let mut scratch = vec![0.0f32; o.len()];
     accumulate_f16(o, x, c, &mut scratch);
-}
-
-#[cfg(target_arch = "x86_64")]
-mod simd {
-    use half::f16;
-    use std::arch::x86_64::*;
-
-    pub fn available() -> bool {
-        is_x86_feature_detected!("avx2")
-            && is_x86_feature_detected!("fma")
-            && is_x86_feature_detected!("f16c")
-    }
-
-    /// # Safety
-    /// The CPU must support AVX2, FMA and F16C.
-    #[target_feature(enable = "avx2,fma,f16c")]
-    pub unsafe fn accumulate_f16_avx2(o: &mut [f32], x: &[f16], c: &[f32; 3]) {
-        let n = o.len().min(x.len());
-        let mut pat = [0.0f32; 24];
-        for (k, p) in pat.iter_mut().enumerate() {
-            *p = c[k % 3];
-        }
-        let p0 = _mm256_loadu_ps(pat.as_ptr());
-        let p1 = _mm256_loadu_ps(pat.as_ptr().add(8));
-        let p2 = _mm256_loadu_ps(pat.as_ptr().add(16));
-        let op = o.as_mut_ptr();
-        let xp = x.as_ptr().cast::<u16>();
-        let mut i = 0;
-        while i + 24 <= n {
-            let x0 = _mm256_cvtph_ps(_mm_loadu_si128(xp.add(i).cast()));
-            let x1 = _mm256_cvtph_ps(_mm_loadu_si128(xp.add(i + 8).cast()));
-            let x2 = _mm256_cvtph_ps(_mm_loadu_si128(xp.add(i + 16).cast()));
-            _mm256_storeu_ps(
-                op.add(i),
-                _mm256_fmadd_ps(p0, x0, _mm256_loadu_ps(op.add(i))),
-            );
-            _mm256_storeu_ps(
-                op.add(i + 8),
-                _mm256_fmadd_ps(p1, x1, _mm256_loadu_ps(op.add(i + 8))),
-            );
-            _mm256_storeu_ps(
-                op.add(i + 16),
-                _mm256_fmadd_ps(p2, x2, _mm256_loadu_ps(op.add(i + 16))),
-            );
-            i += 24;
-        }
-        while i < n {
-            *op.add(i) += pat[i % 24] * f16::to_f32(x[i]);
-            i += 1;
-        }
-    }
 }
 
 /// A deterministic synthetic basis of `n` f32 photographs (values in `[0, 1)`) and RGB

@@ -1,4 +1,4 @@
-//! The reduced relight for 4:2:0 outputs (issue 15): each planar f16 photograph is converted once,
+//! The reduced relight for 4:2:0 outputs: each planar f16 photograph is converted once,
 //! when it arrives, into a *detail form* — linear luma at full resolution plus the linear R, G, B
 //! means of each 2×2 block — 1.75 planes instead of 3, so a relight reads 58% of the bytes. The
 //! relight of that form is fused with the display transform and the 8-bit Y'CbCr 4:2:0 encode, one

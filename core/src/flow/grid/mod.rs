@@ -2,10 +2,17 @@
 //! pixels, read at any full-resolution position by bilinear interpolation. The reference-instant
 //! warp ([`super::warp`]) reads it row by row instead of upsampling it to every pixel, and moves
 //! it to a step's instant on the grid (16× fewer points at quarter resolution than at full).
+//!
+//! Backends: the portable loops here, and the AVX2 + FMA + F16C ones (`avx2`: the row upsample,
+//! the row blend, the move to an instant), chosen at run time in `upsample_row`, `blend_rows`
+//! and `simd_row`; the tests compare the two.
 
 use super::{blend, stencil, Flow, Gray};
 use rayon::prelude::*;
 use std::sync::OnceLock;
+
+#[cfg(target_arch = "x86_64")]
+mod avx2;
 
 /// A dense flow on a coarse grid over a `width × height` image.
 #[derive(Clone, Debug)]
@@ -346,33 +353,32 @@ impl<'g> FieldRows<'g> {
     }
 }
 
-/// `out = tau · (a + fy (b − a))`, element-wise: AVX where the CPU has it (the same operations,
-/// unfused, so the same bits as the portable loop).
+/// `out = tau · (a + fy (b − a))`, element-wise: the portable loop compiled for AVX2 where the
+/// CPU has it (`avx2::blend_rows`: the same operations, unfused, so the same bits), else as it
+/// is.
 fn blend_rows(out: &mut [f32], a: &[f32], b: &[f32], fy: f32, tau: f32) {
-    #[inline(always)]
-    fn each(out: &mut [f32], a: &[f32], b: &[f32], fy: f32, tau: f32) {
-        for ((o, a), b) in out.iter_mut().zip(a).zip(b) {
-            *o = tau * (a + fy * (b - a));
-        }
-    }
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2")]
-    unsafe fn wide(out: &mut [f32], a: &[f32], b: &[f32], fy: f32, tau: f32) {
-        each(out, a, b, fy, tau);
-    }
     #[cfg(target_arch = "x86_64")]
     if crate::relight::kernel::simd_available() {
-        // SAFETY: the CPU has AVX2 (checked).
-        return unsafe { wide(out, a, b, fy, tau) };
+        // SAFETY: the CPU has AVX2 (`simd_available`, just above, checks AVX2, FMA and F16C):
+        // all that `avx2::blend_rows` needs.
+        return unsafe { avx2::blend_rows(out, a, b, fy, tau) };
     }
-    each(out, a, b, fy, tau);
+    blend_rows_portable(out, a, b, fy, tau);
+}
+
+/// [`blend_rows`]' portable loop (also the body of its AVX2 version).
+#[inline(always)]
+fn blend_rows_portable(out: &mut [f32], a: &[f32], b: &[f32], fy: f32, tau: f32) {
+    for ((o, a), b) in out.iter_mut().zip(a).zip(b) {
+        *o = tau * (a + fy * (b - a));
+    }
 }
 
 /// `out[x] = vb[i0] + fx (vb[i0 + 1] − vb[i0])` along the column map `cols` (`(i0, fx)` per
 /// pixel). Where the width is exactly `ratio` = 2, 4 or 8 pixel columns per grid column, the map
-/// repeats every 8 pixels, and the AVX2 path takes each block's two taps with two permutes of
-/// one load of `vb` (no gathers), in the portable path's operations (no FMA), so the two agree
-/// bit for bit (tested); `simd` false forces the portable path.
+/// repeats every 8 pixels, and the AVX2 path (`avx2::upsample`) takes each block's two taps with
+/// two permutes of one load of `vb` (no gathers), in the portable path's operations (no FMA), so
+/// the two agree bit for bit (tested); `simd` false forces the portable path.
 fn upsample_row(vb: &[f32], cols: &[(u32, f32)], ratio: usize, out: &mut [f32], simd: bool) {
     let gw = vb.len();
     let last = gw.saturating_sub(1);
@@ -385,8 +391,9 @@ fn upsample_row(vb: &[f32], cols: &[(u32, f32)], ratio: usize, out: &mut [f32], 
         #[cfg(target_arch = "x86_64")]
         {
             if simd && crate::relight::kernel::simd_available() {
-                // SAFETY: AVX2 is present (checked); `upsample_avx` checks its own bounds.
-                unsafe { upsample_avx(vb, ratio, out) }
+                // SAFETY: AVX2, FMA and F16C were detected just above (`simd_available`): all
+                // that `avx2::upsample` needs (it checks its own bounds).
+                unsafe { avx2::upsample(vb, ratio, out) }
             } else {
                 (0, 0)
             }
@@ -400,62 +407,6 @@ fn upsample_row(vb: &[f32], cols: &[(u32, f32)], ratio: usize, out: &mut [f32], 
     for x in (0..start).chain(end..out.len()) {
         out[x] = tap(cols[x]);
     }
-}
-
-/// The AVX2 blocks of [`upsample_row`]: writes `out[start..end]` (whole blocks of 8 where the
-/// map's pattern holds and the load stays inside `vb`) and returns `(start, end)`; `(0, 0)` for
-/// other ratios.
-///
-/// With pixel centres aligned, pixel `x = 8m + k` sits at grid position `(x + ½)/r − ½`: for
-/// `r = 4` that is `2m − 1 + (0.625, 0.875, 1.125, 1.375, 1.625, 1.875, 2.125, 2.375)`, for
-/// `r = 2` `4m − 1 + (0.75, 1.25, …, 4.25)`, for `r = 8` `m − 1 + (0.5625, 0.6875, …,
-/// 1.4375)`; the integer parts index the load at `2m − 1` (`4m − 1`, `m − 1`), the fractions
-/// are exact in f32.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma,f16c")]
-unsafe fn upsample_avx(vb: &[f32], ratio: usize, out: &mut [f32]) -> (usize, usize) {
-    use std::arch::x86_64::*;
-    let gw = vb.len();
-    let (per, idx, fx) = match ratio {
-        4 => (
-            2usize,
-            [0, 0, 1, 1, 1, 1, 2, 2],
-            [0.625f32, 0.875, 0.125, 0.375, 0.625, 0.875, 0.125, 0.375],
-        ),
-        2 => (
-            4,
-            [0, 1, 1, 2, 2, 3, 3, 4],
-            [0.75, 0.25, 0.75, 0.25, 0.75, 0.25, 0.75, 0.25],
-        ),
-        8 => (
-            1,
-            [0, 0, 0, 0, 1, 1, 1, 1],
-            [
-                0.5625, 0.6875, 0.8125, 0.9375, 0.0625, 0.1875, 0.3125, 0.4375,
-            ],
-        ),
-        _ => return (0, 0),
-    };
-    if out.len() != ratio * gw {
-        return (0, 0);
-    }
-    let ia = _mm256_loadu_si256(idx.as_ptr().cast());
-    let ib = _mm256_add_epi32(ia, _mm256_set1_epi32(1));
-    let f = _mm256_loadu_ps(fx.as_ptr());
-    // Block m loads vb[per·m − 1 .. per·m + 7): m ≥ 1 and per·m + 7 ≤ gw; then every tap is
-    // at most column gw − 2 (no clamp in the map) and the block ends inside `out`.
-    let last = gw.saturating_sub(7) / per;
-    if last < 1 {
-        return (0, 0);
-    }
-    for m in 1..=last {
-        let v = _mm256_loadu_ps(vb.as_ptr().add(per * m - 1));
-        let a = _mm256_permutevar8x32_ps(v, ia);
-        let b = _mm256_permutevar8x32_ps(v, ib);
-        let r = _mm256_add_ps(a, _mm256_mul_ps(f, _mm256_sub_ps(b, a)));
-        _mm256_storeu_ps(out.as_mut_ptr().add(8 * m), r);
-    }
-    (8, 8 * (last + 1))
 }
 
 /// The AVX2 part of one row of [`FlowGrid::at_instant`]: grid points `0..k` of row `j`, `k` a
@@ -480,108 +431,12 @@ fn simd_row(
         && u.len() < i32::MAX as usize
         && crate::relight::kernel::simd_available()
     {
-        // SAFETY: the CPU has AVX2 and FMA; the sizes were checked above.
-        return unsafe { avx::row(u, v, [gw, gh, j], [sigma, sx, sy], ru, rv) };
+        // SAFETY: AVX2, FMA and F16C were detected (`simd_available`), and the grid and row
+        // sizes `avx2::row` requires were checked, all in the condition above.
+        return unsafe { avx2::row(u, v, [gw, gh, j], [sigma, sx, sy], ru, rv) };
     }
     let _ = (u, v, gw, gh, j, sigma, sx, sy, ru, rv, simd);
     0
-}
-
-#[cfg(target_arch = "x86_64")]
-mod avx {
-    //! Eight grid points at a time: the three fixed-point steps of `at_instant`, each a
-    //! bilinear sample of both planes by gathers.
-    use crate::flow::warp::avx::{from_window, taps_f32, window, Block};
-    use std::arch::x86_64::*;
-
-    /// # Safety
-    /// AVX2, FMA and F16C; `gw, gh >= 2`; `u`, `v` hold `gw × gh`; `ru`, `rv` hold `gw`.
-    #[target_feature(enable = "avx2,fma,f16c")]
-    pub unsafe fn row(
-        u: &[f32],
-        v: &[f32],
-        [gw, gh, j]: [usize; 3],
-        [sigma, sx, sy]: [f32; 3],
-        ru: &mut [f32],
-        rv: &mut [f32],
-    ) -> usize {
-        let end = gw / 8 * 8;
-        let zero = _mm256_setzero_ps();
-        let (gxmax, gymax) = (
-            _mm256_set1_ps((gw - 1) as f32),
-            _mm256_set1_ps((gh - 1) as f32),
-        );
-        let (ilim, jlim) = (
-            _mm256_set1_ps((gw - 2) as f32),
-            _mm256_set1_ps((gh - 2) as f32),
-        );
-        let (gwv, one) = (_mm256_set1_epi32(gw as i32), _mm256_set1_epi32(1));
-        let (sg, vsx, vsy) = (
-            _mm256_set1_ps(sigma),
-            _mm256_set1_ps(sx),
-            _mm256_set1_ps(sy),
-        );
-        let jf = _mm256_set1_ps(j as f32);
-        let lane = _mm256_setr_ps(0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0);
-        for i in (0..end).step_by(8) {
-            let iv = _mm256_add_ps(_mm256_set1_ps(i as f32), lane);
-            let mut uu = _mm256_loadu_ps(ru.as_ptr().add(i));
-            let mut vv = _mm256_loadu_ps(rv.as_ptr().add(i));
-            for _ in 0..3 {
-                let gx = _mm256_sub_ps(iv, _mm256_mul_ps(_mm256_mul_ps(sg, uu), vsx));
-                let gy = _mm256_sub_ps(jf, _mm256_mul_ps(_mm256_mul_ps(sg, vv), vsy));
-                // max(NaN, 0) is 0 (the second operand).
-                let gx = _mm256_min_ps(_mm256_max_ps(gx, zero), gxmax);
-                let gy = _mm256_min_ps(_mm256_max_ps(gy, zero), gymax);
-                let i0 = _mm256_min_ps(_mm256_floor_ps(gx), ilim);
-                let j0 = _mm256_min_ps(_mm256_floor_ps(gy), jlim);
-                let (fx, fy) = (_mm256_sub_ps(gx, i0), _mm256_sub_ps(gy, j0));
-                let a = _mm256_add_epi32(
-                    _mm256_mullo_epi32(_mm256_cvtps_epi32(j0), gwv),
-                    _mm256_cvtps_epi32(i0),
-                );
-                // A smooth field's samples lie within a 16-column window over two or three grid
-                // rows: the taps come from window loads and permutes (the warp's window, with
-                // its arithmetic, so the same values), else from gathers.
-                let blk = Block {
-                    ix: _mm256_cvtps_epi32(i0),
-                    iy: _mm256_cvtps_epi32(j0),
-                    idx: a,
-                    fx,
-                    fy,
-                    inside: _mm256_setzero_ps(),
-                };
-                if let Some(wd) = window(&blk, gw) {
-                    let taps = |p: *const f32| {
-                        from_window(&wd, &blk, |yy| taps_f32(&wd, p.add(yy * gw + wd.x0)))
-                    };
-                    uu = taps(u.as_ptr());
-                    vv = taps(v.as_ptr());
-                    continue;
-                }
-                let (b, c) = (_mm256_add_epi32(a, one), _mm256_add_epi32(a, gwv));
-                let d = _mm256_add_epi32(c, one);
-                let lerp = |p: *const f32| {
-                    let (pa, pb) = (
-                        _mm256_i32gather_ps::<4>(p, a),
-                        _mm256_i32gather_ps::<4>(p, b),
-                    );
-                    let (pc, pd) = (
-                        _mm256_i32gather_ps::<4>(p, c),
-                        _mm256_i32gather_ps::<4>(p, d),
-                    );
-                    let top = _mm256_fmadd_ps(fx, _mm256_sub_ps(pb, pa), pa);
-                    let bot = _mm256_fmadd_ps(fx, _mm256_sub_ps(pd, pc), pc);
-                    _mm256_fmadd_ps(fy, _mm256_sub_ps(bot, top), top)
-                };
-                uu = lerp(u.as_ptr());
-                vv = lerp(v.as_ptr());
-            }
-            _mm256_storeu_ps(ru.as_mut_ptr().add(i), uu);
-            _mm256_storeu_ps(rv.as_mut_ptr().add(i), vv);
-        }
-        end
-    }
 }
 
 #[cfg(test)]

@@ -1,19 +1,26 @@
 //! One bilinear warp of a planar RGB image along a [`FlowGrid`]: `dst(x) = src(x + τ F(x))`.
-//! The reference-instant compensation ([`crate::process::compensate`]) builds on it: relighting
-//! is linear, so instead of sampling all N photographs along the flow for every output frame
-//! ([`super::relight_compensated`]), each photograph is warped once to a reference instant (the
-//! newest tracking frame), the aligned photographs are relit by the plain kernel, and the relit
-//! frame is warped once to the step's instant. In sliding demux a photograph serves N steps,
-//! so a step costs about three warps instead of N.
+//! The reference-instant compensation (the application's `process::compensate`) builds on it:
+//! relighting is linear, so instead of sampling all N photographs along the flow for every
+//! output frame ([`super::relight_compensated`]), each photograph is warped once to a reference
+//! instant (the newest tracking frame), the aligned photographs are relit by the plain kernel,
+//! and the relit frame is warped once to the step's instant. In sliding demux a photograph
+//! serves N steps, so a step costs about three warps instead of N.
 //!
 //! A sample that would fall outside the image, or a pixel whose grid cell failed the
 //! forward–backward check, takes the unwarped pixel; both are counted. With `τ = 0` or a zero
 //! field the warp is an exact copy.
+//!
+//! Backends: the portable row here (`warp_row`), and the AVX2 + FMA + F16C rows (`avx2`),
+//! which [`Texel::row_simd`] chooses at run time for a row's whole blocks of 8 pixels; the
+//! portable row finishes the row and is the reference the tests compare the AVX2 rows with.
 
 use super::grid::FieldRows;
 use super::{blend, check_planar, f16_table, stencil, FlowGrid, WarpCounts, WarpError};
 use half::f16;
 use rayon::prelude::*;
+
+#[cfg(target_arch = "x86_64")]
+mod avx2;
 
 /// The fewest consecutive rows a warp task takes: the field's grid rows are upsampled once per
 /// run of rows that read them ([`FieldRows`]), 8 rows per grid row at an eighth.
@@ -25,14 +32,16 @@ pub trait Texel: Copy + Send + Sync + 'static {
     fn get(self, lut: &[f32]) -> f32;
     /// The value from f32 (rounded to nearest).
     fn put(v: f32) -> Self;
-    /// The AVX2 row.
+    /// This type's AVX2 row (the `avx2` backend), with [`Self::row_simd`]'s contract.
     ///
     /// # Safety
-    /// AVX2, FMA and F16C; `r.simd_ok()`.
+    /// The CPU must support AVX2, FMA and F16C; `r.simd_ok()`, and each `out` row holds at
+    /// least `r.w` samples.
     #[cfg(target_arch = "x86_64")]
     unsafe fn avx_row(r: &Row<'_, Self>, out: &mut [&mut [Self]; 3], n: &mut WarpCounts) -> usize;
     /// The SIMD path of one output row ([`Row`]): writes pixels `0..k` and returns `k`, a
-    /// multiple of 8 (0 where the CPU has no AVX2/FMA/F16C, or `simd` is false).
+    /// multiple of 8 (0 where the CPU has no AVX2/FMA/F16C, where the sizes do not suit it, or
+    /// where `simd` is false). The run-time choice of the warp's backend.
     fn row_simd(
         r: &Row<'_, Self>,
         out: &mut [&mut [Self]; 3],
@@ -40,8 +49,13 @@ pub trait Texel: Copy + Send + Sync + 'static {
         simd: bool,
     ) -> usize {
         #[cfg(target_arch = "x86_64")]
-        if simd && r.simd_ok() && crate::relight::kernel::simd_available() {
-            // SAFETY: the CPU has AVX2, FMA and F16C; `simd_ok` checked the sizes.
+        if simd
+            && r.simd_ok()
+            && out.iter().all(|o| o.len() >= r.w)
+            && crate::relight::kernel::simd_available()
+        {
+            // SAFETY: AVX2, FMA and F16C were detected (`simd_available`), `simd_ok` checked
+            // the source and displacement sizes, and every output row holds `r.w` (all above).
             return unsafe { Self::avx_row(r, out, n) };
         }
         let _ = (r, out, n, simd);
@@ -58,9 +72,12 @@ impl Texel for f32 {
     fn put(v: f32) -> Self {
         v
     }
+    /// # Safety
+    /// As [`Texel::avx_row`].
     #[cfg(target_arch = "x86_64")]
     unsafe fn avx_row(r: &Row<'_, Self>, out: &mut [&mut [Self]; 3], n: &mut WarpCounts) -> usize {
-        avx::row_f32(r, out, n)
+        // SAFETY: this function's contract is `row_f32`'s.
+        unsafe { avx2::row_f32(r, out, n) }
     }
 }
 
@@ -73,9 +90,12 @@ impl Texel for f16 {
     fn put(v: f32) -> Self {
         f16::from_f32(v)
     }
+    /// # Safety
+    /// As [`Texel::avx_row`].
     #[cfg(target_arch = "x86_64")]
     unsafe fn avx_row(r: &Row<'_, Self>, out: &mut [&mut [Self]; 3], n: &mut WarpCounts) -> usize {
-        avx::row_f16(r, out, n)
+        // SAFETY: this function's contract is `row_f16`'s.
+        unsafe { avx2::row_f16(r, out, n) }
     }
 }
 
@@ -364,462 +384,6 @@ fn warp_row<T: Texel>(
     }
 }
 
-#[cfg(target_arch = "x86_64")]
-pub(crate) mod avx {
-    //! The AVX2 row: 8 pixels at a time. Where the eight stencils' top rows are one row or
-    //! two neighbours and their columns lie within a 16-sample window (a smooth flow), the taps
-    //! are permuted out of two window loads per channel and window row (two rows, or three);
-    //! elsewhere they are gathered (f16: one 32-bit gather fetches a tap and
-    //! its right neighbour). FMA blends; the unwarped pixel is blended in where the sample
-    //! falls outside.
-    use super::{Row, WarpCounts};
-    use half::f16;
-    use std::arch::x86_64::*;
-
-    /// Eight pixels' stencils: the top-left taps' column and row, their gather indices, the
-    /// fractions, and the inside mask.
-    pub(crate) struct Block {
-        pub(crate) ix: __m256i,
-        pub(crate) iy: __m256i,
-        pub(crate) idx: __m256i,
-        pub(crate) fx: __m256,
-        pub(crate) fy: __m256,
-        pub(crate) inside: __m256,
-    }
-
-    /// Where eight stencils' taps fall: a 16-column window starting at column `x0` (lane
-    /// offsets `oa`, and `ob = oa + 1` for the right taps) over the rows from `y0`. `up` is
-    /// `None` when every stencil's top row is `y0` (two window rows), else the lanes whose top
-    /// row is `y0 + 1` (three window rows): a nearly horizontal flow's vertical displacement
-    /// hovers around an integer, and its stencils' rows flip between two neighbours within a
-    /// block, which sent every such block to the gathers.
-    pub(crate) struct Window {
-        pub(crate) x0: usize,
-        y0: usize,
-        oa: __m256i,
-        ob: __m256i,
-        up: Option<__m256>,
-        /// Lane `i`'s left tap is column `x0 + i` (`oa` is 0..8): the taps are two plain loads
-        /// at `x0` and `x0 + 1`, no permutes (a smooth flow whose horizontal displacement has
-        /// the same integer part across the block, the usual case).
-        straight: bool,
-    }
-
-    /// The smallest and largest of eight lanes.
-    #[target_feature(enable = "avx2,fma,f16c")]
-    #[inline]
-    unsafe fn min_max(v: __m256i) -> (i32, i32) {
-        let swap = _mm256_permute2x128_si256::<1>(v, v);
-        let (mut lo, mut hi) = (_mm256_min_epi32(v, swap), _mm256_max_epi32(v, swap));
-        lo = _mm256_min_epi32(lo, _mm256_shuffle_epi32::<0b01_00_11_10>(lo));
-        hi = _mm256_max_epi32(hi, _mm256_shuffle_epi32::<0b01_00_11_10>(hi));
-        lo = _mm256_min_epi32(lo, _mm256_shuffle_epi32::<0b10_11_00_01>(lo));
-        hi = _mm256_max_epi32(hi, _mm256_shuffle_epi32::<0b10_11_00_01>(hi));
-        (_mm256_cvtsi256_si32(lo), _mm256_cvtsi256_si32(hi))
-    }
-
-    /// The [`Window`] of a block when its stencils' top rows span at most two adjacent rows and
-    /// their columns lie within 8 of the first lane's (smooth flow; the window must end inside
-    /// the row), else `None` (gather instead).
-    #[target_feature(enable = "avx2,fma,f16c")]
-    #[inline]
-    pub(crate) unsafe fn window(b: &Block, w: usize) -> Option<Window> {
-        let (ylo, yhi) = min_max(b.iy);
-        let x0 = _mm256_cvtsi256_si32(b.ix);
-        let o = _mm256_sub_epi32(b.ix, _mm256_set1_epi32(x0));
-        let bad = _mm256_or_si256(
-            _mm256_cmpgt_epi32(_mm256_setzero_si256(), o),
-            _mm256_cmpgt_epi32(o, _mm256_set1_epi32(8)),
-        );
-        if yhi - ylo > 1 || _mm256_movemask_epi8(bad) != 0 || x0 as usize + 16 > w {
-            return None;
-        }
-        // Lanes with top row `ylo + 1` exist only below the last row pair (taps are clamped to
-        // `h − 2`), so the third window row `ylo + 2` is inside the image.
-        let up = (yhi > ylo)
-            .then(|| _mm256_castsi256_ps(_mm256_cmpgt_epi32(b.iy, _mm256_set1_epi32(ylo))));
-        let lanes = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
-        let straight = _mm256_movemask_epi8(_mm256_cmpeq_epi32(o, lanes)) == -1;
-        Some(Window {
-            x0: x0 as usize,
-            y0: ylo as usize,
-            oa: o,
-            ob: _mm256_add_epi32(o, _mm256_set1_epi32(1)),
-            up,
-            straight,
-        })
-    }
-
-    /// The bilinear blend from window rows: `rows(k)` gives the left and right taps of window
-    /// row `y0 + k`.
-    #[target_feature(enable = "avx2,fma,f16c")]
-    #[inline]
-    pub(crate) unsafe fn from_window(
-        wd: &Window,
-        b: &Block,
-        rows: impl Fn(usize) -> (__m256, __m256),
-    ) -> __m256 {
-        let ((a0, b0), (a1, b1)) = (rows(wd.y0), rows(wd.y0 + 1));
-        match wd.up {
-            None => bilinear(a0, b0, a1, b1, b.fx, b.fy),
-            Some(up) => {
-                let (a2, b2) = rows(wd.y0 + 2);
-                bilinear(
-                    _mm256_blendv_ps(a0, a1, up),
-                    _mm256_blendv_ps(b0, b1, up),
-                    _mm256_blendv_ps(a1, a2, up),
-                    _mm256_blendv_ps(b1, b2, up),
-                    b.fx,
-                    b.fy,
-                )
-            }
-        }
-    }
-
-    /// The left and right taps of one f32 window row starting at `p` (column `wd.x0`): two
-    /// plain loads for a straight window, else a 16-sample load and the lane picks. Shared by
-    /// the f32 warp rows and the grid's move to an instant ([`crate::flow::grid`]).
-    #[target_feature(enable = "avx2,fma,f16c")]
-    #[inline]
-    pub(crate) unsafe fn taps_f32(wd: &Window, p: *const f32) -> (__m256, __m256) {
-        if wd.straight {
-            return (_mm256_loadu_ps(p), _mm256_loadu_ps(p.add(1)));
-        }
-        let (w0, w1) = (_mm256_loadu_ps(p), _mm256_loadu_ps(p.add(8)));
-        (pick(w0, w1, wd.oa), pick(w0, w1, wd.ob))
-    }
-
-    /// Lanes `o` of the 16-sample window `w0 | w1` (`o` in 0..16).
-    #[target_feature(enable = "avx2,fma,f16c")]
-    #[inline]
-    unsafe fn pick(w0: __m256, w1: __m256, o: __m256i) -> __m256 {
-        let hi = _mm256_castsi256_ps(_mm256_cmpgt_epi32(o, _mm256_set1_epi32(7)));
-        _mm256_blendv_ps(
-            _mm256_permutevar8x32_ps(w0, o),
-            _mm256_permutevar8x32_ps(w1, o),
-            hi,
-        )
-    }
-
-    /// A plain block's taps: the source offset `iy · w + k` of lane 0's left tap when every
-    /// lane's is one column further (`k` the block's smallest column offset), `step` the lanes
-    /// whose taps are one column further still (`None`: none), and the fractions.
-    pub(crate) struct Plain {
-        pub(crate) at: usize,
-        pub(crate) step: Option<__m256>,
-        pub(crate) fx: __m256,
-        pub(crate) fy: __m256,
-    }
-
-    /// The plain block: where the eight stencils share their top row `iy` and lane `i`'s left
-    /// tap is column `k + i` or, past a step in the horizontal displacement's integer part,
-    /// `k + i + 1`, all inside the image with the right and lower taps too (a smooth flow, the
-    /// usual case: 99% of the motion bench's blocks), returns the taps' place ([`Plain`]). Each
-    /// tap is then one plain load (or, past a step, a blend of two neighbouring loads), and
-    /// every result is bit for bit the one [`setup`] and [`window`] would give: inside the
-    /// image the clamps are identities, so the fractions and taps are the same. A NaN or huge
-    /// displacement converts to `i32::MIN` and fails the checks.
-    #[target_feature(enable = "avx2,fma,f16c")]
-    #[inline]
-    pub(crate) unsafe fn plain<T>(r: &Row<'_, T>, x: usize) -> Option<Plain> {
-        let lanes = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
-        let sx = _mm256_add_ps(
-            _mm256_add_ps(_mm256_set1_ps(x as f32), _mm256_cvtepi32_ps(lanes)),
-            _mm256_loadu_ps(r.du.as_ptr().add(x)),
-        );
-        let sy = _mm256_add_ps(
-            _mm256_set1_ps(r.y as f32),
-            _mm256_loadu_ps(r.dv.as_ptr().add(x)),
-        );
-        let (x0, y0) = (_mm256_floor_ps(sx), _mm256_floor_ps(sy));
-        let (ix, iy) = (_mm256_cvtps_epi32(x0), _mm256_cvtps_epi32(y0));
-        // Lane i's column less i: one value (no step) or two neighbours (one step).
-        let k = _mm256_sub_epi32(ix, lanes);
-        let (k0, iy0) = (_mm256_cvtsi256_si32(k), _mm256_cvtsi256_si32(iy));
-        if _mm256_movemask_epi8(_mm256_cmpeq_epi32(iy, _mm256_set1_epi32(iy0))) != -1 {
-            return None;
-        }
-        let (lo, step) = if _mm256_movemask_epi8(_mm256_cmpeq_epi32(k, _mm256_set1_epi32(k0))) == -1
-        {
-            (k0, None)
-        } else {
-            let (lo, hi) = min_max(k);
-            // In i64: a NaN or huge lane converts to i32::MIN, and the difference would
-            // overflow i32.
-            if i64::from(hi) - i64::from(lo) != 1 {
-                return None;
-            }
-            let up = _mm256_cmpgt_epi32(k, _mm256_set1_epi32(lo));
-            (lo, Some(_mm256_castsi256_ps(up)))
-        };
-        // Left taps from column lo ≥ 0 to lo + 7 (+ 1 past a step) ≤ w − 2, the loads to
-        // lo + 9 (+ 1) ≤ w − 1; top row from 0 to h − 2.
-        let reach = 9 + usize::from(step.is_some());
-        let fits = lo >= 0 && iy0 >= 0 && (lo as usize) + reach <= r.w && (iy0 as usize) + 2 <= r.h;
-        if !fits {
-            return None;
-        }
-        Some(Plain {
-            at: iy0 as usize * r.w + lo as usize,
-            step,
-            fx: _mm256_sub_ps(sx, x0),
-            fy: _mm256_sub_ps(sy, y0),
-        })
-    }
-
-    /// The bilinear blend of a [`Plain`] block, `ld(k)` loading eight samples from offset `k`
-    /// past its first tap.
-    #[target_feature(enable = "avx2,fma,f16c")]
-    #[inline]
-    pub(crate) unsafe fn plain_blend(p: &Plain, w: usize, ld: impl Fn(usize) -> __m256) -> __m256 {
-        match p.step {
-            None => bilinear(ld(0), ld(1), ld(w), ld(w + 1), p.fx, p.fy),
-            Some(m) => {
-                let row = |o: usize| {
-                    let (a, b, c) = (ld(o), ld(o + 1), ld(o + 2));
-                    (_mm256_blendv_ps(a, b, m), _mm256_blendv_ps(b, c, m))
-                };
-                let ((a, b), (c, d)) = (row(0), row(w));
-                bilinear(a, b, c, d, p.fx, p.fy)
-            }
-        }
-    }
-
-    /// The stencils of pixels `x..x + 8`.
-    #[target_feature(enable = "avx2,fma,f16c")]
-    #[inline]
-    unsafe fn setup<T>(r: &Row<'_, T>, x: usize) -> Block {
-        let (xmax, ymax) = (
-            _mm256_set1_ps((r.w - 1) as f32),
-            _mm256_set1_ps((r.h - 1) as f32),
-        );
-        let zero = _mm256_setzero_ps();
-        let lane = _mm256_setr_ps(0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0);
-        let sx = _mm256_add_ps(
-            _mm256_add_ps(_mm256_set1_ps(x as f32), lane),
-            _mm256_loadu_ps(r.du.as_ptr().add(x)),
-        );
-        let sy = _mm256_add_ps(
-            _mm256_set1_ps(r.y as f32),
-            _mm256_loadu_ps(r.dv.as_ptr().add(x)),
-        );
-        // Ordered compares: a NaN displacement is outside.
-        let inside = _mm256_and_ps(
-            _mm256_and_ps(
-                _mm256_cmp_ps::<_CMP_GE_OQ>(sx, zero),
-                _mm256_cmp_ps::<_CMP_LE_OQ>(sx, xmax),
-            ),
-            _mm256_and_ps(
-                _mm256_cmp_ps::<_CMP_GE_OQ>(sy, zero),
-                _mm256_cmp_ps::<_CMP_LE_OQ>(sy, ymax),
-            ),
-        );
-        // max(NaN, 0) is 0 (the second operand): clamped coordinates index inside the image.
-        let cx = _mm256_min_ps(_mm256_max_ps(sx, zero), xmax);
-        let cy = _mm256_min_ps(_mm256_max_ps(sy, zero), ymax);
-        let x0 = _mm256_min_ps(_mm256_floor_ps(cx), _mm256_set1_ps((r.w - 2) as f32));
-        let y0 = _mm256_min_ps(_mm256_floor_ps(cy), _mm256_set1_ps((r.h - 2) as f32));
-        let (ix, iy) = (_mm256_cvtps_epi32(x0), _mm256_cvtps_epi32(y0));
-        Block {
-            ix,
-            iy,
-            idx: _mm256_add_epi32(_mm256_mullo_epi32(iy, _mm256_set1_epi32(r.w as i32)), ix),
-            fx: _mm256_sub_ps(cx, x0),
-            fy: _mm256_sub_ps(cy, y0),
-            inside,
-        }
-    }
-
-    #[target_feature(enable = "avx2,fma,f16c")]
-    #[inline]
-    unsafe fn bilinear(
-        a: __m256,
-        b: __m256,
-        c: __m256,
-        d: __m256,
-        fx: __m256,
-        fy: __m256,
-    ) -> __m256 {
-        let top = _mm256_fmadd_ps(fx, _mm256_sub_ps(b, a), a);
-        let bot = _mm256_fmadd_ps(fx, _mm256_sub_ps(d, c), c);
-        _mm256_fmadd_ps(fy, _mm256_sub_ps(bot, top), top)
-    }
-
-    /// The two f16 taps packed in each 32-bit lane, as f32 (left, right).
-    #[target_feature(enable = "avx2,fma,f16c")]
-    #[inline]
-    unsafe fn split_f16(g: __m256i) -> (__m256, __m256) {
-        let lo = _mm256_and_si256(g, _mm256_set1_epi32(0xFFFF));
-        let hi = _mm256_srli_epi32::<16>(g);
-        // Per 128-bit lane: lo 0-3, hi 0-3 | lo 4-7, hi 4-7; then qwords 0, 2, 1, 3.
-        let p = _mm256_permute4x64_epi64::<0b11_01_10_00>(_mm256_packus_epi32(lo, hi));
-        (
-            _mm256_cvtph_ps(_mm256_castsi256_si128(p)),
-            _mm256_cvtph_ps(_mm256_extracti128_si256::<1>(p)),
-        )
-    }
-
-    fn count(n: &mut WarpCounts, inside: __m256) {
-        // SAFETY: SSE (movemask) is baseline on x86-64 and AVX is implied by the callers.
-        let k = u64::from(unsafe { _mm256_movemask_ps(inside) }.count_ones());
-        n.warped += k;
-        n.border += 8 - k;
-    }
-
-    /// # Safety
-    /// AVX2, FMA and F16C; `r.simd_ok()`.
-    #[target_feature(enable = "avx2,fma,f16c")]
-    pub unsafe fn row_f16(
-        r: &Row<'_, f16>,
-        out: &mut [&mut [f16]; 3],
-        n: &mut WarpCounts,
-    ) -> usize {
-        row_f16_with::<true>(r, out, n)
-    }
-
-    /// [`row_f16`], with the plain blocks ([`plain`]) taken or not (`PLAIN`; a test checks
-    /// that both give the same bits).
-    ///
-    /// # Safety
-    /// As [`row_f16`].
-    #[target_feature(enable = "avx2,fma,f16c")]
-    pub(crate) unsafe fn row_f16_with<const PLAIN: bool>(
-        r: &Row<'_, f16>,
-        out: &mut [&mut [f16]; 3],
-        n: &mut WarpCounts,
-    ) -> usize {
-        let plane = r.w * r.h;
-        let wv = _mm256_set1_epi32(r.w as i32);
-        let end = r.w / 8 * 8;
-        let mut plains = 0u64;
-        for x in (0..end).step_by(8) {
-            if let Some(p) = PLAIN.then(|| plain(r, x)).flatten() {
-                for (c, o) in out.iter_mut().enumerate() {
-                    let q = r.src.as_ptr().add(c * plane + p.at).cast::<u16>();
-                    let ld = |k: usize| _mm256_cvtph_ps(_mm_loadu_si128(q.add(k).cast()));
-                    let v = plain_blend(&p, r.w, ld);
-                    _mm_storeu_si128(
-                        o.as_mut_ptr().add(x).cast::<__m128i>(),
-                        _mm256_cvtps_ph::<_MM_FROUND_TO_NEAREST_INT>(v),
-                    );
-                }
-                plains += 1;
-                continue;
-            }
-            let b = setup(r, x);
-            let win = window(&b, r.w);
-            // Every sample inside (the usual case): the unwarped pixel is not needed.
-            let all_inside = _mm256_movemask_ps(b.inside) == 0xFF;
-            let idx1 = _mm256_add_epi32(b.idx, wv);
-            for (c, o) in out.iter_mut().enumerate() {
-                let base = r.src.as_ptr().add(c * plane).cast::<u16>();
-                let v = if let Some(wd) = &win {
-                    from_window(wd, &b, |yy| {
-                        let q = base.add(yy * r.w + wd.x0);
-                        if wd.straight {
-                            return (
-                                _mm256_cvtph_ps(_mm_loadu_si128(q.cast::<__m128i>())),
-                                _mm256_cvtph_ps(_mm_loadu_si128(q.add(1).cast::<__m128i>())),
-                            );
-                        }
-                        let p = _mm256_loadu_si256(q.cast::<__m256i>());
-                        let (w0, w1) = (
-                            _mm256_cvtph_ps(_mm256_castsi256_si128(p)),
-                            _mm256_cvtph_ps(_mm256_extracti128_si256::<1>(p)),
-                        );
-                        (pick(w0, w1, wd.oa), pick(w0, w1, wd.ob))
-                    })
-                } else {
-                    let (a, bb) = split_f16(_mm256_i32gather_epi32::<2>(base.cast(), b.idx));
-                    let (cc, d) = split_f16(_mm256_i32gather_epi32::<2>(base.cast(), idx1));
-                    bilinear(a, bb, cc, d, b.fx, b.fy)
-                };
-                let res = if all_inside {
-                    v
-                } else {
-                    let own =
-                        _mm256_cvtph_ps(_mm_loadu_si128(base.add(r.y * r.w + x).cast::<__m128i>()));
-                    _mm256_blendv_ps(own, v, b.inside)
-                };
-                _mm_storeu_si128(
-                    o.as_mut_ptr().add(x).cast::<__m128i>(),
-                    _mm256_cvtps_ph::<_MM_FROUND_TO_NEAREST_INT>(res),
-                );
-            }
-            count(n, b.inside);
-        }
-        n.warped += 8 * plains;
-        end
-    }
-
-    /// # Safety
-    /// AVX2, FMA and F16C; `r.simd_ok()`.
-    #[target_feature(enable = "avx2,fma,f16c")]
-    pub unsafe fn row_f32(
-        r: &Row<'_, f32>,
-        out: &mut [&mut [f32]; 3],
-        n: &mut WarpCounts,
-    ) -> usize {
-        row_f32_with::<true>(r, out, n)
-    }
-
-    /// [`row_f32`], with the plain blocks ([`plain`]) taken or not (`PLAIN`; a test checks
-    /// that both give the same bits).
-    ///
-    /// # Safety
-    /// As [`row_f32`].
-    #[target_feature(enable = "avx2,fma,f16c")]
-    pub(crate) unsafe fn row_f32_with<const PLAIN: bool>(
-        r: &Row<'_, f32>,
-        out: &mut [&mut [f32]; 3],
-        n: &mut WarpCounts,
-    ) -> usize {
-        let plane = r.w * r.h;
-        let wv = _mm256_set1_epi32(r.w as i32);
-        let one = _mm256_set1_epi32(1);
-        let end = r.w / 8 * 8;
-        let mut plains = 0u64;
-        for x in (0..end).step_by(8) {
-            if let Some(p) = PLAIN.then(|| plain(r, x)).flatten() {
-                for (c, o) in out.iter_mut().enumerate() {
-                    let q = r.src.as_ptr().add(c * plane + p.at);
-                    let ld = |k: usize| _mm256_loadu_ps(q.add(k));
-                    let v = plain_blend(&p, r.w, ld);
-                    _mm256_storeu_ps(o.as_mut_ptr().add(x), v);
-                }
-                plains += 1;
-                continue;
-            }
-            let b = setup(r, x);
-            let win = window(&b, r.w);
-            // Every sample inside (the usual case): the unwarped pixel is not needed.
-            let all_inside = _mm256_movemask_ps(b.inside) == 0xFF;
-            let idx1 = _mm256_add_epi32(b.idx, wv);
-            for (c, o) in out.iter_mut().enumerate() {
-                let base = r.src.as_ptr().add(c * plane);
-                let v = if let Some(wd) = &win {
-                    from_window(wd, &b, |yy| taps_f32(wd, base.add(yy * r.w + wd.x0)))
-                } else {
-                    let a = _mm256_i32gather_ps::<4>(base, b.idx);
-                    let bb = _mm256_i32gather_ps::<4>(base, _mm256_add_epi32(b.idx, one));
-                    let cc = _mm256_i32gather_ps::<4>(base, idx1);
-                    let d = _mm256_i32gather_ps::<4>(base, _mm256_add_epi32(idx1, one));
-                    bilinear(a, bb, cc, d, b.fx, b.fy)
-                };
-                let res = if all_inside {
-                    v
-                } else {
-                    _mm256_blendv_ps(_mm256_loadu_ps(base.add(r.y * r.w + x)), v, b.inside)
-                };
-                _mm256_storeu_ps(o.as_mut_ptr().add(x), res);
-            }
-            count(n, b.inside);
-        }
-        n.warped += 8 * plains;
-        end
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -1065,17 +629,18 @@ mod tests {
                 let mut o32 = [[0.0f32; 64]; 6];
                 let mut o16 = [[f16::ZERO; 64]; 6];
                 let (mut n, mut m) = (WarpCounts::default(), WarpCounts::default());
-                // SAFETY: the CPU has AVX2/FMA/F16C (checked); the rows fit (`simd_ok`).
+                assert!(r32.simd_ok() && r16.simd_ok());
+                // SAFETY: AVX2/FMA/F16C were detected above; both rows pass `simd_ok` (just
+                // asserted), every output row holds `w` = 64, and `x + 8 <= w` for `plain`.
                 unsafe {
-                    assert!(r32.simd_ok());
                     let [a0, a1, a2, b0, b1, b2] = &mut o32;
-                    avx::row_f32_with::<true>(&r32, &mut [a0, a1, a2], &mut n);
-                    avx::row_f32_with::<false>(&r32, &mut [b0, b1, b2], &mut m);
+                    avx2::row_f32_with::<true>(&r32, &mut [a0, a1, a2], &mut n);
+                    avx2::row_f32_with::<false>(&r32, &mut [b0, b1, b2], &mut m);
                     let [a0, a1, a2, b0, b1, b2] = &mut o16;
-                    avx::row_f16_with::<true>(&r16, &mut [a0, a1, a2], &mut n);
-                    avx::row_f16_with::<false>(&r16, &mut [b0, b1, b2], &mut m);
+                    avx2::row_f16_with::<true>(&r16, &mut [a0, a1, a2], &mut n);
+                    avx2::row_f16_with::<false>(&r16, &mut [b0, b1, b2], &mut m);
                     for x in (0..w).step_by(8) {
-                        if let Some(p) = avx::plain(&r32, x) {
+                        if let Some(p) = avx2::plain(&r32, x) {
                             plains += 1;
                             steps += usize::from(p.step.is_some());
                         }
