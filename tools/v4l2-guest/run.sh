@@ -5,9 +5,10 @@
 # live V4L2 source) relights live from /dev/video0 to /dev/video1 and compares with the offline run.
 # See README.md beside this file.
 #
-# Exit status: 0 = passed, or skipped for an environmental reason (printed loudly as
-# `V4L2 GUEST TEST SKIPPED: <why>`: a package missing from apt, no qemu, the kernel did not boot);
-# 1 = the guest ran and a check failed (or the project's own build failed).
+# Exit status: 0 = passed; 1 = the guest ran and a check failed (or the project's own build
+# failed); 2 = the guest could not be set up (printed as `V4L2 GUEST TEST COULD NOT RUN: <why>`: a
+# package missing from apt, no qemu, the kernel did not boot). CI installs what the test needs,
+# so a test that could not run fails the CI run too.
 #
 # Environment: V4L2_GUEST_TIMEOUT (s, whole boot, default 300), V4L2_GUEST_FRAMES (default 210),
 # V4L2_GUEST_PHASE (the live run's demux.phase, default tracking), V4L2_GUEST_EXCLUSIVE_CAPS (0|1, default 0), V4L2_GUEST_RELAY_FPS (pass-through scenario, default 25),
@@ -34,9 +35,9 @@ PHASE=${V4L2_GUEST_PHASE:-tracking}
 skip() {
     echo
     echo "################################################################"
-    echo "V4L2 GUEST TEST SKIPPED: $*"
+    echo "V4L2 GUEST TEST COULD NOT RUN: $*"
     echo "################################################################"
-    exit 0
+    exit 2
 }
 fail() {
     echo

@@ -62,7 +62,7 @@
 //! ratio images), `spec` (the spec grammar), `files` (`[[edits]]` TOML and edit files), `track`
 //! (keyframes). Everything public is re-exported here, so `relume::edits::X` is the one path.
 //! The analytic sphere subject used as ground truth by the tests and the demo is a simulator and
-//! lives in [`crate::sim::analytic`].
+//! lives in the simulator crate (`relume_sim::analytic`).
 
 mod files;
 mod spec;
