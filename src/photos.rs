@@ -340,7 +340,7 @@ pub fn load_dir(dir: &Path) -> Result<PhotoBasis, PhotosError> {
 /// # Errors
 /// [`PhotosError::WorkWidth`] otherwise.
 pub fn check_work_width(work_width: usize) -> Result<(), PhotosError> {
-    if !(2..=crate::method::MAX_WORK_WIDTH).contains(&work_width) || work_width % 2 != 0 {
+    if !(2..=crate::method::MAX_WORK_WIDTH).contains(&work_width) || !work_width.is_multiple_of(2) {
         return Err(PhotosError::WorkWidth { work_width });
     }
     Ok(())

@@ -36,7 +36,7 @@ pub fn largest_order_within(budget: usize) -> Option<usize> {
 #[inline]
 #[must_use]
 pub const fn index(l: usize, m: i64) -> usize {
-    (l * (l + 1)) as usize + m as usize
+    l * (l + 1) + m as usize
 }
 
 /// Normalisation constants `K_l^m` (times sqrt 2 for m != 0) for `0 <= m <= l <= order`.

@@ -46,7 +46,7 @@ pub struct FitArgs {
 /// `relume eval` take it.
 pub(crate) fn check_work_width(w: usize) -> Result<()> {
     let max = crate::method::MAX_WORK_WIDTH;
-    if !(2..=max).contains(&w) || w % 2 != 0 {
+    if !(2..=max).contains(&w) || !w.is_multiple_of(2) {
         bail!("--work-width {w}: allowed: even numbers in 2..={max}");
     }
     Ok(())

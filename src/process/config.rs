@@ -797,7 +797,7 @@ impl RunFile {
             return bad("fit.w_max", f.w_max.to_string(), "finite, > 0");
         }
         let max = crate::method::MAX_WORK_WIDTH;
-        if !(2..=max).contains(&f.work_width) || f.work_width % 2 != 0 {
+        if !(2..=max).contains(&f.work_width) || !f.work_width.is_multiple_of(2) {
             return bad(
                 "fit.work_width",
                 f.work_width.to_string(),

@@ -219,8 +219,6 @@ impl RunPlan {
 
 /// Opens the run's source (only the recording positions `range`, if given) and tells its
 /// schedule (always the whole recording's).
-
-
 fn open_source(
     run: &RunFile,
     cb: &CaptureBasis,

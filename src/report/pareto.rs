@@ -214,33 +214,7 @@ pub fn accuracy_cost(ctx: &Ctx, w: usize, h: usize) -> anyhow::Result<Vec<Pareto
     Ok(points)
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
 
-    fn p(name: &str, error: f64, fps: f64) -> ParetoPoint {
-        ParetoPoint {
-            name: name.into(),
-            error,
-            fps,
-        }
-    }
-
-    #[test]
-    fn the_front_keeps_exactly_the_points_nothing_beats_on_both() {
-        let pts = [
-            p("slow exact", 0.0, 10.0),
-            p("fast rough", 2.0, 60.0),
-            p("dominated", 1.0, 9.0), // worse than "slow exact" on both
-            p("middle", 0.5, 30.0),
-            p("tie", 0.5, 30.0), // equal points do not dominate each other
-        ];
-        assert_eq!(front(&pts), vec![0, 3, 4, 1]);
-        let plot = plot("t", "err", &pts);
-        assert_eq!(plot.series.len(), pts.len() + 1);
-        assert_eq!(plot.series.last().unwrap().points.len(), 4);
-    }
-}
 
 /// The throughput section's accuracy-cost table and plot file (at 1080p, or 320×240 in a quick
 /// report).
@@ -275,4 +249,32 @@ pub fn section_parts(ctx: &Ctx) -> anyhow::Result<(super::Table, String)> {
         ),
     )?;
     Ok((t, file))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn p(name: &str, error: f64, fps: f64) -> ParetoPoint {
+        ParetoPoint {
+            name: name.into(),
+            error,
+            fps,
+        }
+    }
+
+    #[test]
+    fn the_front_keeps_exactly_the_points_nothing_beats_on_both() {
+        let pts = [
+            p("slow exact", 0.0, 10.0),
+            p("fast rough", 2.0, 60.0),
+            p("dominated", 1.0, 9.0), // worse than "slow exact" on both
+            p("middle", 0.5, 30.0),
+            p("tie", 0.5, 30.0), // equal points do not dominate each other
+        ];
+        assert_eq!(front(&pts), vec![0, 3, 4, 1]);
+        let plot = plot("t", "err", &pts);
+        assert_eq!(plot.series.len(), pts.len() + 1);
+        assert_eq!(plot.series.last().unwrap().points.len(), 4);
+    }
 }

@@ -307,7 +307,7 @@ impl<'g> FieldRows<'g> {
         Self {
             grid,
             cols,
-            ratio: (gw > 0 && w % gw == 0).then(|| w / gw).unwrap_or(0),
+            ratio: if gw > 0 && w % gw == 0 { w / gw } else { 0 },
             pair: None,
             up: std::array::from_fn(|_| vec![0.0; w]),
         }
