@@ -62,9 +62,9 @@ impl Space {
 }
 
 /// Phong exponent of the glossy prefilter.
-pub const GLOSSY_EXPONENT: f64 = 32.0;
+pub(crate) const GLOSSY_EXPONENT: f64 = 32.0;
 /// Number of directions at which prefiltered EMs are compared (Fibonacci sphere).
-pub const PREFILTER_DIRECTIONS: usize = 256;
+pub(crate) const PREFILTER_DIRECTIONS: usize = 256;
 
 /// A prefilter: a kernel evaluated at fixed directions; `matrix[j, p] = k(d_j · ω_p) Ω_p`.
 #[derive(Debug)]
@@ -276,7 +276,7 @@ impl Basis {
     /// # Panics
     /// If the EM is not at the working resolution.
     #[must_use]
-    pub fn factorize_working(&self, em: &EnvMap, t_down: std::time::Duration) -> Factorization {
+    pub(crate) fn factorize_working(&self, em: &EnvMap, t_down: std::time::Duration) -> Factorization {
         assert_eq!((em.width(), em.height()), (self.width, self.height));
         let t0 = std::time::Instant::now();
         let sh = self.sh.as_ref().map(|g| g.project(em)).unwrap_or_default();

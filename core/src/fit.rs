@@ -30,7 +30,7 @@ impl Quadratic {
 
     /// Gradient of `½ f`: `Gx − b`.
     #[must_use]
-    pub fn half_gradient(&self, x: &[f64]) -> DVector<f64> {
+    pub(crate) fn half_gradient(&self, x: &[f64]) -> DVector<f64> {
         &self.g * DVector::from_column_slice(x) - &self.b
     }
 }

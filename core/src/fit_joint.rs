@@ -299,7 +299,7 @@ impl StageFit {
 /// Pixels a photograph Gram reads at most: more are strided over (the Gram is a mean over the
 /// subject, so 65 536 pixels spread across a 1080p frame estimate it as well as all 2 million, at
 /// 1/32 of the cost: the prior's calibration is Jacobi-normalised and needs no absolute scale).
-pub const GRAM_MAX_PIXELS: usize = 1 << 16;
+pub(crate) const GRAM_MAX_PIXELS: usize = 1 << 16;
 
 /// Per channel, the Gram matrix `⟨photo_j, photo_k⟩` of planar f16 photographs (`3 × plane`
 /// samples each: R plane, G plane, B plane), over every `⌈plane / GRAM_MAX_PIXELS⌉`-th pixel.

@@ -81,7 +81,7 @@ impl Default for FlowSettings {
 /// at the last row and column), and the fractions.
 #[inline]
 #[must_use]
-pub fn stencil(x: f32, y: f32, w: usize, h: usize) -> ([usize; 4], f32, f32) {
+pub(crate) fn stencil(x: f32, y: f32, w: usize, h: usize) -> ([usize; 4], f32, f32) {
     let x0 = (x as usize).min(w.saturating_sub(2));
     let y0 = (y as usize).min(h.saturating_sub(2));
     let (fx, fy) = (x - x0 as f32, y - y0 as f32);
@@ -94,7 +94,7 @@ pub fn stencil(x: f32, y: f32, w: usize, h: usize) -> ([usize; 4], f32, f32) {
 /// bottom-right]`.
 #[inline]
 #[must_use]
-pub fn blend([a, b, c, d]: [f32; 4], fx: f32, fy: f32) -> f32 {
+pub(crate) fn blend([a, b, c, d]: [f32; 4], fx: f32, fy: f32) -> f32 {
     let top = a + fx * (b - a);
     let bot = c + fx * (d - c);
     top + fy * (bot - top)
@@ -181,7 +181,7 @@ impl Gray {
 /// # Panics
 /// If `data` is not `3 × width × height` long or `scale` is 0.
 #[must_use]
-pub fn comparison_image(data: &[f16], width: usize, height: usize, scale: usize) -> Gray {
+pub(crate) fn comparison_image(data: &[f16], width: usize, height: usize, scale: usize) -> Gray {
     assert!(scale > 0 && data.len() == 3 * width * height);
     let plane = width * height;
     let (w2, h2) = (width.div_ceil(scale), height.div_ceil(scale));
@@ -726,7 +726,7 @@ pub fn estimate_grid(
 
 /// [`estimate_grid`] on comparison images already at the flow resolution.
 #[must_use]
-pub fn estimate_grid_gray(
+pub(crate) fn estimate_grid_gray(
     ga: &Gray,
     gb: &Gray,
     width: usize,

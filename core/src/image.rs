@@ -101,7 +101,7 @@ impl Image {
     /// 8-bit sRGB encoding after scaling by `exposure` and clamping (the only place the simulator
     /// tone-maps).
     #[must_use]
-    pub fn to_srgb8(&self, exposure: f32) -> Vec<u8> {
+    pub(crate) fn to_srgb8(&self, exposure: f32) -> Vec<u8> {
         let enc = |v: f32| {
             let v = (v * exposure).clamp(0.0, 1.0);
             let s = if v <= 0.003_130_8 {

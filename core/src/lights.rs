@@ -34,7 +34,7 @@ pub struct LocalLight {
 }
 
 /// Widths below this are treated as point lights by the discretisation (the exponent would overflow).
-pub const MIN_WIDTH_DEG: f64 = 1e-4;
+pub(crate) const MIN_WIDTH_DEG: f64 = 1e-4;
 
 impl LocalLight {
     #[must_use]
@@ -57,7 +57,7 @@ impl LocalLight {
 
     /// Concentration `κ = 1/σ²` (infinite for a point light).
     #[must_use]
-    pub fn kappa(&self) -> f64 {
+    pub(crate) fn kappa(&self) -> f64 {
         match self.shape {
             Shape::Gaussian { width_deg } if width_deg >= MIN_WIDTH_DEG => {
                 let s = width_deg.to_radians();
@@ -69,7 +69,7 @@ impl LocalLight {
 
     /// `ln G(d)`: `κ (d·a − 1)`, finite for every Gaussian, `-inf` off-axis for a point light.
     #[must_use]
-    pub fn log_eval(&self, d: DVec3) -> f64 {
+    pub(crate) fn log_eval(&self, d: DVec3) -> f64 {
         let c = d.normalize_or(DVec3::Y).dot(self.dir).clamp(-1.0, 1.0);
         let k = self.kappa();
         if k.is_infinite() {
@@ -128,14 +128,14 @@ impl LocalLight {
 /// starting near the zenith. The one Fibonacci layout of the project: local lights, stage LEDs and
 /// quadrature directions all use it.
 #[must_use]
-pub fn fibonacci_cap(n: usize, y_min: f64) -> Vec<DVec3> {
+pub(crate) fn fibonacci_cap(n: usize, y_min: f64) -> Vec<DVec3> {
     fibonacci_band(n, y_min, 1.0)
 }
 
 /// [`fibonacci_cap`] between two heights: `n` equal-area directions with `y_min <= y <= y_max`
 /// (point `i` at `y = y_max − (i + ½)/n · (y_max − y_min)`).
 #[must_use]
-pub fn fibonacci_band(n: usize, y_min: f64, y_max: f64) -> Vec<DVec3> {
+pub(crate) fn fibonacci_band(n: usize, y_min: f64, y_max: f64) -> Vec<DVec3> {
     let ga = PI * (3.0 - 5f64.sqrt());
     (0..n)
         .map(|i| {
@@ -149,7 +149,7 @@ pub fn fibonacci_band(n: usize, y_min: f64, y_max: f64) -> Vec<DVec3> {
 
 /// `n` directions over the upper hemisphere (y > 0): [`fibonacci_cap`] with `y_min = 0`.
 #[must_use]
-pub fn hemisphere_layout(n: usize) -> Vec<DVec3> {
+pub(crate) fn hemisphere_layout(n: usize) -> Vec<DVec3> {
     fibonacci_cap(n, 0.0)
 }
 
@@ -160,7 +160,7 @@ pub fn sphere_layout(n: usize) -> Vec<DVec3> {
 }
 
 /// Highest elevation of [`horizon_band_layout`], degrees.
-pub const HORIZON_BAND_MAX_ELEVATION_DEG: f64 = 45.0;
+pub(crate) const HORIZON_BAND_MAX_ELEVATION_DEG: f64 = 45.0;
 
 /// `n` directions between the horizon and 45° elevation: where real EMs are usually brightest
 /// (a sun from dawn to mid-morning, windows, a bright horizon), leaving the zenith to the SH.
@@ -191,7 +191,7 @@ pub fn named_lights(dirs: Vec<DVec3>, width_deg: f64) -> Vec<LocalLight> {
 /// A light list in TOML (`configs/lights/*.toml`).
 #[derive(Clone, Debug, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
-pub struct LightsFile {
+pub(crate) struct LightsFile {
     /// Width used by entries that give none.
     #[serde(default)]
     pub width_deg: Option<f64>,
@@ -203,7 +203,7 @@ pub struct LightsFile {
 /// centre column; 90 = +X; elevation 90 = zenith).
 #[derive(Clone, Debug, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
-pub struct LightEntry {
+pub(crate) struct LightEntry {
     #[serde(default)]
     pub name: Option<String>,
     #[serde(default)]
@@ -253,7 +253,7 @@ pub fn load_lights(path: &Path) -> Result<Vec<LocalLight>, LightsError> {
 ///
 /// # Errors
 /// As [`load_lights`].
-pub fn parse_lights(text: &str, path: &Path) -> Result<Vec<LocalLight>, LightsError> {
+pub(crate) fn parse_lights(text: &str, path: &Path) -> Result<Vec<LocalLight>, LightsError> {
     let f: LightsFile = toml::from_str(text).map_err(|e| LightsError::Parse {
         path: path.into(),
         message: e.to_string(),
@@ -302,7 +302,7 @@ pub fn parse_lights(text: &str, path: &Path) -> Result<Vec<LocalLight>, LightsEr
 
 /// Numerically stable `ln Σ exp(v_i)` (−inf for an empty or all −inf input).
 #[must_use]
-pub fn log_sum_exp(v: impl Iterator<Item = f64> + Clone) -> f64 {
+pub(crate) fn log_sum_exp(v: impl Iterator<Item = f64> + Clone) -> f64 {
     let m = v.clone().fold(f64::NEG_INFINITY, f64::max);
     if m == f64::NEG_INFINITY {
         return f64::NEG_INFINITY;
@@ -315,7 +315,7 @@ pub fn log_sum_exp(v: impl Iterator<Item = f64> + Clone) -> f64 {
 /// narrower than a pixel it tends to the nearest pixel holding all the energy (computed in log space,
 /// so it never underflows to 0/0). A point light goes to the nearest pixel.
 #[must_use]
-pub fn grid_profile(light: &LocalLight, dirs: &[DVec3], omega: &[f64]) -> Vec<f64> {
+pub(crate) fn grid_profile(light: &LocalLight, dirs: &[DVec3], omega: &[f64]) -> Vec<f64> {
     let logs: Vec<f64> = dirs.iter().map(|d| light.log_eval(*d)).collect();
     let lse = log_sum_exp(logs.iter().zip(omega).map(|(l, o)| l + o.ln()));
     if lse.is_finite() {

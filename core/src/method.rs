@@ -283,7 +283,7 @@ pub fn procedural_em(w: usize) -> EnvMap {
 
 /// The radiance of the built-in procedural EM in direction `d` (see [`procedural_em`]).
 #[must_use]
-pub fn procedural_radiance(d: glam::DVec3) -> [f32; 3] {
+pub(crate) fn procedural_radiance(d: glam::DVec3) -> [f32; 3] {
     let sun = glam::DVec3::new(0.45, 0.6, -0.66).normalize();
     let window_c = glam::DVec3::new(-0.85, 0.35, 0.2).normalize();
     {

@@ -34,7 +34,7 @@ impl PhotoData {
     }
     /// Bytes per sample.
     #[must_use]
-    pub fn sample_bytes(&self) -> usize {
+    pub(crate) fn sample_bytes(&self) -> usize {
         match self {
             PhotoData::F32(_) => 4,
             PhotoData::F16(_) => 2,

@@ -194,7 +194,7 @@ pub fn to_mat3(q: &UnitQuaternion<f64>) -> DMat3 {
 }
 
 /// Supersampling per axis used when re-sampling a rotated EM onto the working grid.
-pub const RESAMPLE_SS: usize = 4;
+pub(crate) const RESAMPLE_SS: usize = 4;
 
 /// An EM prepared for rotated factorisations: its SH coefficients (unrotated) and an area-averaged
 /// copy at `RESAMPLE_SS`× the working resolution from which the residual is re-sampled.

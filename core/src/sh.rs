@@ -244,7 +244,7 @@ impl ShGrid {
     /// Reconstructs RGB at every pixel from the first `num_coeffs(order)` coefficients
     /// (`order <= self.order`).
     #[must_use]
-    pub fn reconstruct(&self, coeffs: &[[f64; 3]], order: usize) -> Vec<[f64; 3]> {
+    pub(crate) fn reconstruct(&self, coeffs: &[[f64; 3]], order: usize) -> Vec<[f64; 3]> {
         let nc = self.nc();
         let used = num_coeffs(order.min(self.order)).min(coeffs.len());
         let np = self.width * self.height;
@@ -381,7 +381,7 @@ impl ShRotation {
 
 /// Gram–Schmidt orthonormalisation of a 3×3 matrix's columns (keeps proper orientation).
 #[must_use]
-pub fn orthonormalize(m: &DMat3) -> DMat3 {
+pub(crate) fn orthonormalize(m: &DMat3) -> DMat3 {
     let x = m.x_axis.normalize_or(DVec3::X);
     let mut y = m.y_axis - x * x.dot(m.y_axis);
     y = y.normalize_or(x.any_orthonormal_vector());

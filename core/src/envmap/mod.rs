@@ -22,7 +22,7 @@ pub fn luminance(c: [f32; 3]) -> f32 {
 /// Rec.709 luminance in f64.
 #[inline]
 #[must_use]
-pub fn luminance64(c: [f64; 3]) -> f64 {
+pub(crate) fn luminance64(c: [f64; 3]) -> f64 {
     0.2126 * c[0] + 0.7152 * c[1] + 0.0722 * c[2]
 }
 
@@ -204,7 +204,7 @@ impl EnvMap {
 
     /// Bilinear lookup in direction `d` (wraps in azimuth, clamps at the poles).
     #[must_use]
-    pub fn lookup_bilinear(&self, d: DVec3) -> [f32; 3] {
+    pub(crate) fn lookup_bilinear(&self, d: DVec3) -> [f32; 3] {
         let (theta, phi) = dir_to_angles(d);
         let y = theta / PI * self.height as f64 - 0.5;
         let x = phi / (2.0 * PI) * self.width as f64 - 0.5;

@@ -8,7 +8,7 @@ use std::arch::x86_64::*;
 
 /// `o[i] += c[i % 3] · x[i]` for `i < min(o.len(), x.len())`, in FMAs.
 #[target_feature(enable = "avx2,fma,f16c")]
-pub fn accumulate_f16(o: &mut [f32], x: &[f16], c: &[f32; 3]) {
+pub(crate) fn accumulate_f16(o: &mut [f32], x: &[f16], c: &[f32; 3]) {
     let n = o.len().min(x.len());
     let mut pat = [0.0f32; 24];
     for (k, p) in pat.iter_mut().enumerate() {

@@ -36,10 +36,10 @@ use std::path::Path;
 
 /// The most local lights (layout plus explicit lobes) a condition set may have: one photograph
 /// each, the same bound as `relume fit --local-lights`.
-pub const MAX_SET_LIGHTS: usize = 512;
+pub(crate) const MAX_SET_LIGHTS: usize = 512;
 
 /// Built-in condition sets, embedded: `(name, TOML)`.
-pub const BUILTIN_SETS: [(&str, &str); 8] = [
+pub(crate) const BUILTIN_SETS: [(&str, &str); 8] = [
     (
         "9+11",
         include_str!("../../../configs/conditions/budget_9_11.toml"),

@@ -36,12 +36,12 @@ use std::path::{Path, PathBuf};
 /// The most LEDs a stage may have. Real light stages have a few hundred to about two thousand
 /// (ls253 has 253); every simulated photograph costs one shading pass per LED, so a larger count
 /// is refused before any work starts.
-pub const MAX_LEDS: usize = 4096;
+pub(crate) const MAX_LEDS: usize = 4096;
 
 /// Width of the lat-long grid on which cell solid angles are measured.
-pub const CELL_GRID_W: usize = 1024;
+pub(crate) const CELL_GRID_W: usize = 1024;
 /// Height of the lat-long grid on which cell solid angles are measured.
-pub const CELL_GRID_H: usize = 512;
+pub(crate) const CELL_GRID_H: usize = 512;
 
 /// A light stage: named LED directions with their cell solid angles.
 #[derive(Clone, Debug)]
@@ -87,7 +87,7 @@ enum LayoutSpec {
 
 /// Spherical Fibonacci directions on the cap `y >= y_min` ([`crate::lights::fibonacci_cap`]).
 #[must_use]
-pub fn fibonacci_dirs(n: usize, y_min: f64) -> Vec<DVec3> {
+pub(crate) fn fibonacci_dirs(n: usize, y_min: f64) -> Vec<DVec3> {
     crate::lights::fibonacci_cap(n, y_min)
 }
 
@@ -157,7 +157,7 @@ impl Stage {
     /// # Panics
     /// If `dirs` is empty.
     #[must_use]
-    pub fn from_dirs(name: &str, dirs: Vec<DVec3>, y_min: f64) -> Self {
+    pub(crate) fn from_dirs(name: &str, dirs: Vec<DVec3>, y_min: f64) -> Self {
         assert!(!dirs.is_empty(), "a stage needs at least one LED");
         let dirs: Vec<DVec3> = dirs.into_iter().map(|d| d.normalize()).collect();
         let n = dirs.len();

@@ -60,7 +60,7 @@ impl FlowGrid {
     /// # Panics
     /// If the planes and the mask differ in size.
     #[must_use]
-    pub fn from_planes(width: usize, height: usize, u: Gray, v: Gray, reliable: Vec<bool>) -> Self {
+    pub(crate) fn from_planes(width: usize, height: usize, u: Gray, v: Gray, reliable: Vec<bool>) -> Self {
         assert!(
             u.width == v.width && u.height == v.height && reliable.len() == u.data.len(),
             "flow grid planes differ in size"
@@ -107,7 +107,7 @@ impl FlowGrid {
 
     /// Whether the forward–backward check passed at every grid point.
     #[must_use]
-    pub fn all_reliable(&self) -> bool {
+    pub(crate) fn all_reliable(&self) -> bool {
         self.reliable.iter().all(|&r| r)
     }
 
@@ -131,7 +131,7 @@ impl FlowGrid {
 
     /// [`Self::at_instant`] with the AVX2 rows allowed or not (tests compare the two).
     #[must_use]
-    pub fn at_instant_with(&self, sigma: f32, simd: bool) -> Self {
+    pub(crate) fn at_instant_with(&self, sigma: f32, simd: bool) -> Self {
         if sigma == 0.0 {
             return self.clone();
         }
@@ -228,7 +228,7 @@ impl FlowGrid {
     /// field ([`Self::all_reliable`]) and per row only when that fails: this byte loop over two
     /// grid rows had been 8% of a 1080p warp's time, for a check that is off by default.
     #[must_use]
-    pub fn row_reliable(&self, y: usize) -> bool {
+    pub(crate) fn row_reliable(&self, y: usize) -> bool {
         let gw = self.u.width;
         let (j0, j1, _) = self.row_pair(y);
         self.reliable[j0 * gw..][..gw].iter().all(|&r| r)
@@ -237,14 +237,14 @@ impl FlowGrid {
 
     /// [`Self::row`]'s values without the reliability check (the same values as
     /// [`FieldRows::row`], bit for bit).
-    pub fn row_values(&self, y: usize, tau: f32, du: &mut [f32], dv: &mut [f32]) {
+    pub(crate) fn row_values(&self, y: usize, tau: f32, du: &mut [f32], dv: &mut [f32]) {
         FieldRows::new(self).row(y, tau, du, dv);
     }
 
     /// Whether the grid point nearest full-resolution pixel `(x, y)` is reliable.
     #[inline]
     #[must_use]
-    pub fn reliable_at(&self, x: usize, y: usize) -> bool {
+    pub(crate) fn reliable_at(&self, x: usize, y: usize) -> bool {
         let (gw, gh) = (self.u.width, self.u.height);
         let gx = ((x * gw) / self.width).min(gw - 1);
         let gy = ((y * gh) / self.height).min(gh - 1);
@@ -285,7 +285,7 @@ impl FlowGrid {
 /// `tau · (H₀ + fy (H₁ − H₀))`: `tau` is the last operation, so a row at `tau` is bit for bit
 /// `tau` times the row at 1 (a batched warp, [`super::warp::warp_planar_many`], upsamples
 /// each row once for all its photographs).
-pub struct FieldRows<'g> {
+pub(crate) struct FieldRows<'g> {
     grid: &'g FlowGrid,
     cols: std::borrow::Cow<'g, [(u32, f32)]>,
     ratio: usize,

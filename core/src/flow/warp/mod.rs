@@ -146,7 +146,7 @@ pub fn warp_planar<T: Texel>(
 ///
 /// # Errors
 /// As [`warp_planar`].
-pub fn warp_planar_with<T: Texel>(
+pub(crate) fn warp_planar_with<T: Texel>(
     src: &[T],
     grid: &FlowGrid,
     tau: f32,

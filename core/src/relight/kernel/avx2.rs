@@ -8,7 +8,7 @@ use half::f16;
 use std::arch::x86_64::*;
 
 /// Whether the CPU has AVX2, FMA and F16C (detected once, then cached).
-pub fn available() -> bool {
+pub(crate) fn available() -> bool {
     static OK: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
     *OK.get_or_init(|| {
         is_x86_feature_detected!("avx2")

@@ -25,15 +25,15 @@ mod portable;
 pub use portable::span_portable;
 
 /// Lanes of a coefficient pattern: the LCM of 3 interleaved channels and 8 AVX lanes.
-pub const PATTERN: usize = 24;
+pub(crate) const PATTERN: usize = 24;
 /// Output lanes kept in registers while all inputs are summed (six AVX registers).
 const BLOCK: usize = 48;
 /// Output samples per parallel work item (a multiple of `BLOCK`, so every item starts in phase
 /// with the pattern). 48 KiB of f32 output: large enough that rayon's per-item cost is noise.
-pub const SPAN: usize = BLOCK * 256;
+pub(crate) const SPAN: usize = BLOCK * 256;
 
 /// One lane pattern per input.
-pub type Pattern = [f32; PATTERN];
+pub(crate) type Pattern = [f32; PATTERN];
 
 /// A sample type the kernel reads.
 pub trait Sample: Copy + Send + Sync + 'static {
@@ -182,7 +182,7 @@ pub fn weighted_sum_portable<T: Sample>(
 
 /// The 24-lane pattern of an interleaved RGB coefficient.
 #[must_use]
-pub fn rgb_pattern(c: [f32; 3]) -> Pattern {
+pub(crate) fn rgb_pattern(c: [f32; 3]) -> Pattern {
     std::array::from_fn(|k| c[k % 3])
 }
 
