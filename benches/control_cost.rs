@@ -3,7 +3,7 @@
 //! Runs are interleaved (the machine is shared) and the medians and ratios are printed.
 //! Run: `cargo bench --bench control_cost`.
 
-#[path = "../tests/control_util/mod.rs"]
+#[path = "../tests/control/control_util.rs"]
 mod control_util;
 
 use control_util::{measure, recording, Client};

@@ -137,15 +137,14 @@ fn main() {
         .collect();
     let u16_refs: Vec<&[u16]> = u16s.iter().map(Vec::as_slice).collect();
     let so = vec![(1.0f32 / 60000.0, 0.0f32); n];
-    let planar: Vec<Vec<f16>> = match &photos16.photos[..] {
-        ps => ps
-            .iter()
-            .map(|p| match p {
-                relume::relight::PhotoData::F16(v) => v.clone(),
-                relume::relight::PhotoData::F32(_) => unreachable!(),
-            })
-            .collect(),
-    };
+    let planar: Vec<Vec<f16>> = photos16
+        .photos
+        .iter()
+        .map(|p| match p {
+            relume::relight::PhotoData::F16(v) => v.clone(),
+            relume::relight::PhotoData::F32(_) => unreachable!(),
+        })
+        .collect();
     let planar_refs: Vec<&[f16]> = planar.iter().map(Vec::as_slice).collect();
     let mut out = vec![0.0f32; samples];
     println!(

@@ -522,7 +522,7 @@ pub fn clamped_cosine_band(l: usize) -> f64 {
             for k in 1..=h {
                 r *= (h + k) as f64 / (4.0 * k as f64);
             }
-            let sign = if (h - 1) % 2 == 0 { 1.0 } else { -1.0 };
+            let sign = if (h - 1).is_multiple_of(2) { 1.0 } else { -1.0 };
             2.0 * PI * sign / (((l + 2) * (l - 1)) as f64) * r
         }
     }

@@ -309,26 +309,7 @@ impl Stage {
     }
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
 
-    #[test]
-    fn octahedron_cells_are_exact_sixths() {
-        let dirs = vec![
-            DVec3::X,
-            -DVec3::X,
-            DVec3::Y,
-            -DVec3::Y,
-            DVec3::Z,
-            -DVec3::Z,
-        ];
-        let s = Stage::from_dirs("octa", dirs, -1.0);
-        for &a in &s.solid_angles {
-            assert!((a - 4.0 * PI / 6.0).abs() / (4.0 * PI / 6.0) < 5e-3, "{a}");
-        }
-    }
-}
 
 /// Rows per block of [`ordered_row_sum`].
 const ROW_BLOCK: usize = 8;
@@ -352,4 +333,25 @@ fn ordered_row_sum(rows: usize, len: usize, row: impl Fn(usize, &mut [f64]) + Sy
         out.iter_mut().zip(blk).for_each(|(x, y)| *x += y);
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn octahedron_cells_are_exact_sixths() {
+        let dirs = vec![
+            DVec3::X,
+            -DVec3::X,
+            DVec3::Y,
+            -DVec3::Y,
+            DVec3::Z,
+            -DVec3::Z,
+        ];
+        let s = Stage::from_dirs("octa", dirs, -1.0);
+        for &a in &s.solid_angles {
+            assert!((a - 4.0 * PI / 6.0).abs() / (4.0 * PI / 6.0) < 5e-3, "{a}");
+        }
+    }
 }
