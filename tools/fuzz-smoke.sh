@@ -4,7 +4,7 @@
 #   tools/fuzz-smoke.sh [SECONDS_PER_TARGET]     (default 10)
 #
 # Needs cargo-fuzz and a nightly toolchain; without them it says so and exits 0 (CI calls it only
-# when both are there; `cargo test --test hard_cases_fuzz` replays the same entry points on stable).
+# when both are there; `cargo test --test process fuzz_replay` replays the same entry points on stable).
 # New inputs libFuzzer finds go to a temporary directory, not into the committed corpus; a crash
 # leaves its reproducer in fuzz/artifacts/<target>/ and makes the script fail. Copy reproducers to
 # tests/data/envmaps/fuzzed/<target>/ so the stable replay keeps them as regressions.

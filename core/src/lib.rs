@@ -17,7 +17,7 @@
 //! - [`image`]: linear RGB images with EXR / PNG writers and error metrics.
 //!
 //! The crate knows nothing of the simulator, the streaming runtime's sinks, the run file or the
-//! command line (Cargo's crate graph enforces it; `tests/core` checks the graph).
+//! command line (Cargo's crate graph enforces it; `tests/cli/crate_layering.rs` checks the graph).
 //!
 //! # Example
 //!

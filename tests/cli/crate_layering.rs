@@ -36,6 +36,13 @@ const APP_ONLY: &[&str] = &[
     "ureq",
 ];
 
+/// Exceptions to [`APP_ONLY`], each with its reason.
+const EXCEPTIONS: &[(&str, &str, &str)] = &[(
+    "relume-sim",
+    "indicatif",
+    "the simulator's long renders draw a progress bar with an ETA, on a terminal only",
+)];
+
 /// `package name -> [(dependency name, kind)]` for every workspace package.
 fn declared() -> BTreeMap<String, Vec<(String, String)>> {
     let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
@@ -98,7 +105,8 @@ fn workspace_crates_depend_only_downwards() {
                     "{pkg} -> {dep} ({kind}): not allowed; {pkg} may use {ok:?}"
                 ));
             }
-            if pkg != "relume" && APP_ONLY.contains(&dep.as_str()) {
+            let excepted = EXCEPTIONS.iter().any(|(p, d, _)| p == pkg && d == dep);
+            if pkg != "relume" && APP_ONLY.contains(&dep.as_str()) && !excepted {
                 bad.push(format!(
                     "{pkg} -> {dep} ({kind}): servers and the CLI belong to `relume`"
                 ));

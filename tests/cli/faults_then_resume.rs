@@ -233,8 +233,10 @@ fn sigint_at_seeded_points_then_a_resumed_run_matches_the_uninterrupted_one() {
         assert_eq!(rc, 0);
         let o = child.wait_with_output().unwrap();
         let what = format!("SIGINT at {frac} of the run");
-        assert!(
-            o.status.success(),
+        // An offline run a signal stopped exits 128 + SIGINT, after writing its summary.
+        assert_eq!(
+            o.status.code(),
+            Some(130),
             "{what}: {}",
             String::from_utf8_lossy(&o.stderr)
         );

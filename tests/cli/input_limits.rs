@@ -89,7 +89,7 @@ fn simulate_capture_and_demo_flags_out_of_range_exit_2_naming_the_flag() {
                 "--time".into(),
                 "nan".into(),
             ],
-            "--time NaN",
+            "invalid value 'nan' for '--time <TIME>': \"nan\": must be a finite number",
         ),
         // a demo with no cycle to relight: exit 0 with nothing relit before
         (
@@ -152,5 +152,66 @@ fn simulate_capture_and_demo_flags_out_of_range_exit_2_naming_the_flag() {
         let (code, err) = relume(&a);
         assert_eq!(code, Some(2), "{a:?}: {err}");
         assert!(err.contains(want), "{a:?}: {err}");
+    }
+}
+
+/// Every float flag of every subcommand (found from the CLI's own definition, so a new flag is
+/// covered) refuses NaN and the infinities with a usage error naming the flag, before any job
+/// runs (`relume relight --w-max nan` once panicked in `f64::clamp`).
+#[test]
+fn every_float_flag_refuses_nan_and_infinity_naming_the_flag() {
+    use clap::{CommandFactory, Parser};
+    let float_ids = [
+        clap::builder::ValueParser::new(relume::cli::finite_f64).type_id(),
+        clap::builder::ValueParser::new(relume::cli::finite_f32).type_id(),
+        clap::builder::ValueParser::from(clap::value_parser!(f64)).type_id(),
+        clap::builder::ValueParser::from(clap::value_parser!(f32)).type_id(),
+    ];
+    let cli = relume::cli::Cli::command();
+    let mut checked = Vec::new();
+    for sub in cli.get_subcommands() {
+        for arg in sub.get_arguments() {
+            let Some(long) = arg.get_long() else { continue };
+            if !float_ids.contains(&arg.get_value_parser().type_id()) {
+                continue;
+            }
+            for bad in ["nan", "NaN", "inf", "-inf", "infinity", "1e999"] {
+                let flag = format!("--{long}");
+                // `--flag=VALUE`, so that `-inf` is a value and not a flag.
+                let given = format!("{flag}={bad}");
+                let argv = ["relume", sub.get_name(), given.as_str()];
+                let err = match relume::cli::Cli::try_parse_from(argv) {
+                    Ok(_) => panic!("`relume {} {flag} {bad}` was accepted", sub.get_name()),
+                    Err(e) => e,
+                };
+                assert_eq!(
+                    err.kind(),
+                    clap::error::ErrorKind::ValueValidation,
+                    "relume {} {flag} {bad}: {err}",
+                    sub.get_name()
+                );
+                let text = err.to_string();
+                assert!(text.contains(&flag) && text.contains("finite"), "{text}");
+            }
+            checked.push(format!("{} --{long}", sub.get_name()));
+        }
+    }
+    // The float flags the CLI has today (fit and demo share theirs); a parser that found none
+    // would check nothing and pass.
+    for want in [
+        "fit --w-max",
+        "relight --w-max",
+        "relight --exposure",
+        "process --lambda",
+        "simulate --time",
+        "capture --fps",
+        "capture --truth-at",
+        "eval --width-deg",
+        "demo --width-deg",
+    ] {
+        assert!(
+            checked.iter().any(|c| c == want),
+            "{want} not found among {checked:?}"
+        );
     }
 }

@@ -3,6 +3,8 @@
 
 /// Generated bad inputs to every subcommand: exit 0 or 2 with a message, never a crash.
 mod bad_input_harness;
+/// `docs/configuration.md` lists exactly the run-file keys the parser takes.
+mod configuration_reference;
 /// Each workspace crate depends only on the crates below it.
 mod crate_layering;
 /// Faults mid-run (SIGINT, disk full, folder gone, frame truncated), then an identical resume.
@@ -19,6 +21,8 @@ mod photo_index_checks;
 mod photos_util;
 /// Long offline commands draw a progress bar on a terminal only.
 mod progress_bars;
+/// Every command of the README runs as written.
+mod readme_commands;
 /// `relume relight` of simulated photographs, with edits from flags and from a file.
 mod relight_command;
 /// `relume report --quick`: every section, table and plot, with consistent numbers.

@@ -376,3 +376,77 @@ fn cluster_cost_section_gives_node_hours_for_both_sizes() {
         assert!((fph * nh / 3.6e6 - 1.0).abs() < 2e-3, "{fph} {nh}");
     }
 }
+
+#[test]
+fn report_runs_outside_the_source_tree() {
+    // As an installed binary runs it: in an empty directory, without the build's environment.
+    // The throughput section decodes the embedded EMs and hands the pipeline one as a file.
+    let dir = tempfile::tempdir().unwrap();
+    let tmp = dir.path().join("tmp");
+    std::fs::create_dir(&tmp).unwrap();
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_relume"))
+        .current_dir(dir.path())
+        .env_remove("CARGO_MANIFEST_DIR")
+        .env("TMPDIR", &tmp)
+        .args([
+            "report",
+            "--quick",
+            "--section",
+            "throughput",
+            "--out",
+            "rep",
+        ])
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "relume report failed: {stderr}");
+    let md = std::fs::read_to_string(dir.path().join("rep/report.md")).unwrap();
+    assert!(md.contains("EMs: studio, sunrise"), "{md}");
+    assert!(md.contains("## 7. Throughput"), "{md}");
+    assert!(
+        md.contains("`relume process` on a recorded capture"),
+        "{md}"
+    );
+    assert!(!md.contains("not measured"), "{md}");
+    // The EM file and the capture were written under TMPDIR and removed afterwards.
+    let left: Vec<_> = std::fs::read_dir(&tmp).unwrap().collect();
+    assert!(left.is_empty(), "left in TMPDIR: {left:?}");
+}
+
+#[test]
+fn embedded_ems_are_the_shared_files() {
+    // What `relume report` measures on is byte for byte `tests/data/envmaps/valid`, and decodes
+    // as the file does.
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/envmaps/valid");
+    let opts = relume::envmap::io::LoadOptions::default();
+    for n in relume::report::ems::names() {
+        let file = dir.join(format!("{n}.exr"));
+        let bytes = relume::report::ems::bytes(n).unwrap();
+        assert!(std::fs::read(&file).unwrap() == bytes, "{n}");
+        let (from_file, _) = relume::envmap::io::load(&file, &opts).unwrap();
+        assert!(relume::report::ems::load(n).unwrap() == from_file, "{n}");
+    }
+    assert!(relume::report::ems::bytes("nowhere").is_err());
+    let shared = relume::report::motion::studio_em();
+    assert!(std::fs::read(shared).unwrap() == relume::report::ems::bytes("studio").unwrap());
+}
+
+#[test]
+fn report_and_demo_sources_do_not_name_the_source_tree() {
+    // A path from `env!("CARGO_MANIFEST_DIR")` would still be found when the test runs the binary
+    // in the checkout, but not by an installed binary: the report and the demo carry their data.
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let mut files: Vec<_> = std::fs::read_dir(root.join("src/report"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
+    files.extend([root.join("src/cli/report.rs"), root.join("src/cli/demo.rs")]);
+    for f in files {
+        let text = std::fs::read_to_string(&f).unwrap();
+        assert!(
+            !text.contains("CARGO_MANIFEST_DIR"),
+            "{} names CARGO_MANIFEST_DIR",
+            f.display()
+        );
+    }
+}
