@@ -4,10 +4,10 @@
 //! Run: `cargo bench --bench sim_effects`.
 
 use criterion::{criterion_group, criterion_main, Criterion};
-use relume::stage::load_stage;
 use relume::sim::conditions::Condition;
 use relume::sim::render::{photograph, Renderer};
 use relume::sim::scene::{Effects, Scene};
+use relume::stage::load_stage;
 use std::hint::black_box;
 
 fn bench(c: &mut Criterion) {

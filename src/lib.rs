@@ -7,7 +7,8 @@
 //! and the simulator as `relume::sim`, so the application and its tests have one path for each.
 
 pub use relume_core::{
-    edits, envmap, factor, fit, fit_joint, flow, image, lights, method, relight, rotation, sh, stage, temporal,
+    edits, envmap, factor, fit, fit_joint, flow, image, lights, method, relight, rotation, sh,
+    stage, temporal,
 };
 pub use relume_sim as sim;
 pub use relume_sim::progress;

@@ -35,7 +35,10 @@ pub fn convert_detail_form(
     low: &mut [f16],
     parallel: bool,
 ) {
-    assert!(w.is_multiple_of(2) && h.is_multiple_of(2), "the detail form needs even sizes");
+    assert!(
+        w.is_multiple_of(2) && h.is_multiple_of(2),
+        "the detail form needs even sizes"
+    );
     let (n, cw, ch) = (w * h, w / 2, h / 2);
     assert_eq!(planar.len(), 3 * n);
     assert_eq!(luma.len(), n);

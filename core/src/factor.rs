@@ -21,18 +21,7 @@ use serde::{Deserialize, Serialize};
 use std::sync::Arc;
 
 /// The space in which the fit's objective (and an error) is measured.
-#[derive(
-    Clone,
-    Copy,
-    Debug,
-    PartialEq,
-    Eq,
-    Hash,
-    Serialize,
-    Deserialize,
-    PartialOrd,
-    Ord,
-)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, PartialOrd, Ord)]
 #[serde(rename_all = "kebab-case")]
 pub enum Space {
     /// The EM's pixels (solid-angle-weighted luminance): the paper's measure.
@@ -276,7 +265,11 @@ impl Basis {
     /// # Panics
     /// If the EM is not at the working resolution.
     #[must_use]
-    pub(crate) fn factorize_working(&self, em: &EnvMap, t_down: std::time::Duration) -> Factorization {
+    pub(crate) fn factorize_working(
+        &self,
+        em: &EnvMap,
+        t_down: std::time::Duration,
+    ) -> Factorization {
         assert_eq!((em.width(), em.height()), (self.width, self.height));
         let t0 = std::time::Instant::now();
         let sh = self.sh.as_ref().map(|g| g.project(em)).unwrap_or_default();

@@ -3,11 +3,11 @@
 //! around the mirror direction, photographed under any lighting pattern by integrating the
 //! pattern over a dense Fibonacci set of directions. No shadows (convex). Background is black.
 
+use glam::DVec3;
+use rayon::prelude::*;
 use relume_core::lights::{sphere_layout, LocalLight};
 use relume_core::relight::{BasisPhotos, Condition, PhotoData, RelightPlan};
 use relume_core::sh;
-use glam::DVec3;
-use rayon::prelude::*;
 use std::f64::consts::PI;
 
 /// The subject.

@@ -18,14 +18,6 @@
 //! Errors: relative RMSE (`‖relit − gt‖ / ‖gt‖` over pixels and channels) and PSNR (peak = the
 //! ground truth's maximum).
 
-use relume_core::envmap::EnvMap;
-use relume_core::factor::{Basis, BasisConfig, Factorization, Space};
-use relume_core::fit::{fit, NmSettings, Solver};
-use relume_core::fit_joint::{plan_inputs, Estimate, FitKind, StageFit};
-use relume_core::lights::{default_lights, LocalLight};
-use relume_core::method::{DEFAULT_OBJECTIVE, DEFAULT_WIDTH_DEG, DEFAULT_WORK_WIDTH, DEFAULT_W_MAX};
-use relume_core::relight::{relight, BasisPhotos, Condition as PlanCondition, PhotoData, RelightPlan};
-use relume_core::sh::{largest_order_within, StagePattern};
 use crate::conditions::{ConditionKind, SetSpec};
 use crate::image::{psnr, relative_rmse, Image};
 use crate::render::{photograph, OlatStack, SensorNoise};
@@ -33,6 +25,18 @@ use crate::scene::Scene;
 use crate::stage::Stage;
 use crate::SimError;
 use nalgebra::{DMatrix, DVector};
+use relume_core::envmap::EnvMap;
+use relume_core::factor::{Basis, BasisConfig, Factorization, Space};
+use relume_core::fit::{fit, NmSettings, Solver};
+use relume_core::fit_joint::{plan_inputs, Estimate, FitKind, StageFit};
+use relume_core::lights::{default_lights, LocalLight};
+use relume_core::method::{
+    DEFAULT_OBJECTIVE, DEFAULT_WIDTH_DEG, DEFAULT_WORK_WIDTH, DEFAULT_W_MAX,
+};
+use relume_core::relight::{
+    relight, BasisPhotos, Condition as PlanCondition, PhotoData, RelightPlan,
+};
+use relume_core::sh::{largest_order_within, StagePattern};
 use serde::Serialize;
 
 /// Settings of an evaluation.
@@ -400,7 +404,11 @@ impl Captured {
         let ones = vec![1.0; self.basis.k()];
         let through_plan = |sf: &StageFit| {
             let c = sf.coefficients(e);
-            let nc = self.basis.sh.as_ref().map_or(0, relume_core::sh::ShGrid::nc);
+            let nc = self
+                .basis
+                .sh
+                .as_ref()
+                .map_or(0, relume_core::sh::ShGrid::nc);
             let (sh, en) = plan_inputs(&self.plan, &c, nc, self.basis.profiles.len());
             self.plan.coefficients(&sh, &en, &ones, self.has_sh())
         };
@@ -451,7 +459,9 @@ fn solve_sym(g: &DMatrix<f64>, b: &DVector<f64>) -> DVector<f64> {
 #[must_use]
 pub fn factorize(basis: &Basis, work: &EnvMap, source: Option<&EnvMap>) -> Factorization {
     match (source, basis.config.sh_order) {
-        (Some(src), Some(order)) => basis.factorize_with_sh(work, relume_core::sh::project(src, order)),
+        (Some(src), Some(order)) => {
+            basis.factorize_with_sh(work, relume_core::sh::project(src, order))
+        }
         _ => basis.factorize(work),
     }
 }
@@ -625,8 +635,10 @@ pub fn evaluate(
     let i_shn_joint = c_shn.relight(&k_shn)?;
     let i_shn_oracle = c_shn.oracle(&g_shn, &gt)?;
     // N local lights placed where EMs are usually bright: the paper's fit, and the ceiling.
-    let band =
-        relume_core::lights::named_lights(relume_core::lights::horizon_band_layout(s.budget), s.width_deg);
+    let band = relume_core::lights::named_lights(
+        relume_core::lights::horizon_band_layout(s.budget),
+        s.width_deg,
+    );
     let c_band = cap(&(None, band), 4000);
     let f_band = factorize(&c_band.basis, &work, src);
     let (k_band, x_band) = c_band.fit(FitKind::Paper, e_in(&f_band), s.objective, (stage, None));

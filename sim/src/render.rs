@@ -29,7 +29,6 @@
 //!
 //! Pixels that see no object are black (the stage's dark background).
 
-use relume_core::envmap::luminance;
 use crate::geometry::{Hit, Ray, World};
 use crate::image::Image;
 use crate::rng::{hash, Rng};
@@ -37,6 +36,7 @@ use crate::scene::Scene;
 use crate::stage::Stage;
 use glam::DVec3;
 use rayon::prelude::*;
+use relume_core::envmap::luminance;
 use std::f64::consts::PI;
 use std::sync::atomic::{AtomicU64, Ordering};
 

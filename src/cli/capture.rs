@@ -2,10 +2,10 @@
 //! in the runtime's recording format.
 
 use super::simulate::load_env;
-use crate::stage::load_stage;
 use crate::sim::capture::CaptureSpec;
 use crate::sim::conditions::SetSpec;
 use crate::sim::scene::Scene;
+use crate::stage::load_stage;
 use std::path::PathBuf;
 
 /// Arguments of a recorded capture.

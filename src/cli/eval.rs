@@ -2,10 +2,10 @@
 //! combination at one budget, each against the ground truth and its basis's ceiling.
 
 use super::simulate::load_env;
-use crate::stage::load_stage;
 use crate::sim::image::Image;
 use crate::sim::render::Renderer;
 use crate::sim::scene::Scene;
+use crate::stage::load_stage;
 use std::path::PathBuf;
 
 /// Arguments of `relume eval`.

@@ -1,11 +1,11 @@
 //! `relume fit`: factorise an EM into SH + local lights, fit the combination weights, print the
 //! table (or JSON). Its flags ([`FitArgs`]) are shared with `relume demo`.
 
-use anyhow::{bail, Result};
 use crate::envmap::{io, EnvMap};
 use crate::factor::Space;
 use crate::fit::{NmSettings, Solver};
 use crate::method::{FitReport, FitSettings, Fitter};
+use anyhow::{bail, Result};
 use std::path::PathBuf;
 
 #[derive(clap::Args, Clone)]
@@ -133,7 +133,12 @@ fn print_table(name: &str, r: &FitReport) {
     );
 }
 
-pub(crate) fn run_fit(em: &EnvMap, name: &str, a: &FitArgs, extra: Option<serde_json::Value>) -> Result<()> {
+pub(crate) fn run_fit(
+    em: &EnvMap,
+    name: &str,
+    a: &FitArgs,
+    extra: Option<serde_json::Value>,
+) -> Result<()> {
     let fitter = Fitter::new(settings(a)?);
     let r = fitter.report(em);
     if a.json {
@@ -149,7 +154,11 @@ pub(crate) fn run_fit(em: &EnvMap, name: &str, a: &FitArgs, extra: Option<serde_
 }
 
 /// `relume fit`: load the EM, report what the loader changed, fit and print.
-pub fn cmd_fit(env: &std::path::Path, non_finite: io::NonFinitePolicy, fit: &FitArgs) -> Result<()> {
+pub fn cmd_fit(
+    env: &std::path::Path,
+    non_finite: io::NonFinitePolicy,
+    fit: &FitArgs,
+) -> Result<()> {
     let (em, rep) = io::load(
         env,
         &io::LoadOptions {

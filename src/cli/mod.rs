@@ -12,10 +12,10 @@ pub mod relight;
 pub mod report;
 pub mod simulate;
 
-use anyhow::{bail, Result};
-use clap::{Parser, Subcommand};
 use crate::envmap::io;
 use crate::factor::Space;
+use anyhow::{bail, Result};
+use clap::{Parser, Subcommand};
 use fit::{check_work_width, FitArgs, MAX_LOCAL_LIGHTS};
 use plan::PlanArgs;
 use process::ProcessArgs;
@@ -34,8 +34,12 @@ pub trait Choice: Copy + Send + Sync + 'static {
 #[must_use]
 pub fn choice<T: Choice>() -> impl clap::builder::TypedValueParser<Value = T> {
     use clap::builder::TypedValueParser as _;
-    clap::builder::PossibleValuesParser::new(T::ALL.iter().map(|v| v.name()))
-        .map(|s| *T::ALL.iter().find(|v| v.name() == s).expect("clap accepted a listed name"))
+    clap::builder::PossibleValuesParser::new(T::ALL.iter().map(|v| v.name())).map(|s| {
+        *T::ALL
+            .iter()
+            .find(|v| v.name() == s)
+            .expect("clap accepted a listed name")
+    })
 }
 
 impl Choice for crate::fit::Solver {
@@ -75,7 +79,10 @@ impl Choice for io::NonFinitePolicy {
 /// # Errors
 /// Not a number, or not finite.
 pub fn finite_f64(s: &str) -> Result<f64, String> {
-    let v: f64 = s.trim().parse().map_err(|e| format!("{s:?} is not a number ({e})"))?;
+    let v: f64 = s
+        .trim()
+        .parse()
+        .map_err(|e| format!("{s:?} is not a number ({e})"))?;
     if v.is_finite() {
         Ok(v)
     } else {

@@ -171,11 +171,18 @@ fn resume_command(sink: &SinkSpec) -> String {
     if can_resume && !args.iter().any(|a| a == "--resume") {
         args.push("--resume".into());
     }
-    let line = args.iter().map(|a| shell_quote(a)).collect::<Vec<_>>().join(" ");
+    let line = args
+        .iter()
+        .map(|a| shell_quote(a))
+        .collect::<Vec<_>>()
+        .join(" ");
     if can_resume {
         format!("resume with: {line}")
     } else {
-        format!("the {} sink cannot resume; start again with: {line}", sink_kind(sink))
+        format!(
+            "the {} sink cannot resume; start again with: {line}",
+            sink_kind(sink)
+        )
     }
 }
 

@@ -18,12 +18,12 @@ pub mod progress;
 pub mod track;
 mod ycc_stage;
 
+pub use basis::CaptureBasis;
 pub use config::{
     Assembly, BasisCfg, DemuxCfg, DeviceSpec, EnvCfg, FitCfg, FormCfg, GapCfg, GapsCfg, OutputCfg,
     PhaseCfg, PixelFormat, RunFile, RunFileError, RunModeCfg, SequenceEntry, SourceCfg, SourceSpec,
     Temporal,
 };
-pub use basis::CaptureBasis;
 pub use plan::{RunPlan, Schedule};
 pub use processor::{FrameHook, LiveControls, RelumeProcessor, StepReport};
 pub use track::{weight_track, TrackPoint, WeightTrack};

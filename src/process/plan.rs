@@ -19,8 +19,6 @@ use relume_pipeline::source::{FaultySource, ReplaySource, Source};
 use std::path::Path;
 use std::sync::Arc;
 
-
-
 /// What the run knows of the camera's schedule before the first frame: from a recording's
 /// manifest, or from `[source]` for a camera.
 #[derive(Clone, Debug)]

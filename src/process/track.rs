@@ -12,8 +12,8 @@
 //! run, on the recording's photographs (`basis::calibration_photographs`), or on a camera's first
 //! step.
 
-use super::config::{FitMethod, RunFile, Temporal};
 use super::basis::CaptureBasis;
+use super::config::{FitMethod, RunFile, Temporal};
 use crate::envmap::{io as emio, EnvMap};
 use crate::factor::{Basis, Factorization, Space};
 use crate::rotation::{euler_deg, to_mat3, EmSequence, RotatingEm, RotationTrack};

@@ -214,8 +214,6 @@ pub fn accuracy_cost(ctx: &Ctx, w: usize, h: usize) -> anyhow::Result<Vec<Pareto
     Ok(points)
 }
 
-
-
 /// The throughput section's accuracy-cost table and plot file (at 1080p, or 320×240 in a quick
 /// report).
 ///

@@ -43,7 +43,10 @@ pub struct DetailPhoto {
 /// # Panics
 /// If `w` or `h` is odd or `planar` is not `3·w·h` samples.
 pub fn to_detail_form(planar: &[f16], w: usize, h: usize, out: &mut DetailPhoto) {
-    assert!(w.is_multiple_of(2) && h.is_multiple_of(2), "the detail form needs even sizes");
+    assert!(
+        w.is_multiple_of(2) && h.is_multiple_of(2),
+        "the detail form needs even sizes"
+    );
     out.width = w;
     out.height = h;
     out.luma.resize(w * h, f16::ZERO);

@@ -56,7 +56,10 @@ pub(crate) const BUILTIN_SETS: [(&str, &str); 8] = [
         "16+4",
         include_str!("../../../configs/conditions/budget_16_4.toml"),
     ),
-    ("olat", include_str!("../../../configs/conditions/olat.toml")),
+    (
+        "olat",
+        include_str!("../../../configs/conditions/olat.toml"),
+    ),
     ("sh2", include_str!("../../../configs/conditions/sh2.toml")),
     ("sh4", include_str!("../../../configs/conditions/sh4.toml")),
     (

@@ -309,8 +309,6 @@ impl Stage {
     }
 }
 
-
-
 /// Rows per block of [`ordered_row_sum`].
 const ROW_BLOCK: usize = 8;
 

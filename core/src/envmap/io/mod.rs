@@ -79,16 +79,7 @@ pub enum EnvError {
 }
 
 /// What to do with NaN / infinite samples.
-#[derive(
-    Clone,
-    Copy,
-    Debug,
-    PartialEq,
-    Eq,
-    Default,
-    serde::Deserialize,
-    serde::Serialize,
-)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, serde::Deserialize, serde::Serialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum NonFinitePolicy {
     /// Fail with [`EnvError::NonFinite`] (count and first position).

@@ -60,7 +60,13 @@ impl FlowGrid {
     /// # Panics
     /// If the planes and the mask differ in size.
     #[must_use]
-    pub(crate) fn from_planes(width: usize, height: usize, u: Gray, v: Gray, reliable: Vec<bool>) -> Self {
+    pub(crate) fn from_planes(
+        width: usize,
+        height: usize,
+        u: Gray,
+        v: Gray,
+        reliable: Vec<bool>,
+    ) -> Self {
         assert!(
             u.width == v.width && u.height == v.height && reliable.len() == u.data.len(),
             "flow grid planes differ in size"

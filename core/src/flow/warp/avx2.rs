@@ -186,7 +186,11 @@ fn count(n: &mut WarpCounts, inside: __m256) {
 /// The CPU must support AVX2, FMA and F16C; `r.simd_ok()`, and each `out` row holds at least
 /// `r.w` samples.
 #[target_feature(enable = "avx2,fma,f16c")]
-pub(crate) unsafe fn row_f16(r: &Row<'_, f16>, out: &mut [&mut [f16]; 3], n: &mut WarpCounts) -> usize {
+pub(crate) unsafe fn row_f16(
+    r: &Row<'_, f16>,
+    out: &mut [&mut [f16]; 3],
+    n: &mut WarpCounts,
+) -> usize {
     // SAFETY: this function's contract is `row_f16_with`'s.
     unsafe { row_f16_with::<true>(r, out, n) }
 }
@@ -284,7 +288,11 @@ pub(crate) unsafe fn row_f16_with<const PLAIN: bool>(
 /// The CPU must support AVX2, FMA and F16C; `r.simd_ok()`, and each `out` row holds at least
 /// `r.w` samples.
 #[target_feature(enable = "avx2,fma,f16c")]
-pub(crate) unsafe fn row_f32(r: &Row<'_, f32>, out: &mut [&mut [f32]; 3], n: &mut WarpCounts) -> usize {
+pub(crate) unsafe fn row_f32(
+    r: &Row<'_, f32>,
+    out: &mut [&mut [f32]; 3],
+    n: &mut WarpCounts,
+) -> usize {
     // SAFETY: this function's contract is `row_f32_with`'s.
     unsafe { row_f32_with::<true>(r, out, n) }
 }
