@@ -1,6 +1,6 @@
 //! Benchmark: factorise + fit of a 1024x512 EM at N = 20 (9 SH + 11 local lights), from the decoded
 //! image to the weights, at the default working resolution; the solvers on their own; and the
-//! joint fit (issue 17): its per-EM cost (downsample, cells, coefficients, plan inputs) and its
+//! joint fit: its per-EM cost (downsample, cells, coefficients, plan inputs) and its
 //! once-per-capture calibration.
 
 use criterion::{criterion_group, criterion_main, Criterion};

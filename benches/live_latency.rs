@@ -1,4 +1,4 @@
-//! Benchmark (issue 11): live latency, from a frame entering the source to its relit frame leaving
+//! Benchmark: live latency, from a frame entering the source to its relit frame leaving
 //! the sink, median and p99, at 256² and 1080p, on an idle machine and with both cores loaded by
 //! two busy threads. The replay is paced at the capture rate (`realtime`), labels stripped, tracking
 //! lock, block demux, live mode, Y4M sink. The recording (whole cycles) is replayed `repeat` times
@@ -125,7 +125,7 @@ fn main() {
                 + r
                 + max("sink");
             let l = &m.latency;
-            // Issue 15's goal: p99 within 3 output frames (one block step per period of frames).
+            // The goal: p99 within 3 output frames (one block step per period of frames).
             let frame_ms = period / fps * 1e3;
             println!(
                 "{:>9} {:>6} {:>7} | {:>9.1} {:>9.1} {:>9.1} {:>9.1} {:>7} {:>12.2} | {:>9} {:>6}",

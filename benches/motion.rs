@@ -1,4 +1,4 @@
-//! Benchmark (issue 12): what motion compensation adds per output frame, N = 20 planar f16
+//! Benchmark: what motion compensation adds per output frame, N = 20 planar f16
 //! photographs, at 256² and 1080p: the Horn–Schunck flow between two tracking frames (at full,
 //! half or quarter resolution), moving it to the step's instant, the warps of the reference
 //! warp (one photograph to the newest tracking frame, the relit frame to the step) and the

@@ -6,7 +6,7 @@
 //! the source writes the new frame. Y4M 4:2:0 takes the detail-form path (`y4m420`: each new frame
 //! converted once, relight reads N forms of 1.75 f16 planes and writes 1.5 bytes a pixel of 8-bit
 //! planes, the sink reads them); `y4m420rgb` runs the same sink on the RGB path
-//! (`build_and_run_rgb`), the previous path, in the same run. Issue 15's goals: ≥ 60 fps sliding →
+//! (`build_and_run_rgb`), the previous path, in the same run. The goals: ≥ 60 fps sliding →
 //! Y4M 4:2:0, ≥ 30 fps sliding → EXR.
 //! Run: `cargo bench --bench pipeline_e2e` (writes a ~1 GB recording into a temporary directory;
 //! set RELUME_BENCH_CYCLES to change it, RELUME_BENCH_SINKS=y4m420,exr to choose sinks,
@@ -199,7 +199,7 @@ fn sinks_alone(w: usize, h: usize, dir: &std::path::Path) {
             median_ms(|| sink.write(&frame).unwrap())
         ));
     }
-    // Baseline for the 8-bit sinks: the two-pass 4:2:0 encode the Y4M sink used before issue 15
+    // Baseline for the 8-bit sinks: the two-pass 4:2:0 encode the Y4M sink used before the one-pass encode
     // (a full-frame 8-bit RGB buffer, then the matrix and the chroma average on one thread).
     let enc = relume_pipeline::sink::Encode8::new(Display8::default());
     let (mut rgb, mut planes) = (Vec::new(), Vec::new());

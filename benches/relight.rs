@@ -2,7 +2,7 @@
 //! same run and on the same thread count (bytes moved per second), for f32, f16 and u16 basis
 //! photographs (interleaved) and the pipeline's planar f16 frames, on 1 thread and on all threads.
 //! Each line prints the frame time, the bytes the kernel must move, the bandwidth-bound frame
-//! time those bytes take at the triad's rate, and the ratio. Issue 15's goal: ≥ 0.85 of the triad.
+//! time those bytes take at the triad's rate, and the ratio. The goal: ≥ 0.85 of the triad.
 //! Run: `cargo bench --bench relight`.
 
 use half::f16;
@@ -49,7 +49,7 @@ fn triad(reps: usize) -> f64 {
     (3 * len * 4) as f64 / t
 }
 
-/// Issue 15's reduced relight for 4:2:0 outputs: the full path (relight the planar RGB frame,
+/// The reduced relight for 4:2:0 outputs: the full path (relight the planar RGB frame,
 /// then the Y4M sink's 4:2:0 encode) against the detail form (relight luma + block means fused
 /// with the encode), time per output frame on all threads, and the detail form's error against
 /// the full path on a scene with colour edges inside the 2×2 blocks and chromatic coefficients.
@@ -204,7 +204,7 @@ fn main() {
     }
 }
 
-/// The numpy peer of issue 15 (`np.tensordot(w, imgs, 1)` over N f32 photographs), median of 7,
+/// The numpy peer (`np.tensordot(w, imgs, 1)` over N f32 photographs), median of 7,
 /// on `threads` BLAS threads; `None` when python3 with numpy is not installed.
 fn numpy_peer(threads: usize) -> Option<f64> {
     let script = "import numpy as np, time\n\

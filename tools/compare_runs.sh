@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Bit-identity check across a refactor (issue 13): runs every configs/runs/ example that wrote frames
+# Bit-identity check across a refactor: runs every configs/runs/ example that wrote frames
 # before the change with an OLD and a NEW relume binary, each into its own directory (via --sink, so
 # both resolve the path the same way), and compares every output file byte for byte (EXR: the
 # header's attributes as a set, then every byte after the header; see tools/same_output.py).

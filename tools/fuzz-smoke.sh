@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Runs each `cargo fuzz` target of fuzz/ for a few seconds on its seeded corpus (issue 7).
+# Runs each `cargo fuzz` target of fuzz/ for a few seconds on its seeded corpus.
 #
 #   tools/fuzz-smoke.sh [SECONDS_PER_TARGET]     (default 10)
 #

@@ -1,5 +1,5 @@
 //! The joint fit: every photograph's coefficient fitted at once (each SH pattern's and each light's,
-//! RGB), in a metric that predicts the relit image's error (issue 17).
+//! RGB), in a metric that predicts the relit image's error.
 //!
 //! Model. Everything lives on the stage's LEDs: photograph `j` is `T p_j` (`T`: the subject's light
 //! transport per LED, `p_j`: the LED powers of pattern `j`), the ground truth under an EM is `T E`

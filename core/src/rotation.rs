@@ -144,7 +144,7 @@ impl RotationTrack {
     }
 
     /// A constant-speed turn about +Y: `deg_per_s` degrees per second, `Ry(deg_per_s · t)`, for
-    /// any `t` (issue 14: it used to make a key every 90° of the whole run, so a fast spin over a
+    /// any `t` (it used to make a key every 90° of the whole run, so a fast spin over a
     /// long span asked for billions of keys).
     #[must_use]
     pub fn spin(deg_per_s: f64) -> Self {

@@ -337,11 +337,11 @@ fn config_errors_name_field_and_range() {
         .contains("fps"));
 }
 
-/// Issue 11: every frame ends in exactly one bucket, whatever faults follow each other, for both
+/// every frame ends in exactly one bucket, whatever faults follow each other, for both
 /// locks and both assembly modes (a hidden drop followed by a reorder during the re-lock lost
 /// two periods of frames from the counts).
 #[test]
-fn issue_11_accounting_holds_for_every_pair_of_faults() {
+fn accounting_holds_for_every_pair_of_faults() {
     let (n, t) = (5u32, 6u32);
     let kinds = |i: u64| {
         vec![
@@ -375,11 +375,11 @@ fn issue_11_accounting_holds_for_every_pair_of_faults() {
     }
 }
 
-/// Issue 11: an all-on slot that is a condition (an SH budget's `Y_00`) locks without tracking
+/// an all-on slot that is a condition (an SH budget's `Y_00`) locks without tracking
 /// frames; a schedule whose all-on slots repeat under a shift (every slot all-on, as a `uniform`
 /// set) is refused, since no lock could tell its phase.
 #[test]
-fn issue_11_all_on_condition_locks_and_ambiguous_schedules_are_refused() {
+fn all_on_condition_locks_and_ambiguous_schedules_are_refused() {
     let n = 5;
     let mut cfg = DemuxConfig::new(n, None, 100.0);
     cfg.luminance_stride = 2;

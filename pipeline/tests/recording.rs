@@ -76,11 +76,11 @@ fn round_trip_exr_and_fast_give_identical_frames() {
     assert!(rec.read_frame(10, ReplayForm::Auto, &pool).is_err());
 }
 
-/// Issue 15, zero-copy replay: a fast-form frame views the memory map (no pool buffer, no copy);
+/// zero-copy replay: a fast-form frame views the memory map (no pool buffer, no copy);
 /// writing to it copies it first, so the mapped samples, and the next read of that frame, stay
 /// as recorded.
 #[test]
-fn issue_15_fast_replay_hands_out_views_that_copy_on_write() {
+fn fast_replay_hands_out_views_that_copy_on_write() {
     let dir = tempfile::tempdir().unwrap();
     write(dir.path(), 3, None, 6, false, true);
     let rec = Recording::open(dir.path()).unwrap();

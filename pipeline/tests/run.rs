@@ -568,7 +568,7 @@ fn mismatched_source_and_demux_are_config_errors() {
     );
 }
 
-/// Regression (live latency at 1080p, issue 15): when every step in flight is past the work
+/// Regression (live latency at 1080p): when every step in flight is past the work
 /// queue (here: waiting on a slow sink), a live dispatcher drops the *new* step instead of
 /// waiting for a token. Waiting stopped it draining the frame queue for a whole sink write, so
 /// the camera's next frames overflowed it and broke the cycles after that too.

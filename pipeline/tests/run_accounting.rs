@@ -98,7 +98,7 @@ fn live_mode_with_faults_and_a_slow_processor_balances_for_every_seed() {
     live_with_faults(false);
 }
 
-/// Issue 11 regression: `Demuxer::lose_lock` on a gap while *seeking* swapped in an empty window
+/// Regression: `Demuxer::lose_lock` on a gap while *seeking* swapped in an empty window
 /// before counting the old one, so those frames landed in no bucket, and phase-locked live runs
 /// with gaps did not balance (the reported `210 in = 0 used + 1 dropped + 168 rejected`).
 #[test]

@@ -42,7 +42,7 @@ pub struct CaptureSpec {
     /// Write the fast f16 form.
     pub write_fast: bool,
     /// Hold the subject at this time for every frame (frame timestamps still advance): the
-    /// motion-free reference of a moving capture, on the same schedule (issue 12).
+    /// motion-free reference of a moving capture, on the same schedule.
     pub freeze_at: Option<f64>,
 }
 

@@ -515,7 +515,7 @@ fn pick<T>(v: Vec<T>, mask: &[bool]) -> Vec<T> {
 /// The first `n` SH functions in band order, the last, partial band's by increasing `|m|`
 /// (`m = 0, −1, +1, −2, +2, …`: its smoothest functions in azimuth first, as EMs vary most with
 /// elevation): a full SH basis of the largest order within `n` plus chosen functions of the next
-/// band — at N = 20 order 3 and band 4's `m = 0, −1, +1, −2` (issue 17 item 3). Returns the SH
+/// band — at N = 20 order 3 and band 4's `m = 0, −1, +1, −2`. Returns the SH
 /// indices and the order of the highest band used.
 #[must_use]
 pub fn sh_first_n(n: usize) -> (Vec<usize>, usize) {

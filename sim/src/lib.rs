@@ -1,4 +1,4 @@
-//! The light-stage simulator (issue 3): stage layouts, lighting-condition sets, scenes, and a renderer
+//! The light-stage simulator: stage layouts, lighting-condition sets, scenes, and a renderer
 //! that photographs a synthetic subject on a simulated light stage.
 //!
 //! Units and conventions:

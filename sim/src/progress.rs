@@ -1,4 +1,4 @@
-//! Progress bars of the long offline commands (issue 15): `relume capture` (frames rendered and
+//! Progress bars of the long offline commands: `relume capture` (frames rendered and
 //! written), `relume simulate` (OLAT rows rendered, then files written) and `relume report`
 //! (sections). Each is an `indicatif` bar with an ETA, drawn only when stderr is a terminal, so
 //! logs, pipes and CI output stay clean; [`Progress::hidden`] draws nothing. `relume process` has

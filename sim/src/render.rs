@@ -16,7 +16,7 @@
 //!   seeded hash, so the result is deterministic) and each sample's light direction is credited to
 //!   the cell it falls in. A near mirror therefore reflects the stage as a mosaic of its cells, and
 //!   the cells partition the sphere, so a uniform white EM gives the exact directional albedo
-//!   (`tests/issue_17_white_furnace.rs`; the earlier widening `α² + Ω_j/π` in both D and G lost
+//!   (`tests/sim/white_furnace.rs`; the earlier widening `α² + Ω_j/π` in both D and G lost
 //!   2–6% and more at grazing angles). Visibility is still tested toward the LED's centre; the
 //!   diffuse term is evaluated at the LED's centre (within 0.25% of the albedo on ls253, tested
 //!   there too);
@@ -792,7 +792,7 @@ pub fn ground_truth(
     olat.weighted(&w)
 }
 
-/// A camera sensor at stated figures (issue 17): shot noise on the collected electrons, Gaussian
+/// A camera sensor at stated figures: shot noise on the collected electrons, Gaussian
 /// read noise, saturation at the full well, and an ADC of `bits` over the full well. The exposure is
 /// fixed for every photograph of a capture: the all-on frame's brightest pixel reaches
 /// `all_on_fill` of the full well. Deterministic (`seed`, the photograph's key, the pixel).

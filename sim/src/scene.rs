@@ -829,7 +829,7 @@ impl Scene {
     }
 
     /// The scene turning about +Y at a constant `deg_per_s` from time 0 (its own keyframes
-    /// replaced; the `motion` effect switched on): the head turn of the motion tests (issue 12).
+    /// replaced; the `motion` effect switched on): the head turn of the motion tests.
     /// Zero speed gives a static scene.
     #[must_use]
     pub fn with_yaw_speed(mut self, deg_per_s: f64) -> Self {

@@ -1,4 +1,4 @@
-//! The live control server (issue 8): JSON over HTTP plus a WebSocket, and a single-file web page,
+//! The live control server: JSON over HTTP plus a WebSocket, and a single-file web page,
 //! served from a tokio runtime on its own thread beside the pipeline's threads.
 //!
 //! | method | path | token | what |

@@ -576,7 +576,7 @@ pub struct Status {
     pub preview_step: Option<u64>,
     /// Per-stage times and queue high-water marks of the run so far (`null` before it starts).
     pub metrics: Option<MetricsSummary>,
-    /// The last second of the running pipeline (issue 15; `null` in the first second).
+    /// The last second of the running pipeline (`null` in the first second).
     pub live: Option<relume_pipeline::metrics::LiveSnapshot>,
     pub finished: bool,
     pub output_frames: Option<u64>,

@@ -87,7 +87,7 @@ choice!(
 );
 
 choice!(
-    /// `[fit] method`: how an EM becomes photograph coefficients (issue 17).
+    /// `[fit] method`: how an EM becomes photograph coefficients.
     FitMethod {
         /// Every photograph's coefficient at once, in a response metric calibrated on the
         /// capture's own photographs (`relume eval`'s default too). Linear in the EM, so it

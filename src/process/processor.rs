@@ -116,7 +116,7 @@ fn interleaved_to_planar(p: &crate::relight::PhotoData, plane: usize) -> Vec<hal
 }
 
 impl StepProcessor for RelumeProcessor {
-    // The 4:2:0 detail-form path (issue 15) lives in `ycc_stage.rs`.
+    // The 4:2:0 detail-form path lives in `ycc_stage.rs`.
     fn ycc420_support(&self) -> Result<(), String> {
         self.ycc420_support_impl()
     }

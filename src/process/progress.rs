@@ -1,4 +1,4 @@
-//! The progress bar of an offline `relume process` (issue 15): input frames read out of the
+//! The progress bar of an offline `relume process`: input frames read out of the
 //! recording's total, with the output frames written, the output rate and an ETA, drawn from the
 //! run's live metrics ([`relume_pipeline::metrics::MetricsHandle`]) five times a second on its own
 //! thread. It is drawn only when stderr is a terminal (`indicatif` hides it otherwise, so logs and

@@ -87,7 +87,7 @@ pub struct WeightTrack {
     joint: Option<JointTrack>,
 }
 
-/// The joint fit of a run (issue 17, `[fit] method = "joint"`): the capture's patterns on the
+/// The joint fit of a run (`[fit] method = "joint"`): the capture's patterns on the
 /// stage's LEDs, the LED cells at the working resolution (the EM is rotated per step there), and
 /// the response model, calibrated once on the capture's own photographs.
 struct JointTrack {
@@ -202,7 +202,7 @@ impl WeightTrack {
         if k > g.len() + KEEP_POINTS {
             // A jump far past the chain (a gap of hours in the stream's timestamps, or a broken
             // manifest): the chain restarts at `k` from the filter's last state, instead of
-            // fitting every grid point in between (issue 14: that was an unbounded loop).
+            // fitting every grid point in between (that was an unbounded loop).
             tracing::warn!(
                 from = g.len(),
                 to = k,
@@ -325,7 +325,7 @@ pub fn weight_track(
     if run.fit.temporal == Temporal::Smoother {
         let dur = duration
             .context("fit.temporal = smoother needs a source of known length (a recording)")?;
-        // The smoother holds every grid point of the sequence at once (issue 14: the length came
+        // The smoother holds every grid point of the sequence at once (the length came
         // from manifest timestamps unchecked, so a huge span asked for an unbounded allocation).
         let n = dur / dt + 1.0;
         if !(n.is_finite() && n <= MAX_SMOOTHER_POINTS as f64) {

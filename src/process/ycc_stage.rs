@@ -1,4 +1,4 @@
-//! The relight stage on the 4:2:0 detail-form path (issue 15): for a sink that writes Y'CbCr
+//! The relight stage on the 4:2:0 detail-form path: for a sink that writes Y'CbCr
 //! 4:2:0 (Y4M `C420jpeg`), the runtime converts every arriving frame once to its detail form
 //! (full-resolution linear luma + 2×2 block means, `relume_pipeline::image::DetailForm`), and this
 //! stage relights a step from those forms fused with the display transform and the 8-bit encode
@@ -9,7 +9,7 @@
 //! path (and the runtime relights it in RGB, counted in the summary) when width edits are in force
 //! (they replace photographs with per-pixel RGB work) or a frame hook (the control server's
 //! preview) wants the RGB frame. Its error against the RGB path is the detail form's, stated in
-//! the report's throughput section and bounded in `tests/issue_15_ycc_process.rs`.
+//! the report's throughput section and bounded in `tests/process/detail_form_y4m420.rs`.
 //!
 //! [`build_and_run_rgb`] runs a run file on the RGB path whatever its sink, the same-run baseline
 //! of `benches/pipeline_e2e.rs` and the reference of the end-to-end test.

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# tools/slurm/ci-test.sh — relume on a real (single-node) Slurm cluster, for CI (issue 16).
+# tools/slurm/ci-test.sh — relume on a real (single-node) Slurm cluster, for CI.
 #
 #   apt-get install -y slurm-wlm munge      # Debian bookworm packages
 #   cargo build --release && tools/slurm/ci-test.sh

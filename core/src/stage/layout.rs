@@ -163,7 +163,7 @@ impl Stage {
         let n = dirs.len();
         // Rows in fixed blocks, summed in block order: the same bits whatever the thread count
         // (a rayon fold/reduce splits work by load, and float addition is not associative; the
-        // joint fit's plan must be byte-identical between runs, issue 16).
+        // joint fit's plan must be byte-identical between runs).
         let solid_angles = ordered_row_sum(CELL_GRID_H, n, |r, acc: &mut [f64]| {
             let sa = pixel_solid_angle(CELL_GRID_W, CELL_GRID_H, r);
             for c in 0..CELL_GRID_W {

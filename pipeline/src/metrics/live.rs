@@ -1,4 +1,4 @@
-//! Live metrics (issue 15): once a second while a run goes, a [`LiveSnapshot`] of the last
+//! Live metrics: once a second while a run goes, a [`LiveSnapshot`] of the last
 //! second — per-stage mean time and utilisation, queue depths, input and output fps, latency
 //! median/p99 (and p99 in output frames) — logged through `tracing` (target `relume::metrics`)
 //! and kept in a [`MetricsHandle`] that a caller (the control server) can read at any time.
@@ -58,7 +58,7 @@ pub struct LiveSnapshot {
     pub latency_median_ms: f64,
     /// p99 latency in the window, ms (nearest rank; 0 with no frame).
     pub latency_p99_ms: f64,
-    /// p99 latency in output frame periods at the window's output rate (issue 15's live goal is
+    /// p99 latency in output frame periods at the window's output rate (the live goal is
     /// ≤ 3).
     pub latency_p99_frames: f64,
 }

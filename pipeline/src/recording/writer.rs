@@ -279,7 +279,7 @@ pub fn write_synthetic(
 
 /// A synthetic fast-form recording that cycles through `conditions` (frame `k` is condition
 /// `k mod N`), `cycles` times, at 1000 fps, with the benchmarks' sample pattern
-/// `((7 i + 13 k) mod 1000) / 1000` (`benches/pipeline_e2e.rs`, `tests/issue_15_steady_alloc.rs`).
+/// `((7 i + 13 k) mod 1000) / 1000` (`benches/pipeline_e2e.rs`, `tests/allocations/steady_streaming.rs`).
 ///
 /// # Errors
 /// As [`write_synthetic`].

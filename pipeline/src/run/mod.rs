@@ -188,7 +188,7 @@ pub fn run(
     config.metrics.attach(sh.metrics.clone(), config.workers);
     let (src, disp, workers, mut snk) = std::thread::scope(|scope| {
         let sh = &sh;
-        // Live metrics once a second until the sink stage is done (issue 15).
+        // Live metrics once a second until the sink stage is done.
         let (live_done, live_rx) = crossbeam_channel::bounded::<()>(0);
         let (handle, n) = (&config.metrics, config.workers);
         let live = scope.spawn(move || {

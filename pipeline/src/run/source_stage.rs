@@ -48,7 +48,7 @@ pub(super) fn source_stage(
         match next {
             Ok(Some((meta, mut frame))) => {
                 tally.input += 1;
-                // Once per frame, however many steps use it (issue 15).
+                // Once per frame, however many steps use it.
                 if let Some(dt) = sh.ycc.as_ref().and_then(|y| y.convert(&mut frame)) {
                     tally.converted += 1;
                     tally.convert_time += dt;

@@ -92,7 +92,7 @@ pub struct RunSummary {
     pub metrics: MetricsSummary,
     /// Output-buffer pool counters.
     pub output_pool: PoolStats,
-    /// What the 4:2:0 detail-form path did (issue 15).
+    /// What the 4:2:0 detail-form path did.
     pub ycc420: super::Ycc420Summary,
 }
 

@@ -1,4 +1,4 @@
-//! The run's 4:2:0 detail-form path (issue 15): whether a run uses it, decided once before the
+//! The run's 4:2:0 detail-form path: whether a run uses it, decided once before the
 //! first frame; the conversion of each frame as it arrives (on the source thread, so a
 //! photograph that 20 sliding steps use is converted once); and what the path did, for the
 //! summary.

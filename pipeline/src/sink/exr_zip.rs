@@ -1,4 +1,4 @@
-//! The EXR sink's half-float ZIP writer (issue 15): the pixel blocks of one frame (16 scan lines
+//! The EXR sink's half-float ZIP writer: the pixel blocks of one frame (16 scan lines
 //! each) are packed, predicted and deflated in parallel on rayon's pool, then handed to the `exr`
 //! crate's chunk writer, which writes the header, the offset table and the chunks.
 //!
@@ -93,7 +93,7 @@ fn compress_block(img: &Image<f32>, index: usize, s: &mut BlockScratch) -> Vec<u
 fn deflate(data: &[u8]) -> Vec<u8> {
     // One deflate state per thread, reset per block: zlib-rs allocates ~380 KB of state per
     // encoder, which per block was the sink's only image-sized allocation in steady state
-    // (tests/issue_15_steady_alloc.rs).
+    // (tests/allocations/steady_streaming.rs).
     thread_local! {
         static DEFLATE: std::cell::RefCell<flate2::Compress> =
             std::cell::RefCell::new(flate2::Compress::new(flate2::Compression::new(LEVEL), true));

@@ -1,4 +1,4 @@
-//! Chunked, deterministic runs of one recording across machines (issue 16): `relume plan` computes
+//! Chunked, deterministic runs of one recording across machines: `relume plan` computes
 //! a plan once ([`make_plan`]), `relume process --plan P --chunk i` runs one chunk of it
 //! ([`run_chunk`]), `relume plan --verify P` checks the merged result ([`verify_plan`]).
 //!

@@ -1,4 +1,4 @@
-//! Issue 15: the EXR sink's parallel ZIP writer (`sink/exr_zip.rs`) writes files the `exr` crate
+//! the EXR sink's parallel ZIP writer (`sink/exr_zip.rs`) writes files the `exr` crate
 //! reads back to exactly the half-float rounding of every sample, over several blocks with a
 //! partial last block, in compressible and incompressible (noise) frames, planar and interleaved;
 //! the result is the same as the crate's own (PIZ) writer gives. The one-pass Y'CbCr encode is
