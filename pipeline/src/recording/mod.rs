@@ -16,7 +16,7 @@
 //!   "format": "relume-recording",
 //!   "version": 1,
 //!   "width": 1920, "height": 1080, "fps": 600.0,
-//!   "conditions": [{"name": "uniform"}, {"name": "sh1m1"}],
+//!   "conditions": [{"name": "uniform"}, {"name": "sh_01"}],
 //!   "tracking_period": 3,
 //!   "fast_file": "frames.rlf",
 //!   "frames": [
