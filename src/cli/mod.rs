@@ -480,3 +480,28 @@ pub fn run(cmd: Cmd) -> Result<()> {
         Cmd::Demo { out, frames, fit } => demo::demo(&out, frames, &fit),
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::Choice;
+
+    /// Each name a flag takes is the value's serde name, so a run file, a JSON report and the
+    /// command line spell a choice the same way.
+    fn names_are_serde_names<T>()
+    where
+        T: Choice + serde::de::DeserializeOwned + PartialEq + std::fmt::Debug,
+    {
+        for &v in T::ALL {
+            let back: T = serde_json::from_str(&format!("\"{}\"", v.name())).unwrap();
+            assert_eq!(back, v, "{}", v.name());
+        }
+    }
+
+    #[test]
+    fn every_choice_flag_takes_the_serde_names() {
+        names_are_serde_names::<crate::fit::Solver>();
+        names_are_serde_names::<crate::factor::Space>();
+        names_are_serde_names::<crate::fit_joint::FitKind>();
+        names_are_serde_names::<crate::envmap::io::NonFinitePolicy>();
+    }
+}
