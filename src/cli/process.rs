@@ -179,19 +179,7 @@ fn resume_command(sink: &SinkSpec) -> String {
     if can_resume {
         format!("resume with: {line}")
     } else {
-        format!(
-            "the {} sink cannot resume; start again with: {line}",
-            sink_kind(sink)
-        )
-    }
-}
-
-fn sink_kind(sink: &SinkSpec) -> &'static str {
-    match sink {
-        SinkSpec::Exr { .. } => "EXR",
-        SinkSpec::Png { .. } => "PNG",
-        SinkSpec::Y4m { .. } => "Y4M",
-        _ => "device",
+        format!("the sink {sink} cannot resume; start again with: {line}")
     }
 }
 

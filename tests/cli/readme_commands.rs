@@ -6,6 +6,7 @@
 //! are the build's own commands and are checked against the known ones, not run (`cargo run
 //! --release -- demo` is run as `relume demo`).
 
+use crate::harness_util::copy_dir;
 use std::path::Path;
 use std::process::Command;
 
@@ -80,19 +81,6 @@ fn words(line: &str) -> Vec<String> {
         out.push(w);
     }
     out
-}
-
-fn copy_dir(src: &Path, dst: &Path) {
-    std::fs::create_dir_all(dst).unwrap();
-    for e in std::fs::read_dir(src).unwrap() {
-        let e = e.unwrap();
-        let to = dst.join(e.file_name());
-        if e.file_type().unwrap().is_dir() {
-            copy_dir(&e.path(), &to);
-        } else {
-            std::fs::copy(e.path(), &to).unwrap();
-        }
-    }
 }
 
 /// Runs `relume ARGS` in `dir`; panics with the README line and the error when it fails.
