@@ -10,6 +10,8 @@
 //! The sRGB code table behind [`Encode8`] is the private `srgb8` module. The AVX2 (and F16C)
 //! paths are chosen at run time and give the portable paths' bytes; the tests check that.
 
+pub mod camera;
+pub mod demosaic;
 pub mod detail;
 pub mod display;
 mod srgb8;
