@@ -280,6 +280,9 @@ pub struct RunFile {
     pub output: OutputCfg,
     #[serde(default)]
     pub motion: MotionCfg,
+    /// The camera model of a sequence or video source (levels, transfer, colour, Bayer).
+    #[serde(default)]
+    pub camera: Option<CameraCfg>,
     /// Lighting edits, optionally keyframed (`t = seconds`), see `relume::edits`.
     #[serde(default)]
     pub edits: Vec<crate::edits::EditToml>,
@@ -289,13 +292,25 @@ pub struct RunFile {
 }
 
 /// Where frames come from: a recorded capture (`recording`, written by `relume capture` or a
-/// recorder), or a V4L2 camera (`device`). A camera has no manifest, so its schedule (condition
-/// order from `[basis]`, `tracking_period`, `fps`) is given here.
+/// recorder), a numbered image sequence (`sequence`), a video file (`video`), or a V4L2 camera
+/// (`device`). Only a recording has a manifest; for the others the schedule (condition order
+/// from `[basis]`, `tracking_period`, `fps`) is given here.
 #[derive(Clone, Debug, Deserialize, Default)]
 #[serde(deny_unknown_fields)]
 pub struct SourceCfg {
     /// A recorded capture directory.
     pub recording: Option<PathBuf>,
+    /// A numbered image sequence: `take3/cam.%06d.exr`, `take3/cam.####.png` or a glob
+    /// (`take3/cam.*.tif`); EXR, TIFF, PNG or DPX.
+    pub sequence: Option<String>,
+    /// Sequence: the first frame number (default: the lowest found).
+    pub start: Option<u64>,
+    /// Sequence: the frame-number step (default 1).
+    pub step: Option<u64>,
+    /// Sequence of EXRs: the part (layer) to read (default: the first with RGB or Y).
+    pub part: Option<String>,
+    /// A video file FFmpeg decodes (FFV1, ProRes, H.264/HEVC, MJPEG, Phantom .cine, …).
+    pub video: Option<PathBuf>,
     /// Recording: pace at the capture rate instead of as fast as possible.
     #[serde(default)]
     pub realtime: bool,
@@ -317,11 +332,12 @@ pub struct SourceCfg {
     /// Device: frame size.
     pub width: Option<u32>,
     pub height: Option<u32>,
-    /// Device: the camera's frame rate (the lighting schedule's rate).
+    /// Device, sequence, video: the camera's frame rate (the lighting schedule's rate); a
+    /// video's container rate otherwise.
     pub fps: Option<f64>,
     /// Device: driver buffers (2..=32).
     pub buffers: Option<u32>,
-    /// Device: a tracking (all-on) frame every T frames, or none.
+    /// Device, sequence, video: a tracking (all-on) frame every T frames, or none.
     pub tracking_period: Option<u32>,
     /// Device: stop after this many frames (default: until stopped).
     pub frames: Option<u64>,
@@ -386,6 +402,55 @@ pub enum SourceSpec {
         repeat: u64,
     },
     Device(DeviceSpec),
+    /// A numbered image sequence.
+    Sequence(CaptureSpec),
+    /// A video file.
+    Video(CaptureSpec),
+}
+
+/// A studio capture without a manifest (an image sequence or a video file) and its schedule.
+#[derive(Clone, Debug, PartialEq)]
+pub struct CaptureSpec {
+    /// The sequence pattern or the video file.
+    pub path: String,
+    pub start: Option<u64>,
+    pub step: u64,
+    pub part: Option<String>,
+    pub fps: Option<f64>,
+    pub tracking_period: Option<u32>,
+    pub camera: relume_ingest::CameraSettings,
+}
+
+/// `[camera]`: how a sequence's or a video's code values become scene-linear Rec.709.
+#[derive(Clone, Debug, Deserialize, Default, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct CameraCfg {
+    /// Code value of black (default 0).
+    pub black_level: Option<f32>,
+    /// Code value of the sensor's clip (default: the format's maximum code); codes at or above it
+    /// are counted as saturated.
+    pub white_level: Option<f32>,
+    /// Linear multiplier into the units of the user's choice (default 1).
+    pub scale: Option<f32>,
+    /// `linear` (default), `srgb`, `rec709`, or a 1D LUT file (`.cube`, `.spi1d`).
+    pub transfer: Option<String>,
+    /// Camera RGB to linear Rec.709, three rows.
+    pub matrix: Option<[[f32; 3]; 3]>,
+    /// White-balance gains (R, G, B), instead of a matrix.
+    pub white_balance: Option<[f32; 3]>,
+    /// A raw Bayer mosaic's pattern: `rggb`, `bggr`, `grbg` or `gbrg`.
+    #[serde(default, deserialize_with = "opt_from_str")]
+    pub bayer: Option<relume_color::demosaic::CfaPattern>,
+}
+
+/// Parses an optional field through its `FromStr`.
+fn opt_from_str<'de, D, T>(d: D) -> Result<Option<T>, D::Error>
+where
+    D: Deserializer<'de>,
+    T: std::str::FromStr,
+    T::Err: std::fmt::Display,
+{
+    from_str(d).map(Some)
 }
 
 /// A V4L2 camera and its lighting schedule.
@@ -660,6 +725,16 @@ fn resolve(base: &Path, p: &mut PathBuf) {
     }
 }
 
+/// The `source.*` key of a kind's name (for the error on a second kind).
+fn kind_key(k: &str) -> &'static str {
+    match k {
+        "source.recording" => "source.recording",
+        "source.sequence" => "source.sequence",
+        "source.video" => "source.video",
+        _ => "source.device",
+    }
+}
+
 /// Resolves a sink's relative file or directory against the run file's directory (not stdout, not
 /// a device).
 fn resolve_sink(s: &mut SinkSpec, base: &Path) {
@@ -703,6 +778,21 @@ impl RunFile {
         let fix = |p: &mut PathBuf| resolve(base, p);
         if let Some(p) = &mut self.source.recording {
             fix(p);
+        }
+        if let Some(p) = &mut self.source.video {
+            fix(p);
+        }
+        if let Some(p) = &mut self.source.sequence {
+            let mut pb = PathBuf::from(&*p);
+            fix(&mut pb);
+            *p = pb.display().to_string();
+        }
+        if let Some(t) = self.camera.as_mut().and_then(|c| c.transfer.as_mut()) {
+            if t.ends_with(".cube") || t.ends_with(".spi1d") {
+                let mut pb = PathBuf::from(&*t);
+                fix(&mut pb);
+                *t = pb.display().to_string();
+            }
         }
         if let Some(p) = &mut self.env.file {
             fix(p);
@@ -778,7 +868,51 @@ impl RunFile {
                 frames: s.frames,
                 timeout: s.timeout_s.map(std::time::Duration::from_secs_f64),
             }),
+            (None, None) if s.sequence.is_some() || s.video.is_some() => {
+                let capture = CaptureSpec {
+                    path: s.sequence.clone().unwrap_or_else(|| {
+                        s.video.as_ref().expect("validated").display().to_string()
+                    }),
+                    start: s.start,
+                    step: s.step.unwrap_or(1),
+                    part: s.part.clone(),
+                    fps: s.fps,
+                    tracking_period: s.tracking_period,
+                    camera: self.camera_settings(),
+                };
+                if s.sequence.is_some() {
+                    SourceSpec::Sequence(capture)
+                } else {
+                    SourceSpec::Video(capture)
+                }
+            }
             _ => panic!("source_spec on an unvalidated run file"),
+        }
+    }
+
+    /// The camera settings of a sequence or video source (`[camera]`, defaults where absent).
+    ///
+    /// # Panics
+    /// On a run file that [`RunFile::validate`] did not accept.
+    #[must_use]
+    pub fn camera_settings(&self) -> relume_ingest::CameraSettings {
+        use relume_ingest::camera::{ColorSetting, TransferSetting};
+        let c = self.camera.clone().unwrap_or_default();
+        relume_ingest::CameraSettings {
+            black_level: c.black_level,
+            white_level: c.white_level,
+            scale: c.scale.unwrap_or(1.0),
+            transfer: c
+                .transfer
+                .as_deref()
+                .map(|t| TransferSetting::parse(t).expect("validated"))
+                .unwrap_or_default(),
+            color: match (c.matrix, c.white_balance) {
+                (Some(m), _) => ColorSetting::Matrix(m),
+                (None, Some(g)) => ColorSetting::Gains(g),
+                (None, None) => ColorSetting::Identity,
+            },
+            bayer: c.bayer,
         }
     }
 
@@ -852,79 +986,235 @@ impl RunFile {
     fn validate_source(&self, path: &Path) -> Result<(), RunFileError> {
         let s = &self.source;
         let bad = |key, value, allowed: &str| value_err(path, key, value, allowed);
-        match (&s.recording, &s.device) {
-            (None, None) => {
+        let kinds = [
+            ("source.recording", s.recording.is_some()),
+            ("source.sequence", s.sequence.is_some()),
+            ("source.video", s.video.is_some()),
+            ("source.device", s.device.is_some()),
+        ];
+        let set: Vec<&str> = kinds
+            .iter()
+            .filter(|(_, on)| *on)
+            .map(|(k, _)| *k)
+            .collect();
+        let kind = match set.as_slice() {
+            [] => {
                 return bad(
                     "source.recording",
-                    "(missing, and no source.device)".into(),
-                    "`recording = \"DIR\"` (a recorded capture) or `device = \"/dev/videoN\"` (a camera)",
+                    "(missing, and no source.sequence, source.video or source.device)".into(),
+                    "`recording = \"DIR\"` (a recorded capture), `sequence = \"take/cam.%06d.exr\"`, `video = \"take.mkv\"` or `device = \"/dev/videoN\"` (a camera)",
                 )
             }
-            (Some(_), Some(_)) => {
+            [k] => *k,
+            [a, b, ..] => {
                 return bad(
-                    "source.device",
-                    "(with source.recording)".into(),
-                    "either recording or device",
+                    kind_key(b),
+                    format!("(with {a})"),
+                    "one of recording, sequence, video or device",
                 )
             }
-            (Some(_), None) => {
-                let device_keys = [
-                    ("source.pixel_format", s.pixel_format.is_some()),
-                    ("source.width", s.width.is_some()),
-                    ("source.height", s.height.is_some()),
-                    ("source.fps", s.fps.is_some()),
-                    ("source.buffers", s.buffers.is_some()),
-                    ("source.tracking_period", s.tracking_period.is_some()),
-                    ("source.frames", s.frames.is_some()),
-                    ("source.timeout_s", s.timeout_s.is_some()),
-                ];
-                if let Some((k, _)) = device_keys.iter().find(|(_, set)| *set) {
-                    return bad(k, "(with source.recording)".into(), "only with source.device (a recording's manifest gives it)");
-                }
+        };
+        // Keys and the kinds of source they belong to.
+        let keys: [(&'static str, bool, &[&str]); 16] = [
+            ("source.realtime", s.realtime, &["source.recording"]),
+            ("source.form", s.form.is_some(), &["source.recording"]),
+            ("source.strip_labels", s.strip_labels, &["source.recording"]),
+            ("source.faults", s.faults.is_some(), &["source.recording"]),
+            ("source.repeat", s.repeat.is_some(), &["source.recording"]),
+            (
+                "source.pixel_format",
+                s.pixel_format.is_some(),
+                &["source.device"],
+            ),
+            ("source.width", s.width.is_some(), &["source.device"]),
+            ("source.height", s.height.is_some(), &["source.device"]),
+            ("source.buffers", s.buffers.is_some(), &["source.device"]),
+            ("source.frames", s.frames.is_some(), &["source.device"]),
+            (
+                "source.timeout_s",
+                s.timeout_s.is_some(),
+                &["source.device"],
+            ),
+            ("source.start", s.start.is_some(), &["source.sequence"]),
+            ("source.step", s.step.is_some(), &["source.sequence"]),
+            ("source.part", s.part.is_some(), &["source.sequence"]),
+            (
+                "source.fps",
+                s.fps.is_some(),
+                &["source.device", "source.sequence", "source.video"],
+            ),
+            (
+                "source.tracking_period",
+                s.tracking_period.is_some(),
+                &["source.device", "source.sequence", "source.video"],
+            ),
+        ];
+        if let Some((k, _, kinds)) = keys
+            .iter()
+            .find(|(_, on, kinds)| *on && !kinds.contains(&kind))
+        {
+            let allowed = format!("only with {}", kinds.join(" or "));
+            let why = if kind == "source.recording" {
+                " (a recording's manifest gives it)"
+            } else {
+                ""
+            };
+            return bad(k, format!("(with {kind})"), &format!("{allowed}{why}"));
+        }
+        if self.camera.is_some() && !matches!(kind, "source.sequence" | "source.video") {
+            return bad(
+                "camera",
+                format!("(with {kind})"),
+                "only with source.sequence or source.video",
+            );
+        }
+        match kind {
+            "source.recording" => {
                 if let Some(r) = s.repeat.filter(|r| !(1..=1_000_000).contains(r)) {
                     return bad("source.repeat", r.to_string(), "1..=1000000 passes");
                 }
-                if let Some(&(i, t)) = s.faults.iter().flat_map(|f| &f.stall).find(|(_, t)| *t > 60_000) {
-                    return bad("source.faults.stall", format!("[{i}, {t}]"), "[index, ms] with ms <= 60000");
+                if let Some(&(i, t)) = s
+                    .faults
+                    .iter()
+                    .flat_map(|f| &f.stall)
+                    .find(|(_, t)| *t > 60_000)
+                {
+                    return bad(
+                        "source.faults.stall",
+                        format!("[{i}, {t}]"),
+                        "[index, ms] with ms <= 60000",
+                    );
                 }
             }
-            (None, Some(_)) => {
-                let recording_keys = [
-                    ("source.realtime", s.realtime),
-                    ("source.form", s.form.is_some()),
-                    ("source.strip_labels", s.strip_labels),
-                    ("source.faults", s.faults.is_some()),
-                    ("source.repeat", s.repeat.is_some()),
-                ];
-                if let Some((k, _)) = recording_keys.iter().find(|(_, set)| *set) {
-                    return bad(k, "(with source.device)".into(), "only with source.recording");
-                }
-                for (k, v) in [("source.width", s.width), ("source.height", s.height)] {
-                    match v {
-                        Some(v) if (2..=8192).contains(&v) && v % 2 == 0 => {}
-                        Some(v) => return bad(k, v.to_string(), "even, 2..=8192"),
-                        None => return bad(k, "(missing)".into(), "the camera's frame size, even, 2..=8192"),
-                    }
-                }
-                match s.fps {
-                    Some(f) if f.is_finite() && f > 0.0 && f <= 100_000.0 => {}
-                    Some(f) => return bad("source.fps", f.to_string(), "finite, 0 < fps <= 100000"),
-                    None => return bad("source.fps", "(missing)".into(), "the camera's frame rate"),
-                }
-                if let Some(b) = s.buffers {
-                    if !(2..=32).contains(&b) {
-                        return bad("source.buffers", b.to_string(), "2..=32");
-                    }
-                }
-                if let Some(t) = s.timeout_s {
-                    if !(t.is_finite() && t > 0.0 && t <= 3600.0) {
-                        return bad("source.timeout_s", t.to_string(), "seconds, 0 < t <= 3600");
-                    }
-                }
-                if s.frames == Some(0) {
-                    return bad("source.frames", "0".into(), ">= 1, or absent (until stopped)");
+            "source.device" => self.validate_device(path)?,
+            _ => self.validate_capture(path, kind)?,
+        }
+        self.validate_schedule(path)
+    }
+
+    fn validate_device(&self, path: &Path) -> Result<(), RunFileError> {
+        let s = &self.source;
+        let bad = |key, value, allowed: &str| value_err(path, key, value, allowed);
+        for (k, v) in [("source.width", s.width), ("source.height", s.height)] {
+            match v {
+                Some(v) if (2..=8192).contains(&v) && v % 2 == 0 => {}
+                Some(v) => return bad(k, v.to_string(), "even, 2..=8192"),
+                None => {
+                    return bad(
+                        k,
+                        "(missing)".into(),
+                        "the camera's frame size, even, 2..=8192",
+                    )
                 }
             }
+        }
+        if s.fps.is_none() {
+            return bad("source.fps", "(missing)".into(), "the camera's frame rate");
+        }
+        if let Some(b) = s.buffers {
+            if !(2..=32).contains(&b) {
+                return bad("source.buffers", b.to_string(), "2..=32");
+            }
+        }
+        if let Some(t) = s.timeout_s {
+            if !(t.is_finite() && t > 0.0 && t <= 3600.0) {
+                return bad("source.timeout_s", t.to_string(), "seconds, 0 < t <= 3600");
+            }
+        }
+        if s.frames == Some(0) {
+            return bad(
+                "source.frames",
+                "0".into(),
+                ">= 1, or absent (until stopped)",
+            );
+        }
+        Ok(())
+    }
+
+    /// A sequence or a video: its keys and `[camera]`.
+    fn validate_capture(&self, path: &Path, kind: &str) -> Result<(), RunFileError> {
+        let s = &self.source;
+        let bad = |key, value, allowed: &str| value_err(path, key, value, allowed);
+        if kind == "source.sequence" && s.fps.is_none() {
+            return bad(
+                "source.fps",
+                "(missing)".into(),
+                "the capture's frame rate (an image sequence has none)",
+            );
+        }
+        if s.step == Some(0) {
+            return bad("source.step", "0".into(), ">= 1 frame numbers");
+        }
+        if self.demux.phase == PhaseCfg::Labels {
+            return bad(
+                "demux.phase",
+                "\"labels\" (the default)".into(),
+                &format!("\"tracking\" or \"signature\" with {kind} (it has no labels)"),
+            );
+        }
+        let Some(c) = &self.camera else {
+            return Ok(());
+        };
+        for (k, v) in [
+            ("camera.black_level", c.black_level),
+            ("camera.white_level", c.white_level),
+        ] {
+            if let Some(v) = v.filter(|v| !(v.is_finite() && *v >= 0.0)) {
+                return bad(k, v.to_string(), "a finite code value >= 0");
+            }
+        }
+        if let (Some(b), Some(w)) = (c.black_level, c.white_level) {
+            if !(w > b) {
+                return bad(
+                    "camera.white_level",
+                    w.to_string(),
+                    &format!("above black_level ({b})"),
+                );
+            }
+        }
+        if let Some(v) = c.scale.filter(|v| !(v.is_finite() && *v > 0.0)) {
+            return bad("camera.scale", v.to_string(), "finite, > 0");
+        }
+        if let Some(t) = &c.transfer {
+            if let Err(e) = relume_ingest::camera::TransferSetting::parse(t) {
+                return bad("camera.transfer", format!("\"{t}\""), &e);
+            }
+        }
+        if c.matrix.is_some() && c.white_balance.is_some() {
+            return bad(
+                "camera.white_balance",
+                "(with camera.matrix)".into(),
+                "either a matrix or white-balance gains",
+            );
+        }
+        let nums = c
+            .matrix
+            .iter()
+            .flatten()
+            .flatten()
+            .chain(c.white_balance.iter().flatten());
+        if let Some(v) = nums.into_iter().find(|v| !v.is_finite()) {
+            return bad("camera.matrix", v.to_string(), "finite numbers");
+        }
+        Ok(())
+    }
+
+    /// `fps` and `tracking_period` wherever they are given.
+    fn validate_schedule(&self, path: &Path) -> Result<(), RunFileError> {
+        let s = &self.source;
+        let bad = |key, value, allowed: &str| value_err(path, key, value, allowed);
+        if let Some(f) = s
+            .fps
+            .filter(|f| !(f.is_finite() && *f > 0.0 && *f <= 100_000.0))
+        {
+            return bad("source.fps", f.to_string(), "finite, 0 < fps <= 100000");
+        }
+        if s.tracking_period == Some(0) || s.tracking_period == Some(1) {
+            return bad(
+                "source.tracking_period",
+                format!("{}", s.tracking_period.unwrap_or(0)),
+                ">= 2 frames (a tracking frame, then conditions), or absent",
+            );
         }
         Ok(())
     }

@@ -8,6 +8,7 @@
 //! workers finish in.
 
 pub mod basis;
+mod capture;
 pub mod chunk;
 pub mod compensate;
 pub mod config;

@@ -27,6 +27,8 @@ pub struct Schedule {
     pub tracking_period: Option<u32>,
     /// Timestamps of the first and last frame, when the source has a known length.
     pub span: Option<(f64, f64)>,
+    /// What a sequence or video source met (decode failures, saturation).
+    pub ingest: Option<relume_ingest::StatsHandle>,
 }
 
 /// A run, built and validated, ready to execute.
@@ -280,6 +282,7 @@ fn open_source(
                     fps: m.fps,
                     tracking_period: m.tracking_period,
                     span: span.or(Some((0.0, 0.0))),
+                    ingest: None,
                 },
             ))
         }
@@ -291,8 +294,22 @@ fn open_source(
                 fps: d.fps,
                 tracking_period: d.tracking_period,
                 span: None,
+                ingest: None,
             };
             Ok((super::device::open(&d, n)?, schedule))
+        }
+        SourceSpec::Sequence(c) | SourceSpec::Video(c) => {
+            if range.is_some() {
+                bail!(
+                    "a plan's chunks replay a recording; [source] names a {}",
+                    if run.source.video.is_some() {
+                        "video file"
+                    } else {
+                        "sequence"
+                    }
+                );
+            }
+            super::capture::open(run, cb, &c)
         }
     }
 }

@@ -340,10 +340,10 @@ pub fn weight_track(
     if run.fit.method == FitMethod::Joint {
         // Linear in the EM: nothing to regularise in time (see `FitMethod::Joint`).
         wt.joint = Some(JointTrack::new(cb, &wt.basis));
-        if run.source.device.is_none() {
+        if run.source.recording.is_some() {
             // From the recording's first photograph of each condition, so that every run and
-            // every chunk of the same capture fits the same way; a camera calibrates on its
-            // first step (`RelumeProcessor`).
+            // every chunk of the same capture fits the same way; a camera, a sequence or a video
+            // calibrates on its first step (`RelumeProcessor`).
             if let Some((frames, pixels)) =
                 super::basis::calibration_photographs(run, cb.set.conditions.len())?
             {

@@ -21,3 +21,5 @@ mod motion_compensation;
 mod repeated_replay;
 /// Every wrong choice or out-of-range value names the file, key, value and what is allowed.
 mod run_file_errors;
+/// Studio captures FFmpeg re-encoded (sequences, videos, raw Bayer) relight as the recording.
+mod studio_captures;

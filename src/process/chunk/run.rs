@@ -166,7 +166,7 @@ fn execute(
 ) -> Result<()> {
     let dir = match run.source_spec() {
         crate::process::SourceSpec::Recording { dir, .. } => dir,
-        crate::process::SourceSpec::Device(_) => bail!("a plan's chunks replay a recording"),
+        _ => bail!("a plan's chunks replay a recording"),
     };
     let m = relume_pipeline::recording::Recording::open(&dir)?
         .manifest()

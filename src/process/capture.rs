@@ -1,0 +1,103 @@
+//! A studio capture as a run's source: the image sequence or video file named in `[source]`,
+//! read through `[camera]` with the schedule the run file gives (there is no manifest). The
+//! frames are unlabelled; the demuxer's phase lock finds the schedule's phase.
+
+use super::basis::CaptureBasis;
+use super::config::{CaptureSpec, RunFile};
+use super::plan::Schedule;
+use anyhow::{bail, Result};
+use relume_ingest::{Camera, CaptureSchedule, SequenceSource, VideoSource};
+use relume_pipeline::image::BufferPool;
+use relume_pipeline::source::Source;
+use std::path::Path;
+
+/// Opens the capture `c` of `run` for the basis `cb`, with its schedule.
+///
+/// # Errors
+/// The pattern matches nothing, the first frame cannot be decoded, the camera settings do not fit
+/// the file, or the capture is shorter than one period of the schedule.
+pub(super) fn open(
+    run: &RunFile,
+    cb: &CaptureBasis,
+    c: &CaptureSpec,
+) -> Result<(Box<dyn Source>, Schedule)> {
+    let n = cb.set.conditions.len();
+    let schedule = CaptureSchedule {
+        fps: c.fps,
+        conditions: cb.set.conditions.iter().map(|c| c.name.clone()).collect(),
+        tracking_period: c.tracking_period,
+    };
+    let camera = Camera::new(c.camera.clone())?;
+    let pool = BufferPool::new(4 * n + 8);
+    let period = c.tracking_period.map_or(n as u64, u64::from);
+    if run.source.sequence.is_some() {
+        let files = relume_ingest::resolve(&c.path, c.start, c.step)?;
+        let span = files.span();
+        if span < period {
+            bail!(
+                "schedule: `{}` holds {span} frame positions, fewer than one period of the schedule ({period} frames: {n} conditions{}); check [source] start/step and [basis] conditions",
+                c.path,
+                c.tracking_period.map(|t| format!(", a tracking frame every {t}")).unwrap_or_default()
+            );
+        }
+        let missing = files.missing().len();
+        if missing > 0 {
+            tracing::warn!(
+                "{}: {missing} of {span} frame numbers have no file (counted as dropped)",
+                c.path
+            );
+        }
+        let src = SequenceSource::open(
+            files,
+            relume_ingest::decode::StillOptions {
+                part: c.part.clone(),
+            },
+            schedule,
+            camera,
+            pool,
+        )?;
+        let info = src.info();
+        let stats = src.stats();
+        let last = (span - 1) as f64 / info.fps;
+        Ok((
+            Box::new(src),
+            Schedule {
+                fps: info.fps,
+                tracking_period: c.tracking_period,
+                span: Some((0.0, last)),
+                ingest: Some(stats),
+            },
+        ))
+    } else {
+        let src = VideoSource::open(Path::new(&c.path), schedule, camera, pool)?;
+        let info = src.info();
+        let stats = src.stats();
+        let frames = src.stream().timestamps.len().max(1);
+        if (frames as u64) < period {
+            bail!(
+                "schedule: `{}` holds {frames} frames, fewer than one period of the schedule ({period} frames)",
+                c.path
+            );
+        }
+        let span = src
+            .stream()
+            .timestamps
+            .first()
+            .zip(src.stream().timestamps.last())
+            .map(|(a, b)| {
+                (
+                    0.0,
+                    (b - a) * src.stream().fps.unwrap_or(info.fps) / info.fps,
+                )
+            });
+        Ok((
+            Box::new(src),
+            Schedule {
+                fps: info.fps,
+                tracking_period: c.tracking_period,
+                span,
+                ingest: Some(stats),
+            },
+        ))
+    }
+}

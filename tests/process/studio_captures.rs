@@ -1,0 +1,660 @@
+//! Studio captures through the binary. A relume capture (a head on ls253, the 9+11 set, a
+//! tracking frame every 21 frames) is re-encoded by FFmpeg, not relume, into each format a
+//! studio hands over; `relume process` reads it with the schedule in the run file and no labels,
+//! locks on the tracking frames, calibrates the joint fit on the first locked cycle and relights.
+//!
+//! Each format is checked twice over:
+//! - **the pipeline**: the run on the studio file (run B) equals, bit for bit, a labelled run on
+//!   relume's own recording of the very frames the studio source decoded (run C). Lock,
+//!   calibration and relight of an unlabelled capture are then those of a labelled one;
+//! - **the decode**: the decoded frames match the original recording's frames (run A's input)
+//!   within the format's quantisation: one code step of the stored bit depth plus the f16
+//!   rounding of the frame store, on the lossless paths; above a PSNR derived from the codec's
+//!   sampling on the lossy ones. Run A against run B is printed as PSNR (`--nocapture`).
+//!
+//! These need FFmpeg (`needs ffmpeg`); `.ci/run` runs them with `--ignored needs_ffmpeg`.
+
+use half::f16;
+use relume::sim::capture::{write_capture, CaptureSpec};
+use relume::sim::conditions::SetSpec;
+use relume::sim::scene::Scene;
+use relume_ingest::decode::StillOptions;
+use relume_ingest::{
+    resolve, Camera, CameraSettings, CaptureSchedule, SequenceSource, VideoSource,
+};
+use relume_pipeline::frame::{FrameMeta, Label};
+use relume_pipeline::image::BufferPool;
+use relume_pipeline::recording::{
+    schedule_label, Recording, RecordingMeta, RecordingWriter, ReplayForm,
+};
+use relume_pipeline::source::Source;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::sync::OnceLock;
+
+const STAGE: &str = "ls253";
+const SET: &str = "9+11";
+const CONDITIONS: usize = 20;
+const TRACKING: u32 = 21;
+const CYCLES: u64 = 4;
+const SIZE: usize = 32;
+const FPS: f64 = 240.0;
+/// The code range's top is this many scene-linear units (`[camera] scale`): the capture's
+/// brightest value (the all-on tracking frame) is about 1.02, so nothing clips.
+const SCALE: f64 = 1.25;
+
+/// The original capture, made once per test process.
+struct Take {
+    _dir: tempfile::TempDir,
+    rec: PathBuf,
+}
+
+fn take() -> &'static Take {
+    static TAKE: OnceLock<Take> = OnceLock::new();
+    TAKE.get_or_init(|| {
+        let dir = tempfile::tempdir().unwrap();
+        let rec = dir.path().join("rec");
+        let mut scene = Scene::load("head").expect("built-in scene");
+        scene.camera.width = SIZE;
+        scene.camera.height = SIZE;
+        let stage = relume::stage::load_stage(STAGE).unwrap();
+        let set = SetSpec::load(SET).unwrap().build(&stage);
+        assert_eq!(set.conditions.len(), CONDITIONS);
+        let spec = CaptureSpec {
+            frames: CYCLES * u64::from(TRACKING),
+            fps: FPS,
+            tracking_period: Some(TRACKING),
+            write_exr: true,
+            write_fast: false,
+            ..Default::default()
+        };
+        write_capture(&scene, &stage, &set, &spec, &rec).expect("capture");
+        Take { _dir: dir, rec }
+    })
+}
+
+/// FFmpeg, or a failed test naming the package (CI installs it; the test never skips).
+fn ffmpeg(args: &[&str]) {
+    let o = Command::new("ffmpeg")
+        .args(["-v", "error", "-nostdin", "-y"])
+        .args(args)
+        .output()
+        .expect("ffmpeg is not on PATH: install Debian's ffmpeg package (.ci/run does)");
+    assert!(
+        o.status.success(),
+        "ffmpeg {args:?}: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+}
+
+/// FFmpeg's re-encode of the take's EXR frames, with the code range scaled by `1/SCALE`. The
+/// conversion from float to the codec's codes is zimg's (`zscale`, rounding, BT.709 limited
+/// range for Y'CbCr): FFmpeg 5.1's own (swscale) is off by up to 11 codes of 16 bits from float
+/// input, which would measure swscale rather than relume's decode.
+fn encode(out: &Path, codec: &[&str]) {
+    let input = take().rec.join("frame.%06d.exr");
+    let pix_fmt = codec
+        .iter()
+        .position(|&a| a == "-pix_fmt")
+        .map(|i| codec[i + 1])
+        .expect("the codec names its -pix_fmt");
+    let g = 1.0 / SCALE;
+    let mut vf = format!("colorchannelmixer=rr={g}:gg={g}:bb={g}");
+    if !pix_fmt.contains("f32") {
+        let matrix = if pix_fmt.starts_with("yuv") {
+            ":m=709:r=limited"
+        } else {
+            ""
+        };
+        // zimg writes planar formats only: packed RGB goes through planar 16-bit, and the
+        // repacking to the encoder's format is exact.
+        let planar = if pix_fmt.starts_with("rgb48") {
+            "gbrp16le"
+        } else {
+            pix_fmt
+        };
+        vf += &format!(",zscale=d=none{matrix},format={planar}");
+    }
+    let mut args = vec![
+        "-framerate",
+        "240",
+        "-i",
+        input.to_str().unwrap(),
+        "-vf",
+        &vf,
+    ];
+    args.extend_from_slice(codec);
+    if pix_fmt.starts_with("yuv") {
+        args.extend_from_slice(&["-colorspace", "bt709", "-color_range", "tv"]);
+    }
+    args.push(out.to_str().unwrap());
+    ffmpeg(&args);
+}
+
+/// A studio format: how FFmpeg writes it, how the run file names it, and what bounds its decode.
+struct Format {
+    /// File name (a pattern for sequences) in the test's directory.
+    file: &'static str,
+    /// FFmpeg's output options.
+    codec: &'static [&'static str],
+    /// `[source]` lines beyond the path (`start`, …).
+    source: &'static str,
+    /// Whether `file` is a sequence pattern (else a video).
+    sequence: bool,
+    /// The decode's bound.
+    bound: Bound,
+}
+
+#[derive(Clone, Copy)]
+enum Bound {
+    /// Lossless at this many bits per code: `|decoded − original| ≤ SCALE·2⁻ᵇⁱᵗˢ·(1 + 2⁻¹⁰)` plus
+    /// the f16 store's rounding. One code step covers FFmpeg's float-to-code conversion whether
+    /// it rounds or truncates.
+    Codes(u32),
+    /// A float format: the f16 store's rounding and f32 arithmetic only.
+    Float,
+    /// Lossy: the PSNR over the frames must reach that of FFmpeg's own decode of the file to
+    /// float (zimg's Y'CbCr conversion, no intermediate codes) less [`DECODE_BUDGET_DB`]; the
+    /// codec's sampling alone (bit depth, chroma grid) is printed beside it.
+    Lossy {
+        /// Chroma on a 2×2 grid (4:2:0).
+        subsampled: bool,
+    },
+}
+
+/// The studio source's frames, decoded through relume's ingest (what run B relit).
+fn decoded(format: &Format, path: &Path, camera: CameraSettings) -> Vec<(FrameMeta, Vec<f16>)> {
+    let schedule = CaptureSchedule {
+        fps: Some(FPS),
+        conditions: (0..CONDITIONS).map(|i| format!("c{i}")).collect(),
+        tracking_period: Some(TRACKING),
+    };
+    let camera = Camera::new(camera).unwrap();
+    let pool = BufferPool::new(8);
+    let mut src: Box<dyn Source> = if format.sequence {
+        let start = format.source.contains("start = 1001").then_some(1001);
+        let files = resolve(path.to_str().unwrap(), start, 1).unwrap();
+        Box::new(
+            SequenceSource::open(files, StillOptions::default(), schedule, camera, pool).unwrap(),
+        )
+    } else {
+        Box::new(VideoSource::open(path, schedule, camera, pool).unwrap())
+    };
+    let mut frames = Vec::new();
+    while let Some((m, f)) = src.next_frame().unwrap() {
+        frames.push((m, f.data().to_vec()));
+    }
+    frames
+}
+
+/// The original recording's frames, by index.
+fn originals() -> Vec<Vec<f16>> {
+    let rec = Recording::open(&take().rec).unwrap();
+    let pool = BufferPool::new(4);
+    (0..rec.len())
+        .map(|p| {
+            rec.read_frame(p, ReplayForm::Exr, &pool)
+                .unwrap()
+                .1
+                .data()
+                .to_vec()
+        })
+        .collect()
+}
+
+/// A labelled relume recording of `frames` (run C's input).
+fn record(dir: &Path, frames: &[(FrameMeta, Vec<f16>)]) {
+    let mut w = RecordingWriter::create(
+        dir,
+        RecordingMeta {
+            width: SIZE as u32,
+            height: SIZE as u32,
+            fps: FPS,
+            conditions: relume::sim::conditions::SetSpec::load(SET)
+                .unwrap()
+                .build(&relume::stage::load_stage(STAGE).unwrap())
+                .conditions
+                .iter()
+                .map(|c| c.name.clone())
+                .collect(),
+            tracking_period: Some(TRACKING),
+            write_exr: true,
+            write_fast: false,
+        },
+    )
+    .unwrap();
+    for (m, data) in frames {
+        let mut img =
+            relume_pipeline::image::Frame::new(SIZE, SIZE, relume_pipeline::image::Layout::Planar);
+        img.data_mut().copy_from_slice(data);
+        let meta = FrameMeta {
+            label: schedule_label(m.index, CONDITIONS, Some(TRACKING)),
+            ..*m
+        };
+        assert!(
+            !matches!(m.label, Label::Condition(_)),
+            "the studio source is unlabelled"
+        );
+        w.push(&meta, &img).unwrap();
+    }
+    w.finish().unwrap();
+}
+
+/// Runs the binary on a run file with `source` lines and returns the relit frames
+/// (`relume.weights`, pixels) in order, after checking it exits 0.
+fn relight(dir: &Path, name: &str, source: &str, extra: &str) -> Vec<(Vec<f32>, Vec<f32>)> {
+    let out = dir.join(format!("out-{name}"));
+    let rf = dir.join(format!("{name}.toml"));
+    std::fs::write(
+        &rf,
+        format!(
+            "[source]\n{source}\n{extra}\n[basis]\nstage = \"{STAGE}\"\nconditions = \"{SET}\"\n[fit]\nmethod = \"joint\"\n[env]\nspin_deg_per_s = 30.0\n[output]\nsink = \"exr:{}\"\n",
+            out.display()
+        ),
+    )
+    .unwrap();
+    let o = Command::new(env!("CARGO_BIN_EXE_relume"))
+        .arg("process")
+        .arg(&rf)
+        .output()
+        .unwrap();
+    let log = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{name}: relume process failed:\n{log}");
+    assert!(
+        !log.contains("prior"),
+        "{name}: the joint fit fell back to its prior instead of calibrating:\n{log}"
+    );
+    let mut files: Vec<_> = std::fs::read_dir(&out)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
+    files.sort();
+    files
+        .iter()
+        .map(|f| {
+            let img = exr::prelude::read_all_flat_layers_from_file(f).unwrap();
+            let layer = &img.layer_data[0];
+            let weights = match layer
+                .attributes
+                .other
+                .iter()
+                .find(|(k, _)| k.to_string() == "relume.weights")
+            {
+                Some((_, exr::meta::attribute::AttributeValue::Custom { bytes, .. })) => bytes
+                    .chunks(4)
+                    .map(|b| f32::from_le_bytes(b.try_into().unwrap()))
+                    .collect::<Vec<f32>>(),
+                other => panic!("{f:?}: relume.weights is {other:?}"),
+            };
+            let px = layer
+                .channel_data
+                .list
+                .iter()
+                .flat_map(|c| c.sample_data.values_as_f32())
+                .collect();
+            (weights, px)
+        })
+        .collect()
+}
+
+fn psnr(reference: &[f32], test: &[f32]) -> f64 {
+    let peak = reference.iter().fold(0.0f32, |m, &v| m.max(v.abs())) as f64;
+    let mse = reference
+        .iter()
+        .zip(test)
+        .map(|(&a, &b)| (f64::from(a) - f64::from(b)).powi(2))
+        .sum::<f64>()
+        / reference.len() as f64;
+    10.0 * (peak * peak / mse.max(1e-300)).log10()
+}
+
+fn flat(frames: &[Vec<f16>]) -> Vec<f32> {
+    frames.iter().flatten().map(|v| v.to_f32()).collect()
+}
+
+/// The whole check of one format (see the module comment).
+fn check(format: Format, camera_lines: &str, camera: CameraSettings) {
+    let d = tempfile::tempdir().unwrap();
+    let path = d.path().join(format.file);
+    encode(&path, format.codec);
+    run_checks(d.path(), &format, &path, camera_lines, camera, None);
+}
+
+fn run_checks(
+    d: &Path,
+    format: &Format,
+    path: &Path,
+    camera_lines: &str,
+    camera: CameraSettings,
+    reference: Option<&[Vec<f16>]>,
+) {
+    let key = if format.sequence { "sequence" } else { "video" };
+    let source = format!(
+        "{key} = {path:?}\nfps = {FPS:?}\ntracking_period = {TRACKING}\n{}",
+        format.source
+    );
+    let b = relight(
+        d,
+        "studio",
+        &source,
+        &format!("[camera]\nscale = {SCALE:?}\n{camera_lines}\n[demux]\nphase = \"tracking\""),
+    );
+    let frames = decoded(format, path, camera);
+    assert_eq!(
+        frames.len() as u64,
+        CYCLES * u64::from(TRACKING),
+        "every frame decoded"
+    );
+    let crec = d.join("quantised");
+    record(&crec, &frames);
+    let c = relight(d, "quantised", &format!("recording = {crec:?}"), "");
+    let a = relight(d, "original", &format!("recording = {:?}", take().rec), "");
+    assert_eq!(
+        b.len(),
+        a.len(),
+        "the studio run relights as many steps as the recording's"
+    );
+    assert!(!b.is_empty());
+    assert!(
+        b == c,
+        "the studio run differs from the labelled run on the same decoded frames"
+    );
+
+    let originals = reference.map_or_else(originals, <[_]>::to_vec);
+    let got: Vec<Vec<f16>> = frames.into_iter().map(|(_, f)| f).collect();
+    let input_psnr = psnr(&flat(&originals), &flat(&got));
+    let output_psnr = psnr(
+        &a.iter().flat_map(|(_, p)| p.clone()).collect::<Vec<_>>(),
+        &b.iter().flat_map(|(_, p)| p.clone()).collect::<Vec<_>>(),
+    );
+    eprintln!(
+        "{}: decoded frames {input_psnr:.1} dB, relit frames {output_psnr:.1} dB against the recording's",
+        format.file
+    );
+    let step = match format.bound {
+        Bound::Codes(bits) => Some(SCALE / f64::from((1u32 << bits) - 1)),
+        Bound::Float => Some(0.0),
+        Bound::Lossy { .. } => None,
+    };
+    if let Some(step) = step {
+        for (k, (o, g)) in originals.iter().zip(&got).enumerate() {
+            for (i, (&o, &g)) in o.iter().zip(g).enumerate() {
+                let (o, g) = (f64::from(o.to_f32()), f64::from(g.to_f32()));
+                // One code step, then the f16 store's rounding (2⁻¹¹ relative, and 2⁻²⁵ at the
+                // subnormal step) and f32 arithmetic (a few 2⁻²⁴ relative).
+                let bound = step + (o.abs() + step) * (1.0 / 2048.0 + 1e-6) + 2f64.powi(-25);
+                assert!(
+                    (g - o).abs() <= bound,
+                    "{}: frame {k} sample {i}: decoded {g}, original {o}, bound {bound}",
+                    format.file
+                );
+            }
+        }
+    }
+    if let Bound::Lossy { subsampled } = format.bound {
+        let sampling = sampling_psnr(|v| ycbcr_sampling(v, 10, subsampled));
+        let reference = ffmpeg_float_psnr(path, &originals);
+        eprintln!(
+            "{}: the 10-bit sampling alone {sampling:.1} dB, FFmpeg's float decode {reference:.1} dB",
+            format.file
+        );
+        let min = reference - DECODE_BUDGET_DB;
+        assert!(
+            input_psnr >= min,
+            "{}: decoded frames at {input_psnr:.2} dB, below FFmpeg's float decode ({reference:.2} dB) less {DECODE_BUDGET_DB} dB",
+            format.file
+        );
+    }
+}
+
+/// The PSNR of the original frames after `f` (a sampling structure) against themselves.
+fn sampling_psnr(f: impl Fn(&mut [f32])) -> f64 {
+    let originals = originals();
+    let reference = flat(&originals);
+    let mut sampled = Vec::with_capacity(reference.len());
+    for frame in &originals {
+        let mut v: Vec<f32> = frame.iter().map(|x| x.to_f32()).collect();
+        f(&mut v);
+        sampled.extend(v);
+    }
+    psnr(&reference, &sampled)
+}
+
+/// The sampling of a BT.709 limited-range Y'CbCr codec at `bits`, in `SCALE`-range units: Y' on
+/// 219·2^(bits−8) steps, Cb and Cr on 224·2^(bits−8), chroma averaged over 2×2 blocks and held
+/// when `subsample` (4:2:0), then back to RGB.
+fn ycbcr_sampling(v: &mut [f32], bits: u32, subsample: bool) {
+    let n = SIZE * SIZE;
+    let s = SCALE as f32;
+    let unit = (1u32 << (bits - 8)) as f32;
+    let q = |x: f32, steps: f32| (x / s * steps).round() / steps * s;
+    let (r, rest) = v.split_at_mut(n);
+    let (g, b) = rest.split_at_mut(n);
+    let y: Vec<f32> = (0..n)
+        .map(|i| 0.2126 * r[i] + 0.7152 * g[i] + 0.0722 * b[i])
+        .collect();
+    let mut cb: Vec<f32> = (0..n).map(|i| (b[i] - y[i]) / 1.8556).collect();
+    let mut cr: Vec<f32> = (0..n).map(|i| (r[i] - y[i]) / 1.5748).collect();
+    for c in [&mut cb, &mut cr] {
+        if subsample {
+            for by in (0..SIZE).step_by(2) {
+                for bx in (0..SIZE).step_by(2) {
+                    let idx = [
+                        by * SIZE + bx,
+                        by * SIZE + bx + 1,
+                        (by + 1) * SIZE + bx,
+                        (by + 1) * SIZE + bx + 1,
+                    ];
+                    let m = idx.iter().map(|&i| c[i]).sum::<f32>() / 4.0;
+                    for i in idx {
+                        c[i] = m;
+                    }
+                }
+            }
+        }
+        for x in c.iter_mut() {
+            *x = q(*x, 224.0 * unit);
+        }
+    }
+    for i in 0..n {
+        let y = q(y[i], 219.0 * unit);
+        r[i] = y + 1.5748 * cr[i];
+        b[i] = y + 1.8556 * cb[i];
+        g[i] = (y - 0.2126 * r[i] - 0.0722 * b[i]) / 0.7152;
+    }
+}
+
+/// What relume's decode of a lossy file may lose against FFmpeg's float decode, in dB: a stated
+/// budget. relume asks FFmpeg for 16-bit RGB (swscale's Y'CbCr conversion); 3 dB lets that path
+/// at most double the codec's error power.
+const DECODE_BUDGET_DB: f64 = 3.0;
+
+/// The PSNR of FFmpeg's decode of `path` to float RGB (through zimg, BT.709 limited range),
+/// times `SCALE`, against the original frames.
+fn ffmpeg_float_psnr(path: &Path, originals: &[Vec<f16>]) -> f64 {
+    let o = Command::new("ffmpeg")
+        .args(["-v", "error", "-nostdin", "-i"])
+        .arg(path)
+        .args([
+            "-vf",
+            "zscale=d=none:min=709:rin=limited,format=gbrpf32le",
+            "-f",
+            "rawvideo",
+            "-",
+        ])
+        .output()
+        .expect("ffmpeg");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let n = SIZE * SIZE;
+    let v: Vec<f32> = o
+        .stdout
+        .chunks_exact(4)
+        .map(|b| f32::from_le_bytes(b.try_into().unwrap()) * SCALE as f32)
+        .collect();
+    assert_eq!(
+        v.len(),
+        originals.len() * 3 * n,
+        "FFmpeg decodes every frame"
+    );
+    // gbrp planes are G, B, R; relume's are R, G, B.
+    let mut planar = Vec::with_capacity(v.len());
+    for f in v.chunks_exact(3 * n) {
+        for p in [2, 0, 1] {
+            planar.extend_from_slice(&f[p * n..(p + 1) * n]);
+        }
+    }
+    psnr(&flat(originals), &planar)
+}
+
+fn format(file: &'static str, codec: &'static [&'static str], bound: Bound) -> Format {
+    Format {
+        file,
+        codec,
+        source: "",
+        sequence: file.contains('%'),
+        bound,
+    }
+}
+
+#[test]
+#[ignore = "needs ffmpeg: apt-get install -y ffmpeg; .ci/run runs it with --ignored"]
+fn exr_sequence_from_ffmpeg_relights_as_the_recording_needs_ffmpeg() {
+    let f = format(
+        "cam.%06d.exr",
+        &["-c:v", "exr", "-format", "float", "-pix_fmt", "gbrpf32le"],
+        Bound::Float,
+    );
+    check(
+        f,
+        "",
+        CameraSettings {
+            scale: SCALE as f32,
+            ..Default::default()
+        },
+    );
+}
+
+#[test]
+#[ignore = "needs ffmpeg: apt-get install -y ffmpeg; .ci/run runs it with --ignored"]
+fn tiff16_sequence_relights_as_the_recording_needs_ffmpeg() {
+    let f = format("cam.%06d.tif", &["-pix_fmt", "rgb48le"], Bound::Codes(16));
+    check(
+        f,
+        "",
+        CameraSettings {
+            scale: SCALE as f32,
+            ..Default::default()
+        },
+    );
+}
+
+#[test]
+#[ignore = "needs ffmpeg: apt-get install -y ffmpeg; .ci/run runs it with --ignored"]
+fn png16_sequence_from_frame_1001_relights_as_the_recording_needs_ffmpeg() {
+    let f = Format {
+        source: "start = 1001",
+        ..format(
+            "cam.%04d.png",
+            &["-pix_fmt", "rgb48be", "-start_number", "1001"],
+            Bound::Codes(16),
+        )
+    };
+    check(
+        f,
+        "",
+        CameraSettings {
+            scale: SCALE as f32,
+            ..Default::default()
+        },
+    );
+}
+
+#[test]
+#[ignore = "needs ffmpeg: apt-get install -y ffmpeg; .ci/run runs it with --ignored"]
+fn dpx10_sequence_relights_as_the_recording_needs_ffmpeg() {
+    let f = format("cam.%06d.dpx", &["-pix_fmt", "gbrp10le"], Bound::Codes(10));
+    check(
+        f,
+        "",
+        CameraSettings {
+            scale: SCALE as f32,
+            ..Default::default()
+        },
+    );
+}
+
+#[test]
+#[ignore = "needs ffmpeg: apt-get install -y ffmpeg; .ci/run runs it with --ignored"]
+fn ffv1_video_relights_as_the_recording_needs_ffmpeg() {
+    let f = format(
+        "take.mkv",
+        &["-c:v", "ffv1", "-level", "3", "-pix_fmt", "gbrp16le"],
+        Bound::Codes(16),
+    );
+    check(
+        f,
+        "",
+        CameraSettings {
+            scale: SCALE as f32,
+            ..Default::default()
+        },
+    );
+}
+
+#[test]
+#[ignore = "needs ffmpeg: apt-get install -y ffmpeg; .ci/run runs it with --ignored"]
+fn prores_4444_xq_video_relights_as_ffmpeg_decodes_it_needs_ffmpeg() {
+    let f = format(
+        "take.mov",
+        &[
+            "-c:v",
+            "prores_ks",
+            "-profile:v",
+            "5",
+            "-pix_fmt",
+            "yuv444p10le",
+        ],
+        Bound::Lossy { subsampled: false },
+    );
+    check(
+        f,
+        "",
+        CameraSettings {
+            scale: SCALE as f32,
+            ..Default::default()
+        },
+    );
+}
+
+#[test]
+#[ignore = "needs ffmpeg: apt-get install -y ffmpeg; .ci/run runs it with --ignored"]
+fn h264_high10_video_relights_as_ffmpeg_decodes_it_needs_ffmpeg() {
+    let f = format(
+        "take.mp4",
+        &[
+            "-c:v",
+            "libx264",
+            "-profile:v",
+            "high10",
+            "-pix_fmt",
+            "yuv420p10le",
+            "-crf",
+            "8",
+            "-colorspace",
+            "bt709",
+            "-color_primaries",
+            "bt709",
+            "-color_trc",
+            "bt709",
+        ],
+        Bound::Lossy { subsampled: true },
+    );
+    check(
+        f,
+        "",
+        CameraSettings {
+            scale: SCALE as f32,
+            ..Default::default()
+        },
+    );
+}
