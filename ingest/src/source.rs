@@ -37,6 +37,27 @@ pub struct IngestStats {
     pub saturation: Vec<(u64, u64)>,
 }
 
+impl std::fmt::Display for IngestStats {
+    /// One line: frames decoded, lost (missing, undecodable: the first named) and saturated.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "{} frames decoded, {} missing, {} undecodable",
+            self.decoded,
+            self.missing,
+            self.failed.len()
+        )?;
+        if let Some((index, path, why)) = self.failed.first() {
+            write!(f, " (first: frame {index}, {}: {why})", path.display())?;
+        }
+        write!(
+            f,
+            "; {} frames with saturated pixels ({} pixels, counted, not masked)",
+            self.saturated_frames, self.saturated_pixels
+        )
+    }
+}
+
 /// A shared handle on a source's [`IngestStats`] (the run reads it after the source is gone).
 pub type StatsHandle = Arc<Mutex<IngestStats>>;
 

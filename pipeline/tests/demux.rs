@@ -268,6 +268,38 @@ fn relock_after_hidden_and_visible_drops_tracking() {
 }
 
 #[test]
+fn a_gap_keeps_the_lock_where_indices_are_grid_positions() {
+    let (n, t) = (5, 6);
+    // A lost tracking frame (90) and a lost condition frame (100), both visible as index gaps.
+    let run = |positions: bool| {
+        let src = FaultySource::new(
+            source(n, Some(t), 200, 0, false),
+            vec![Fault::Drop(90), Fault::Drop(100)],
+        );
+        let mut cfg = tracking_cfg(n, t, DemuxMode::Block);
+        cfg.indices_are_positions = positions;
+        run_demux(cfg, src)
+    };
+    let (ev, s) = run(true);
+    assert_eq!((s.locks, s.lock_losses), (1, 0), "{s:?}");
+    let kept = steps(&ev);
+    assert_sound(&kept, n, 6, true);
+    // Only the cycle that lost its condition frame (96..101) is incomplete; the cycle whose
+    // tracking frame was lost is still whole.
+    let (ev, s) = run(false);
+    assert!(s.lock_losses >= 1, "{s:?}");
+    let relocked = steps(&ev);
+    assert_sound(&relocked, n, 6, true);
+    assert!(!kept.iter().any(|set| set.indices.contains(&100)));
+    assert!(
+        kept.len() > relocked.len(),
+        "keeping the lock relights more: {} against {} steps",
+        kept.len(),
+        relocked.len()
+    );
+}
+
+#[test]
 fn phase_lock_from_brightness_signature_and_relock() {
     let n = 6;
     let sig: Vec<f32> = (0..n)

@@ -117,6 +117,9 @@ pub fn cmd_process(p: &ProcessArgs) -> Result<()> {
             pct(m.counts.border, m.counts.border + m.counts.warped)
         );
     }
+    if let Some(i) = &out.ingest {
+        eprintln!("capture: {i}");
+    }
     out.summary.check_accounting().context("run accounting")?;
     // An offline run stopped by a signal did not finish its job: say so in the exit status, with
     // what was written and how to go on. (A live run ended by the operator is a normal end.)

@@ -59,6 +59,8 @@ pub struct RunOutcome {
     pub steps_in_track: usize,
     /// Motion compensation's counts (`[motion] compensate = "tracking"`).
     pub motion: Option<compensate::CompensationTotals>,
+    /// A studio capture's decode accounting: frames missing or undecodable, saturated pixels.
+    pub ingest: Option<relume_ingest::IngestStats>,
 }
 
 impl RunOutcome {

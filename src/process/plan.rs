@@ -38,6 +38,7 @@ pub struct RunPlan {
     processor: Arc<RelumeProcessor>,
     sink: Box<dyn Sink>,
     config: RunConfig,
+    ingest: Option<relume_ingest::StatsHandle>,
 }
 
 /// What a run is wired from, before its weight track, processor and sink exist: the run file
@@ -53,6 +54,8 @@ pub(crate) struct Wiring {
     pub duration: Option<f64>,
     /// Output (step) rate.
     pub out_fps: f64,
+    /// A studio capture's decode accounting, shared with its source.
+    pub ingest: Option<relume_ingest::StatsHandle>,
 }
 
 /// Makes a run's weight track from its wiring.
@@ -96,6 +99,7 @@ pub(crate) fn wire(
     let duration = schedule.span.map(|_| last_t - first_t + dt);
     let out_fps = if block { fps / period } else { fps };
     let w = Wiring {
+        ingest: schedule.ingest,
         run,
         cb,
         demux,
@@ -163,6 +167,7 @@ impl RunPlan {
             metrics: processor.controls.metrics.clone(),
         };
         Ok(Self {
+            ingest: w.ingest,
             source,
             demux: w.demux,
             processor,
@@ -213,6 +218,11 @@ impl RunPlan {
             summary,
             steps_in_track: processor.track.computed(),
             motion: processor.motion.as_ref().map(|m| m.totals()),
+            ingest: self.ingest.map(|h| {
+                h.lock()
+                    .unwrap_or_else(std::sync::PoisonError::into_inner)
+                    .clone()
+            }),
         })
     }
 }
@@ -338,6 +348,8 @@ fn demux_config(
     demux.policy = run.demux.policy.into();
     demux.max_reuse_cycles = run.demux.max_reuse_cycles;
     demux.gaps_from_timestamps = run.demux.gaps == super::config::GapsCfg::IndexAndTime;
+    // A studio capture's indices are frame-grid positions (sequence numbers, presentation times).
+    demux.indices_are_positions = schedule.ingest.is_some();
     let brightness = slot_brightness(cb, stage, &demux);
     demux.phase = match run.demux.phase {
         PhaseCfg::Labels => PhaseSource::Labels,

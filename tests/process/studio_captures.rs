@@ -160,6 +160,9 @@ enum Bound {
         /// Chroma on a 2×2 grid (4:2:0).
         subsampled: bool,
     },
+    /// The PSNR over the frames must exceed this many dB (a raw mosaic: the bilinear
+    /// baseline's demosaic of the same mosaic).
+    Above(f64),
 }
 
 /// The studio source's frames, decoded through relume's ingest (what run B relit).
@@ -374,7 +377,7 @@ fn run_checks(
     let step = match format.bound {
         Bound::Codes(bits) => Some(SCALE / f64::from((1u32 << bits) - 1)),
         Bound::Float => Some(0.0),
-        Bound::Lossy { .. } => None,
+        Bound::Lossy { .. } | Bound::Above(_) => None,
     };
     if let Some(step) = step {
         for (k, (o, g)) in originals.iter().zip(&got).enumerate() {
@@ -390,6 +393,13 @@ fn run_checks(
                 );
             }
         }
+    }
+    if let Bound::Above(min) = format.bound {
+        assert!(
+            input_psnr > min,
+            "{}: decoded frames at {input_psnr:.2} dB, not above {min:.2} dB",
+            format.file
+        );
     }
     if let Bound::Lossy { subsampled } = format.bound {
         let sampling = sampling_psnr(|v| ycbcr_sampling(v, 10, subsampled));
@@ -657,4 +667,270 @@ fn h264_high10_video_relights_as_ffmpeg_decodes_it_needs_ffmpeg() {
             ..Default::default()
         },
     );
+}
+
+#[test]
+#[ignore = "needs ffmpeg: apt-get install -y ffmpeg; .ci/run runs it with --ignored"]
+fn raw_rggb16_sequence_demosaics_and_relights_needs_ffmpeg() {
+    use relume_color::demosaic::{demosaic_bilinear, mosaic, CfaPattern};
+    let d = tempfile::tempdir().unwrap();
+    // FFmpeg's 16-bit RGB frames, sampled through an RGGB filter array (FFmpeg writes no
+    // Bayer formats): a raw sensor's export as 16-bit grey PNGs.
+    let rgb = d.path().join("rgb.%06d.png");
+    encode(&rgb, &["-pix_fmt", "rgb48be"]);
+    let n = SIZE * SIZE;
+    let mut bilinear = Vec::new();
+    for k in 0..CYCLES * u64::from(TRACKING) {
+        let img = image::open(d.path().join(format!("rgb.{:06}.png", k + 1)))
+            .unwrap()
+            .into_rgb16();
+        let mut planar = vec![0.0f32; 3 * n];
+        for (i, px) in img.pixels().enumerate() {
+            for c in 0..3 {
+                planar[c * n + i] = f32::from(px.0[c]);
+            }
+        }
+        let mut m = vec![0.0f32; n];
+        mosaic(&planar, SIZE, SIZE, CfaPattern::Rggb, &mut m);
+        let raw = image::ImageBuffer::<image::Luma<u16>, _>::from_raw(
+            SIZE as u32,
+            SIZE as u32,
+            m.iter().map(|&v| v as u16).collect::<Vec<_>>(),
+        )
+        .unwrap();
+        raw.save(d.path().join(format!("raw.{k:06}.png"))).unwrap();
+        let mut out = vec![0.0f32; 3 * n];
+        let linear: Vec<f32> = m.iter().map(|&v| v / 65535.0 * SCALE as f32).collect();
+        demosaic_bilinear(&linear, SIZE, SIZE, CfaPattern::Rggb, &mut out);
+        bilinear.extend(out);
+    }
+    let baseline = psnr(&flat(&originals()), &bilinear);
+    eprintln!("raw RGGB: bilinear demosaic {baseline:.1} dB against the full-colour frames");
+    let f = Format {
+        file: "raw.%06d.png",
+        codec: &[],
+        source: "",
+        sequence: true,
+        bound: Bound::Above(baseline),
+    };
+    let camera = CameraSettings {
+        scale: SCALE as f32,
+        bayer: Some(CfaPattern::Rggb),
+        ..Default::default()
+    };
+    let path = d.path().join(f.file);
+    run_checks(d.path(), &f, &path, "bayer = \"rggb\"", camera, None);
+}
+
+/// The take as a 16-bit PNG sequence written here (not by FFmpeg: these tests need no outside
+/// tool), `cam.%04d.png` from frame 1001, and the `[source]` lines that read it.
+fn png_take(dir: &Path) -> String {
+    let n = SIZE * SIZE;
+    for (k, frame) in originals().iter().enumerate() {
+        let mut codes = Vec::with_capacity(3 * n);
+        for i in 0..n {
+            for c in 0..3 {
+                let v = f64::from(frame[c * n + i].to_f32()) / SCALE * 65535.0;
+                codes.push(v.round().clamp(0.0, 65535.0) as u16);
+            }
+        }
+        image::ImageBuffer::<image::Rgb<u16>, _>::from_raw(SIZE as u32, SIZE as u32, codes)
+            .unwrap()
+            .save(dir.join(format!("cam.{:04}.png", 1001 + k)))
+            .unwrap();
+    }
+    format!(
+        "sequence = {:?}\nstart = 1001\nfps = {FPS:?}\ntracking_period = {TRACKING}",
+        dir.join("cam.%04d.png")
+    )
+}
+
+/// Runs the binary on `source` and `extra` lines; (exit success, stderr).
+fn run(dir: &Path, source: &str, extra: &str) -> (bool, String) {
+    let rf = dir.join("run.toml");
+    std::fs::write(
+        &rf,
+        format!(
+            "[source]\n{source}\n[camera]\nscale = {SCALE:?}\n{extra}\n[basis]\nstage = \"{STAGE}\"\nconditions = \"{SET}\"\n[demux]\nphase = \"tracking\"\n[output]\nsink = \"exr:{}\"\n",
+            dir.join("out").display()
+        ),
+    )
+    .unwrap();
+    let o = Command::new(env!("CARGO_BIN_EXE_relume"))
+        .arg("process")
+        .arg(&rf)
+        .output()
+        .unwrap();
+    (
+        o.status.success(),
+        String::from_utf8_lossy(&o.stderr).into_owned(),
+    )
+}
+
+/// The summary's `steps: W out = …`: steps written.
+fn written_steps(log: &str) -> u64 {
+    let line = log
+        .lines()
+        .find(|l| l.starts_with("steps:"))
+        .expect("a summary");
+    line.split_whitespace().nth(1).unwrap().parse().unwrap()
+}
+
+/// The summary's `frames: N in = U used + D dropped + R rejected`, as (N, D).
+fn frames_in_and_dropped(log: &str) -> (u64, u64) {
+    let line = log
+        .lines()
+        .find(|l| l.starts_with("frames:"))
+        .unwrap_or_else(|| panic!("no summary in:\n{log}"));
+    let num = |after: &str| -> u64 {
+        let w: Vec<&str> = line.split_whitespace().collect();
+        let i = w.iter().position(|&x| x == after).unwrap();
+        w[i - 1].parse().unwrap()
+    };
+    (num("in"), num("dropped"))
+}
+
+#[test]
+fn a_missing_frame_number_is_a_drop_not_an_abort() {
+    let d = tempfile::tempdir().unwrap();
+    let source = png_take(d.path());
+    std::fs::remove_file(d.path().join("cam.1030.png")).unwrap();
+    let (ok, log) = run(d.path(), &source, "");
+    assert!(ok, "{log}");
+    assert!(log.contains("1 of 84 frame numbers have no file"), "{log}");
+    assert!(
+        log.contains("frames 1030..1030 missing"),
+        "the frame, named:\n{log}"
+    );
+    // 83 frames in; the run went on and relit the cycles the gap left whole.
+    assert_eq!(frames_in_and_dropped(&log).0, 83, "{log}");
+    assert!(
+        log.contains("83 frames decoded, 1 missing, 0 undecodable"),
+        "{log}"
+    );
+    assert!(written_steps(&log) >= 1, "{log}");
+}
+
+#[test]
+fn a_frame_of_another_size_or_truncated_is_named_and_dropped() {
+    let d = tempfile::tempdir().unwrap();
+    let source = png_take(d.path());
+    image::ImageBuffer::<image::Rgb<u16>, _>::new(16, 16)
+        .save(d.path().join("cam.1070.png"))
+        .unwrap();
+    let bytes = std::fs::read(d.path().join("cam.1050.png")).unwrap();
+    std::fs::write(d.path().join("cam.1050.png"), &bytes[..bytes.len() / 2]).unwrap();
+    let (ok, log) = run(d.path(), &source, "");
+    assert!(ok, "{log}");
+    assert!(
+        log.contains("frame 1070") && log.contains("cam.1070.png") && log.contains("16x16"),
+        "the other size, named:\n{log}"
+    );
+    assert!(
+        log.contains("frame 1050") && log.contains("cam.1050.png"),
+        "the truncated file, named:\n{log}"
+    );
+    // Both are counted and the run goes on: the lock holds across the gaps they leave.
+    assert_eq!(frames_in_and_dropped(&log).0, 82, "{log}");
+    assert!(
+        log.contains("82 frames decoded, 0 missing, 2 undecodable"),
+        "{log}"
+    );
+    assert!(written_steps(&log) >= 2, "{log}");
+}
+
+#[test]
+fn a_truncated_first_frame_stops_at_open_naming_it() {
+    let d = tempfile::tempdir().unwrap();
+    let source = png_take(d.path());
+    std::fs::write(d.path().join("cam.1001.png"), b"\x89PNG\r\n\x1a\n").unwrap();
+    let (ok, log) = run(d.path(), &source, "");
+    assert!(!ok);
+    assert!(log.contains("cam.1001.png"), "{log}");
+}
+
+#[test]
+fn a_pattern_that_matches_no_file_is_refused() {
+    let d = tempfile::tempdir().unwrap();
+    let source = format!(
+        "sequence = {:?}\nfps = 240.0\ntracking_period = 21",
+        d.path().join("take.%04d.exr")
+    );
+    let (ok, log) = run(d.path(), &source, "");
+    assert!(!ok);
+    assert!(
+        log.contains("take.%04d.exr") && log.contains("no file"),
+        "{log}"
+    );
+}
+
+#[test]
+fn a_bayer_pattern_for_a_colour_file_is_refused() {
+    let d = tempfile::tempdir().unwrap();
+    let source = png_take(d.path());
+    let (ok, log) = run(d.path(), &source, "bayer = \"rggb\"");
+    assert!(!ok);
+    assert!(
+        log.contains("cam.1001.png") && log.contains("bayer"),
+        "{log}"
+    );
+}
+
+#[test]
+fn a_lut_that_is_not_monotone_is_refused_with_its_line() {
+    let d = tempfile::tempdir().unwrap();
+    let source = png_take(d.path());
+    let lut = d.path().join("camera.cube");
+    std::fs::write(
+        &lut,
+        "LUT_1D_SIZE 4\n0 0 0\n0.5 0.5 0.5\n0.4 0.4 0.4\n1 1 1\n",
+    )
+    .unwrap();
+    let (ok, log) = run(d.path(), &source, &format!("transfer = {lut:?}"));
+    assert!(!ok);
+    assert!(
+        log.contains("camera.cube:4") && log.contains("decreases"),
+        "{log}"
+    );
+}
+
+#[test]
+fn a_schedule_the_capture_does_not_fit_is_refused() {
+    let d = tempfile::tempdir().unwrap();
+    let source = png_take(d.path());
+    for k in 1016..=1084 {
+        std::fs::remove_file(d.path().join(format!("cam.{k}.png"))).unwrap();
+    }
+    // 15 frames: less than one period of 21.
+    let (ok, log) = run(d.path(), &source, "");
+    assert!(!ok);
+    assert!(
+        log.contains("15 frame positions") && log.contains("one period"),
+        "{log}"
+    );
+}
+
+#[test]
+fn a_schedule_that_never_locks_says_so() {
+    let d = tempfile::tempdir().unwrap();
+    // The take has a tracking frame every 21 frames; the run file says every 41 (two cycles).
+    let source = png_take(d.path()).replace("tracking_period = 21", "tracking_period = 41");
+    let (ok, log) = run(d.path(), &source, "");
+    assert!(!ok, "{log}");
+    assert!(log.contains("phase lock never acquired"), "{log}");
+}
+
+#[test]
+#[ignore = "needs ffmpeg: apt-get install -y ffmpeg; .ci/run runs it with --ignored"]
+fn a_video_ffmpeg_cannot_decode_is_refused_naming_it_needs_ffmpeg() {
+    let d = tempfile::tempdir().unwrap();
+    let f = d.path().join("take.mkv");
+    std::fs::write(&f, vec![0x5au8; 4096]).unwrap();
+    let (ok, log) = run(
+        d.path(),
+        &format!("video = {f:?}\nfps = 240.0\ntracking_period = 21"),
+        "",
+    );
+    assert!(!ok);
+    assert!(log.contains("take.mkv"), "{log}");
 }

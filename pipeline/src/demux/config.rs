@@ -74,6 +74,11 @@ pub struct DemuxConfig {
     /// where timestamps are taken when a frame is *written* (v4l2loopback stamps each `write()`),
     /// so a late writer would look like lost frames and break the lock.
     pub gaps_from_timestamps: bool,
+    /// Whether a frame's index is its position on the capture's frame grid, so that the phase a
+    /// lock found still holds after a gap (an image sequence's frame numbers, a video's
+    /// presentation times). Then a gap keeps the lock and costs only the steps it leaves
+    /// incomplete; otherwise (a camera whose counter may restart) it drops the lock.
+    pub indices_are_positions: bool,
 }
 
 impl DemuxConfig {
@@ -89,6 +94,7 @@ impl DemuxConfig {
             max_reuse_cycles: 1,
             luminance_stride: 4,
             gaps_from_timestamps: true,
+            indices_are_positions: false,
         }
     }
 

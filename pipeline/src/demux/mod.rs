@@ -11,7 +11,8 @@
 //!    expected per-slot brightness. Frames are released to the assembler only once their phase is
 //!    confirmed on both sides (a tracking frame after them that is where the lock says, or a cycle
 //!    whose brightness still matches the signature). A gap, or a frame that contradicts the lock,
-//!    drops the lock; the demuxer then re-locks on the frames that follow. Frames that cannot be
+//!    drops the lock; the demuxer then re-locks on the frames that follow. Where indices are
+//!    frame-grid positions ([`DemuxConfig::indices_are_positions`]) a gap keeps the lock. Frames that cannot be
 //!    labelled are rejected and counted, never guessed.
 //! 3. **Assembly** ([`DemuxMode`]): `Block` makes one step from each cycle (frames `0..N-1` of the
 //!    same cycle, identified by `index - condition`); `Sliding` makes one step per new frame from the
@@ -247,7 +248,9 @@ impl Demuxer {
                     self.stats.late += 1;
                     return;
                 }
-                if gap {
+                let keep =
+                    self.cfg.indices_are_positions && matches!(self.lock, LockState::Locked { .. });
+                if gap && !keep {
                     self.lose_lock(false, out, "gap");
                 }
                 self.push_locking(item, out);
