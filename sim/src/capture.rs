@@ -9,6 +9,10 @@
 //! frame's pattern leaves off). Camera noise uses the frame index as its stream, so a capture is
 //! reproducible from the scene's seed.
 //!
+//! A stage program's sequence can replace the schedule ([`write_capture_sequenced`]): frame `k` is
+//! then lit by slot `k mod period` of the given period, so the simulator and a real stage read the
+//! same file.
+//!
 //! Dropped frames: the recorded-stream format stores what the camera delivered, without gaps
 //! (pipeline/RECORDING.md); drops are injected at replay by the pipeline. [`CaptureSpec::drop`] lists
 //! camera frames whose *lighting* is lost in the stage (the LEDs did not fire: the frame is black but
@@ -45,6 +49,9 @@ pub struct CaptureSpec {
     /// motion-free reference of a moving capture, on the same schedule.
     pub freeze_at: Option<f64>,
 }
+
+/// The camera frame rate of a capture that names none, frames per second.
+pub const DEFAULT_CAPTURE_FPS: f64 = 240.0;
 
 /// The most frames one capture may have: about 2.8 hours at 1000 fps. Longer performances are
 /// recorded as several captures.
@@ -95,7 +102,7 @@ impl Default for CaptureSpec {
     fn default() -> Self {
         Self {
             frames: 24,
-            fps: 240.0,
+            fps: DEFAULT_CAPTURE_FPS,
             t0: 0.0,
             tracking_period: None,
             drop: Vec::new(),
@@ -123,7 +130,7 @@ pub struct CaptureSummary {
     pub from_olat: bool,
 }
 
-/// Renders frame `k` of a capture (without writing it).
+/// Renders frame `k` of a capture (without writing it), lit as [`frame_label`] says.
 #[must_use]
 pub fn render_frame(
     scene: &Scene,
@@ -134,6 +141,19 @@ pub fn render_frame(
     olat: Option<&OlatStack>,
 ) -> (FrameMeta, Image) {
     let label = frame_label(k, set.conditions.len(), spec.tracking_period);
+    render_labelled(scene, stage, set, spec, k, label, olat)
+}
+
+/// Renders frame `k` lit by `label` (a condition of `set`, else the uniform tracking light).
+fn render_labelled(
+    scene: &Scene,
+    stage: &Stage,
+    set: &ConditionSet,
+    spec: &CaptureSpec,
+    k: u64,
+    label: Label,
+    olat: Option<&OlatStack>,
+) -> (FrameMeta, Image) {
     let t = spec.t0 + k as f64 / spec.fps;
     let uniform = Condition::uniform(stage);
     let cond = match label {
@@ -196,6 +216,28 @@ pub fn write_capture_with(
     dir: &Path,
     progress: &crate::progress::Progress,
 ) -> Result<CaptureSummary, SimError> {
+    write_capture_sequenced(scene, stage, set, spec, None, dir, progress)
+}
+
+/// [`write_capture_with`] on an explicit schedule: with `sequence` (one period of labels, as a
+/// stage program lists them) frame `k` is lit by `sequence[k mod period]` and labelled so;
+/// without it by [`frame_label`]. The recording format and the demuxer schedule by
+/// [`frame_label`], so a sequence must be one period of it (`T` slots with a tracking period,
+/// else one per condition); any other is refused rather than written as a recording the demuxer
+/// would misread.
+///
+/// # Errors
+/// As [`write_capture`]; a sequence of the wrong length or with a slot other than
+/// [`frame_label`]'s.
+pub fn write_capture_sequenced(
+    scene: &Scene,
+    stage: &Stage,
+    set: &ConditionSet,
+    spec: &CaptureSpec,
+    sequence: Option<&[Label]>,
+    dir: &Path,
+    progress: &crate::progress::Progress,
+) -> Result<CaptureSummary, SimError> {
     if set.conditions.is_empty() {
         return Err(SimError::Other(format!(
             "condition set `{}` is empty",
@@ -211,6 +253,13 @@ pub fn write_capture_with(
             n + 1
         )));
     }
+    if let Some(seq) = sequence {
+        check_sequence(seq, set.conditions.len(), spec.tracking_period)?;
+    }
+    let label_of = |k: u64| match sequence {
+        Some(seq) => seq[(k % seq.len() as u64) as usize],
+        None => frame_label(k, set.conditions.len(), spec.tracking_period),
+    };
     let meta = RecordingMeta {
         width: scene.camera.width as u32,
         height: scene.camera.height as u32,
@@ -229,7 +278,7 @@ pub fn write_capture_with(
     });
     progress.restart(spec.frames, "frames written");
     for k in 0..spec.frames {
-        let (fm, img) = render_frame(scene, stage, set, spec, k, olat.as_ref());
+        let (fm, img) = render_labelled(scene, stage, set, spec, k, label_of(k), olat.as_ref());
         let flat: Vec<f32> = img.data.iter().flatten().copied().collect();
         let pimg =
             relume_pipeline::Image::from_vec(img.width, img.height, Layout::Interleaved, flat)
@@ -244,6 +293,30 @@ pub fn write_capture_with(
         rendered_frames: if olat.is_some() { 0 } else { spec.frames },
         from_olat: olat.is_some(),
     })
+}
+
+/// A capture's explicit sequence: one period long, slot `s` the label [`frame_label`] gives frame
+/// `s` (the recording format and the demuxer read no other order).
+fn check_sequence(seq: &[Label], n: usize, tracking_period: Option<u32>) -> Result<(), SimError> {
+    let period = tracking_period.map_or(n, |t| t as usize);
+    if seq.len() != period {
+        return Err(SimError::Other(format!(
+            "the capture's sequence has {} slots, its period is {period} frames",
+            seq.len()
+        )));
+    }
+    let wrong = seq
+        .iter()
+        .enumerate()
+        .map(|(s, &l)| (s, l, frame_label(s as u64, n, tracking_period)))
+        .find(|(_, l, want)| l != want);
+    if let Some((s, l, want)) = wrong {
+        return Err(SimError::Other(format!(
+            "the capture's sequence slot {s} shows {l}, the schedule shows {want} there (slot 0 \
+             the tracking frame if there is one, then the {n} conditions in order)"
+        )));
+    }
+    Ok(())
 }
 
 /// One ground-truth frame written by [`write_truth`].
@@ -291,4 +364,32 @@ pub fn write_truth(
     let p = dir.join("truth.json");
     std::fs::write(&p, j).map_err(|e| SimError::Other(format!("{}: {e}", p.display())))?;
     Ok(list)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn period(n: usize, t: Option<u32>) -> Vec<Label> {
+        (0..t.map_or(n as u64, u64::from))
+            .map(|k| frame_label(k, n, t))
+            .collect()
+    }
+
+    #[test]
+    fn a_sequence_is_one_period_of_the_schedule() {
+        for (n, t) in [(20, Some(21)), (20, Some(41)), (9, None), (1, Some(2))] {
+            check_sequence(&period(n, t), n, t).unwrap();
+        }
+        let mut rotated = period(20, Some(21));
+        rotated.rotate_left(1);
+        let e = check_sequence(&rotated, 20, Some(21))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("slot 0") && e.contains("tracking"), "{e}");
+        let e = check_sequence(&period(20, None), 20, Some(21))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("20 slots") && e.contains("21 frames"), "{e}");
+    }
 }

@@ -1,25 +1,35 @@
 //! `relume capture`: a recorded time-multiplexed capture of a (moving) simulated subject, written
-//! in the runtime's recording format.
+//! in the runtime's recording format. With `--program DIR` the stage, the conditions (their
+//! drive levels), the tracking period, the rate and the sequence come from a stage program
+//! (`relume stage-program`), the file a real stage's sequencer reads.
 
 use super::simulate::load_env;
-use crate::sim::capture::CaptureSpec;
+use super::{DEFAULT_CONDITIONS, DEFAULT_STAGE};
+use crate::sim::capture::{CaptureSpec, DEFAULT_CAPTURE_FPS};
 use crate::sim::conditions::SetSpec;
 use crate::sim::scene::Scene;
 use crate::stage::load_stage;
-use std::path::PathBuf;
+use crate::stage::program::{StageProgram, PROGRAM_FILE};
+use relume_pipeline::Label;
+use std::path::{Path, PathBuf};
 
 /// Arguments of a recorded capture.
 #[derive(Clone, Debug)]
 pub struct CaptureArgs {
     /// Scene file or built-in name.
     pub scene: String,
-    /// Stage file or built-in name.
-    pub stage: String,
-    /// Condition-set file or built-in name.
-    pub conditions: String,
+    /// Stage file or built-in name (default [`DEFAULT_STAGE`], or the program's).
+    pub stage: Option<String>,
+    /// Condition-set file or built-in name (default [`DEFAULT_CONDITIONS`], or the program's).
+    pub conditions: Option<String>,
+    /// Camera frame rate (default [`DEFAULT_CAPTURE_FPS`], or the program's); replaces
+    /// `spec.fps`.
+    pub fps: Option<f64>,
+    /// A stage program directory to take the stage, conditions, rate and schedule from.
+    pub program: Option<PathBuf>,
     /// Output recording directory (must not hold a recording).
     pub out: PathBuf,
-    /// Frames, rate, tracking period, drops, forms, a frozen subject.
+    /// Frames, tracking period, drops, forms, a frozen subject (its rate is replaced).
     pub spec: CaptureSpec,
     /// Replace the scene's motion by a constant turn about +Y, degrees per second.
     pub yaw_speed: Option<f64>,
@@ -83,11 +93,32 @@ pub fn run_capture(args: &CaptureArgs) -> anyhow::Result<()> {
     if let Some(t) = args.truth_at.iter().find(|t| !t.is_finite()) {
         anyhow::bail!("--truth-at {t}: must be finite");
     }
-    let stage = load_stage(&args.stage)?;
-    let set = SetSpec::load(&args.conditions)?.build(&stage);
-    let bar = crate::progress::Progress::new(args.spec.frames, "capture", "frames written");
-    let s =
-        crate::sim::capture::write_capture_with(&scene, &stage, &set, &args.spec, &args.out, &bar)?;
+    let mut spec = args.spec.clone();
+    let (stage, set, sequence) = match &args.program {
+        Some(dir) => {
+            let (p, labels) = load_program(args, dir)?;
+            spec.fps = p.json.fps;
+            spec.tracking_period = p.json.tracking_period;
+            (p.stage(), p.condition_set(), Some(labels))
+        }
+        None => {
+            let stage = load_stage(args.stage.as_deref().unwrap_or(DEFAULT_STAGE))?;
+            let set = SetSpec::load(args.conditions.as_deref().unwrap_or(DEFAULT_CONDITIONS))?
+                .build(&stage);
+            spec.fps = args.fps.unwrap_or(DEFAULT_CAPTURE_FPS);
+            (stage, set, None)
+        }
+    };
+    let bar = crate::progress::Progress::new(spec.frames, "capture", "frames written");
+    let s = crate::sim::capture::write_capture_sequenced(
+        &scene,
+        &stage,
+        &set,
+        &spec,
+        sequence.as_deref(),
+        &args.out,
+        &bar,
+    )?;
     if let Some(env) = &env {
         let tdir = args.out.join("truth");
         crate::sim::capture::write_truth(&scene, &stage, env, &args.truth_at, &tdir)?;
@@ -100,4 +131,64 @@ pub fn run_capture(args: &CaptureArgs) -> anyhow::Result<()> {
         "capture written"
     );
     Ok(())
+}
+
+/// The program in `dir` and its sequence as frame labels, each flag given beside `--program`
+/// checked against it.
+///
+/// # Errors
+/// Loading the program, a sequence other than relume's schedule, a flag that disagrees.
+fn load_program(args: &CaptureArgs, dir: &Path) -> anyhow::Result<(StageProgram, Vec<Label>)> {
+    let p = StageProgram::load(dir)?;
+    let labels = super::stage_program::program_labels(&p, dir)?;
+    let (stage, set) = (p.stage(), p.condition_set());
+    let file = dir.join(PROGRAM_FILE);
+    let disagree = |flag: String, has: String| {
+        anyhow::anyhow!(
+            "{flag} disagrees with the program {}, which has {has}; leave the flag out or write the program again",
+            file.display()
+        )
+    };
+    if let Some(s) = &args.stage {
+        let given = load_stage(s)?;
+        if given.name != stage.name || given.dirs != stage.dirs {
+            return Err(disagree(
+                format!("--stage {s} (stage {}, {} LEDs)", given.name, given.len()),
+                format!("stage {}, {} LEDs", stage.name, stage.len()),
+            ));
+        }
+    }
+    if let Some(c) = &args.conditions {
+        let given = SetSpec::load(c)?.build(&stage);
+        if given.name != set.name || given.conditions != set.conditions {
+            return Err(disagree(
+                format!(
+                    "--conditions {c} (set {}, {} conditions)",
+                    given.name,
+                    given.conditions.len()
+                ),
+                format!("set {}, {} conditions", set.name, set.conditions.len()),
+            ));
+        }
+    }
+    if let Some(f) = args.fps.filter(|&f| f != p.json.fps) {
+        return Err(disagree(
+            format!("--fps {f}"),
+            format!("fps {}", p.json.fps),
+        ));
+    }
+    if let Some(t) = args
+        .spec
+        .tracking_period
+        .filter(|&t| Some(t) != p.json.tracking_period)
+    {
+        let has = p
+            .json
+            .tracking_period
+            .map_or("no tracking period".into(), |t| {
+                format!("tracking period {t}")
+            });
+        return Err(disagree(format!("--tracking-period {t}"), has));
+    }
+    Ok((p, labels))
 }

@@ -11,6 +11,7 @@ pub mod process;
 pub mod relight;
 pub mod report;
 pub mod simulate;
+pub mod stage_program;
 
 use crate::envmap::io;
 use crate::factor::Space;
@@ -114,18 +115,25 @@ pub struct Cli {
     pub cmd: Cmd,
 }
 
-/// What is photographed, and on which stage under which conditions (simulate, capture).
+/// The stage of a command that names none.
+pub const DEFAULT_STAGE: &str = "ls253";
+/// The condition set of a command that names none.
+pub const DEFAULT_CONDITIONS: &str = "9+11";
+
+/// What is photographed, and on which stage under which conditions (simulate, capture). The
+/// stage and the conditions are options so that `capture --program` can tell a given flag from
+/// the default.
 #[derive(clap::Args, Clone)]
 pub struct SubjectArgs {
     /// Scene file or built-in name (head, helmet, plant, sphere).
     #[arg(long, default_value = "head")]
     pub scene: String,
-    /// Stage file or built-in name (ls156, ls253, ...).
-    #[arg(long, default_value = "ls253")]
-    pub stage: String,
-    /// Condition-set file or built-in name (9+11, 4+6, 4+16, 16+4, olat, sh2, sh4).
-    #[arg(long, default_value = "9+11")]
-    pub conditions: String,
+    /// Stage file or built-in name (ls156, ls253, ...) [default: ls253].
+    #[arg(long)]
+    pub stage: Option<String>,
+    /// Condition-set file or built-in name (9+11, 4+6, 4+16, 16+4, olat, sh2, sh4) [default: 9+11].
+    #[arg(long)]
+    pub conditions: Option<String>,
 }
 
 #[derive(Subcommand)]
@@ -172,12 +180,16 @@ pub enum Cmd {
         /// Camera frames.
         #[arg(long, default_value_t = 120)]
         frames: u64,
-        /// Camera frame rate.
-        #[arg(value_parser = crate::cli::finite_f64, long, default_value_t = 240.0)]
-        fps: f64,
+        /// Camera frame rate [default: 240].
+        #[arg(value_parser = crate::cli::finite_f64, long)]
+        fps: Option<f64>,
         /// A tracking (all-on) frame every T frames (T-1 a multiple of N).
         #[arg(long)]
         tracking_period: Option<u32>,
+        /// Take the stage, conditions, tracking period, rate and sequence from this stage
+        /// program (`relume stage-program`); a flag that disagrees with it is an error.
+        #[arg(long)]
+        program: Option<PathBuf>,
         /// Frames whose LEDs do not fire (comma-separated indices).
         #[arg(long, value_delimiter = ',')]
         drop: Vec<u64>,
@@ -200,6 +212,9 @@ pub enum Cmd {
         #[arg(long)]
         truth_env: Option<PathBuf>,
     },
+    /// Write what a light-stage sequencer needs (program.json, drive.csv, sequence.csv): every
+    /// condition's LED drive levels and one period of the schedule.
+    StageProgram(stage_program::StageProgramArgs),
     /// Write the accuracy/time report (Markdown + SVG plots): every knob that trades one for the other.
     Report {
         /// Output directory.
@@ -365,8 +380,8 @@ pub fn run(cmd: Cmd) -> Result<()> {
             }
             simulate::run_simulate(&simulate::SimulateArgs {
                 scene,
-                stage,
-                conditions,
+                stage: stage.unwrap_or_else(|| DEFAULT_STAGE.into()),
+                conditions: conditions.unwrap_or_else(|| DEFAULT_CONDITIONS.into()),
                 out,
                 time,
                 write_olat: olat,
@@ -384,6 +399,7 @@ pub fn run(cmd: Cmd) -> Result<()> {
             frames,
             fps,
             tracking_period,
+            program,
             drop,
             no_exr,
             freeze_at,
@@ -395,10 +411,11 @@ pub fn run(cmd: Cmd) -> Result<()> {
             scene,
             stage,
             conditions,
+            fps,
+            program,
             out,
             spec: crate::sim::capture::CaptureSpec {
                 frames,
-                fps,
                 tracking_period,
                 drop,
                 write_exr: !no_exr,
@@ -410,6 +427,7 @@ pub fn run(cmd: Cmd) -> Result<()> {
             truth_at,
             truth_env,
         }),
+        Cmd::StageProgram(a) => stage_program::cmd_stage_program(&a),
         Cmd::Report { out, quick, only } => report::cmd_report(out, quick, only),
         Cmd::Relight {
             photos,

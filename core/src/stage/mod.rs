@@ -1,13 +1,16 @@
 //! The description of a capture, as the hardware defines it: light-stage layouts (LED directions,
 //! cell solid angles) and lighting-condition sets (what each photograph's LEDs show), plus the
 //! built-in stages. Both the production path (`process`, `control`, `photos`) and the simulator
-//! (`sim`) read captures through this module; it knows nothing of simulation.
+//! (`sim`) read captures through this module; it knows nothing of simulation. A stage program
+//! ([`program`]) is the same description written for a light-stage sequencer.
 
 pub mod conditions;
 pub mod layout;
+pub mod program;
 
 pub use conditions::{Condition, ConditionKind, ConditionSet, SetSpec};
 pub use layout::Stage;
+pub use program::{ProgramError, StageProgram};
 
 use std::path::{Path, PathBuf};
 
