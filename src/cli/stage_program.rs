@@ -72,7 +72,9 @@ pub fn build_program(
         bail!("--fps {fps:?}: allowed range is {MIN_CAPTURE_FPS}..={MAX_CAPTURE_FPS}");
     }
     let n = set.conditions.len();
-    if let Some(t) = tracking_period.filter(|&t| t < 2 || (t as usize - 1) % n.max(1) != 0) {
+    if let Some(t) =
+        tracking_period.filter(|&t| t < 2 || !(t as usize - 1).is_multiple_of(n.max(1)))
+    {
         bail!(
             "--tracking-period {t}: T − 1 must be a positive multiple of the {n} conditions of `{}` (e.g. {})",
             set.name,

@@ -29,3 +29,5 @@ mod relight_command;
 mod report;
 /// Every run file in `configs/runs/` writes frames after its README's capture commands.
 mod run_files_from_the_readme;
+/// `relume stage-program` writes the runtime's schedule; `relume capture --program` records it.
+mod stage_program;

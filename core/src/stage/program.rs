@@ -24,8 +24,10 @@
 //! Numbers are written in Rust's shortest round-trip form and read back exactly, so a program
 //! rebuilds the stage ([`StageProgram::stage`]) and the condition set
 //! ([`StageProgram::condition_set`]) bit for bit. [`StageProgram::load`] refuses unknown keys, a
-//! version other than [`FORMAT_VERSION`], drive levels outside `[0, 1]` or not finite, and an LED
-//! count that disagrees between the files; every error names the file, the key and the value.
+//! version other than [`FORMAT_VERSION`], drive levels outside `[0, 1]` or not finite, drive
+//! levels that are not their condition's pattern (so an SH column always satisfies the identity
+//! above), and an LED count that disagrees between the files; every error names the file, the key
+//! and the value.
 //! This module does not know the runtime's schedule function: the caller builds the sequence
 //! (relume's CLI from `relume_pipeline::recording::schedule_label`) and checks a loaded one.
 
@@ -418,8 +420,10 @@ impl StageProgram {
     /// # Errors
     /// I/O, JSON syntax, unknown keys ([`ProgramError::UnknownKey`]), another format or version
     /// ([`ProgramError::Unsupported`]), and [`ProgramError::Invalid`] for: a drive level outside
-    /// `[0, 1]` or not finite, a row count other than `stage.leds`, a header other than the
-    /// conditions', a sequence that is not one period of slots naming known conditions, a
+    /// `[0, 1]` or not finite, or more than 1e-9 from the level its condition's parameters give
+    /// at the LED (SH: `(Y_lm(d_j) − offset) / scale`), a row count other than `stage.leds`, a
+    /// header other than the conditions', SH parameters that name no basis function of the
+    /// set's order, a sequence that is not one period of slots naming known conditions, a
     /// `sequence.csv` that disagrees with `program.json`.
     pub fn load(dir: &Path) -> Result<Self, ProgramError> {
         let path = dir.join(PROGRAM_FILE);
@@ -701,7 +705,7 @@ fn validate_header(j: &ProgramJson, path: &Path) -> Result<(), ProgramError> {
     }
     let n = j.conditions.len();
     if let Some(t) = j.tracking_period {
-        if n == 0 || t < 2 || (t as usize - 1) % n != 0 {
+        if n == 0 || t < 2 || !(t as usize - 1).is_multiple_of(n) {
             return bad(
                 "tracking_period",
                 t.to_string(),
@@ -746,16 +750,7 @@ fn validate_conditions(j: &ProgramJson, path: &Path) -> Result<(), ProgramError>
                     &format!("an LED below stage.leds = {}", j.stage.leds),
                 ));
             }
-            ProgramCondition::Sh { scale, offset, .. }
-                if !(scale.is_finite() && offset.is_finite()) =>
-            {
-                return Err(ProgramError::invalid(
-                    path,
-                    key("scale"),
-                    format!("{scale} (offset {offset})"),
-                    "finite scale and offset",
-                ));
-            }
+            ProgramCondition::Sh { .. } => check_sh(j, c, path, &key)?,
             ProgramCondition::Local { dir, width_deg, .. } => {
                 if !(width_deg.is_finite() && width_deg > 0.0) {
                     return Err(ProgramError::invalid(
@@ -862,6 +857,115 @@ fn validate_drive(p: &StageProgram, path: &Path) -> Result<(), ProgramError> {
                     format!("row {r} column {}", p.json.conditions[c].name()),
                     v,
                     "a drive level in [0, 1]",
+                ));
+            }
+        }
+    }
+    validate_patterns(p, path)
+}
+
+/// An SH condition's `order` the set's, `index` below `(order+1)^2` with `l`, `m` its band and
+/// order, `scale > 0` and `offset` finite.
+fn check_sh(
+    j: &ProgramJson,
+    c: &ProgramCondition,
+    path: &Path,
+    key: &dyn Fn(&str) -> String,
+) -> Result<(), ProgramError> {
+    let ProgramCondition::Sh {
+        order,
+        index,
+        l,
+        m,
+        scale,
+        offset,
+        ..
+    } = *c
+    else {
+        return Ok(());
+    };
+    if j.condition_set.sh_order != Some(order) {
+        return Err(ProgramError::invalid(
+            path,
+            key("order"),
+            order,
+            &format!(
+                "condition_set.sh_order = {:?}, the order of every SH condition",
+                j.condition_set.sh_order
+            ),
+        ));
+    }
+    let band_ok = (m.unsigned_abs() as usize) <= l && (l * (l + 1)) as i64 + m == index as i64;
+    if index >= crate::sh::num_coeffs(order) || !band_ok {
+        return Err(ProgramError::invalid(
+            path,
+            key("index"),
+            format!("{index} (l {l}, m {m})"),
+            &format!(
+                "an index below (order+1)^2 = {} with index = l(l+1)+m and |m| <= l",
+                crate::sh::num_coeffs(order)
+            ),
+        ));
+    }
+    if !(scale.is_finite() && scale > 0.0 && offset.is_finite()) {
+        return Err(ProgramError::invalid(
+            path,
+            key("scale"),
+            format!("{scale} (offset {offset})"),
+            "a finite scale > 0 and a finite offset",
+        ));
+    }
+    Ok(())
+}
+
+/// How far a drive level may be from the one its condition's parameters give (`PATTERN_TOLERANCE`
+/// of the full `[0, 1]` range): the writer's levels agree to a few ulps; the margin admits a
+/// hand-edited table with nine decimals.
+const PATTERN_TOLERANCE: f64 = 1e-9;
+
+/// Each drive column against its condition's definition at the LEDs' directions: OLAT one-hot,
+/// SH `(Y_lm(d_j) − offset) / scale`, local the lobe, uniform all on. A table that is in range
+/// but shows another pattern would be photographed and then undone as the condition it is not.
+fn validate_patterns(p: &StageProgram, path: &Path) -> Result<(), ProgramError> {
+    let mut sh: Option<(crate::sh::ShEval, Vec<f64>)> = None;
+    for (i, c) in p.json.conditions.iter().enumerate() {
+        let light = match *c {
+            ProgramCondition::Local { dir, width_deg, .. } => {
+                Some(LocalLight::gaussian(DVec3::from_array(dir), width_deg))
+            }
+            _ => None,
+        };
+        for (r, row) in p.leds.iter().enumerate() {
+            let d = DVec3::from_array(row.dir);
+            let want = match *c {
+                ProgramCondition::Olat { led, .. } => f64::from(u8::from(led == r)),
+                ProgramCondition::Sh {
+                    order,
+                    index,
+                    scale,
+                    offset,
+                    ..
+                } => {
+                    let (e, y) = sh.get_or_insert_with(|| {
+                        let e = crate::sh::ShEval::new(order);
+                        let y = vec![0.0; e.len()];
+                        (e, y)
+                    });
+                    e.eval(d, y);
+                    ((y[index] - offset) / scale).clamp(0.0, 1.0)
+                }
+                ProgramCondition::Local { .. } => light.as_ref().map_or(1.0, |l| l.eval(d)),
+                ProgramCondition::Uniform { .. } => 1.0,
+            };
+            let v = row.drive[i];
+            if (v - want).abs() > PATTERN_TOLERANCE {
+                return Err(ProgramError::invalid(
+                    path,
+                    format!("row {r} column {}", c.name()),
+                    v,
+                    &format!(
+                        "{want}, the drive level conditions[{i}] of program.json gives at this LED's direction"
+                    ),
                 ));
             }
         }
@@ -1137,6 +1241,62 @@ mod tests {
         );
         let e = load_edited(DRIVE_FILE, |t| set_cell(t, 9, TRACKING, "0.5"));
         assert_names(&e, &["drive.csv", "row 9 column tracking", "0.5"]);
+    }
+
+    #[test]
+    fn load_refuses_a_drive_level_in_range_that_is_not_its_conditions_pattern() {
+        let dir = written(&program("ls253", "9+11", 1000.0, Some(21)));
+        let p = StageProgram::load(dir.path()).unwrap();
+        for col in ["sh_04", "local_07", "sh_00"] {
+            let i = p
+                .json
+                .conditions
+                .iter()
+                .position(|c| c.name() == col)
+                .unwrap();
+            let v = p.leds[30].drive[i];
+            let moved = if v > 0.5 { v - 1e-6 } else { v + 1e-6 };
+            let e = load_edited(DRIVE_FILE, |t| set_cell(t, 30, col, &moved.to_string()));
+            assert_names(
+                &e,
+                &[
+                    "drive.csv",
+                    &format!("`row 30 column {col}` is {moved}"),
+                    &format!("{v}, the drive level conditions[{i}]"),
+                ],
+            );
+        }
+        // Nine decimals are close enough.
+        let i = 4;
+        let v = p.leds[30].drive[i];
+        let dir2 = written(&p);
+        let path = dir2.path().join(DRIVE_FILE);
+        let text = std::fs::read_to_string(&path).unwrap();
+        std::fs::write(&path, set_cell(text, 30, "sh_04", &format!("{v:.9}"))).unwrap();
+        StageProgram::load(dir2.path()).unwrap();
+    }
+
+    #[test]
+    fn load_refuses_sh_parameters_that_do_not_name_a_basis_function() {
+        let e = load_edited(PROGRAM_FILE, |t| t.replacen("\"m\": -1", "\"m\": 1", 1));
+        assert_names(
+            &e,
+            &["program.json", "`conditions[1].index` is 1 (l 1, m 1)"],
+        );
+        let e = load_edited(PROGRAM_FILE, |t| {
+            t.replacen("\"order\": 2", "\"order\": 3", 1)
+        });
+        assert_names(
+            &e,
+            &["program.json", "`conditions[0].order` is 3", "Some(2)"],
+        );
+        let e = load_edited(PROGRAM_FILE, |t| {
+            t.replacen("\"scale\": 0.28209479177387814", "\"scale\": 0", 1)
+        });
+        assert_names(
+            &e,
+            &["program.json", "`conditions[0].scale` is 0", "scale > 0"],
+        );
     }
 
     #[test]
