@@ -23,6 +23,8 @@ use std::sync::{Arc, Mutex};
 /// What a capture source met: decode failures (frames lost) and saturated pixels.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct IngestStats {
+    /// What the first frame is: the file format or codec, the pixel type and the channels.
+    pub format: String,
     /// Frames decoded and converted.
     pub decoded: u64,
     /// Frames lost because their file is missing (sequences) .
@@ -71,6 +73,20 @@ pub struct CaptureSchedule {
     pub conditions: Vec<String>,
     /// A tracking frame every T frames, if any.
     pub tracking_period: Option<u32>,
+}
+
+/// `what`, then the raw frame's pixel type and channels (`PNG, 16-bit, RGB`).
+fn describe(what: &str, raw: &RawFrame) -> String {
+    let depth = if raw.bits == 0 {
+        "float".to_string()
+    } else {
+        format!("{}-bit", raw.bits)
+    };
+    let channels = match raw.channels {
+        1 => "one channel (mono or a Bayer mosaic)",
+        _ => "RGB",
+    };
+    format!("{what}, {depth}, {channels}, {}x{}", raw.width, raw.height)
 }
 
 /// Converts a raw frame through the camera into a pooled frame and books its saturation.
@@ -140,6 +156,8 @@ impl SequenceSource {
         decode_still(&first.path, format, &options, &mut raw)?;
         camera.fit_format(&first.path, &raw)?;
         let stats = StatsHandle::default();
+        stats.lock().expect("a new lock").format =
+            describe(&format!("{format:?}").to_uppercase(), &raw);
         let index = files.position(first.number);
         let frame = convert(&mut camera, &raw, &pool, index, &stats)?;
         let meta = FrameMeta {
@@ -309,6 +327,10 @@ impl VideoSource {
         }
         camera.fit_format(path, &raw)?;
         let stats = StatsHandle::default();
+        stats.lock().expect("a new lock").format = describe(
+            &format!("{} {}", frames.info().codec, frames.info().pix_fmt),
+            &raw,
+        );
         let t0 = frames.info().timestamps.first().copied().unwrap_or(0.0);
         let mut s = Self {
             frames,

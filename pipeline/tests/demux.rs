@@ -270,22 +270,25 @@ fn relock_after_hidden_and_visible_drops_tracking() {
 #[test]
 fn a_gap_keeps_the_lock_where_indices_are_grid_positions() {
     let (n, t) = (5, 6);
-    // A lost tracking frame (90) and a lost condition frame (100), both visible as index gaps.
+    // A lost frame while the lock is sought (8), a lost tracking frame (90) and a lost
+    // condition frame (100), all visible as index gaps.
     let run = |positions: bool| {
         let src = FaultySource::new(
             source(n, Some(t), 200, 0, false),
-            vec![Fault::Drop(90), Fault::Drop(100)],
+            vec![Fault::Drop(8), Fault::Drop(90), Fault::Drop(100)],
         );
         let mut cfg = tracking_cfg(n, t, DemuxMode::Block);
         cfg.indices_are_positions = positions;
         run_demux(cfg, src)
     };
     let (ev, s) = run(true);
-    assert_eq!((s.locks, s.lock_losses), (1, 0), "{s:?}");
+    // Locked on the first window despite its gap: no frame rejected unlocked.
+    assert_eq!((s.locks, s.lock_losses, s.unlocked), (1, 0, 0), "{s:?}");
     let kept = steps(&ev);
     assert_sound(&kept, n, 6, true);
-    // Only the cycle that lost its condition frame (96..101) is incomplete; the cycle whose
-    // tracking frame was lost is still whole.
+    // Only the cycles that lost a condition frame (6..11, 96..101) are incomplete; the cycle
+    // whose tracking frame was lost is still whole.
+    assert!(!kept.iter().any(|set| set.indices.contains(&8)));
     let (ev, s) = run(false);
     assert!(s.lock_losses >= 1, "{s:?}");
     let relocked = steps(&ev);

@@ -7,6 +7,7 @@ pub mod demo;
 pub mod eval;
 pub mod fit;
 pub mod plan;
+pub mod probe;
 pub mod process;
 pub mod relight;
 pub mod report;
@@ -155,6 +156,9 @@ pub enum Cmd {
     /// Split a recorded run into K chunks for a cluster (`--chunks K --out PLAN/`), or check
     /// the chunks' merged output (`--verify PLAN/`). See README "Running on a cluster (Slurm)".
     Plan(PlanArgs),
+    /// Check a capture before a long run: frames, size, pixel format, rate, timestamp gaps,
+    /// saturation, the brightness trace and where the phase lock puts each condition.
+    Probe(probe::ProbeArgs),
     /// Simulate a subject on a light stage: OLAT stack, condition photographs, ground truth.
     Simulate {
         #[command(flatten)]
@@ -363,6 +367,7 @@ pub fn run(cmd: Cmd) -> Result<()> {
         } => fit::cmd_fit(&env, non_finite, &fit),
         Cmd::Process(p) => process::cmd_process(&p),
         Cmd::Plan(a) => plan::cmd_plan(a),
+        Cmd::Probe(a) => probe::cmd_probe(&a),
         Cmd::Simulate {
             subject:
                 SubjectArgs {

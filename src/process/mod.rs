@@ -14,6 +14,7 @@ pub mod compensate;
 pub mod config;
 mod device;
 pub mod plan;
+pub mod probe;
 pub mod processor;
 pub mod progress;
 pub mod track;

@@ -802,13 +802,13 @@ fn a_missing_frame_number_is_a_drop_not_an_abort() {
         log.contains("frames 1030..1030 missing"),
         "the frame, named:\n{log}"
     );
-    // 83 frames in; the run went on and relit the cycles the gap left whole.
+    // 83 frames in; the run went on and relit the three cycles the gap left whole.
     assert_eq!(frames_in_and_dropped(&log).0, 83, "{log}");
     assert!(
         log.contains("83 frames decoded, 1 missing, 0 undecodable"),
         "{log}"
     );
-    assert!(written_steps(&log) >= 1, "{log}");
+    assert_eq!(written_steps(&log), 3, "{log}");
 }
 
 #[test]
@@ -830,13 +830,14 @@ fn a_frame_of_another_size_or_truncated_is_named_and_dropped() {
         log.contains("frame 1050") && log.contains("cam.1050.png"),
         "the truncated file, named:\n{log}"
     );
-    // Both are counted and the run goes on: the lock holds across the gaps they leave.
+    // Both are counted and the run goes on: the lock holds across the gaps they leave, and
+    // the two cycles without one (frames 0..41) are relit.
     assert_eq!(frames_in_and_dropped(&log).0, 82, "{log}");
     assert!(
         log.contains("82 frames decoded, 0 missing, 2 undecodable"),
         "{log}"
     );
-    assert!(written_steps(&log) >= 2, "{log}");
+    assert_eq!(written_steps(&log), 2, "{log}");
 }
 
 #[test]
@@ -933,4 +934,86 @@ fn a_video_ffmpeg_cannot_decode_is_refused_naming_it_needs_ffmpeg() {
     );
     assert!(!ok);
     assert!(log.contains("take.mkv"), "{log}");
+}
+
+#[test]
+fn probe_reports_gaps_saturation_and_places_every_condition() {
+    let d = tempfile::tempdir().unwrap();
+    png_take(d.path());
+    std::fs::remove_file(d.path().join("cam.1030.png")).unwrap();
+    // Ten pixels of frame 1005 (index 4) at the top code in every channel: saturated.
+    let f = d.path().join("cam.1005.png");
+    let mut img = image::open(&f).unwrap().into_rgb16();
+    for x in 0..10 {
+        img.put_pixel(x, 3, image::Rgb([65535, 65535, 65535]));
+    }
+    img.save(&f).unwrap();
+    let program = d.path().join("program");
+    let bin = env!("CARGO_BIN_EXE_relume");
+    let o = Command::new(bin)
+        .args([
+            "stage-program",
+            "--stage",
+            STAGE,
+            "--conditions",
+            SET,
+            "--tracking-period",
+            "21",
+            "--fps",
+            "240",
+            "--out",
+        ])
+        .arg(&program)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let o = Command::new(bin)
+        .arg("probe")
+        .arg(d.path().join("cam.%04d.png"))
+        .args(["--start", "1001", "--json", "--program"])
+        .arg(&program)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let r: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(r["frames"], 83);
+    assert_eq!(r["width"], SIZE);
+    assert_eq!(r["fps"], FPS);
+    assert_eq!(
+        r["gaps"],
+        serde_json::json!([[28, 1]]),
+        "index 29 is missing"
+    );
+    assert_eq!(r["saturated_frames"], 1);
+    assert_eq!(r["saturated_pixels"], 10);
+    let names: Vec<String> = r["conditions"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_str().unwrap().to_string())
+        .collect();
+    let mut placed = 0;
+    for f in r["trace"].as_array().unwrap() {
+        let index = f["index"].as_u64().unwrap();
+        let label = f["label"].as_str().unwrap();
+        if index == 4 {
+            assert_eq!(f["saturated"], 10);
+        }
+        // The take's frame k is schedule slot k: every placed frame is where the schedule has it.
+        let want = match schedule_label(index, CONDITIONS, Some(TRACKING)) {
+            Label::Tracking => "tracking".to_string(),
+            Label::Condition(c) => names[c as usize].clone(),
+            Label::Unknown => unreachable!(),
+        };
+        if label != "-" {
+            assert_eq!(label, want, "frame {index}");
+            placed += 1;
+        }
+        // Cycles 0, 2 and 3 are whole; only the cycle with the gap (21..41) is unplaced.
+        if !(21..42).contains(&index) {
+            assert_eq!(label, want, "frame {index} of a whole cycle");
+        }
+    }
+    assert_eq!(placed, 3 * 21);
+    assert_eq!(r["lock"]["steps"], 3);
 }

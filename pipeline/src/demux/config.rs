@@ -76,8 +76,9 @@ pub struct DemuxConfig {
     pub gaps_from_timestamps: bool,
     /// Whether a frame's index is its position on the capture's frame grid, so that the phase a
     /// lock found still holds after a gap (an image sequence's frame numbers, a video's
-    /// presentation times). Then a gap keeps the lock and costs only the steps it leaves
-    /// incomplete; otherwise (a camera whose counter may restart) it drops the lock.
+    /// presentation times). Then a gap keeps the lock (and a lock may be found across one),
+    /// costing only the steps it leaves incomplete; otherwise (a camera whose counter may
+    /// restart) it drops the lock.
     pub indices_are_positions: bool,
 }
 

@@ -1,7 +1,9 @@
 //! The phase lock of an unlabelled source: finds the schedule's phase from the frames' mean
 //! luminance (all-on slots brighter than every other frame, or correlation with a brightness
 //! signature), holds frames until their phase is confirmed on both sides, and drops the lock on a
-//! gap or a frame that contradicts it, re-locking on the frames that follow.
+//! gap or a frame that contradicts it, re-locking on the frames that follow. Where indices are
+//! frame-grid positions a gap neither drops the lock nor restarts the search: frames are placed
+//! by their index.
 
 use super::{DemuxEvent, Demuxer, Item, PhaseSource};
 use crate::frame::Label;
@@ -150,15 +152,21 @@ impl Demuxer {
             self.stats.unlocked += 1;
         }
         let lum: Vec<f32> = w.iter().map(|it| it.luma).collect();
-        // Returns the window position of a frame at schedule offset 0.
+        // Each frame's place in the window by its index: its position, unless the window holds
+        // a gap (only where indices are frame-grid positions, see `indices_are_positions`).
+        let rel: Vec<usize> = w
+            .iter()
+            .map(|it| (it.meta.index - w[0].meta.index) as usize)
+            .collect();
+        // Returns the offset from the window's first index of a frame at schedule offset 0.
         let found: Option<usize> = match &self.cfg.phase {
             PhaseSource::Tracking { min_ratio, .. } => {
-                // Window position j has schedule offset (j + p - ph) % p. The lock needs exactly
+                // Window frame j has schedule offset (rel[j] + p - ph) % p. The lock needs exactly
                 // one phase to fit (validation excludes schedules where two always would).
                 let bright = self.cfg.all_on_mask();
                 let fits: Vec<usize> = (0..p)
                     .filter(|&ph| {
-                        let on_slot = |j: usize| bright[(j + p - ph) % p];
+                        let on_slot = |j: usize| bright[(rel[j] + p - ph) % p];
                         let on = (0..lum.len())
                             .filter(|&j| on_slot(j))
                             .map(|j| lum[j])
@@ -178,9 +186,9 @@ impl Demuxer {
             } => {
                 let mut scores: Vec<(f32, usize)> = (0..p)
                     .map(|ph| {
-                        // Window position j has schedule offset (j + p - ph) % p.
+                        // Window frame j has schedule offset (rel[j] + p - ph) % p.
                         let sig: Vec<f32> = (0..lum.len())
-                            .map(|j| brightness[(j + p - ph) % p])
+                            .map(|j| brightness[(rel[j] + p - ph) % p])
                             .collect();
                         (pearson(&lum, &sig), ph)
                     })
@@ -192,7 +200,10 @@ impl Demuxer {
                 // phase slip matches worse in one half, and is not locked on.
                 let halves_ok = (0..2).all(|h| {
                     let r = h * p..(h + 1) * p;
-                    let sig: Vec<f32> = r.clone().map(|j| brightness[(j + p - ph) % p]).collect();
+                    let sig: Vec<f32> = r
+                        .clone()
+                        .map(|j| brightness[(rel[j] + p - ph) % p])
+                        .collect();
                     pearson(&lum[r], &sig) >= *min_correlation
                 });
                 (scores[0].0 >= *min_correlation && margin >= 0.05 && halves_ok).then_some(ph)
@@ -210,7 +221,7 @@ impl Demuxer {
         let LockState::Seeking(w) = std::mem::replace(&mut self.lock, LockState::Off) else {
             unreachable!()
         };
-        let origin = w[ph].meta.index;
+        let origin = w[0].meta.index + ph as u64;
         self.stats.locks += 1;
         info!(origin, "demux: phase locked");
         let mut last_tracking = 0.0;
@@ -218,7 +229,7 @@ impl Demuxer {
         // With a tracking lock, frames before the first all-on frame in the window are only
         // confirmed on one side: reject them. Frames after the last one wait for the next.
         let bright = self.cfg.all_on_mask();
-        let on_slot = |j: usize| bright[(j + p - ph) % p];
+        let on_slot = |j: usize| bright[(rel[j] + p - ph) % p];
         let first_on = (0..w.len()).find(|&j| on_slot(j)).unwrap_or(0);
         let last_on = (0..w.len())
             .rev()

@@ -248,9 +248,7 @@ impl Demuxer {
                     self.stats.late += 1;
                     return;
                 }
-                let keep =
-                    self.cfg.indices_are_positions && matches!(self.lock, LockState::Locked { .. });
-                if gap && !keep {
+                if gap && !self.cfg.indices_are_positions {
                     self.lose_lock(false, out, "gap");
                 }
                 self.push_locking(item, out);
