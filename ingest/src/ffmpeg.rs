@@ -87,12 +87,13 @@ pub fn pix_fmt_depth(pix_fmt: &str) -> (u32, usize, bool) {
                 .into_iter()
                 .rev()
                 .collect();
-            match digits.parse::<u32>() {
-                Ok(b @ 9..=16) => b,
-                // `bayer_rggb16`, `gray16`, `gray10` end in their depth; `rgb24`, `yuv420p`,
-                // `gray` are 8-bit.
-                _ => 8,
-            }
+            // `bayer_rggb16`, `gray16`, `gray10` end in their depth; `rgb24`, `yuv420p`,
+            // `gray` are 8-bit.
+            digits
+                .parse::<u32>()
+                .ok()
+                .filter(|b| (9..=16).contains(b))
+                .unwrap_or(8)
         }
     };
     (bits, channels, ycbcr)

@@ -196,7 +196,7 @@ pub fn resolve(pattern: &str, start: Option<u64>, step: u64) -> Result<FrameFile
         return Err(err("no file matches".into()));
     };
     let start = start.unwrap_or(first);
-    found.retain(|f| f.number >= start && (f.number - start) % step == 0);
+    found.retain(|f| f.number >= start && (f.number - start).is_multiple_of(step));
     if found.is_empty() {
         return Err(err(format!(
             "no file at frame {start} or after it every {step} frames (the first file is frame {first})"

@@ -17,7 +17,9 @@ use crate::IngestError;
 use relume_pipeline::frame::{FrameMeta, Label};
 use relume_pipeline::image::{BufferPool, Frame, Layout};
 use relume_pipeline::source::{Source, SourceError, SourceInfo};
+use std::collections::VecDeque;
 use std::path::PathBuf;
+use std::sync::mpsc::Receiver;
 use std::sync::{Arc, Mutex};
 
 /// What a capture source met: decode failures (frames lost) and saturated pixels.
@@ -124,7 +126,14 @@ pub struct SequenceSource {
     size: (usize, usize),
     pool: BufferPool<half::f16>,
     stats: StatsHandle,
+    /// Frames being decoded ahead on rayon's pool, in order: (file position, result).
+    ahead: VecDeque<(usize, Receiver<Decoded>)>,
+    /// Decoded frames' buffers, for reuse.
+    spare: Vec<RawFrame>,
 }
+
+/// A decode job's result and its buffer.
+type Decoded = (Result<(), IngestError>, RawFrame);
 
 impl SequenceSource {
     /// Opens the sequence `files` and decodes its first frame (which fixes the frame size and the
@@ -178,6 +187,8 @@ impl SequenceSource {
             first: Some((meta, frame)),
             pool,
             stats,
+            ahead: VecDeque::new(),
+            spare: Vec::new(),
         })
     }
 
@@ -210,10 +221,11 @@ impl Source for SequenceSource {
         if let Some(f) = self.first.take() {
             return Ok(Some(f));
         }
-        while let Some(file) = self.files.files.get(self.next).cloned() {
-            self.next += 1;
+        self.decode_ahead();
+        while let Some((pos, job)) = self.ahead.pop_front() {
+            let file = self.files.files[pos].clone();
             let index = self.files.position(file.number);
-            let prev = self.files.files[self.next - 2].number;
+            let prev = self.files.files[pos - 1].number;
             let gap = (file.number - prev) / self.files.step - 1;
             if gap > 0 {
                 self.stats.lock().unwrap_or_else(|e| e.into_inner()).missing += gap;
@@ -224,7 +236,18 @@ impl Source for SequenceSource {
                     file.number - self.files.step
                 );
             }
-            let decoded = decode_still(&file.path, self.format, &self.options, &mut self.raw)
+            let (result, raw) = job.recv().unwrap_or_else(|_| {
+                (
+                    Err(IngestError::Invalid {
+                        path: file.path.clone(),
+                        message: "the decoder thread panicked".into(),
+                    }),
+                    RawFrame::default(),
+                )
+            });
+            self.spare.push(std::mem::replace(&mut self.raw, raw));
+            self.decode_ahead();
+            let decoded = result
                 .and_then(|()| self.check_size(&file.path))
                 .and_then(|()| {
                     convert(&mut self.camera, &self.raw, &self.pool, index, &self.stats)
@@ -254,6 +277,25 @@ impl Source for SequenceSource {
 }
 
 impl SequenceSource {
+    /// Keeps one decode in flight per pool thread, plus one, ahead of the frame being converted
+    /// (decoding is per file and parallel; conversion and delivery stay in order).
+    fn decode_ahead(&mut self) {
+        let depth = rayon::current_num_threads() + 1;
+        while self.ahead.len() < depth && self.next < self.files.files.len() {
+            let pos = self.next;
+            self.next += 1;
+            let path = self.files.files[pos].path.clone();
+            let (format, options) = (self.format, self.options.clone());
+            let mut raw = self.spare.pop().unwrap_or_default();
+            let (tx, rx) = std::sync::mpsc::channel();
+            rayon::spawn(move || {
+                let r = decode_still(&path, format, &options, &mut raw);
+                let _ = tx.send((r, raw));
+            });
+            self.ahead.push_back((pos, rx));
+        }
+    }
+
     fn check_size(&self, path: &std::path::Path) -> Result<(), IngestError> {
         let (w, h) = self.size;
         if (self.raw.width, self.raw.height) != (w, h) {

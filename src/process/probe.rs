@@ -156,16 +156,7 @@ pub fn probe(run: RunFile, path: &Path) -> Result<ProbeReport> {
         .as_ref()
         .map(|s| s.saturation.iter().copied().collect())
         .unwrap_or_default();
-    for f in &mut trace {
-        f.saturated = saturation.get(&f.index).copied().unwrap_or(0);
-        f.label = placed.get(&f.index).cloned().unwrap_or_else(|| {
-            let tracking = cfg.tracking_period.is_some()
-                && origins.iter().any(|&(lo, hi, o)| {
-                    (lo..=hi).contains(&f.index) && (f.index + period - o % period) % period == 0
-                });
-            if tracking { "tracking" } else { "-" }.to_string()
-        });
-    }
+    label_trace(&mut trace, &placed, &origins, &saturation, &cfg);
     let st = *demux.stats();
     let (first, last_index) = (
         trace.first().map_or(0, |f| f.index),
@@ -212,6 +203,29 @@ pub fn probe(run: RunFile, path: &Path) -> Result<ProbeReport> {
         },
         trace,
     })
+}
+
+/// Fills in each frame's saturated pixels and its place: a condition's name where a basis set
+/// used it, `tracking` at an all-on slot within a placed set's period, else `-`.
+fn label_trace(
+    trace: &mut [ProbeFrame],
+    placed: &HashMap<u64, String>,
+    origins: &[(u64, u64, u64)],
+    saturation: &HashMap<u64, u64>,
+    cfg: &relume_pipeline::demux::DemuxConfig,
+) {
+    let period = cfg.period() as u64;
+    for f in trace {
+        f.saturated = saturation.get(&f.index).copied().unwrap_or(0);
+        f.label = placed.get(&f.index).cloned().unwrap_or_else(|| {
+            let tracking = cfg.tracking_period.is_some()
+                && origins.iter().any(|&(lo, hi, o)| {
+                    (lo..=hi).contains(&f.index)
+                        && (f.index + period - o % period).is_multiple_of(period)
+                });
+            if tracking { "tracking" } else { "-" }.to_string()
+        });
+    }
 }
 
 /// The index of a frame at schedule offset 0 under which the set's frames sit at their

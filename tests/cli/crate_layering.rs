@@ -13,11 +13,14 @@ const ALLOWED: &[(&str, &[&str])] = &[
     ("relume-core", &["relume-color"]),
     // The simulator writes its captures in the runtime's recording format.
     ("relume-sim", &["relume-core", "relume-pipeline"]),
+    // Studio captures become the runtime's frames through the camera model.
+    ("relume-ingest", &["relume-color", "relume-pipeline"]),
     (
         "relume",
         &[
             "relume-color",
             "relume-core",
+            "relume-ingest",
             "relume-pipeline",
             "relume-sim",
         ],

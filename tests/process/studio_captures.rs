@@ -281,7 +281,7 @@ fn relight(dir: &Path, name: &str, source: &str, extra: &str) -> Vec<(Vec<f32>, 
                 .attributes
                 .other
                 .iter()
-                .find(|(k, _)| k.to_string() == "relume.weights")
+                .find(|(k, _)| **k == *"relume.weights")
             {
                 Some((_, exr::meta::attribute::AttributeValue::Custom { bytes, .. })) => bytes
                     .chunks(4)
