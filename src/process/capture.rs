@@ -7,9 +7,14 @@ use super::config::{CaptureSpec, RunFile};
 use super::plan::Schedule;
 use anyhow::{bail, Result};
 use relume_ingest::{Camera, CaptureSchedule, SequenceSource, VideoSource};
-use relume_pipeline::image::BufferPool;
+use relume_pipeline::demux::{DemuxEvent, Demuxer};
+use relume_pipeline::image::{BufferPool, Frame, Layout};
 use relume_pipeline::source::Source;
 use std::path::Path;
+use std::sync::Arc;
+
+/// Schedule periods searched for the first locked cycle to calibrate on.
+pub(super) const CALIBRATION_SCAN_PERIODS: usize = 4;
 
 /// Opens the capture `c` of `run` for the basis `cb`, with its schedule.
 ///
@@ -100,4 +105,53 @@ pub(super) fn open(
             },
         ))
     }
+}
+
+/// The first basis set the demuxer forms from the capture `c` of `run` (its first locked
+/// cycle), each photograph at exposure 1, with the pixels per photograph: what the joint fit
+/// calibrates on, the same on every run. `None` if the first [`CALIBRATION_SCAN_PERIODS`]
+/// periods form none.
+///
+/// # Errors
+/// The capture cannot be opened or read.
+pub(super) fn first_cycle(
+    run: &RunFile,
+    cb: &CaptureBasis,
+    c: &CaptureSpec,
+) -> Result<Option<(Vec<Frame>, usize)>> {
+    let (mut src, schedule) = open(run, cb, c)?;
+    let stage = crate::stage::load_stage(&run.basis.stage)?;
+    let cfg = super::plan::demux_config(run, cb, &stage, &schedule)?;
+    let scan = CALIBRATION_SCAN_PERIODS * cfg.period();
+    let exposure = run.camera.as_ref().and_then(|c| c.exposure.clone());
+    let mut demux = Demuxer::new(cfg)?;
+    let mut events = Vec::new();
+    for _ in 0..scan {
+        let Some((meta, frame)) = src.next_frame()? else {
+            break;
+        };
+        demux.push(meta, Arc::new(frame), &mut events);
+        let Some(set) = events.drain(..).find_map(|e| match e {
+            DemuxEvent::Step(set) => Some(set),
+            DemuxEvent::Skipped { .. } => None,
+        }) else {
+            continue;
+        };
+        let frames = set
+            .frames
+            .iter()
+            .enumerate()
+            .map(|(k, f)| {
+                let inv = 1.0 / exposure.as_ref().map_or(1.0, |e| e[k]);
+                let mut img = Frame::new(f.width(), f.height(), Layout::Planar);
+                for (o, v) in img.data_mut().iter_mut().zip(f.data()) {
+                    *o = half::f16::from_f32(v.to_f32() * inv);
+                }
+                img
+            })
+            .collect::<Vec<_>>();
+        let pixels = frames[0].width() * frames[0].height();
+        return Ok(Some((frames, pixels)));
+    }
+    Ok(None)
 }

@@ -441,6 +441,9 @@ pub struct CameraCfg {
     /// A raw Bayer mosaic's pattern: `rggb`, `bggr`, `grbg` or `gbrg`.
     #[serde(default, deserialize_with = "opt_from_str")]
     pub bayer: Option<relume_color::demosaic::CfaPattern>,
+    /// The relative exposure of each condition's frames (one per condition of `[basis]`; the
+    /// tracking frames are at 1): a frame's values are divided by its condition's exposure.
+    pub exposure: Option<Vec<f32>>,
 }
 
 /// Parses an optional field through its `FromStr`.
@@ -916,6 +919,26 @@ impl RunFile {
         }
     }
 
+    /// `[camera] exposure`, checked against the condition count `n`.
+    ///
+    /// # Errors
+    /// Another number of exposures than conditions, naming the key and both counts.
+    pub fn camera_exposure(&self, path: &Path, n: usize) -> Result<Option<Vec<f32>>, RunFileError> {
+        let Some(e) = self.camera.as_ref().and_then(|c| c.exposure.clone()) else {
+            return Ok(None);
+        };
+        if e.len() != n {
+            return value_err(
+                path,
+                "camera.exposure",
+                format!("{} exposures", e.len()),
+                &format!("one per condition of `{}` ({n})", self.basis.conditions),
+            )
+            .map(|()| None);
+        }
+        Ok(Some(e))
+    }
+
     /// Checks every value's range and the keys' consistency.
     ///
     /// # Errors
@@ -1195,6 +1218,14 @@ impl RunFile {
             .chain(c.white_balance.iter().flatten());
         if let Some(v) = nums.into_iter().find(|v| !v.is_finite()) {
             return bad("camera.matrix", v.to_string(), "finite numbers");
+        }
+        if let Some(v) = c
+            .exposure
+            .iter()
+            .flatten()
+            .find(|v| !(v.is_finite() && **v > 0.0))
+        {
+            return bad("camera.exposure", v.to_string(), "finite exposures > 0");
         }
         Ok(())
     }

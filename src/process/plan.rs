@@ -12,7 +12,7 @@ use crate::stage::{load_stage, SetSpec, Stage};
 use anyhow::{bail, Context, Result};
 use relume_pipeline::demux::{DemuxConfig, DemuxMode, PhaseSource};
 use relume_pipeline::image::{BufferPool, Layout};
-use relume_pipeline::recording::Recording;
+use relume_pipeline::recording::{schedule_label, Recording};
 use relume_pipeline::run::{run, RunConfig, RunSummary, StopFlag};
 use relume_pipeline::sink::{Display8, Sink};
 use relume_pipeline::source::{FaultySource, ReplaySource, Source};
@@ -56,6 +56,8 @@ pub(crate) struct Wiring {
     pub out_fps: f64,
     /// A studio capture's decode accounting, shared with its source.
     pub ingest: Option<relume_ingest::StatsHandle>,
+    /// `[camera] exposure`: each condition's relative exposure.
+    pub exposure: Option<Vec<f32>>,
 }
 
 /// Makes a run's weight track from its wiring.
@@ -87,6 +89,7 @@ pub(crate) fn wire(
     let set = SetSpec::load(&run.basis.conditions)?.build(&stage);
     let cb = CaptureBasis::new(&stage, set)?;
     let (source, schedule) = open_source(&run, &cb, range)?;
+    let exposure = run.camera_exposure(path, cb.set.conditions.len())?;
     let demux = demux_config(&run, &cb, &stage, &schedule)?;
     let period = demux.period() as f64;
     let fps = schedule.fps;
@@ -99,6 +102,7 @@ pub(crate) fn wire(
     let duration = schedule.span.map(|_| last_t - first_t + dt);
     let out_fps = if block { fps / period } else { fps };
     let w = Wiring {
+        exposure,
         ingest: schedule.ingest,
         run,
         cb,
@@ -146,6 +150,7 @@ impl RunPlan {
             controls: ov.controls.clone().unwrap_or_default(),
             motion: super::compensate::Compensator::for_run(&run.motion),
             detail_form: run.output.detail_form,
+            exposure: w.exposure.clone(),
         });
         let display = Display8 {
             tonemap: run.output.tone_map.unwrap_or_default(),
@@ -326,7 +331,26 @@ fn open_source(
 
 /// The demuxer's configuration: assembly, gap policy and the phase lock predicted from the
 /// schedule (which slots are all-on, and every slot's relative brightness).
-fn demux_config(
+/// Per slot of the schedule period: the tracking frames at 1, each condition at its
+/// `[camera] exposure` (empty without one).
+fn slot_exposure(run: &RunFile, demux: &DemuxConfig) -> Vec<f32> {
+    let Some(e) = run.camera.as_ref().and_then(|c| c.exposure.as_ref()) else {
+        return Vec::new();
+    };
+    if e.len() != demux.conditions {
+        return Vec::new(); // refused by `RunFile::camera_exposure` before a run is wired
+    }
+    (0..demux.period() as u64)
+        .map(
+            |s| match schedule_label(s, e.len(), demux.tracking_period) {
+                relume_pipeline::Label::Condition(c) => e[c as usize],
+                _ => 1.0,
+            },
+        )
+        .collect()
+}
+
+pub(super) fn demux_config(
     run: &RunFile,
     cb: &CaptureBasis,
     stage: &Stage,
@@ -350,6 +374,7 @@ fn demux_config(
     demux.gaps_from_timestamps = run.demux.gaps == super::config::GapsCfg::IndexAndTime;
     // A studio capture's indices are frame-grid positions (sequence numbers, presentation times).
     demux.indices_are_positions = schedule.ingest.is_some();
+    demux.slot_exposure = slot_exposure(run, &demux);
     let brightness = slot_brightness(cb, stage, &demux);
     demux.phase = match run.demux.phase {
         PhaseCfg::Labels => PhaseSource::Labels,

@@ -72,9 +72,105 @@ pub struct RelumeProcessor {
     pub motion: Option<super::compensate::Compensator>,
     /// `[output] detail_form`: relight the 4:2:0 detail form for a `y4m420:` sink.
     pub detail_form: bool,
+    /// `[camera] exposure`: condition `k`'s frames are at `exposure[k]` times their light, so
+    /// its coefficient (and its calibration photograph) is divided by it.
+    pub exposure: Option<Vec<f32>>,
 }
 
 impl RelumeProcessor {
+    /// The per-photograph coefficients of a fit, with the conditions' exposures undone.
+    pub(super) fn coefficients(
+        &self,
+        sh: &[[f64; 3]],
+        energies: &[[f64; 3]],
+        x: &[f64],
+        has_sh: bool,
+    ) -> Vec<[f32; 3]> {
+        let mut coefs = self.plan.coefficients(sh, energies, x, has_sh);
+        if let Some(e) = &self.exposure {
+            for (c, &e) in coefs.iter_mut().zip(e) {
+                for v in c {
+                    *v /= e;
+                }
+            }
+        }
+        coefs
+    }
+
+    /// Calibrates the joint fit on the step's photographs, at exposure 1.
+    fn calibrate_on(&self, set: &BasisSet, plane: usize) -> Result<(), BoxError> {
+        // At exposure 1: each photograph divided by its condition's exposure.
+        let scaled: Vec<Vec<half::f16>> = set
+            .frames
+            .iter()
+            .enumerate()
+            .filter(|_| self.exposure.is_some())
+            .map(|(k, f)| {
+                let mut v = f.data().to_vec();
+                scale_f16(&mut v, 1.0 / self.exposure_of(k));
+                v
+            })
+            .collect();
+        let photos: Vec<&[half::f16]> = if scaled.is_empty() {
+            set.frames.iter().map(|f| f.data()).collect()
+        } else {
+            scaled.iter().map(Vec::as_slice).collect()
+        };
+        self.track
+            .calibrate(&photos, plane)
+            .map_err(|e| format!("step {}: {e}", set.step).into())
+    }
+
+    /// The photographs the step's width edits replace, `(condition, planar image)`, at their
+    /// conditions' exposures; none without width edits.
+    fn width_replacements(
+        &self,
+        set: &BasisSet,
+        edits: &crate::edits::EditSet,
+        width: usize,
+        height: usize,
+    ) -> Result<Vec<(usize, Vec<half::f16>)>, BoxError> {
+        let plane = width * height;
+        let mut replaced = Vec::new();
+        if edits
+            .width_edits(&self.lights)
+            .map_err(|e| format!("step {}: {e}", set.step))?
+            .is_empty()
+        {
+            return Ok(replaced);
+        }
+        let photos = crate::relight::BasisPhotos {
+            width,
+            height,
+            // At exposure 1, so the width edit mixes photographs of one exposure.
+            photos: set
+                .frames
+                .iter()
+                .enumerate()
+                .map(|(k, f)| {
+                    let mut v = planar_to_interleaved(f.data(), plane);
+                    scale_f16(&mut v, 1.0 / self.exposure_of(k));
+                    crate::relight::PhotoData::F16(v)
+                })
+                .collect(),
+        };
+        let r = edits
+            .apply_width(&photos, &self.plan, &self.lights, &self.width_options)
+            .map_err(|e| format!("step {}: {e}", set.step))?;
+        for (j, img) in &r.images {
+            // Back at its condition's exposure, which its coefficient divides out.
+            let mut v = interleaved_to_planar(img, plane);
+            scale_f16(&mut v, self.exposure_of(*j));
+            replaced.push((*j, v));
+        }
+        Ok(replaced)
+    }
+
+    /// The exposure of condition `k` (1 without `[camera] exposure`).
+    fn exposure_of(&self, k: usize) -> f32 {
+        self.exposure.as_ref().map_or(1.0, |e| e[k])
+    }
+
     /// The edits in force at `t` (live controls first, then the run's track).
     fn edits_at(&self, t: f64) -> crate::edits::EditSet {
         let live = self
@@ -85,6 +181,15 @@ impl RelumeProcessor {
         match &*live {
             Some(tr) => tr.at(t),
             None => self.edits.at(t),
+        }
+    }
+}
+
+/// Multiplies every sample by `k` (nothing when `k` is 1).
+fn scale_f16(v: &mut [half::f16], k: f32) {
+    if k != 1.0 {
+        for x in v {
+            *x = half::f16::from_f32(x.to_f32() * k);
         }
     }
 }
@@ -154,10 +259,7 @@ impl StepProcessor for RelumeProcessor {
         if self.track.needs_calibration() {
             // A camera's joint fit: calibrated on the first step to get here (a recording's is
             // calibrated before the run, see `basis::calibration_photographs`).
-            let photos: Vec<&[half::f16]> = set.frames.iter().map(|f| f.data()).collect();
-            self.track
-                .calibrate(&photos, out.width() * out.height())
-                .map_err(|e| format!("step {}: {e}", set.step))?;
+            self.calibrate_on(set, out.width() * out.height())?;
         }
         let p = self.track.at(set.timestamp, yaw);
         let has_sh = self.track.basis().config.sh_order.is_some();
@@ -167,7 +269,7 @@ impl StepProcessor for RelumeProcessor {
         edits
             .apply_to_fit(&self.lights, &mut x, &mut energies, has_sh)
             .map_err(|e| format!("step {}: {e}", set.step))?;
-        let coefs = self.plan.coefficients(&p.sh, &energies, &x, has_sh);
+        let coefs = self.coefficients(&p.sh, &energies, &x, has_sh);
         let plane = out.width() * out.height();
         for f in &set.frames {
             if f.layout() != Layout::Planar || out.layout() != Layout::Planar {
@@ -175,28 +277,7 @@ impl StepProcessor for RelumeProcessor {
             }
         }
         // Width edits replace the edited lights' photographs (per-pixel work only then).
-        let mut replaced: Vec<(usize, Vec<half::f16>)> = Vec::new();
-        if !edits
-            .width_edits(&self.lights)
-            .map_err(|e| format!("step {}: {e}", set.step))?
-            .is_empty()
-        {
-            let photos = crate::relight::BasisPhotos {
-                width: out.width(),
-                height: out.height(),
-                photos: set
-                    .frames
-                    .iter()
-                    .map(|f| crate::relight::PhotoData::F16(planar_to_interleaved(f.data(), plane)))
-                    .collect(),
-            };
-            let r = edits
-                .apply_width(&photos, &self.plan, &self.lights, &self.width_options)
-                .map_err(|e| format!("step {}: {e}", set.step))?;
-            for (j, img) in &r.images {
-                replaced.push((*j, interleaved_to_planar(img, plane)));
-            }
-        }
+        let replaced = self.width_replacements(set, &edits, out.width(), out.height())?;
         let inputs: Vec<&[half::f16]> = set
             .frames
             .iter()

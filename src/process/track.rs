@@ -9,8 +9,8 @@
 //!
 //! With `[fit] method = "joint"` (the default) a grid point is a fixed linear map of the EM's LED
 //! powers at that time (no state, nothing to regularise): the map is calibrated once, before the
-//! run, on the recording's photographs (`basis::calibration_photographs`), or on a camera's first
-//! step.
+//! run, on the recording's photographs (`basis::calibration_photographs`) or a studio capture's
+//! first locked cycle (`capture::first_cycle`), or on a camera's first step.
 
 use super::basis::CaptureBasis;
 use super::config::{FitMethod, RunFile, Temporal};
@@ -342,8 +342,8 @@ pub fn weight_track(
         wt.joint = Some(JointTrack::new(cb, &wt.basis));
         if run.source.recording.is_some() {
             // From the recording's first photograph of each condition, so that every run and
-            // every chunk of the same capture fits the same way; a camera, a sequence or a video
-            // calibrates on its first step (`RelumeProcessor`).
+            // every chunk of the same capture fits the same way; a camera calibrates on its
+            // first step (`RelumeProcessor`).
             if let Some((frames, pixels)) =
                 super::basis::calibration_photographs(run, cb.set.conditions.len())?
             {
@@ -353,6 +353,26 @@ pub fn weight_track(
             if let Some(j) = wt.joint.as_ref().filter(|j| j.fit.get().is_none()) {
                 tracing::warn!("joint fit: the recording's manifest does not label one lit photograph of each condition");
                 j.fit_or_prior();
+            }
+        } else if let super::config::SourceSpec::Sequence(c) | super::config::SourceSpec::Video(c) =
+            run.source_spec()
+        {
+            // A studio capture: on its first locked cycle, found before the run, so every run
+            // calibrates the same way whichever worker reaches a step first.
+            match super::capture::first_cycle(run, cb, &c)? {
+                Some((frames, pixels)) => {
+                    let data: Vec<&[half::f16]> = frames.iter().map(|f| f.data()).collect();
+                    wt.calibrate(&data, pixels)?;
+                }
+                None => {
+                    if let Some(j) = wt.joint.as_ref() {
+                        tracing::warn!(
+                            "joint fit: the first {} schedule periods of the capture form no basis set (the phase lock did not lock); using the uncalibrated prior",
+                            super::capture::CALIBRATION_SCAN_PERIODS
+                        );
+                        j.fit_or_prior();
+                    }
+                }
             }
         }
     }

@@ -111,7 +111,7 @@ impl RelumeProcessor {
         edits
             .apply_to_fit(&self.lights, &mut x, &mut energies, has_sh)
             .map_err(|e| err(&e))?;
-        let coefs = self.plan.coefficients(&p.sh, &energies, &x, has_sh);
+        let coefs = self.coefficients(&p.sh, &energies, &x, has_sh);
         let luma: Vec<&[half::f16]> = forms.iter().map(|d| d.luma.as_slice()).collect();
         let low: Vec<&[half::f16]> = forms.iter().map(|d| d.low.as_slice()).collect();
         relight_encode_420_views(w, h, &luma, &low, &coefs, enc, out);

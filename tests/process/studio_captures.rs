@@ -725,12 +725,19 @@ fn raw_rggb16_sequence_demosaics_and_relights_needs_ffmpeg() {
 /// The take as a 16-bit PNG sequence written here (not by FFmpeg: these tests need no outside
 /// tool), `cam.%04d.png` from frame 1001, and the `[source]` lines that read it.
 fn png_take(dir: &Path) -> String {
+    png_take_exposed(dir, |_| 1.0)
+}
+
+/// [`png_take`] with frame `k`'s light multiplied by `gain(k)` (a longer exposure).
+fn png_take_exposed(dir: &Path, gain: impl Fn(u64) -> f64) -> String {
     let n = SIZE * SIZE;
     for (k, frame) in originals().iter().enumerate() {
         let mut codes = Vec::with_capacity(3 * n);
+        let g = gain(k as u64);
         for i in 0..n {
             for c in 0..3 {
-                let v = f64::from(frame[c * n + i].to_f32()) / SCALE * 65535.0;
+                let v = f64::from(frame[c * n + i].to_f32()) * g / SCALE * 65535.0;
+                assert!(v < 65535.0, "frame {k} would clip at gain {g}");
                 codes.push(v.round().clamp(0.0, 65535.0) as u16);
             }
         }
@@ -1016,4 +1023,85 @@ fn probe_reports_gaps_saturation_and_places_every_condition() {
     }
     assert_eq!(placed, 3 * 21);
     assert_eq!(r["lock"]["steps"], 3);
+}
+
+#[test]
+fn per_condition_exposure_is_undone_and_the_lock_still_finds_the_phase() {
+    // The local lights' frames are dim: expose them longer, as a studio would, as far as the
+    // brightest of them allows without clipping.
+    let originals = originals();
+    let is_local = |k: u64| matches!(schedule_label(k, CONDITIONS, Some(TRACKING)), Label::Condition(c) if c >= 9);
+    let local_max = originals
+        .iter()
+        .enumerate()
+        .filter(|(k, _)| is_local(*k as u64))
+        .flat_map(|(_, f)| f.iter().map(|v| f64::from(v.to_f32())))
+        .fold(0.0f64, f64::max);
+    let gain = (0.9 * SCALE / local_max).floor().min(16.0);
+    assert!(gain >= 4.0, "local lights at most {local_max}: gain {gain}");
+    let exposure: Vec<String> = (0..CONDITIONS)
+        .map(|c| format!("{:?}", if c >= 9 { gain } else { 1.0 }))
+        .collect();
+    let camera = format!("exposure = [{}]", exposure.join(", "));
+    let d = tempfile::tempdir().unwrap();
+    let plain_dir = d.path().join("plain");
+    let exposed_dir = d.path().join("exposed");
+    std::fs::create_dir_all(&plain_dir).unwrap();
+    std::fs::create_dir_all(&exposed_dir).unwrap();
+    let plain = png_take(&plain_dir);
+    let exposed = png_take_exposed(&exposed_dir, |k| if is_local(k) { gain } else { 1.0 });
+    let lines = |extra: &str| {
+        format!("[camera]\nscale = {SCALE:?}\n{extra}\n[demux]\nphase = \"tracking\"")
+    };
+    let a = relight(
+        d.path(),
+        "original",
+        &format!("recording = {:?}", take().rec),
+        "",
+    );
+    let p = relight(&plain_dir, "plain", &plain, &lines(""));
+    let e = relight(&exposed_dir, "exposed", &exposed, &lines(&camera));
+    assert_eq!(
+        (p.len(), e.len()),
+        (a.len(), a.len()),
+        "every run relights every cycle"
+    );
+    let pixels =
+        |r: &[(Vec<f32>, Vec<f32>)]| r.iter().flat_map(|(_, px)| px.clone()).collect::<Vec<_>>();
+    let (pa, pp, pe) = (pixels(&a), pixels(&p), pixels(&e));
+    let (plain_db, exposed_db) = (psnr(&pa, &pp), psnr(&pa, &pe));
+    eprintln!("exposure {gain} on the local lights: relit {exposed_db:.1} dB, unexposed take {plain_db:.1} dB");
+    // The longer exposure only quantises the local lights' frames more finely, so with the
+    // exposures undone the take relights at least as well as the unexposed one, within a stated
+    // budget of 3 dB for the joint fit's calibration moving with the quantisation.
+    // Without `exposure` the same take is relit as if the local lights were `gain` times
+    // brighter (or not locked at all).
+    let (ok, log) = run(&exposed_dir, &exposed, "");
+    if ok {
+        let wrong = relight(&exposed_dir, "unexposed", &exposed, &lines(""));
+        let db = psnr(&pa, &pixels(&wrong));
+        eprintln!("without the exposures: {db:.1} dB");
+        assert!(
+            db < exposed_db - 10.0,
+            "{db:.2} dB without the exposures:\n{log}"
+        );
+    }
+    assert!(
+        exposed_db >= plain_db - 3.0,
+        "{exposed_db:.2} dB against {plain_db:.2} dB"
+    );
+}
+
+#[test]
+fn a_studio_capture_relights_the_same_on_every_run() {
+    // The joint fit calibrates on the first locked cycle, found before the run: not on whichever
+    // step one of the two workers (the default) reaches first.
+    let d = tempfile::tempdir().unwrap();
+    let source = png_take(d.path());
+    let lines = format!("[camera]\nscale = {SCALE:?}\n[demux]\nphase = \"tracking\"");
+    let first = relight(d.path(), "first", &source, &lines);
+    for k in 0..3 {
+        let again = relight(d.path(), &format!("again{k}"), &source, &lines);
+        assert!(first == again, "run {k} differs from the first");
+    }
 }

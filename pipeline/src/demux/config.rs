@@ -80,6 +80,11 @@ pub struct DemuxConfig {
     /// costing only the steps it leaves incomplete; otherwise (a camera whose counter may
     /// restart) it drops the lock.
     pub indices_are_positions: bool,
+    /// The relative exposure of each slot of a schedule period (empty: all 1). The signature
+    /// lock divides a frame's brightness by its slot's exposure before correlating it with the
+    /// prediction; the tracking lock compares brightness as captured (an all-on frame must stay
+    /// the brightest, `min_ratio` above every exposed condition).
+    pub slot_exposure: Vec<f32>,
 }
 
 impl DemuxConfig {
@@ -96,6 +101,7 @@ impl DemuxConfig {
             luminance_stride: 4,
             gaps_from_timestamps: true,
             indices_are_positions: false,
+            slot_exposure: Vec::new(),
         }
     }
 
@@ -129,6 +135,12 @@ impl DemuxConfig {
         m
     }
 
+    /// The exposure of schedule slot `offset` (1 without `slot_exposure`).
+    #[must_use]
+    pub fn exposure_at(&self, offset: usize) -> f32 {
+        self.slot_exposure.get(offset).copied().unwrap_or(1.0)
+    }
+
     /// Frames per schedule period: T with tracking frames, else N.
     pub fn period(&self) -> usize {
         self.tracking_period.map_or(self.conditions, |t| t as usize)
@@ -159,6 +171,18 @@ impl DemuxConfig {
         }
         if self.luminance_stride == 0 {
             return Err(DemuxConfigError::LuminanceStride { value: 0 });
+        }
+        if !self.slot_exposure.is_empty()
+            && (self.slot_exposure.len() != self.period()
+                || self
+                    .slot_exposure
+                    .iter()
+                    .any(|e| !(e.is_finite() && *e > 0.0)))
+        {
+            return Err(DemuxConfigError::SlotExposure {
+                found: self.slot_exposure.len(),
+                expected: self.period(),
+            });
         }
         match &self.phase {
             PhaseSource::Labels => {}
@@ -241,6 +265,13 @@ pub enum DemuxConfigError {
         value: u32,
     },
     /// `luminance_stride` zero.
+    #[error("demux: `slot_exposure` has {found} entries, expected none or one finite positive exposure per slot of the period ({expected})")]
+    SlotExposure {
+        /// Entries given.
+        found: usize,
+        /// The period.
+        expected: usize,
+    },
     #[error("demux: `luminance_stride` = {value}, must be >= 1")]
     LuminanceStride {
         /// Value given.

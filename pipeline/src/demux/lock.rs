@@ -74,6 +74,9 @@ impl Demuxer {
                 mut last_tracking,
             } => {
                 let offset = |index: u64| ((index + p * (1 + origin / p) - origin) % p) as usize;
+                let exposure: Vec<f32> = (0..p as usize).map(|k| self.cfg.exposure_at(k)).collect();
+                // Brightness at exposure 1 (the slot's exposure undone), for the signature lock.
+                let luma = |it: &Item| it.luma / exposure[offset(it.meta.index)];
                 let mut release = false;
                 let mut lost = None;
                 match &self.cfg.phase {
@@ -103,7 +106,7 @@ impl Demuxer {
                         let end_of_period = offset(item.meta.index) == p as usize - 1;
                         pending.push(item);
                         if end_of_period {
-                            let lum: Vec<f32> = pending.iter().map(|it| it.luma).collect();
+                            let lum: Vec<f32> = pending.iter().map(luma).collect();
                             let sig: Vec<f32> = pending
                                 .iter()
                                 .map(|it| brightness[offset(it.meta.index)])
@@ -151,65 +154,14 @@ impl Demuxer {
             w.pop_front();
             self.stats.unlocked += 1;
         }
-        let lum: Vec<f32> = w.iter().map(|it| it.luma).collect();
+        let raw: Vec<f32> = w.iter().map(|it| it.luma).collect();
         // Each frame's place in the window by its index: its position, unless the window holds
         // a gap (only where indices are frame-grid positions, see `indices_are_positions`).
         let rel: Vec<usize> = w
             .iter()
             .map(|it| (it.meta.index - w[0].meta.index) as usize)
             .collect();
-        // Returns the offset from the window's first index of a frame at schedule offset 0.
-        let found: Option<usize> = match &self.cfg.phase {
-            PhaseSource::Tracking { min_ratio, .. } => {
-                // Window frame j has schedule offset (rel[j] + p - ph) % p. The lock needs exactly
-                // one phase to fit (validation excludes schedules where two always would).
-                let bright = self.cfg.all_on_mask();
-                let fits: Vec<usize> = (0..p)
-                    .filter(|&ph| {
-                        let on_slot = |j: usize| bright[(rel[j] + p - ph) % p];
-                        let on = (0..lum.len())
-                            .filter(|&j| on_slot(j))
-                            .map(|j| lum[j])
-                            .fold(f32::MAX, f32::min);
-                        let off = (0..lum.len())
-                            .filter(|&j| !on_slot(j))
-                            .map(|j| lum[j])
-                            .fold(0.0f32, f32::max);
-                        on >= min_ratio * off
-                    })
-                    .collect();
-                (fits.len() == 1).then(|| fits[0])
-            }
-            PhaseSource::Signature {
-                brightness,
-                min_correlation,
-            } => {
-                let mut scores: Vec<(f32, usize)> = (0..p)
-                    .map(|ph| {
-                        // Window frame j has schedule offset (rel[j] + p - ph) % p.
-                        let sig: Vec<f32> = (0..lum.len())
-                            .map(|j| brightness[(rel[j] + p - ph) % p])
-                            .collect();
-                        (pearson(&lum, &sig), ph)
-                    })
-                    .collect();
-                scores.sort_by(|a, b| b.0.total_cmp(&a.0));
-                let margin = scores.get(1).map_or(1.0, |s| scores[0].0 - s.0);
-                let ph = scores[0].1;
-                // Each half of the window must match on its own: a window that straddles a
-                // phase slip matches worse in one half, and is not locked on.
-                let halves_ok = (0..2).all(|h| {
-                    let r = h * p..(h + 1) * p;
-                    let sig: Vec<f32> = r
-                        .clone()
-                        .map(|j| brightness[(rel[j] + p - ph) % p])
-                        .collect();
-                    pearson(&lum[r], &sig) >= *min_correlation
-                });
-                (scores[0].0 >= *min_correlation && margin >= 0.05 && halves_ok).then_some(ph)
-            }
-            PhaseSource::Labels => None,
-        };
+        let found = self.find_phase(&raw, &rel);
         let Some(ph) = found else {
             // No lock yet: drop the oldest frame and wait for more.
             if let LockState::Seeking(w) = &mut self.lock {
@@ -256,6 +208,80 @@ impl Demuxer {
             pending,
             last_tracking,
         };
+    }
+
+    /// The phase of a seek window (`raw` brightness, `rel` each frame's index from the first):
+    /// the offset from the window's first index of a frame at schedule offset 0, if exactly one
+    /// phase fits.
+    fn find_phase(&self, raw: &[f32], rel: &[usize]) -> Option<usize> {
+        let p = self.cfg.period();
+        // The window's brightness at exposure 1 if frame 0 of the window has schedule offset
+        // `(p - ph) % p` (the slots' exposures undone under phase `ph`).
+        let exposure: Vec<f32> = (0..p).map(|k| self.cfg.exposure_at(k)).collect();
+        let lum_at = |ph: usize| -> Vec<f32> {
+            raw.iter()
+                .zip(rel)
+                .map(|(&l, &r)| l / exposure[(r + p - ph) % p])
+                .collect()
+        };
+        // Returns the offset from the window's first index of a frame at schedule offset 0.
+        match &self.cfg.phase {
+            PhaseSource::Tracking { min_ratio, .. } => {
+                // Window frame j has schedule offset (rel[j] + p - ph) % p. The lock needs exactly
+                // one phase to fit (validation excludes schedules where two always would).
+                let bright = self.cfg.all_on_mask();
+                let fits: Vec<usize> = (0..p)
+                    .filter(|&ph| {
+                        // Raw brightness: an all-on frame must be the brightest as captured.
+                        // (Undoing the exposures per candidate phase would let a wrong phase
+                        // hide bright frames in long-exposure slots.)
+                        let lum = raw;
+                        let on_slot = |j: usize| bright[(rel[j] + p - ph) % p];
+                        let on = (0..lum.len())
+                            .filter(|&j| on_slot(j))
+                            .map(|j| lum[j])
+                            .fold(f32::MAX, f32::min);
+                        let off = (0..lum.len())
+                            .filter(|&j| !on_slot(j))
+                            .map(|j| lum[j])
+                            .fold(0.0f32, f32::max);
+                        on >= min_ratio * off
+                    })
+                    .collect();
+                (fits.len() == 1).then(|| fits[0])
+            }
+            PhaseSource::Signature {
+                brightness,
+                min_correlation,
+            } => {
+                let mut scores: Vec<(f32, usize)> = (0..p)
+                    .map(|ph| {
+                        // Window frame j has schedule offset (rel[j] + p - ph) % p.
+                        let lum = lum_at(ph);
+                        let sig: Vec<f32> = (0..lum.len())
+                            .map(|j| brightness[(rel[j] + p - ph) % p])
+                            .collect();
+                        (pearson(&lum, &sig), ph)
+                    })
+                    .collect();
+                scores.sort_by(|a, b| b.0.total_cmp(&a.0));
+                let margin = scores.get(1).map_or(1.0, |s| scores[0].0 - s.0);
+                let ph = scores[0].1;
+                let lum = lum_at(ph);
+                // Each half of the window must match on its own: a window that straddles a
+                // phase slip matches worse in one half, and is not locked on.
+                let halves_ok = (0..2).all(|h| {
+                    let r = h * p..(h + 1) * p;
+                    let sig: Vec<f32> = r
+                        .clone()
+                        .map(|j| brightness[(rel[j] + p - ph) % p])
+                        .collect();
+                    pearson(&lum[r], &sig) >= *min_correlation
+                });
+                (scores[0].0 >= *min_correlation && margin >= 0.05 && halves_ok).then_some(ph)
+            }
+            PhaseSource::Labels => None,
+        }
     }
 }
 
