@@ -41,6 +41,17 @@ pub struct IngestStats {
     pub saturation: Vec<(u64, u64)>,
 }
 
+impl IngestStats {
+    /// Saturated pixels of the frame with capture index `index` (0 if none or not seen).
+    #[must_use]
+    pub fn saturated_at(&self, index: u64) -> u64 {
+        // Booked in index order (sequences and videos deliver frames in order).
+        self.saturation
+            .binary_search_by_key(&index, |&(i, _)| i)
+            .map_or(0, |k| self.saturation[k].1)
+    }
+}
+
 impl std::fmt::Display for IngestStats {
     /// One line: frames decoded, lost (missing, undecodable: the first named) and saturated.
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
@@ -56,7 +67,7 @@ impl std::fmt::Display for IngestStats {
         }
         write!(
             f,
-            "; {} frames with saturated pixels ({} pixels, counted, not masked)",
+            "; {} frames with saturated pixels ({} pixels: flagged on the relit frames, not masked)",
             self.saturated_frames, self.saturated_pixels
         )
     }

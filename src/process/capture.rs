@@ -107,10 +107,11 @@ pub(super) fn open(
     }
 }
 
-/// The first basis set the demuxer forms from the capture `c` of `run` (its first locked
-/// cycle), each photograph at exposure 1, with the pixels per photograph: what the joint fit
-/// calibrates on, the same on every run. `None` if the first [`CALIBRATION_SCAN_PERIODS`]
-/// periods form none.
+/// The first basis set the demuxer forms from the capture `c` of `run` with no saturated pixel
+/// (its first locked cycle, unless that one clips), each photograph at exposure 1, with the
+/// pixels per photograph: what the joint fit calibrates on, the same on every run. If every set
+/// of the first [`CALIBRATION_SCAN_PERIODS`] periods clips, the first one, with a warning; `None`
+/// if they form none.
 ///
 /// # Errors
 /// The capture cannot be opened or read.
@@ -126,6 +127,7 @@ pub(super) fn first_cycle(
     let exposure = run.camera.as_ref().and_then(|c| c.exposure.clone());
     let mut demux = Demuxer::new(cfg)?;
     let mut events = Vec::new();
+    let mut clipped: Option<(relume_pipeline::demux::BasisSet, u64)> = None;
     for _ in 0..scan {
         let Some((meta, frame)) = src.next_frame()? else {
             break;
@@ -137,21 +139,43 @@ pub(super) fn first_cycle(
         }) else {
             continue;
         };
-        let frames = set
-            .frames
-            .iter()
-            .enumerate()
-            .map(|(k, f)| {
-                let inv = 1.0 / exposure.as_ref().map_or(1.0, |e| e[k]);
-                let mut img = Frame::new(f.width(), f.height(), Layout::Planar);
-                for (o, v) in img.data_mut().iter_mut().zip(f.data()) {
-                    *o = half::f16::from_f32(v.to_f32() * inv);
-                }
-                img
-            })
-            .collect::<Vec<_>>();
-        let pixels = frames[0].width() * frames[0].height();
-        return Ok(Some((frames, pixels)));
+        let saturated: u64 = schedule.ingest.as_ref().map_or(0, |h| {
+            let s = h.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+            set.indices.iter().map(|&i| s.saturated_at(i)).sum()
+        });
+        if saturated == 0 {
+            return Ok(Some(at_exposure_one(&set, exposure.as_deref())));
+        }
+        clipped.get_or_insert((set, saturated));
     }
-    Ok(None)
+    Ok(clipped.map(|(set, n)| {
+        tracing::warn!(
+            "joint fit: every basis set of the first {CALIBRATION_SCAN_PERIODS} periods has saturated pixels; calibrating on the first ({n} saturated pixels, frames {}..={})",
+            set.indices.iter().min().unwrap_or(&0),
+            set.indices.iter().max().unwrap_or(&0)
+        );
+        at_exposure_one(&set, exposure.as_deref())
+    }))
+}
+
+/// The set's photographs divided by their conditions' exposures, and the pixels per photograph.
+fn at_exposure_one(
+    set: &relume_pipeline::demux::BasisSet,
+    exposure: Option<&[f32]>,
+) -> (Vec<Frame>, usize) {
+    let frames = set
+        .frames
+        .iter()
+        .enumerate()
+        .map(|(k, f)| {
+            let inv = 1.0 / exposure.map_or(1.0, |e| e[k]);
+            let mut img = Frame::new(f.width(), f.height(), Layout::Planar);
+            for (o, v) in img.data_mut().iter_mut().zip(f.data()) {
+                *o = half::f16::from_f32(v.to_f32() * inv);
+            }
+            img
+        })
+        .collect::<Vec<_>>();
+    let pixels = frames[0].width() * frames[0].height();
+    (frames, pixels)
 }

@@ -151,6 +151,7 @@ impl RunPlan {
             motion: super::compensate::Compensator::for_run(&run.motion),
             detail_form: run.output.detail_form,
             exposure: w.exposure.clone(),
+            ingest: w.ingest.clone(),
         });
         let display = Display8 {
             tonemap: run.output.tone_map.unwrap_or_default(),

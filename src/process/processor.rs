@@ -75,6 +75,8 @@ pub struct RelumeProcessor {
     /// `[camera] exposure`: condition `k`'s frames are at `exposure[k]` times their light, so
     /// its coefficient (and its calibration photograph) is divided by it.
     pub exposure: Option<Vec<f32>>,
+    /// A studio capture's decode accounting (saturated pixels per frame), shared with its source.
+    pub ingest: Option<relume_ingest::StatsHandle>,
 }
 
 impl RelumeProcessor {
@@ -164,6 +166,18 @@ impl RelumeProcessor {
             replaced.push((*j, v));
         }
         Ok(replaced)
+    }
+
+    /// `relume.saturatedPixels`: the saturated pixels of the step's photographs (a studio
+    /// capture's, summed over the photographs). The relit frame is flagged, not masked: at those
+    /// pixels it is a lower bound. `None` for other sources.
+    pub(super) fn saturation_attribute(&self, set: &BasisSet) -> Option<(String, AttrValue)> {
+        let stats = self.ingest.as_ref()?;
+        let s = stats
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner);
+        let n: u64 = set.indices.iter().map(|&i| s.saturated_at(i)).sum();
+        Some(("relume.saturatedPixels".into(), AttrValue::Float(n as f32)))
     }
 
     /// The exposure of condition `k` (1 without `[camera] exposure`).
@@ -324,6 +338,7 @@ impl StepProcessor for RelumeProcessor {
             }
         }
         let mut attributes = step_attributes(&x, &p, &edits);
+        attributes.extend(self.saturation_attribute(set));
         if let Some(w) = warp {
             attributes.extend(super::compensate::attributes(&w));
         }

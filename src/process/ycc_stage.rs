@@ -128,7 +128,11 @@ impl RelumeProcessor {
         }
         // The RGB stage's attributes (processor.rs), in the same order.
         Ok(Ycc420Step::Encoded(StepOutput {
-            attributes: super::processor::step_attributes(&x, &p, &edits),
+            attributes: {
+                let mut a = super::processor::step_attributes(&x, &p, &edits);
+                a.extend(self.saturation_attribute(set));
+                a
+            },
         }))
     }
 }

@@ -1105,3 +1105,54 @@ fn a_studio_capture_relights_the_same_on_every_run() {
         assert!(first == again, "run {k} differs from the first");
     }
 }
+
+#[test]
+fn saturated_frames_are_flagged_and_not_calibrated_on() {
+    let lines = format!("[camera]\nscale = {SCALE:?}\n[demux]\nphase = \"tracking\"");
+    // Ten pixels of frame 1005 (cycle 0) at the top code: saturated.
+    let d = tempfile::tempdir().unwrap();
+    let source = png_take(d.path());
+    let f = d.path().join("cam.1005.png");
+    let mut img = image::open(&f).unwrap().into_rgb16();
+    for x in 0..10 {
+        img.put_pixel(x, 3, image::Rgb([65535, 65535, 65535]));
+    }
+    img.save(&f).unwrap();
+    let clipped = relight(d.path(), "clipped", &source, &lines);
+    // The same take without cycle 0 (frames 1001..=1021 missing, positions kept): its first
+    // locked cycle is cycle 1, the one the clipped take must calibrate on instead of cycle 0.
+    let e = tempfile::tempdir().unwrap();
+    let source_e = png_take(e.path());
+    for k in 1001..=1021 {
+        std::fs::remove_file(e.path().join(format!("cam.{k}.png"))).unwrap();
+    }
+    let later = relight(e.path(), "later", &source_e, &lines);
+    assert_eq!((clipped.len(), later.len()), (4, 3));
+    assert!(
+        clipped[1..] == later[..],
+        "cycles 1..3 relight as with the calibration on cycle 1"
+    );
+    // Every relit frame says how many saturated pixels its photographs had.
+    let out = d.path().join("out-clipped");
+    let mut files: Vec<_> = std::fs::read_dir(&out)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
+    files.sort();
+    let counts: Vec<f32> = files
+        .iter()
+        .map(|f| {
+            let img = exr::prelude::read_all_flat_layers_from_file(f).unwrap();
+            match img.layer_data[0]
+                .attributes
+                .other
+                .iter()
+                .find(|(k, _)| **k == *"relume.saturatedPixels")
+            {
+                Some((_, exr::meta::attribute::AttributeValue::F32(v))) => *v,
+                other => panic!("{f:?}: relume.saturatedPixels is {other:?}"),
+            }
+        })
+        .collect();
+    assert_eq!(counts, vec![10.0, 0.0, 0.0, 0.0]);
+}
