@@ -101,7 +101,10 @@ fn encode(out: &Path, codec: &[&str]) {
     let g = 1.0 / SCALE;
     let mut vf = format!("colorchannelmixer=rr={g}:gg={g}:bb={g}");
     if !pix_fmt.contains("f32") {
-        let matrix = if pix_fmt.starts_with("yuv") {
+        // JPEG's Y'CbCr is BT.601 at full range by definition; the video codecs' BT.709 limited.
+        let matrix = if pix_fmt.starts_with("yuvj") {
+            ":m=470bg:r=full"
+        } else if pix_fmt.starts_with("yuv") {
             ":m=709:r=limited"
         } else {
             ""
@@ -124,7 +127,9 @@ fn encode(out: &Path, codec: &[&str]) {
         &vf,
     ];
     args.extend_from_slice(codec);
-    if pix_fmt.starts_with("yuv") {
+    if pix_fmt.starts_with("yuvj") {
+        args.extend_from_slice(&["-colorspace", "bt470bg", "-color_range", "pc"]);
+    } else if pix_fmt.starts_with("yuv") {
         args.extend_from_slice(&["-colorspace", "bt709", "-color_range", "tv"]);
     }
     args.push(out.to_str().unwrap());
@@ -159,6 +164,8 @@ enum Bound {
     Lossy {
         /// Chroma on a 2×2 grid (4:2:0).
         subsampled: bool,
+        /// Bits per code.
+        bits: u32,
     },
     /// The PSNR over the frames must exceed this many dB (a raw mosaic: the bilinear
     /// baseline's demosaic of the same mosaic).
@@ -401,11 +408,11 @@ fn run_checks(
             format.file
         );
     }
-    if let Bound::Lossy { subsampled } = format.bound {
-        let sampling = sampling_psnr(|v| ycbcr_sampling(v, 10, subsampled));
+    if let Bound::Lossy { subsampled, bits } = format.bound {
+        let sampling = sampling_psnr(|v| ycbcr_sampling(v, bits, subsampled));
         let reference = ffmpeg_float_psnr(path, &originals);
         eprintln!(
-            "{}: the 10-bit sampling alone {sampling:.1} dB, FFmpeg's float decode {reference:.1} dB",
+            "{}: the {bits}-bit limited-range sampling alone {sampling:.1} dB, FFmpeg's float decode {reference:.1} dB",
             format.file
         );
         let min = reference - DECODE_BUDGET_DB;
@@ -479,7 +486,8 @@ fn ycbcr_sampling(v: &mut [f32], bits: u32, subsample: bool) {
 /// at most double the codec's error power.
 const DECODE_BUDGET_DB: f64 = 3.0;
 
-/// The PSNR of FFmpeg's decode of `path` to float RGB (through zimg, BT.709 limited range),
+/// The PSNR of FFmpeg's decode of `path` to float RGB (through zimg, with the matrix and range
+/// the file is tagged with),
 /// times `SCALE`, against the original frames.
 fn ffmpeg_float_psnr(path: &Path, originals: &[Vec<f16>]) -> f64 {
     let o = Command::new("ffmpeg")
@@ -487,7 +495,7 @@ fn ffmpeg_float_psnr(path: &Path, originals: &[Vec<f16>]) -> f64 {
         .arg(path)
         .args([
             "-vf",
-            "zscale=d=none:min=709:rin=limited,format=gbrpf32le",
+            "zscale=d=none,format=gbrpf32le",
             "-f",
             "rawvideo",
             "-",
@@ -624,7 +632,10 @@ fn prores_4444_xq_video_relights_as_ffmpeg_decodes_it_needs_ffmpeg() {
             "-pix_fmt",
             "yuv444p10le",
         ],
-        Bound::Lossy { subsampled: false },
+        Bound::Lossy {
+            subsampled: false,
+            bits: 10,
+        },
     );
     check(
         f,
@@ -657,7 +668,10 @@ fn h264_high10_video_relights_as_ffmpeg_decodes_it_needs_ffmpeg() {
             "-color_trc",
             "bt709",
         ],
-        Bound::Lossy { subsampled: true },
+        Bound::Lossy {
+            subsampled: true,
+            bits: 10,
+        },
     );
     check(
         f,
@@ -1155,4 +1169,56 @@ fn saturated_frames_are_flagged_and_not_calibrated_on() {
         })
         .collect();
     assert_eq!(counts, vec![10.0, 0.0, 0.0, 0.0]);
+}
+
+#[test]
+#[ignore = "needs ffmpeg: apt-get install -y ffmpeg; .ci/run runs it with --ignored"]
+fn hevc_main10_video_relights_as_ffmpeg_decodes_it_needs_ffmpeg() {
+    let f = format(
+        "take.mkv",
+        &[
+            "-c:v",
+            "libx265",
+            "-pix_fmt",
+            "yuv420p10le",
+            "-crf",
+            "8",
+            "-x265-params",
+            "log-level=error",
+        ],
+        Bound::Lossy {
+            subsampled: true,
+            bits: 10,
+        },
+    );
+    check(
+        f,
+        "",
+        CameraSettings {
+            scale: SCALE as f32,
+            ..Default::default()
+        },
+    );
+}
+
+#[test]
+#[ignore = "needs ffmpeg: apt-get install -y ffmpeg; .ci/run runs it with --ignored"]
+fn mjpeg_video_relights_as_ffmpeg_decodes_it_needs_ffmpeg() {
+    // 8-bit full-range 4:4:4 JPEG frames: what an MJPEG camera export holds.
+    let f = format(
+        "take.avi",
+        &["-c:v", "mjpeg", "-q:v", "1", "-pix_fmt", "yuvj444p"],
+        Bound::Lossy {
+            subsampled: false,
+            bits: 8,
+        },
+    );
+    check(
+        f,
+        "",
+        CameraSettings {
+            scale: SCALE as f32,
+            ..Default::default()
+        },
+    );
 }
