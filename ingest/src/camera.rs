@@ -123,7 +123,8 @@ impl Camera {
     }
 
     /// Builds the model for the capture whose first frame (from `path`) is `raw`: the white level
-    /// defaults to its format's maximum code.
+    /// defaults to its format's maximum code (for floating-point samples, 1.0 as the unit, with
+    /// no clip).
     ///
     /// # Errors
     /// A Bayer pattern given for an RGB file, black ≥ white, or a setting the model refuses.
@@ -144,11 +145,25 @@ impl Camera {
             ColorSetting::Matrix(m) => m,
             ColorSetting::Gains([r, g, b]) => [[r, 0.0, 0.0], [0.0, g, 0.0], [0.0, 0.0, b]],
         };
-        let model = CameraModel::new(black, white, s.scale, self.transfer.clone())
+        if s.bayer.is_some() && (raw.width < 2 || raw.height < 2) {
+            return Err(IngestError::Camera {
+                message: format!(
+                    "{}: a {}x{} mosaic is too small to demosaic (2x2 at least)",
+                    path.display(),
+                    raw.width,
+                    raw.height
+                ),
+            });
+        }
+        let mut model = CameraModel::new(black, white, s.scale, self.transfer.clone())
             .and_then(|m| m.with_matrix(matrix))
             .map_err(|e| IngestError::Camera {
                 message: format!("{}: [camera]: {e}", path.display()),
             })?;
+        if raw.bits == 0 && s.white_level.is_none() {
+            // Floating-point samples are linear light already: 1.0 is the unit, not a clip.
+            model = model.without_clip();
+        }
         self.model = Some(model);
         self.channels = raw.channels;
         Ok(())

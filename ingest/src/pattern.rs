@@ -190,8 +190,15 @@ pub fn resolve(pattern: &str, start: Option<u64>, step: u64) -> Result<FrameFile
             }
         }
     }
-    found.sort_by_key(|f| f.number);
-    found.dedup_by_key(|f| f.number);
+    found.sort_by(|a, b| a.number.cmp(&b.number).then_with(|| a.path.cmp(&b.path)));
+    if let Some(w) = found.windows(2).find(|w| w[0].number == w[1].number) {
+        return Err(err(format!(
+            "frame {} has two files, {} and {}; keep one",
+            w[0].number,
+            w[0].path.display(),
+            w[1].path.display()
+        )));
+    }
     let Some(first) = found.first().map(|f| f.number) else {
         return Err(err("no file matches".into()));
     };

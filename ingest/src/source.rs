@@ -179,6 +179,14 @@ impl SequenceSource {
         stats.lock().expect("a new lock").format =
             describe(&format!("{format:?}").to_uppercase(), &raw);
         let index = files.position(first.number);
+        if index > 0 {
+            // Frame numbers from `start` up to the first file: dropped before the stream began.
+            stats.lock().expect("a new lock").missing += index;
+            tracing::warn!(
+                "{}: the first {index} frame numbers from the start have no file (counted as dropped)",
+                files.pattern
+            );
+        }
         let frame = convert(&mut camera, &raw, &pool, index, &stats)?;
         let meta = FrameMeta {
             index,
@@ -337,6 +345,8 @@ pub struct VideoSource {
     pool: BufferPool<half::f16>,
     stats: StatsHandle,
     t0: f64,
+    /// The file.
+    path: PathBuf,
 }
 
 impl VideoSource {
@@ -386,6 +396,7 @@ impl VideoSource {
         );
         let t0 = frames.info().timestamps.first().copied().unwrap_or(0.0);
         let mut s = Self {
+            path: path.to_path_buf(),
             frames,
             fps,
             time_scale,
@@ -448,20 +459,40 @@ impl Source for VideoSource {
         if let Some(f) = self.first.take() {
             return Ok(Some(f));
         }
-        if !self.frames.next(&mut self.raw).map_err(boxed)? {
-            return Ok(None);
+        loop {
+            if !self.frames.next(&mut self.raw).map_err(boxed)? {
+                let packets = self.frames.info().timestamps.len();
+                if packets > 0 && packets != self.k {
+                    tracing::warn!(
+                        "{}: FFmpeg decoded {} frames of {packets} packets; the indices after a lost packet may be off by the frames lost",
+                        self.path.display(),
+                        self.k
+                    );
+                }
+                return Ok(None);
+            }
+            let meta = self.meta(self.k);
+            self.k += 1;
+            match convert(
+                &mut self.camera,
+                &self.raw,
+                &self.pool,
+                meta.index,
+                &self.stats,
+            ) {
+                Ok(frame) => return Ok(Some((meta, frame))),
+                Err(e) => {
+                    tracing::warn!(
+                        "frame {} of {}: {e}; counted as dropped",
+                        meta.index,
+                        self.path.display()
+                    );
+                    let mut s = self.stats.lock().unwrap_or_else(|e| e.into_inner());
+                    s.failed
+                        .push((meta.index, self.path.clone(), e.to_string()));
+                }
+            }
         }
-        let meta = self.meta(self.k);
-        self.k += 1;
-        let frame = convert(
-            &mut self.camera,
-            &self.raw,
-            &self.pool,
-            meta.index,
-            &self.stats,
-        )
-        .map_err(boxed)?;
-        Ok(Some((meta, frame)))
     }
 }
 

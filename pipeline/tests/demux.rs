@@ -286,14 +286,20 @@ fn a_gap_keeps_the_lock_where_indices_are_grid_positions() {
     assert_eq!((s.locks, s.lock_losses, s.unlocked), (1, 0, 0), "{s:?}");
     let kept = steps(&ev);
     assert_sound(&kept, n, 6, true);
-    // Only the cycles that lost a condition frame (6..11, 96..101) are incomplete; the cycle
-    // whose tracking frame was lost is still whole.
-    assert!(!kept.iter().any(|set| set.indices.contains(&8)));
+    // 200 frames from a tracking frame: cycles 0..33 (one every 6 frames); only the cycles that
+    // lost a condition frame (frames 6..11 and 96..101) are incomplete. The cycle whose tracking
+    // frame was lost (90..95) is still whole.
+    let firsts: Vec<u64> = kept.iter().map(|set| set.indices[0]).collect();
+    assert_eq!(kept.len(), 33 - 2, "{firsts:?}");
+    assert!(
+        firsts.contains(&91),
+        "the cycle after the lost tracking frame: {firsts:?}"
+    );
+    assert!(!firsts.contains(&7) && !firsts.contains(&97), "{firsts:?}");
     let (ev, s) = run(false);
     assert!(s.lock_losses >= 1, "{s:?}");
     let relocked = steps(&ev);
     assert_sound(&relocked, n, 6, true);
-    assert!(!kept.iter().any(|set| set.indices.contains(&100)));
     assert!(
         kept.len() > relocked.len(),
         "keeping the lock relights more: {} against {} steps",

@@ -77,8 +77,9 @@ pub(super) fn open(
         let src = VideoSource::open(Path::new(&c.path), schedule, camera, pool)?;
         let info = src.info();
         let stats = src.stats();
-        let frames = src.stream().timestamps.len().max(1);
-        if (frames as u64) < period {
+        // (A container without packet timestamps says nothing of its length here.)
+        let frames = src.stream().timestamps.len();
+        if frames > 0 && (frames as u64) < period {
             bail!(
                 "schedule: `{}` holds {frames} frames, fewer than one period of the schedule ({period} frames)",
                 c.path

@@ -9,8 +9,6 @@ use super::plan::wire;
 use super::Overrides;
 use anyhow::Result;
 use relume_pipeline::demux::{DemuxEvent, Demuxer, PhaseSource};
-use relume_pipeline::recording::schedule_label;
-use relume_pipeline::Label;
 use serde::Serialize;
 use std::collections::HashMap;
 use std::path::Path;
@@ -107,8 +105,6 @@ pub fn probe(run: RunFile, path: &Path) -> Result<ProbeReport> {
     let mut gaps = Vec::new();
     let mut last: Option<u64> = None;
     let mut placed: HashMap<u64, String> = HashMap::new();
-    let mut origins: Vec<(u64, u64, u64)> = Vec::new();
-    let period = cfg.period() as u64;
     let mut steps = (0u64, 0u64);
     let mut collect = |events: &mut Vec<DemuxEvent>| {
         for e in events.drain(..) {
@@ -118,10 +114,8 @@ pub fn probe(run: RunFile, path: &Path) -> Result<ProbeReport> {
                     for (c, &i) in set.indices.iter().enumerate() {
                         placed.insert(i, names[c].clone());
                     }
-                    if let Some(o) = origin_of(&set.indices, period, &cfg) {
-                        let lo = *set.indices.iter().min().unwrap_or(&0);
-                        let hi = *set.indices.iter().max().unwrap_or(&0);
-                        origins.push((lo.saturating_sub(period), hi, o));
+                    for t in &set.tracking_frames {
+                        placed.insert(t.index, "tracking".into());
                     }
                 }
                 DemuxEvent::Skipped { .. } => steps.1 += 1,
@@ -156,7 +150,7 @@ pub fn probe(run: RunFile, path: &Path) -> Result<ProbeReport> {
         .as_ref()
         .map(|s| s.saturation.iter().copied().collect())
         .unwrap_or_default();
-    label_trace(&mut trace, &placed, &origins, &saturation, &cfg);
+    label_trace(&mut trace, &placed, &saturation);
     let st = *demux.stats();
     let (first, last_index) = (
         trace.first().map_or(0, |f| f.index),
@@ -206,46 +200,16 @@ pub fn probe(run: RunFile, path: &Path) -> Result<ProbeReport> {
 }
 
 /// Fills in each frame's saturated pixels and its place: a condition's name where a basis set
-/// used it, `tracking` at an all-on slot within a placed set's period, else `-`.
+/// used it, `tracking` where the demuxer took it as a tracking frame, else `-`.
 fn label_trace(
     trace: &mut [ProbeFrame],
     placed: &HashMap<u64, String>,
-    origins: &[(u64, u64, u64)],
     saturation: &HashMap<u64, u64>,
-    cfg: &relume_pipeline::demux::DemuxConfig,
 ) {
-    let period = cfg.period() as u64;
     for f in trace {
         f.saturated = saturation.get(&f.index).copied().unwrap_or(0);
-        f.label = placed.get(&f.index).cloned().unwrap_or_else(|| {
-            let tracking = cfg.tracking_period.is_some()
-                && origins.iter().any(|&(lo, hi, o)| {
-                    (lo..=hi).contains(&f.index)
-                        && (f.index + period - o % period).is_multiple_of(period)
-                });
-            if tracking { "tracking" } else { "-" }.to_string()
-        });
+        f.label = placed.get(&f.index).cloned().unwrap_or_else(|| "-".into());
     }
-}
-
-/// The index of a frame at schedule offset 0 under which the set's frames sit at their
-/// conditions' slots (`indices[c]` is condition `c`), if one does.
-fn origin_of(
-    indices: &[u64],
-    period: u64,
-    cfg: &relume_pipeline::demux::DemuxConfig,
-) -> Option<u64> {
-    let i0 = *indices.first()?;
-    (0..period)
-        .filter(|&s| schedule_label(s, cfg.conditions, cfg.tracking_period) == Label::Condition(0))
-        .filter_map(|s| i0.checked_sub(s))
-        .find(|&o| {
-            indices.iter().enumerate().all(|(c, &i)| {
-                i >= o
-                    && schedule_label((i - o) % period, cfg.conditions, cfg.tracking_period)
-                        == Label::Condition(c as u32)
-            })
-        })
 }
 
 impl ProbeReport {

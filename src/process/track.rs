@@ -354,9 +354,12 @@ pub fn weight_track(
                 tracing::warn!("joint fit: the recording's manifest does not label one lit photograph of each condition");
                 j.fit_or_prior();
             }
-        } else if let super::config::SourceSpec::Sequence(c) | super::config::SourceSpec::Video(c) =
-            run.source_spec()
-        {
+        } else if run.source.sequence.is_some() || run.source.video.is_some() {
+            let (super::config::SourceSpec::Sequence(c) | super::config::SourceSpec::Video(c)) =
+                run.source_spec()
+            else {
+                unreachable!("a sequence or video source")
+            };
             // A studio capture: on its first locked cycle, found before the run, so every run
             // calibrates the same way whichever worker reaches a step first.
             match super::capture::first_cycle(run, cb, &c)? {

@@ -1035,7 +1035,10 @@ fn probe_reports_gaps_saturation_and_places_every_condition() {
             assert_eq!(label, want, "frame {index} of a whole cycle");
         }
     }
-    assert_eq!(placed, 3 * 21);
+    // Three whole cycles, and the tracking frame 21 before the broken one (the demuxer took it
+    // as a tracking frame; its cycle's conditions made no step).
+    assert_eq!(placed, 3 * 21 + 1);
+    assert_eq!(r["trace"][21]["label"], "tracking");
     assert_eq!(r["lock"]["steps"], 3);
 }
 
@@ -1220,5 +1223,48 @@ fn mjpeg_video_relights_as_ffmpeg_decodes_it_needs_ffmpeg() {
             scale: SCALE as f32,
             ..Default::default()
         },
+    );
+}
+
+#[test]
+fn a_float_sequence_is_not_clipped_at_one() {
+    // The take's own EXR frames as another tool's float sequence: the tracking frames peak
+    // above 1.0 (about 1.02), which is light, not a clip.
+    let d = tempfile::tempdir().unwrap();
+    let source = format!(
+        "sequence = {:?}\nfps = {FPS:?}\ntracking_period = {TRACKING}",
+        take().rec.join("frame.%06d.exr")
+    );
+    let peak = originals()
+        .iter()
+        .flatten()
+        .fold(0.0f32, |m, v| m.max(v.to_f32()));
+    assert!(peak > 1.0, "the take peaks at {peak}");
+    let (ok, log) = run(d.path(), &source, "");
+    assert!(ok, "{log}");
+    assert!(
+        log.contains("84 frames decoded, 0 missing, 0 undecodable; 0 frames with saturated pixels"),
+        "{log}"
+    );
+}
+
+#[test]
+fn two_files_with_one_frame_number_are_refused() {
+    let d = tempfile::tempdir().unwrap();
+    png_take(d.path());
+    std::fs::copy(
+        d.path().join("cam.1001.png"),
+        d.path().join("cam.01001.png"),
+    )
+    .unwrap();
+    let source = format!(
+        "sequence = {:?}\nfps = {FPS:?}\ntracking_period = {TRACKING}",
+        d.path().join("cam.*.png")
+    );
+    let (ok, log) = run(d.path(), &source, "");
+    assert!(!ok);
+    assert!(
+        log.contains("frame 1001 has two files") && log.contains("cam.01001.png"),
+        "{log}"
     );
 }

@@ -299,6 +299,9 @@ pub struct CameraModel {
     scaled: [[f32; 3]; 3],
     /// The decode of every integer code per curve (empty for [`Transfer::Linear`]).
     table: Vec<f32>,
+    /// Codes from here on are saturated (clipped to the white level and counted): the white
+    /// level, or infinity after [`CameraModel::without_clip`].
+    clip_level: f32,
 }
 
 impl std::fmt::Debug for CameraModel {
@@ -356,6 +359,7 @@ impl CameraModel {
             inv_range: 1.0 / (white_level - black_level),
             scaled: IDENTITY,
             table: Vec::new(),
+            clip_level: white_level,
         };
         model.scaled = model.scale_matrix(IDENTITY);
         if model.transfer != Transfer::Linear {
@@ -436,6 +440,14 @@ impl CameraModel {
         &self.transfer
     }
 
+    /// The model with no clip: codes above the white level keep their value (normalised past 1)
+    /// and are not saturated. For floating-point sources, whose white level only sets the unit.
+    #[must_use]
+    pub fn without_clip(mut self) -> Self {
+        self.clip_level = f32::INFINITY;
+        self
+    }
+
     /// The matrix (the gains' diagonal matrix when built with gains), without the scale.
     #[must_use]
     pub fn matrix(&self) -> [[f32; 3]; 3] {
@@ -449,7 +461,7 @@ impl CameraModel {
     /// Step 1 of the module comment: the normalised code, 1 from the white level on.
     #[inline(always)]
     fn normalise(&self, code: f32) -> f32 {
-        if code >= self.white_level {
+        if code >= self.clip_level {
             1.0
         } else {
             (code - self.black_level) * self.inv_range
@@ -614,7 +626,7 @@ impl CameraModel {
     ) -> usize {
         let [br, bg, bb] = bufs;
         let len = br.len();
-        let (white, m, s) = (self.white_level, self.scaled, self.scale);
+        let (white, m, s) = (self.clip_level, self.scaled, self.scale);
         let mut saturated = 0;
         let mut mark = |i: usize, sat: bool| {
             saturated += usize::from(sat);

@@ -264,7 +264,7 @@ pub enum DemuxConfigError {
         /// Value given.
         value: u32,
     },
-    /// `luminance_stride` zero.
+    /// `slot_exposure` of another length than the period, or an exposure not finite and > 0.
     #[error("demux: `slot_exposure` has {found} entries, expected none or one finite positive exposure per slot of the period ({expected})")]
     SlotExposure {
         /// Entries given.
@@ -272,6 +272,7 @@ pub enum DemuxConfigError {
         /// The period.
         expected: usize,
     },
+    /// `luminance_stride` zero.
     #[error("demux: `luminance_stride` = {value}, must be >= 1")]
     LuminanceStride {
         /// Value given.

@@ -245,7 +245,9 @@ impl Demuxer {
                             .filter(|&j| !on_slot(j))
                             .map(|j| lum[j])
                             .fold(0.0f32, f32::max);
-                        on >= min_ratio * off
+                        // A window with a gap may miss every all-on slot of a phase: that phase
+                        // is not confirmed by anything, so it does not fit.
+                        on < f32::MAX && on >= min_ratio * off
                     })
                     .collect();
                 (fits.len() == 1).then(|| fits[0])
