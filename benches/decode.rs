@@ -47,6 +47,22 @@ fn frame(k: usize) -> Vec<f32> {
     v
 }
 
+/// The EXR encodings benched, as the file stem of each sequence: ZIP in 16-line blocks (the
+/// OpenEXR tools' and most compositors' default), PIZ (wavelet, the usual choice for grainy
+/// footage) and exr's own default (RLE in 64² tiles).
+const EXR_ENCODINGS: [(&str, exr::prelude::Encoding); 3] = [
+    ("zip", exr::prelude::Encoding::SMALL_LOSSLESS),
+    (
+        "piz",
+        exr::prelude::Encoding {
+            compression: exr::prelude::Compression::PIZ,
+            blocks: exr::prelude::Blocks::ScanLines,
+            line_order: exr::prelude::LineOrder::Increasing,
+        },
+    ),
+    ("rle", exr::prelude::Encoding::FAST_LOSSLESS),
+];
+
 fn write_png_tiff(dir: &Path) {
     for k in 0..FRAMES {
         let f = frame(k);
@@ -68,7 +84,14 @@ fn write_png_tiff(dir: &Path) {
                 f16::from_f32(f[2 * W * H + i]),
             )
         };
-        exr::prelude::write_rgb_file(dir.join(format!("cam.{k:04}.exr")), W, H, px).unwrap();
+        for (name, encoding) in EXR_ENCODINGS {
+            use exr::prelude::{Image, SpecificChannels, WritableImage};
+            let channels = SpecificChannels::rgb(|exr::math::Vec2(x, y)| px(x, y));
+            Image::from_encoded_channels((W, H), encoding, channels)
+                .write()
+                .to_file(dir.join(format!("{name}.{k:04}.exr")))
+                .unwrap();
+        }
     }
 }
 
@@ -103,8 +126,8 @@ fn rate(mut open: impl FnMut() -> Box<dyn Source>) -> f64 {
     best
 }
 
-fn sequence(dir: &Path, ext: &str) -> f64 {
-    let pattern = dir.join(format!("cam.%04d.{ext}")).display().to_string();
+fn sequence(dir: &Path, stem: &str, ext: &str) -> f64 {
+    let pattern = dir.join(format!("{stem}.%04d.{ext}")).display().to_string();
     rate(|| {
         let files = resolve(&pattern, None, 1).unwrap();
         let cam = Camera::new(CameraSettings::default()).unwrap();
@@ -183,11 +206,13 @@ fn main() {
         d.join("cam.%04d.dpx").to_str().unwrap(),
     ]);
     let mut rows: Vec<(&str, Option<f64>)> = vec![
-        ("EXR half", Some(sequence(d, "exr"))),
-        ("TIFF 16-bit", Some(sequence(d, "tif"))),
-        ("PNG 16-bit", Some(sequence(d, "png"))),
+        ("EXR half, ZIP", Some(sequence(d, "zip", "exr"))),
+        ("EXR half, PIZ", Some(sequence(d, "piz", "exr"))),
+        ("EXR half, RLE tiles", Some(sequence(d, "rle", "exr"))),
+        ("TIFF 16-bit", Some(sequence(d, "cam", "tif"))),
+        ("PNG 16-bit", Some(sequence(d, "cam", "png"))),
     ];
-    let dpx = have.then(|| sequence(d, "dpx"));
+    let dpx = have.then(|| sequence(d, "cam", "dpx"));
     rows.push(("DPX 10-bit (ffmpeg per frame)", dpx));
     let ffv1 = d.join("take.mkv");
     let ok = have

@@ -92,6 +92,7 @@ impl Default for CameraSettings {
 
 /// The converter for one capture: the settings with the transfer loaded, and the model built for
 /// the capture's format by [`Camera::fit_format`] (its first frame).
+#[derive(Clone)]
 pub struct Camera {
     settings: CameraSettings,
     transfer: Transfer,
@@ -196,6 +197,7 @@ impl Camera {
                 let saturated = raw.code.iter().filter(|&&c| c >= white).count();
                 model.convert_planar(&self.planar, out).map(|_| saturated)
             }
+            None if raw.planar && raw.channels == 3 => model.convert_planar(&raw.code, out),
             None => model.convert(&raw.code, raw.channels, out),
         };
         converted.map_err(camera_err)

@@ -2,8 +2,8 @@
 //! layer, half, float or uint, the first part or a named one), TIFF and PNG through `image`
 //! (8/16-bit integer and float), DPX through the `ffmpeg` program (`ffmpeg.rs`).
 //!
-//! A decoded frame is a [`RawFrame`]: interleaved code values as `f32`, one or three channels, top
-//! row first, with the format's maximum code (`2^bits − 1` for integers, 1.0 for float) that the
+//! A decoded frame is a [`RawFrame`]: code values as `f32`, one or three channels, top row first,
+//! interleaved (or planar, as OpenEXR stores them), with the format's maximum code (`2^bits − 1` for integers, 1.0 for float) that the
 //! camera model's white level defaults to.
 
 use crate::IngestError;
@@ -20,8 +20,12 @@ pub struct RawFrame {
     pub channels: usize,
     /// Bits per integer sample; 0 for floating-point samples.
     pub bits: u32,
-    /// `width · height · channels` code values, interleaved, top row first.
+    /// `width · height · channels` code values, top row first: interleaved (`RGBRGB…`), or
+    /// one plane per channel when `planar` is set.
     pub code: Vec<f32>,
+    /// Whether `code` holds one plane per channel (as OpenEXR stores them) rather than
+    /// interleaved pixels; the same thing for one channel.
+    pub planar: bool,
 }
 
 impl RawFrame {
@@ -135,6 +139,7 @@ fn decode_image(path: &Path, out: &mut RawFrame) -> Result<(), IngestError> {
         keep: usize,
         f: impl Fn(T) -> f32,
     ) {
+        out.planar = false;
         out.code.clear();
         out.code.reserve(src.len() / step * keep);
         for px in src.chunks_exact(step) {
@@ -219,6 +224,9 @@ fn decode_exr(path: &Path, opts: &StillOptions, out: &mut RawFrame) -> Result<()
         .all_channels()
         .all_layers()
         .all_attributes()
+        // Sequences decode files in parallel themselves; exr's parallel mode would build a
+        // thread pool per file.
+        .non_parallel()
         .from_file(path)
         .map_err(|e| IngestError::Invalid {
             path: path.into(),
@@ -260,20 +268,23 @@ fn decode_exr(path: &Path, opts: &StillOptions, out: &mut RawFrame) -> Result<()
             });
         }
         let mut bits = 0;
-        out.code.clear();
-        out.code.resize(w * h * chans.len(), 0.0);
+        let plane = w * h;
+        out.code.resize(plane * chans.len(), 0.0);
         let k = chans.len();
-        for (c, ch) in chans.iter().enumerate() {
-            let dst = out.code.iter_mut().skip(c).step_by(k);
+        for (ch, dst) in chans.iter().zip(out.code.chunks_exact_mut(plane)) {
             match &ch.sample_data {
-                FlatSamples::F16(v) => dst.zip(v).for_each(|(d, s)| *d = s.to_f32()),
-                FlatSamples::F32(v) => dst.zip(v).for_each(|(d, s)| *d = *s),
+                FlatSamples::F16(v) => {
+                    use half::slice::HalfFloatSliceExt;
+                    v.convert_to_f32_slice(dst);
+                }
+                FlatSamples::F32(v) => dst.copy_from_slice(v),
                 FlatSamples::U32(v) => {
                     bits = 32;
-                    dst.zip(v).for_each(|(d, s)| *d = *s as f32);
+                    dst.iter_mut().zip(v).for_each(|(d, s)| *d = *s as f32);
                 }
             }
         }
+        out.planar = true;
         out.width = w;
         out.height = h;
         out.channels = k;

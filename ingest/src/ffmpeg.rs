@@ -328,6 +328,7 @@ fn unpack(info: &StreamInfo, bytes: &[u8], out: &mut RawFrame) {
     out.height = h;
     out.channels = info.channels;
     out.bits = info.bits;
+    out.planar = false;
     out.code.clear();
     if info.bits == 0 {
         let f = |c: &[u8]| f32::from_le_bytes([c[0], c[1], c[2], c[3]]);

@@ -18,7 +18,7 @@ use relume_pipeline::frame::{FrameMeta, Label};
 use relume_pipeline::image::{BufferPool, Frame, Layout};
 use relume_pipeline::source::{Source, SourceError, SourceInfo};
 use std::collections::VecDeque;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::sync::mpsc::Receiver;
 use std::sync::{Arc, Mutex};
 
@@ -102,6 +102,30 @@ fn describe(what: &str, raw: &RawFrame) -> String {
     format!("{what}, {depth}, {channels}, {}x{}", raw.width, raw.height)
 }
 
+/// Converts a raw frame through the camera into a pooled frame; returns it with its saturated
+/// pixels.
+fn convert_frame(
+    camera: &mut Camera,
+    raw: &RawFrame,
+    pool: &BufferPool<half::f16>,
+) -> Result<(Frame, usize), IngestError> {
+    let mut frame = pool.take(raw.width, raw.height, Layout::Planar);
+    let saturated = camera.convert(raw, frame.data_mut())?;
+    Ok((frame, saturated))
+}
+
+/// Books a converted frame and its saturation (in index order, which
+/// [`IngestStats::saturated_at`] relies on).
+fn book(stats: &StatsHandle, index: u64, saturated: usize) {
+    let mut s = stats.lock().unwrap_or_else(|e| e.into_inner());
+    s.decoded += 1;
+    if saturated > 0 {
+        s.saturated_frames += 1;
+        s.saturated_pixels += saturated as u64;
+        s.saturation.push((index, saturated as u64));
+    }
+}
+
 /// Converts a raw frame through the camera into a pooled frame and books its saturation.
 fn convert(
     camera: &mut Camera,
@@ -110,15 +134,8 @@ fn convert(
     index: u64,
     stats: &StatsHandle,
 ) -> Result<Frame, IngestError> {
-    let mut frame = pool.take(raw.width, raw.height, Layout::Planar);
-    let saturated = camera.convert(raw, frame.data_mut())?;
-    let mut s = stats.lock().unwrap_or_else(|e| e.into_inner());
-    s.decoded += 1;
-    if saturated > 0 {
-        s.saturated_frames += 1;
-        s.saturated_pixels += saturated as u64;
-        s.saturation.push((index, saturated as u64));
-    }
+    let (frame, saturated) = convert_frame(camera, raw, pool)?;
+    book(stats, index, saturated);
     Ok(frame)
 }
 
@@ -130,21 +147,27 @@ pub struct SequenceSource {
     next: usize,
     fps: f64,
     schedule: CaptureSchedule,
+    /// The camera fitted to the first frame; decode jobs convert with clones of it.
     camera: Camera,
-    raw: RawFrame,
     /// The first frame, decoded at open (for its size), yielded first.
     first: Option<(FrameMeta, Frame)>,
     size: (usize, usize),
     pool: BufferPool<half::f16>,
     stats: StatsHandle,
-    /// Frames being decoded ahead on rayon's pool, in order: (file position, result).
-    ahead: VecDeque<(usize, Receiver<Decoded>)>,
-    /// Decoded frames' buffers, for reuse.
-    spare: Vec<RawFrame>,
+    /// Frames being decoded and converted ahead on rayon's pool, in order: (file position,
+    /// result).
+    ahead: VecDeque<(usize, Receiver<Job>)>,
+    /// Decode buffers and fitted cameras (their scratch), returned by finished jobs for reuse.
+    spare: Vec<(RawFrame, Camera)>,
 }
 
-/// A decode job's result and its buffer.
-type Decoded = (Result<(), IngestError>, RawFrame);
+/// A decode job: its result (the frame and its saturated pixels), and the buffer and camera it
+/// used, returned for reuse.
+struct Job {
+    result: Result<(Frame, usize), IngestError>,
+    raw: RawFrame,
+    camera: Camera,
+}
 
 impl SequenceSource {
     /// Opens the sequence `files` and decodes its first frame (which fixes the frame size and the
@@ -193,6 +216,7 @@ impl SequenceSource {
             timestamp: index as f64 / fps,
             label: Label::Unknown,
         };
+        let camera_for_reuse = camera.clone();
         Ok(Self {
             size: (raw.width, raw.height),
             files,
@@ -202,12 +226,11 @@ impl SequenceSource {
             fps,
             schedule,
             camera,
-            raw,
             first: Some((meta, frame)),
             pool,
             stats,
             ahead: VecDeque::new(),
-            spare: Vec::new(),
+            spare: vec![(raw, camera_for_reuse)],
         })
     }
 
@@ -255,24 +278,25 @@ impl Source for SequenceSource {
                     file.number - self.files.step
                 );
             }
-            let (result, raw) = job.recv().unwrap_or_else(|_| {
-                (
-                    Err(IngestError::Invalid {
-                        path: file.path.clone(),
-                        message: "the decoder thread panicked".into(),
-                    }),
-                    RawFrame::default(),
-                )
+            let job = job.recv().map_err(|_| IngestError::Invalid {
+                path: file.path.clone(),
+                message: "the decoder thread panicked".into(),
             });
-            self.spare.push(std::mem::replace(&mut self.raw, raw));
+            let decoded = match job {
+                Ok(Job {
+                    result,
+                    raw,
+                    camera,
+                }) => {
+                    self.spare.push((raw, camera));
+                    result
+                }
+                Err(e) => Err(e),
+            };
             self.decode_ahead();
-            let decoded = result
-                .and_then(|()| self.check_size(&file.path))
-                .and_then(|()| {
-                    convert(&mut self.camera, &self.raw, &self.pool, index, &self.stats)
-                });
             match decoded {
-                Ok(frame) => {
+                Ok((frame, saturated)) => {
+                    book(&self.stats, index, saturated);
                     let meta = FrameMeta {
                         index,
                         timestamp: index as f64 / self.fps,
@@ -296,38 +320,49 @@ impl Source for SequenceSource {
 }
 
 impl SequenceSource {
-    /// Keeps one decode in flight per pool thread, plus one, ahead of the frame being converted
-    /// (decoding is per file and parallel; conversion and delivery stay in order).
+    /// Keeps one decode in flight per pool thread, plus one, ahead of the frame being delivered.
+    /// A job decodes one file, checks its size and converts it through a clone of the camera,
+    /// so decoding and conversion are both parallel; delivery and accounting stay in order.
     fn decode_ahead(&mut self) {
         let depth = rayon::current_num_threads() + 1;
         while self.ahead.len() < depth && self.next < self.files.files.len() {
             let pos = self.next;
             self.next += 1;
             let path = self.files.files[pos].path.clone();
-            let (format, options) = (self.format, self.options.clone());
-            let mut raw = self.spare.pop().unwrap_or_default();
+            let (format, options, size) = (self.format, self.options.clone(), self.size);
+            let (mut raw, mut camera) = self
+                .spare
+                .pop()
+                .unwrap_or_else(|| (RawFrame::default(), self.camera.clone()));
+            let pool = self.pool.clone();
             let (tx, rx) = std::sync::mpsc::channel();
             rayon::spawn(move || {
-                let r = decode_still(&path, format, &options, &mut raw);
-                let _ = tx.send((r, raw));
+                let result = decode_still(&path, format, &options, &mut raw)
+                    .and_then(|()| check_size(&raw, size, &path))
+                    .and_then(|()| convert_frame(&mut camera, &raw, &pool));
+                let _ = tx.send(Job {
+                    result,
+                    raw,
+                    camera,
+                });
             });
             self.ahead.push_back((pos, rx));
         }
     }
+}
 
-    fn check_size(&self, path: &std::path::Path) -> Result<(), IngestError> {
-        let (w, h) = self.size;
-        if (self.raw.width, self.raw.height) != (w, h) {
-            return Err(IngestError::Invalid {
-                path: path.into(),
-                message: format!(
-                    "{}x{} pixels, the sequence's first frame has {w}x{h}",
-                    self.raw.width, self.raw.height
-                ),
-            });
-        }
-        Ok(())
+/// A sequence frame must have the first frame's size.
+fn check_size(raw: &RawFrame, (w, h): (usize, usize), path: &Path) -> Result<(), IngestError> {
+    if (raw.width, raw.height) != (w, h) {
+        return Err(IngestError::Invalid {
+            path: path.into(),
+            message: format!(
+                "{}x{} pixels, the sequence's first frame has {w}x{h}",
+                raw.width, raw.height
+            ),
+        });
     }
+    Ok(())
 }
 
 /// A video file, decoded by FFmpeg at its own bit depth; timestamps from the container.
