@@ -39,6 +39,9 @@ pub struct IngestStats {
     pub saturated_pixels: u64,
     /// Saturated pixels per frame index (frames with none are not listed).
     pub saturation: Vec<(u64, u64)>,
+    /// A live camera's losses by kind (incomplete buffers, underruns, lost packets, …), in the
+    /// camera's own terms; empty for files.
+    pub dropped: Vec<(String, u64)>,
 }
 
 impl IngestStats {
@@ -64,6 +67,14 @@ impl std::fmt::Display for IngestStats {
         )?;
         if let Some((index, path, why)) = self.failed.first() {
             write!(f, " (first: frame {index}, {}: {why})", path.display())?;
+        }
+        if !self.dropped.is_empty() {
+            let kinds: Vec<String> = self
+                .dropped
+                .iter()
+                .map(|(k, v)| format!("{k} {v}"))
+                .collect();
+            write!(f, "; camera: {}", kinds.join(", "))?;
         }
         write!(
             f,

@@ -1,0 +1,384 @@
+//! A GenICam camera (GigE Vision or USB3 Vision) as a live [`Source`], through Aravis.
+//!
+//! Opening sets the pixel format, the image size and the run file's features (by their GenICam
+//! names, in the order given), queues the stream's buffers and starts acquisition. Each buffer
+//! is unpacked ([`PixelFormat::unpack`]), run through the same camera model as file captures
+//! ([`relume_ingest::Camera`]: levels, transfer, matrix, demosaic for a Bayer format) into a
+//! planar f16 frame, and yielded unlabelled for the demuxer's phase lock.
+//!
+//! **Indices and time.** A frame's capture index is its frame id (block id) counted from the
+//! first frame, unwrapped across GigE Vision's 16-bit wrap (65535 → 1); its timestamp is the
+//! camera's clock, in seconds from the first frame. A frame that never arrives complete leaves a
+//! gap in the indices, which the demuxer counts as a drop. [`DropCounts`] says why: the buffer's
+//! status (missing packets, timeout, other), the stream's underruns, or an id that no buffer
+//! reported; the GigE Vision stream's missing and resent packets are counted beside them.
+
+use crate::{DropCounts, FeatureValue, GenicamError, GenicamSettings, PixelFormat};
+use aravis::prelude::*;
+use aravis::BufferStatus;
+use relume_ingest::{Camera, CaptureSchedule, RawFrame, StatsHandle};
+use relume_pipeline::frame::{FrameMeta, Label};
+use relume_pipeline::image::{BufferPool, Layout};
+use relume_pipeline::source::{Source, SourceError, SourceInfo};
+use relume_pipeline::Frame;
+use std::sync::{Arc, Mutex};
+
+/// A shared handle on a camera's [`DropCounts`].
+pub type DropsHandle = Arc<Mutex<DropCounts>>;
+
+/// A machine-vision camera read through Aravis.
+pub struct GenicamSource {
+    camera: aravis::Camera,
+    stream: aravis::Stream,
+    settings: GenicamSettings,
+    format: PixelFormat,
+    size: (usize, usize),
+    fps: f64,
+    schedule: CaptureSchedule,
+    model: Camera,
+    raw: RawFrame,
+    pool: BufferPool<half::f16>,
+    stats: StatsHandle,
+    drops: DropsHandle,
+    /// The first frame's id and timestamp (ns), and the last id seen (raw) and its unwrapped
+    /// count from the first.
+    first: Option<(u64, u64)>,
+    last_id: u64,
+    position: u64,
+    /// Frame ids skipped so far (unseen in any buffer).
+    unseen: u64,
+    delivered: u64,
+}
+
+fn cam_err(camera: &str, what: &str, e: impl std::fmt::Display) -> GenicamError {
+    GenicamError::Camera {
+        camera: camera.to_string(),
+        message: format!("{what}: {e}"),
+    }
+}
+
+/// Sets one feature by name, by the value's type (an integer is also tried as a float).
+fn set_feature(
+    device: &aravis::Device,
+    camera: &str,
+    name: &str,
+    value: &FeatureValue,
+) -> Result<(), GenicamError> {
+    let r = match value {
+        FeatureValue::Bool(v) => device.set_boolean_feature_value(name, *v),
+        FeatureValue::Int(v) => device
+            .set_integer_feature_value(name, *v)
+            .or_else(|_| device.set_float_feature_value(name, *v as f64)),
+        FeatureValue::Float(v) => device.set_float_feature_value(name, *v),
+        FeatureValue::Str(v) => device.set_string_feature_value(name, v),
+    };
+    r.map_err(|e| GenicamError::Feature {
+        camera: camera.to_string(),
+        feature: name.to_string(),
+        message: format!("cannot set it to {value}: {e}"),
+    })
+}
+
+impl GenicamSource {
+    /// Opens the camera, configures it and starts acquisition.
+    ///
+    /// `schedule.fps` is the lighting schedule's rate; without it the camera's
+    /// `AcquisitionFrameRate` is used. `model` is the camera model (`[camera]`); for a Bayer
+    /// pixel format its pattern comes from the format.
+    ///
+    /// # Errors
+    /// The camera cannot be found or opened, refuses a setting, or sends a pixel format relume
+    /// does not read; `[camera] bayer` disagrees with a Bayer format.
+    pub fn open(
+        settings: GenicamSettings,
+        schedule: CaptureSchedule,
+        mut model: relume_ingest::CameraSettings,
+        pool: BufferPool<half::f16>,
+    ) -> Result<Self, GenicamError> {
+        let id = settings.camera.clone();
+        let camera = aravis::Camera::new(Some(&id)).map_err(|e| cam_err(&id, "cannot open", e))?;
+        if let Some(f) = settings.pixel_format {
+            camera
+                .set_pixel_format(aravis::PixelFormat::from_raw(f.code))
+                .map_err(|e| cam_err(&id, &format!("PixelFormat = {f}"), e))?;
+        }
+        if let Some((w, h)) = settings.size {
+            camera
+                .set_region(0, 0, w as i32, h as i32)
+                .map_err(|e| cam_err(&id, &format!("region {w}x{h}"), e))?;
+        }
+        let device = camera
+            .device()
+            .ok_or_else(|| cam_err(&id, "no device", "Aravis gave none"))?;
+        for (name, value) in &settings.features {
+            set_feature(&device, &id, name, value)?;
+        }
+        let code = camera
+            .pixel_format()
+            .map_err(|e| cam_err(&id, "PixelFormat", e))?;
+        let code: u32 = code.raw();
+        let format = PixelFormat::from_code(code).ok_or_else(|| {
+            GenicamError::Unsupported(format!(
+                "0x{code:08x} on camera `{id}` (relume reads {})",
+                PixelFormat::names()
+            ))
+        })?;
+        match (format.cfa, model.bayer) {
+            (Some(p), Some(q)) if p != q => {
+                return Err(cam_err(
+                    &id,
+                    "[camera] bayer",
+                    format!("`{q}` disagrees with the pixel format {format} ({p}); remove it"),
+                ))
+            }
+            (Some(p), _) => model.bayer = Some(p),
+            (None, Some(q)) => {
+                return Err(cam_err(
+                    &id,
+                    "[camera] bayer",
+                    format!("`{q}` is set, and {format} is not a mosaic; remove it"),
+                ))
+            }
+            (None, None) => {}
+        }
+        let (_, _, w, h) = camera.region().map_err(|e| cam_err(&id, "region", e))?;
+        let size = (w as usize, h as usize);
+        let fps = match schedule.fps {
+            Some(f) => f,
+            None => camera
+                .frame_rate()
+                .map_err(|e| cam_err(&id, "AcquisitionFrameRate (set [source] fps)", e))?,
+        };
+        let payload = camera.payload().map_err(|e| cam_err(&id, "payload", e))?;
+        let stream = camera
+            .create_stream()
+            .map_err(|e| cam_err(&id, "stream", e))?;
+        for _ in 0..settings.buffers.max(2) {
+            stream.push_buffer(aravis::Buffer::new_allocate(payload as usize));
+        }
+        camera
+            .set_acquisition_mode(aravis::AcquisitionMode::Continuous)
+            .map_err(|e| cam_err(&id, "AcquisitionMode", e))?;
+        let mut model = Camera::new(model).map_err(|e| cam_err(&id, "[camera]", e))?;
+        let mut probe = RawFrame {
+            width: size.0,
+            height: size.1,
+            channels: 1,
+            bits: format.bits,
+            code: Vec::new(),
+            planar: false,
+        };
+        probe.code.resize(4, 0.0);
+        let path = std::path::PathBuf::from(format!("genicam:{id}"));
+        model
+            .fit_format(&path, &probe)
+            .map_err(|e| cam_err(&id, "[camera]", e))?;
+        let stats = StatsHandle::default();
+        stats.lock().expect("a new lock").format =
+            format!("GenICam {format}, {} bits, {}x{}", format.bits, size.0, size.1);
+        camera
+            .start_acquisition()
+            .map_err(|e| cam_err(&id, "AcquisitionStart", e))?;
+        tracing::info!(
+            "camera `{id}`: {format} {}x{} at {fps} fps, {} buffers",
+            size.0,
+            size.1,
+            settings.buffers
+        );
+        Ok(Self {
+            camera,
+            stream,
+            settings,
+            format,
+            size,
+            fps,
+            schedule,
+            model,
+            raw: RawFrame::default(),
+            pool,
+            stats,
+            drops: DropsHandle::default(),
+            first: None,
+            last_id: 0,
+            position: 0,
+            unseen: 0,
+            delivered: 0,
+        })
+    }
+
+    /// The decode statistics (frames converted, saturation, and the losses by kind).
+    #[must_use]
+    pub fn stats(&self) -> StatsHandle {
+        self.stats.clone()
+    }
+
+    /// The losses by kind, live.
+    #[must_use]
+    pub fn drops(&self) -> DropsHandle {
+        self.drops.clone()
+    }
+
+    /// The code values of the frame delivered last, as unpacked from the camera's buffer
+    /// (before the camera model).
+    #[must_use]
+    pub fn last_codes(&self) -> &RawFrame {
+        &self.raw
+    }
+
+    /// The pixel format the camera sends.
+    #[must_use]
+    pub fn format(&self) -> PixelFormat {
+        self.format
+    }
+
+    /// Advances the unwrapped frame position to `id`; returns the frames skipped.
+    fn advance(&mut self, id: u64) -> u64 {
+        let delta = if self.last_id <= 0xFFFF && id <= 0xFFFF {
+            // GigE Vision 1.x block ids: 1..=65535, then 1 again (0 is never used).
+            (id + 0xFFFF - self.last_id) % 0xFFFF
+        } else {
+            id.wrapping_sub(self.last_id)
+        };
+        self.last_id = id;
+        self.position += delta;
+        delta.saturating_sub(1)
+    }
+
+    /// Books the stream's counters into the drop counts and the run's statistics.
+    fn book_stream(&self) {
+        let (_, _, underruns) = self.stream.statistics();
+        let mut d = self.drops.lock().unwrap_or_else(|e| e.into_inner());
+        d.underruns = underruns;
+        d.id_gaps = self.unseen.saturating_sub(underruns);
+        d.missing_packets = self.stream.info_uint64_by_name("n_missing_packets");
+        d.resent_packets = self.stream.info_uint64_by_name("n_resent_packets");
+        let kinds = d
+            .by_kind()
+            .into_iter()
+            .map(|(k, v)| (k.to_string(), v))
+            .collect();
+        drop(d);
+        self.stats.lock().unwrap_or_else(|e| e.into_inner()).dropped = kinds;
+    }
+
+    fn frame_of(&mut self, buffer: &aravis::Buffer) -> Result<(FrameMeta, Frame), GenicamError> {
+        let (w, h) = (
+            buffer.image_width() as usize,
+            buffer.image_height() as usize,
+        );
+        if (w, h) != self.size {
+            return Err(cam_err(
+                &self.settings.camera,
+                "frame size",
+                format!("{w}x{h}, the stream started at {}x{}", self.size.0, self.size.1),
+            ));
+        }
+        let (ptr, len) = buffer.data();
+        // SAFETY: Aravis owns the buffer's `len` bytes at `ptr` for the buffer's lifetime, and
+        // the stream does not write into a buffer popped from it until it is pushed back, which
+        // happens after this borrow ends.
+        let data = unsafe { std::slice::from_raw_parts(ptr.cast_const(), len) };
+        self.format.unpack(data, w, h, &mut self.raw)?;
+        let mut frame = self.pool.take(w, h, Layout::Planar);
+        let saturated = self
+            .model
+            .convert(&self.raw, frame.data_mut())
+            .map_err(|e| cam_err(&self.settings.camera, "[camera]", e))?;
+        let (_, t0) = self.first.expect("set before the first frame");
+        let index = self.position;
+        let timestamp = buffer.timestamp().saturating_sub(t0) as f64 * 1e-9;
+        let mut s = self.stats.lock().unwrap_or_else(|e| e.into_inner());
+        s.decoded += 1;
+        if saturated > 0 {
+            s.saturated_frames += 1;
+            s.saturated_pixels += saturated as u64;
+            s.saturation.push((index, saturated as u64));
+        }
+        Ok((
+            FrameMeta {
+                index,
+                timestamp,
+                label: Label::Unknown,
+            },
+            frame,
+        ))
+    }
+}
+
+impl Source for GenicamSource {
+    fn info(&self) -> SourceInfo {
+        SourceInfo {
+            width: self.size.0,
+            height: self.size.1,
+            fps: self.fps,
+            conditions: Some(self.schedule.conditions.clone()),
+            tracking_period: self.schedule.tracking_period,
+            labelled: false,
+        }
+    }
+
+    fn next_frame(&mut self) -> Result<Option<(FrameMeta, Frame)>, SourceError> {
+        loop {
+            if self.settings.frames.is_some_and(|n| self.first.is_some() && self.position + 1 >= n) {
+                self.book_stream();
+                return Ok(None);
+            }
+            let timeout = self.settings.timeout.as_micros() as u64;
+            let Some(buffer) = self.stream.timeout_pop_buffer(timeout) else {
+                tracing::info!(
+                    "camera `{}`: no frame for {:?}, end of stream",
+                    self.settings.camera,
+                    self.settings.timeout
+                );
+                self.book_stream();
+                return Ok(None);
+            };
+            let id = buffer.frame_id();
+            if self.first.is_none() {
+                self.first = Some((id, buffer.timestamp()));
+                self.last_id = id;
+            } else {
+                let skipped = self.advance(id);
+                self.unseen += skipped;
+            }
+            let status = buffer.status();
+            let result = match status {
+                BufferStatus::Success => Some(self.frame_of(&buffer)),
+                other => {
+                    let mut d = self.drops.lock().unwrap_or_else(|e| e.into_inner());
+                    match other {
+                        BufferStatus::MissingPackets => d.incomplete += 1,
+                        BufferStatus::Timeout => d.timed_out += 1,
+                        _ => d.failed += 1,
+                    }
+                    tracing::debug!("camera frame {id}: {other:?}, counted as dropped");
+                    None
+                }
+            };
+            self.stream.push_buffer(buffer);
+            if self.delivered % 64 == 0 {
+                self.book_stream();
+            }
+            match result {
+                Some(Ok(frame)) => {
+                    self.delivered += 1;
+                    return Ok(Some(frame));
+                }
+                Some(Err(e)) => {
+                    tracing::warn!("camera frame {id}: {e}; counted as dropped");
+                    self.drops.lock().unwrap_or_else(|e| e.into_inner()).failed += 1;
+                }
+                None => {}
+            }
+        }
+    }
+}
+
+impl Drop for GenicamSource {
+    fn drop(&mut self) {
+        self.book_stream();
+        if let Err(e) = self.camera.stop_acquisition() {
+            tracing::warn!("camera `{}`: AcquisitionStop: {e}", self.settings.camera);
+        }
+    }
+}

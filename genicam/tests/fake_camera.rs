@@ -1,0 +1,127 @@
+//! A GenICam camera over real GigE Vision on the loopback interface: Aravis's fake camera serves
+//! known frames, [`GenicamSource`] reads them, and every delivered frame must equal the frame the
+//! camera filled at that index, through unpacking and the camera model. Each test runs itself
+//! again inside a network namespace of its own with only loopback up (`unshare --net`), so that
+//! GigE Vision discovery never leaves the machine; it needs Aravis and root (CI runs it).
+#![cfg(feature = "aravis")]
+
+use relume_genicam::fake::{FakeFrames, FakeGige};
+use relume_genicam::{FeatureValue, GenicamSettings, GenicamSource, PixelFormat};
+use relume_ingest::{CameraSettings, CaptureSchedule};
+use relume_pipeline::image::BufferPool;
+use relume_pipeline::source::Source;
+use std::process::Command;
+use std::time::Duration;
+
+/// Runs `name` again in a fresh network namespace; true when already inside one.
+fn in_private_network(name: &str) -> bool {
+    if std::env::var_os("RELUME_NETNS").is_some() {
+        return true;
+    }
+    let exe = std::env::current_exe().unwrap();
+    let script = format!(
+        "ip link set lo up && exec '{}' --exact {name} --ignored --nocapture --test-threads 1",
+        exe.display()
+    );
+    let out = Command::new("unshare")
+        .args(["--net", "--", "sh", "-c", &script])
+        .env("RELUME_NETNS", "1")
+        .output()
+        .expect("unshare (util-linux) runs");
+    let text = format!(
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(out.status.success(), "in the namespace:\n{text}");
+    assert!(text.contains("1 passed"), "the inner test ran:\n{text}");
+    false
+}
+
+/// Frame `k`: a gradient that moves with `k`, full 16-bit range.
+fn frames(w: u32, h: u32, n: usize) -> FakeFrames {
+    let frames = (0..n)
+        .map(|k| {
+            (0..w * h)
+                .map(|i| ((i as usize * 977 + k * 7919) % 65536) as u16)
+                .collect()
+        })
+        .collect();
+    FakeFrames {
+        width: w,
+        height: h,
+        frames,
+    }
+}
+
+fn settings(format: &str, n: u64) -> GenicamSettings {
+    GenicamSettings {
+        pixel_format: PixelFormat::from_name(format),
+        features: vec![("AcquisitionFrameRate".into(), FeatureValue::Float(50.0))],
+        frames: Some(n),
+        timeout: Duration::from_secs(3),
+        ..GenicamSettings::new("127.0.0.1")
+    }
+}
+
+fn schedule() -> CaptureSchedule {
+    CaptureSchedule {
+        fps: Some(50.0),
+        conditions: vec!["a".into(), "b".into()],
+        tracking_period: None,
+    }
+}
+
+#[test]
+#[ignore = "needs aravis (libaravis-dev) and root for a network namespace"]
+fn mono_formats_arrive_exactly_with_monotone_timestamps() {
+    if !in_private_network("mono_formats_arrive_exactly_with_monotone_timestamps") {
+        return;
+    }
+    let (w, h, n) = (64u32, 48u32, 12usize);
+    let served = frames(w, h, n);
+    let _cam = FakeGige::start("127.0.0.1", "GV01", served.clone(), 0.0).unwrap();
+    for format in ["Mono16", "Mono12", "Mono12Packed", "Mono12p", "Mono10p", "Mono8"] {
+        let f = PixelFormat::from_name(format).unwrap();
+        let cam = CameraSettings {
+            white_level: Some(((1u32 << f.bits) - 1) as f32),
+            ..CameraSettings::default()
+        };
+        let mut src = GenicamSource::open(
+            settings(format, n as u64),
+            schedule(),
+            cam,
+            BufferPool::new(8),
+        )
+        .unwrap_or_else(|e| panic!("{format}: {e}"));
+        assert_eq!(src.format(), f);
+        let info = src.info();
+        assert_eq!((info.width, info.height), (w as usize, h as usize));
+        let mut last_t = -1.0;
+        let mut got = 0;
+        while let Some((meta, frame)) = src.next_frame().unwrap() {
+            assert!(meta.timestamp > last_t, "{format}: timestamps rise");
+            last_t = meta.timestamp;
+            got += 1;
+            let k = meta.index as usize % n;
+            let want: Vec<f32> = served.frames[k]
+                .iter()
+                .map(|&c| f32::from(c >> (16 - f.bits)))
+                .collect();
+            let got = &src.last_codes().code;
+            let wrong = got.iter().zip(&want).filter(|(a, b)| a != b).count();
+            assert!(
+                got.len() == want.len() && wrong == 0,
+                "{format}: frame {}: {wrong} of {} codes differ (first: {:?} against {:?})",
+                meta.index,
+                want.len(),
+                &got[..4],
+                &want[..4]
+            );
+            assert_eq!(frame.data().len(), 3 * (w * h) as usize);
+        }
+        assert!(got > 0, "{format}: frames arrived");
+        let drops = src.drops().lock().unwrap().clone();
+        eprintln!("{format}: {got} frames, {drops}");
+    }
+}
