@@ -326,6 +326,14 @@ pub struct SourceCfg {
     pub repeat: Option<u64>,
     /// A V4L2 capture device, e.g. `/dev/video0`.
     pub device: Option<String>,
+    /// A GenICam camera (GigE Vision, USB3 Vision) through Aravis: its Aravis id
+    /// (`arv-tool-0.8` lists them) or IP address. Needs relume built with `--features genicam`.
+    pub genicam: Option<String>,
+    /// GenICam: features set on the camera by their GenICam names, in the order written
+    /// (`PixelFormat = "Mono12Packed"`, `Width = 1920`, `ExposureTime = 800.0`,
+    /// `AcquisitionFrameRate = 1000.0`, `TriggerMode = "On"`, …) (`[source.features]`).
+    #[serde(default, deserialize_with = "ordered_features")]
+    pub features: Vec<(String, relume_genicam::FeatureValue)>,
     /// Device: pixel format.
     #[serde(default)]
     pub pixel_format: Option<PixelFormat>,
@@ -335,14 +343,14 @@ pub struct SourceCfg {
     /// Device, sequence, video: the camera's frame rate (the lighting schedule's rate); a
     /// video's container rate otherwise.
     pub fps: Option<f64>,
-    /// Device: driver buffers (2..=32).
+    /// Device: driver buffers (2..=32); GenICam: stream buffers (2..=256, default 16).
     pub buffers: Option<u32>,
     /// Device, sequence, video: a tracking (all-on) frame every T frames, or none.
     pub tracking_period: Option<u32>,
-    /// Device: stop after this many frames (default: until stopped).
+    /// Device, GenICam: stop after this many frames (default: until stopped).
     pub frames: Option<u64>,
-    /// Device: a camera that delivers no frame for this many seconds ends the stream, and the run
-    /// finishes normally (default: wait for ever; stop with Ctrl-C).
+    /// Device, GenICam: a camera that delivers no frame for this many seconds ends the stream, and
+    /// the run finishes normally (default: wait for ever; stop with Ctrl-C; GenICam: 2 s).
     pub timeout_s: Option<f64>,
     /// Recording: faults injected into the replay, to test a setup's phase lock and drop
     /// handling (`[source.faults]`).
@@ -406,6 +414,53 @@ pub enum SourceSpec {
     Sequence(CaptureSpec),
     /// A video file.
     Video(CaptureSpec),
+    /// A GenICam camera.
+    Genicam(GenicamSpec),
+}
+
+/// A GenICam camera, its settings and the camera model (`[camera]`).
+#[derive(Clone, Debug, PartialEq)]
+pub struct GenicamSpec {
+    pub settings: relume_genicam::GenicamSettings,
+    pub fps: Option<f64>,
+    pub tracking_period: Option<u32>,
+    pub camera: relume_ingest::CameraSettings,
+}
+
+/// `[source.features]` in document order: the order a camera's features are set in matters
+/// (a trigger's source after its mode; an exposure before the frame rate it limits).
+fn ordered_features<'de, D>(d: D) -> Result<Vec<(String, relume_genicam::FeatureValue)>, D::Error>
+where
+    D: Deserializer<'de>,
+{
+    use relume_genicam::FeatureValue;
+    struct Features;
+    impl<'de> serde::de::Visitor<'de> for Features {
+        type Value = Vec<(String, FeatureValue)>;
+        fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+            f.write_str("a table of GenICam feature names and values (boolean, integer, float or string)")
+        }
+        fn visit_map<A: serde::de::MapAccess<'de>>(self, mut map: A) -> Result<Self::Value, A::Error> {
+            let mut out = Vec::new();
+            while let Some((k, v)) = map.next_entry::<String, toml::Value>()? {
+                let value = match v {
+                    toml::Value::Boolean(b) => FeatureValue::Bool(b),
+                    toml::Value::Integer(i) => FeatureValue::Int(i),
+                    toml::Value::Float(x) => FeatureValue::Float(x),
+                    toml::Value::String(s) => FeatureValue::Str(s),
+                    other => {
+                        return Err(serde::de::Error::custom(format!(
+                            "feature `{k}`: {} is not a boolean, integer, float or string",
+                            other.type_str()
+                        )))
+                    }
+                };
+                out.push((k, value));
+            }
+            Ok(out)
+        }
+    }
+    d.deserialize_map(Features)
 }
 
 /// A studio capture without a manifest (an image sequence or a video file) and its schedule.
@@ -734,6 +789,7 @@ fn kind_key(k: &str) -> &'static str {
         "source.recording" => "source.recording",
         "source.sequence" => "source.sequence",
         "source.video" => "source.video",
+        "source.genicam" => "source.genicam",
         _ => "source.device",
     }
 }
@@ -851,6 +907,23 @@ impl RunFile {
     #[must_use]
     pub fn source_spec(&self) -> SourceSpec {
         let s = &self.source;
+        if let Some(id) = &s.genicam {
+            let mut settings = relume_genicam::GenicamSettings::new(id);
+            settings.features = s.features.clone();
+            if let Some(b) = s.buffers {
+                settings.buffers = b as usize;
+            }
+            settings.frames = s.frames;
+            if let Some(t) = s.timeout_s {
+                settings.timeout = std::time::Duration::from_secs_f64(t);
+            }
+            return SourceSpec::Genicam(GenicamSpec {
+                settings,
+                fps: s.fps,
+                tracking_period: s.tracking_period,
+                camera: self.camera_settings(),
+            });
+        }
         match (&s.recording, &s.device) {
             (Some(dir), None) => SourceSpec::Recording {
                 dir: dir.clone(),
@@ -989,14 +1062,15 @@ impl RunFile {
                 "\"none\" or \"causal\" in a live run (the smoother needs the whole sequence)",
             );
         }
-        if f.temporal == Temporal::Smoother && self.source.device.is_some() {
+        let camera = self.source.device.is_some() || self.source.genicam.is_some();
+        if f.temporal == Temporal::Smoother && camera {
             return bad(
                 "fit.temporal",
                 "\"smoother\"".into(),
                 "\"none\" or \"causal\" with a camera (the smoother needs the whole sequence)",
             );
         }
-        if self.demux.phase == PhaseCfg::Labels && self.source.device.is_some() {
+        if self.demux.phase == PhaseCfg::Labels && camera {
             return bad(
                 "demux.phase",
                 "\"labels\"".into(),
@@ -1014,6 +1088,7 @@ impl RunFile {
             ("source.sequence", s.sequence.is_some()),
             ("source.video", s.video.is_some()),
             ("source.device", s.device.is_some()),
+            ("source.genicam", s.genicam.is_some()),
         ];
         let set: Vec<&str> = kinds
             .iter()
@@ -1024,8 +1099,8 @@ impl RunFile {
             [] => {
                 return bad(
                     "source.recording",
-                    "(missing, and no source.sequence, source.video or source.device)".into(),
-                    "`recording = \"DIR\"` (a recorded capture), `sequence = \"take/cam.%06d.exr\"`, `video = \"take.mkv\"` or `device = \"/dev/videoN\"` (a camera)",
+                    "(missing, and no source.sequence, source.video, source.device or source.genicam)".into(),
+                    "`recording = \"DIR\"` (a recorded capture), `sequence = \"take/cam.%06d.exr\"`, `video = \"take.mkv\"`, `device = \"/dev/videoN\"` (a V4L2 camera) or `genicam = \"CAMERA-ID\"` (a GigE Vision or USB3 Vision camera)",
                 )
             }
             [k] => *k,
@@ -1033,12 +1108,12 @@ impl RunFile {
                 return bad(
                     kind_key(b),
                     format!("(with {a})"),
-                    "one of recording, sequence, video or device",
+                    "one of recording, sequence, video, device or genicam",
                 )
             }
         };
         // Keys and the kinds of source they belong to.
-        let keys: [(&'static str, bool, &[&str]); 16] = [
+        let keys: [(&'static str, bool, &[&str]); 17] = [
             ("source.realtime", s.realtime, &["source.recording"]),
             ("source.form", s.form.is_some(), &["source.recording"]),
             ("source.strip_labels", s.strip_labels, &["source.recording"]),
@@ -1051,12 +1126,25 @@ impl RunFile {
             ),
             ("source.width", s.width.is_some(), &["source.device"]),
             ("source.height", s.height.is_some(), &["source.device"]),
-            ("source.buffers", s.buffers.is_some(), &["source.device"]),
-            ("source.frames", s.frames.is_some(), &["source.device"]),
+            (
+                "source.buffers",
+                s.buffers.is_some(),
+                &["source.device", "source.genicam"],
+            ),
+            (
+                "source.frames",
+                s.frames.is_some(),
+                &["source.device", "source.genicam"],
+            ),
             (
                 "source.timeout_s",
                 s.timeout_s.is_some(),
-                &["source.device"],
+                &["source.device", "source.genicam"],
+            ),
+            (
+                "source.features",
+                !s.features.is_empty(),
+                &["source.genicam"],
             ),
             ("source.start", s.start.is_some(), &["source.sequence"]),
             ("source.step", s.step.is_some(), &["source.sequence"]),
@@ -1064,12 +1152,22 @@ impl RunFile {
             (
                 "source.fps",
                 s.fps.is_some(),
-                &["source.device", "source.sequence", "source.video"],
+                &[
+                    "source.device",
+                    "source.sequence",
+                    "source.video",
+                    "source.genicam",
+                ],
             ),
             (
                 "source.tracking_period",
                 s.tracking_period.is_some(),
-                &["source.device", "source.sequence", "source.video"],
+                &[
+                    "source.device",
+                    "source.sequence",
+                    "source.video",
+                    "source.genicam",
+                ],
             ),
         ];
         if let Some((k, _, kinds)) = keys
@@ -1084,11 +1182,16 @@ impl RunFile {
             };
             return bad(k, format!("(with {kind})"), &format!("{allowed}{why}"));
         }
-        if self.camera.is_some() && !matches!(kind, "source.sequence" | "source.video") {
+        if self.camera.is_some()
+            && !matches!(
+                kind,
+                "source.sequence" | "source.video" | "source.genicam"
+            )
+        {
             return bad(
                 "camera",
                 format!("(with {kind})"),
-                "only with source.sequence or source.video",
+                "only with source.sequence, source.video or source.genicam",
             );
         }
         match kind {
@@ -1110,6 +1213,15 @@ impl RunFile {
                 }
             }
             "source.device" => self.validate_device(path)?,
+            "source.genicam" => {
+                if let Some(b) = s.buffers.filter(|b| !(2..=256).contains(b)) {
+                    return bad("source.buffers", b.to_string(), "2..=256 stream buffers");
+                }
+                if let Some(t) = s.timeout_s.filter(|t| !(t.is_finite() && *t > 0.0)) {
+                    return bad("source.timeout_s", t.to_string(), "seconds > 0");
+                }
+                self.validate_capture(path, kind)?;
+            }
             _ => self.validate_capture(path, kind)?,
         }
         self.validate_schedule(path)

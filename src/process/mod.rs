@@ -13,6 +13,7 @@ pub mod chunk;
 pub mod compensate;
 pub mod config;
 mod device;
+mod genicam;
 pub mod plan;
 pub mod probe;
 pub mod processor;

@@ -314,6 +314,12 @@ fn open_source(
             };
             Ok((super::device::open(&d, n)?, schedule))
         }
+        SourceSpec::Genicam(g) => {
+            if range.is_some() {
+                bail!("a plan's chunks replay a recording; [source] names a camera");
+            }
+            super::genicam::open(cb, &g)
+        }
         SourceSpec::Sequence(c) | SourceSpec::Video(c) => {
             if range.is_some() {
                 bail!(

@@ -21,5 +21,9 @@ mod motion_compensation;
 mod repeated_replay;
 /// Every wrong choice or out-of-range value names the file, key, value and what is allowed.
 mod run_file_errors;
+/// A GenICam camera over real GigE Vision (Aravis's fake camera) relights as the same frames
+/// offline; packet loss is counted and the lock re-acquires.
+#[cfg(feature = "genicam")]
+mod genicam_live;
 /// Studio captures FFmpeg re-encoded (sequences, videos, raw Bayer) relight as the recording.
 mod studio_captures;

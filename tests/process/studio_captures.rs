@@ -32,24 +32,24 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::sync::OnceLock;
 
-const STAGE: &str = "ls253";
-const SET: &str = "9+11";
+pub(super) const STAGE: &str = "ls253";
+pub(super) const SET: &str = "9+11";
 const CONDITIONS: usize = 20;
-const TRACKING: u32 = 21;
-const CYCLES: u64 = 4;
+pub(super) const TRACKING: u32 = 21;
+pub(super) const CYCLES: u64 = 4;
 const SIZE: usize = 32;
-const FPS: f64 = 240.0;
+pub(super) const FPS: f64 = 240.0;
 /// The code range's top is this many scene-linear units (`[camera] scale`): the capture's
 /// brightest value (the all-on tracking frame) is about 1.02, so nothing clips.
-const SCALE: f64 = 1.25;
+pub(super) const SCALE: f64 = 1.25;
 
 /// The original capture, made once per test process.
-struct Take {
+pub(super) struct Take {
     _dir: tempfile::TempDir,
-    rec: PathBuf,
+    pub(super) rec: PathBuf,
 }
 
-fn take() -> &'static Take {
+pub(super) fn take() -> &'static Take {
     static TAKE: OnceLock<Take> = OnceLock::new();
     TAKE.get_or_init(|| {
         let dir = tempfile::tempdir().unwrap();

@@ -1,0 +1,184 @@
+//! A GenICam camera over real GigE Vision. `relume-fake-gige` (Aravis's fake GigE Vision camera
+//! with a relume capture's frames in its buffers) serves a head on ls253, 9+11, a tracking frame
+//! every 21 frames, as a Mono16 or BayerRG16 sensor on 127.0.0.1; `relume process` reads it live
+//! with `[source] genicam` and the schedule in the run file, and relights. The same codes written
+//! as a 16-bit PNG sequence are relit offline; every relit frame of the live run must equal the
+//! offline run's frame of the same step, bit for bit, with every camera frame delivered and the
+//! accounting balanced.
+//!
+//! Each test runs itself again inside a network namespace of its own with only loopback up
+//! (`unshare --net`, then `ip link set lo up`), so GigE Vision discovery never leaves the machine.
+//! They need Aravis and root (`needs aravis`); `.ci/run` builds `--features genicam` and runs them
+//! with `--ignored needs_aravis`.
+
+use super::studio_captures::{take, CYCLES, FPS, SCALE, SET, STAGE, TRACKING};
+use std::path::Path;
+use std::process::{Child, Command};
+use std::time::{Duration, Instant};
+
+/// Runs test `name` again in a private network namespace; true when already inside one.
+fn in_private_network(name: &str) -> bool {
+    if std::env::var_os("RELUME_NETNS").is_some() {
+        return true;
+    }
+    let exe = std::env::current_exe().unwrap();
+    let script = format!(
+        "ip link set lo up && exec '{}' --exact genicam_live::{name} --ignored --nocapture",
+        exe.display()
+    );
+    let out = Command::new("unshare")
+        .args(["--net", "--", "sh", "-c", &script])
+        .env("RELUME_NETNS", "1")
+        .output()
+        .expect("unshare (util-linux) runs");
+    let text = format!(
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(out.status.success(), "in the namespace:\n{text}");
+    assert!(text.contains("1 passed"), "the inner test ran:\n{text}");
+    false
+}
+
+/// The fake camera, killed when dropped.
+struct Camera(Child);
+
+impl Drop for Camera {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+/// Starts `relume-fake-gige` serving the take as `format`, writing the same codes to `seq`.
+fn serve(dir: &Path, format: &str, lost_ratio: f64, seq: &Path) -> Camera {
+    let ready = dir.join(format!("{format}.ready"));
+    let child = Command::new(env!("CARGO_BIN_EXE_relume-fake-gige"))
+        .arg(&take().rec)
+        .args(["--format", format, "--white", &SCALE.to_string()])
+        .args(["--lost-ratio", &lost_ratio.to_string()])
+        .arg("--write-sequence")
+        .arg(seq)
+        .arg("--ready")
+        .arg(&ready)
+        .spawn()
+        .unwrap();
+    let cam = Camera(child);
+    let t = Instant::now();
+    while !ready.exists() {
+        assert!(t.elapsed() < Duration::from_secs(30), "the fake camera did not start");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    cam
+}
+
+/// Runs `relume process` on `source` (lines of `[source]`, then any tables) into `out`; returns
+/// stderr and the written frames in step order.
+fn process(dir: &Path, name: &str, source: &str, camera: &str) -> (String, Vec<Vec<f32>>) {
+    let out = dir.join(format!("out-{name}"));
+    let rf = dir.join(format!("{name}.toml"));
+    std::fs::write(
+        &rf,
+        format!(
+            "[source]\n{source}\n[camera]\nscale = {SCALE:?}\n{camera}\n[basis]\nstage = \"{STAGE}\"\nconditions = \"{SET}\"\n[demux]\nphase = \"tracking\"\n[output]\nsink = \"exr:{}\"\n",
+            out.display()
+        ),
+    )
+    .unwrap();
+    let o = Command::new(env!("CARGO_BIN_EXE_relume"))
+        .arg("process")
+        .arg(&rf)
+        .output()
+        .unwrap();
+    let log = String::from_utf8_lossy(&o.stderr).into_owned();
+    assert!(o.status.success(), "{name}: relume process failed:\n{log}");
+    let mut files: Vec<_> = std::fs::read_dir(&out)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
+    files.sort();
+    let frames = files
+        .iter()
+        .map(|f| {
+            let img = exr::prelude::read_all_flat_layers_from_file(f).unwrap();
+            img.layer_data[0]
+                .channel_data
+                .list
+                .iter()
+                .flat_map(|c| c.sample_data.values_as_f32())
+                .collect()
+        })
+        .collect();
+    (log, frames)
+}
+
+/// A summary line's number before `word` (`frames: 84 in = … + 0 dropped …`).
+fn number_before(log: &str, line: &str, word: &str) -> u64 {
+    let l = log
+        .lines()
+        .find(|l| l.starts_with(line))
+        .unwrap_or_else(|| panic!("no `{line}` line in:\n{log}"));
+    let w: Vec<&str> = l.split_whitespace().collect();
+    let i = w.iter().position(|&x| x == word).unwrap();
+    w[i - 1].trim_end_matches(',').parse().unwrap()
+}
+
+fn live_source(format: &str, frames: u64, extra: &str) -> String {
+    format!(
+        "genicam = \"127.0.0.1\"\nfps = {FPS:?}\ntracking_period = {TRACKING}\nframes = {frames}\ntimeout_s = 3.0\n{extra}\n[source.features]\nPixelFormat = \"{format}\"\nAcquisitionFrameRate = 100.0\n"
+    )
+}
+
+fn offline_source(seq: &Path) -> String {
+    format!(
+        "sequence = {:?}\nfps = {FPS:?}\ntracking_period = {TRACKING}",
+        seq.join("cam.%06d.png")
+    )
+}
+
+fn live_equals_offline(format: &str, bayer: &str) {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let seq = d.join("seq");
+    let frames = CYCLES * u64::from(TRACKING);
+    let _cam = serve(d, format, 0.0, &seq);
+    let (live_log, live) = process(d, "live", &live_source(format, frames, ""), "");
+    let (off_log, offline) = process(d, "offline", &offline_source(&seq), bayer);
+    assert_eq!(
+        number_before(&live_log, "frames:", "in"),
+        frames,
+        "every camera frame arrives:\n{live_log}"
+    );
+    assert_eq!(number_before(&live_log, "frames:", "dropped"), 0, "{live_log}");
+    assert!(
+        live_log.contains("camera: incomplete 0, timed out 0, failed 0, underruns 0, id gaps 0"),
+        "the capture line counts no loss of any kind:\n{live_log}"
+    );
+    assert!(!live.is_empty(), "steps were written:\n{live_log}");
+    assert_eq!(
+        live.len(),
+        offline.len(),
+        "as many steps live as offline:\n{live_log}\n{off_log}"
+    );
+    for (k, (a, b)) in live.iter().zip(&offline).enumerate() {
+        let wrong = a.iter().zip(b).filter(|(x, y)| x != y).count();
+        assert_eq!(wrong, 0, "{format}: step {k}: {wrong} of {} samples differ", a.len());
+    }
+}
+
+#[test]
+#[ignore = "needs aravis (libaravis-dev, --features genicam) and root for a network namespace"]
+fn mono16_over_gige_relights_as_the_same_frames_offline_needs_aravis() {
+    if in_private_network("mono16_over_gige_relights_as_the_same_frames_offline_needs_aravis") {
+        live_equals_offline("Mono16", "");
+    }
+}
+
+#[test]
+#[ignore = "needs aravis (libaravis-dev, --features genicam) and root for a network namespace"]
+fn bayer_rg16_over_gige_relights_as_the_same_frames_offline_needs_aravis() {
+    if in_private_network("bayer_rg16_over_gige_relights_as_the_same_frames_offline_needs_aravis") {
+        live_equals_offline("BayerRG16", "bayer = \"rggb\"");
+    }
+}
