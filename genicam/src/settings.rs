@@ -43,6 +43,9 @@ pub struct GenicamSettings {
     pub buffers: usize,
     /// A wait this long without a frame ends the stream.
     pub timeout: Duration,
+    /// GigE Vision: ask the camera to resend lost packets (Aravis's default). Without it a lost
+    /// packet loses its frame, counted as incomplete.
+    pub packet_resend: bool,
     /// Stop after this many frames of the camera's clock, delivered or lost: the stream ends
     /// after frame index `frames − 1` (`None`: until the camera stops or times out).
     pub frames: Option<u64>,
@@ -59,6 +62,7 @@ impl GenicamSettings {
             size: None,
             features: Vec::new(),
             buffers: 16,
+            packet_resend: true,
             timeout: Duration::from_secs(2),
             frames: None,
         }

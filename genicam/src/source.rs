@@ -14,6 +14,7 @@
 //! reported; the GigE Vision stream's missing and resent packets are counted beside them.
 
 use crate::{DropCounts, FeatureValue, GenicamError, GenicamSettings, PixelFormat};
+use aravis::glib::prelude::Cast;
 use aravis::prelude::*;
 use aravis::BufferStatus;
 use relume_ingest::{Camera, CaptureSchedule, RawFrame, StatsHandle};
@@ -45,8 +46,10 @@ pub struct GenicamSource {
     first: Option<(u64, u64)>,
     last_id: u64,
     position: u64,
-    /// Frame ids skipped so far (unseen in any buffer).
+    /// Frame ids skipped so far that no failed buffer accounts for.
     unseen: u64,
+    /// Failed buffers since the last complete one.
+    failed_since: u64,
     delivered: u64,
 }
 
@@ -153,6 +156,11 @@ impl GenicamSource {
         let stream = camera
             .create_stream()
             .map_err(|e| cam_err(&id, "stream", e))?;
+        if !settings.packet_resend {
+            if let Some(gv) = stream.downcast_ref::<aravis::GvStream>() {
+                gv.set_packet_resend(aravis::GvStreamPacketResend::Never);
+            }
+        }
         for _ in 0..settings.buffers.max(2) {
             stream.push_buffer(aravis::Buffer::new_allocate(payload as usize));
         }
@@ -202,6 +210,7 @@ impl GenicamSource {
             last_id: 0,
             position: 0,
             unseen: 0,
+            failed_since: 0,
             delivered: 0,
         })
     }
@@ -334,14 +343,21 @@ impl Source for GenicamSource {
                 return Ok(None);
             };
             let id = buffer.frame_id();
-            if self.first.is_none() {
-                self.first = Some((id, buffer.timestamp()));
-                self.last_id = id;
-            } else {
-                let skipped = self.advance(id);
-                self.unseen += skipped;
-            }
             let status = buffer.status();
+            // Only a complete buffer's frame id is trusted (an incomplete one may have lost the
+            // leader that carries it); the frames between two complete ones are the lost ones.
+            if status == BufferStatus::Success {
+                if self.first.is_none() {
+                    self.first = Some((id, buffer.timestamp()));
+                    self.last_id = id;
+                } else {
+                    let skipped = self.advance(id);
+                    self.unseen += skipped.saturating_sub(self.failed_since);
+                }
+                self.failed_since = 0;
+            } else if self.first.is_some() {
+                self.failed_since += 1;
+            }
             let result = match status {
                 BufferStatus::Success => Some(self.frame_of(&buffer)),
                 other => {

@@ -332,6 +332,8 @@ pub struct SourceCfg {
     /// GenICam: features set on the camera by their GenICam names, in the order written
     /// (`PixelFormat = "Mono12Packed"`, `Width = 1920`, `ExposureTime = 800.0`,
     /// `AcquisitionFrameRate = 1000.0`, `TriggerMode = "On"`, …) (`[source.features]`).
+    /// GenICam over GigE Vision: request resends of lost packets (default true).
+    pub packet_resend: Option<bool>,
     #[serde(default, deserialize_with = "ordered_features")]
     pub features: Vec<(String, relume_genicam::FeatureValue)>,
     /// Device: pixel format.
@@ -914,6 +916,7 @@ impl RunFile {
                 settings.buffers = b as usize;
             }
             settings.frames = s.frames;
+            settings.packet_resend = s.packet_resend.unwrap_or(true);
             if let Some(t) = s.timeout_s {
                 settings.timeout = std::time::Duration::from_secs_f64(t);
             }
@@ -1113,7 +1116,7 @@ impl RunFile {
             }
         };
         // Keys and the kinds of source they belong to.
-        let keys: [(&'static str, bool, &[&str]); 17] = [
+        let keys: [(&'static str, bool, &[&str]); 18] = [
             ("source.realtime", s.realtime, &["source.recording"]),
             ("source.form", s.form.is_some(), &["source.recording"]),
             ("source.strip_labels", s.strip_labels, &["source.recording"]),
@@ -1144,6 +1147,11 @@ impl RunFile {
             (
                 "source.features",
                 !s.features.is_empty(),
+                &["source.genicam"],
+            ),
+            (
+                "source.packet_resend",
+                s.packet_resend.is_some(),
                 &["source.genicam"],
             ),
             ("source.start", s.start.is_some(), &["source.sequence"]),

@@ -74,14 +74,24 @@ fn serve(dir: &Path, format: &str, lost_ratio: f64, seq: &Path) -> Camera {
 }
 
 /// Runs `relume process` on `source` (lines of `[source]`, then any tables) into `out`; returns
-/// stderr and the written frames in step order.
-fn process(dir: &Path, name: &str, source: &str, camera: &str) -> (String, Vec<Vec<f32>>) {
+/// stderr and the written frames (file name, samples) in step order.
+fn process(dir: &Path, name: &str, source: &str, camera: &str) -> (String, Vec<(String, Vec<f32>)>) {
+    process_with(dir, name, source, camera, "")
+}
+
+fn process_with(
+    dir: &Path,
+    name: &str,
+    source: &str,
+    camera: &str,
+    tables: &str,
+) -> (String, Vec<(String, Vec<f32>)>) {
     let out = dir.join(format!("out-{name}"));
     let rf = dir.join(format!("{name}.toml"));
     std::fs::write(
         &rf,
         format!(
-            "[source]\n{source}\n[camera]\nscale = {SCALE:?}\n{camera}\n[basis]\nstage = \"{STAGE}\"\nconditions = \"{SET}\"\n[demux]\nphase = \"tracking\"\n[output]\nsink = \"exr:{}\"\n",
+            "[source]\n{source}\n[camera]\nscale = {SCALE:?}\n{camera}\n[basis]\nstage = \"{STAGE}\"\nconditions = \"{SET}\"\n[demux]\nphase = \"tracking\"\n{tables}\n[output]\nsink = \"exr:{}\"\n",
             out.display()
         ),
     )
@@ -102,12 +112,13 @@ fn process(dir: &Path, name: &str, source: &str, camera: &str) -> (String, Vec<V
         .iter()
         .map(|f| {
             let img = exr::prelude::read_all_flat_layers_from_file(f).unwrap();
-            img.layer_data[0]
+            let px = img.layer_data[0]
                 .channel_data
                 .list
                 .iter()
                 .flat_map(|c| c.sample_data.values_as_f32())
-                .collect()
+                .collect();
+            (f.file_name().unwrap().to_string_lossy().into_owned(), px)
         })
         .collect();
     (log, frames)
@@ -161,9 +172,93 @@ fn live_equals_offline(format: &str, bayer: &str) {
         offline.len(),
         "as many steps live as offline:\n{live_log}\n{off_log}"
     );
-    for (k, (a, b)) in live.iter().zip(&offline).enumerate() {
+    for ((name, a), (off, b)) in live.iter().zip(&offline) {
+        assert_eq!(name, off, "the same steps");
         let wrong = a.iter().zip(b).filter(|(x, y)| x != y).count();
-        assert_eq!(wrong, 0, "{format}: step {k}: {wrong} of {} samples differ", a.len());
+        assert_eq!(wrong, 0, "{format}: {name}: {wrong} of {} samples differ", a.len());
+    }
+}
+
+/// The `camera:` counts on the capture line, by kind.
+fn camera_counts(log: &str) -> Vec<(String, u64)> {
+    let line = log
+        .lines()
+        .find(|l| l.starts_with("capture:"))
+        .unwrap_or_else(|| panic!("no capture line in:\n{log}"));
+    let part = line.split("camera: ").nth(1).unwrap().split(';').next().unwrap();
+    part.split(", ")
+        .map(|kv| {
+            let (k, v) = kv.rsplit_once(' ').unwrap();
+            (k.to_string(), v.parse().unwrap())
+        })
+        .collect()
+}
+
+#[test]
+#[ignore = "needs aravis (libaravis-dev, --features genicam) and root for a network namespace"]
+fn lost_packets_are_counted_the_lock_reacquires_and_written_frames_still_match_needs_aravis() {
+    if !in_private_network(
+        "lost_packets_are_counted_the_lock_reacquires_and_written_frames_still_match_needs_aravis",
+    ) {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let seq = d.join("seq");
+    // Ten passes of the 84-frame take; 0.5% of packets lost and none resent, so about 2% of the
+    // frames (four packets each) arrive incomplete, and about a third of the 21-frame steps.
+    let frames = 10 * CYCLES * u64::from(TRACKING);
+    let _cam = serve(d, "Mono16", 0.005, &seq);
+    // The paper's fit has no calibration, so a step's frame depends on its photographs alone
+    // (the joint fit calibrates a camera on its first whole step, which loss can move).
+    let fit = "[fit]\nmethod = \"paper\"";
+    let (live_log, live) = process_with(
+        d,
+        "live",
+        &live_source("Mono16", frames, "packet_resend = false"),
+        "",
+        fit,
+    );
+    let delivered = number_before(&live_log, "frames:", "in");
+    let counts = camera_counts(&live_log);
+    let lost: u64 = counts
+        .iter()
+        .filter(|(k, _)| !k.contains("packets"))
+        .map(|(_, v)| v)
+        .sum();
+    assert!(lost > 0, "packet loss lost frames:\n{live_log}");
+    // Every frame the camera sent is delivered or counted lost under one kind.
+    assert_eq!(delivered + lost, frames, "{counts:?}\n{live_log}");
+    assert!(
+        counts.iter().any(|(k, v)| k == "missing packets" && *v > 0),
+        "missing packets counted: {counts:?}"
+    );
+    // The offline run on the same codes, the take repeated as the camera served it.
+    let reps = frames / (CYCLES * u64::from(TRACKING));
+    let all = d.join("all");
+    std::fs::create_dir_all(&all).unwrap();
+    for k in 0..frames {
+        let src = seq.join(format!("cam.{:06}.png", k % (CYCLES * u64::from(TRACKING))));
+        std::fs::copy(src, all.join(format!("cam.{k:06}.png"))).unwrap();
+    }
+    assert_eq!(reps, 10);
+    let (_, offline) = process_with(d, "offline", &offline_source(&all), "", fit);
+    // The lock holds or re-acquires across the losses: steps are written in the run's last
+    // quarter (all ten of its steps lost would take a loss in each, about 0.35^10 = 3e-5).
+    let late = &offline[3 * offline.len() / 4].0;
+    assert!(
+        live.iter().any(|(n, _)| n >= late),
+        "no step written from {late} on: {} of {} steps written\n{live_log}",
+        live.len(),
+        offline.len()
+    );
+    for (name, a) in &live {
+        let (_, b) = offline
+            .iter()
+            .find(|(n, _)| n == name)
+            .unwrap_or_else(|| panic!("{name}: written live, not offline"));
+        let wrong = a.iter().zip(b).filter(|(x, y)| x != y).count();
+        assert_eq!(wrong, 0, "{name}: {wrong} of {} samples differ", a.len());
     }
 }
 
