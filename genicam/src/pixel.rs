@@ -125,7 +125,11 @@ impl PixelFormat {
     /// The names of every format read, for error messages.
     #[must_use]
     pub fn names() -> String {
-        FORMATS.iter().map(|f| f.name).collect::<Vec<_>>().join(", ")
+        FORMATS
+            .iter()
+            .map(|f| f.name)
+            .collect::<Vec<_>>()
+            .join(", ")
     }
 
     /// Bits a sample takes in the buffer (8, 16, or `bits` when packed).
@@ -198,8 +202,9 @@ impl PixelFormat {
                 }
                 if n % 2 == 1 {
                     let t = &data[3 * (n / 2)..];
-                    out.code
-                        .push(f32::from((u16::from(t[0]) << hi_shift) | (u16::from(t[1]) & mask)));
+                    out.code.push(f32::from(
+                        (u16::from(t[0]) << hi_shift) | (u16::from(t[1]) & mask),
+                    ));
                 }
             }
             Lsb => {

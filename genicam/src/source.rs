@@ -182,8 +182,10 @@ impl GenicamSource {
             .fit_format(&path, &probe)
             .map_err(|e| cam_err(&id, "[camera]", e))?;
         let stats = StatsHandle::default();
-        stats.lock().expect("a new lock").format =
-            format!("GenICam {format}, {} bits, {}x{}", format.bits, size.0, size.1);
+        stats.lock().expect("a new lock").format = format!(
+            "GenICam {format}, {} bits, {}x{}",
+            format.bits, size.0, size.1
+        );
         camera
             .start_acquisition()
             .map_err(|e| cam_err(&id, "AcquisitionStart", e))?;
@@ -279,7 +281,10 @@ impl GenicamSource {
             return Err(cam_err(
                 &self.settings.camera,
                 "frame size",
-                format!("{w}x{h}, the stream started at {}x{}", self.size.0, self.size.1),
+                format!(
+                    "{w}x{h}, the stream started at {}x{}",
+                    self.size.0, self.size.1
+                ),
             ));
         }
         let (ptr, len) = buffer.data();
@@ -328,7 +333,11 @@ impl Source for GenicamSource {
 
     fn next_frame(&mut self) -> Result<Option<(FrameMeta, Frame)>, SourceError> {
         loop {
-            if self.settings.frames.is_some_and(|n| self.first.is_some() && self.position + 1 >= n) {
+            if self
+                .settings
+                .frames
+                .is_some_and(|n| self.first.is_some() && self.position + 1 >= n)
+            {
                 self.book_stream();
                 return Ok(None);
             }
@@ -372,7 +381,7 @@ impl Source for GenicamSource {
                 }
             };
             self.stream.push_buffer(buffer);
-            if self.delivered % 64 == 0 {
+            if self.delivered.is_multiple_of(64) {
                 self.book_stream();
             }
             match result {

@@ -81,7 +81,14 @@ fn mono_formats_arrive_exactly_with_monotone_timestamps() {
     let (w, h, n) = (64u32, 48u32, 12usize);
     let served = frames(w, h, n);
     let _cam = FakeGige::start("127.0.0.1", "GV01", served.clone(), 0.0).unwrap();
-    for format in ["Mono16", "Mono12", "Mono12Packed", "Mono12p", "Mono10p", "Mono8"] {
+    for format in [
+        "Mono16",
+        "Mono12",
+        "Mono12Packed",
+        "Mono12p",
+        "Mono10p",
+        "Mono8",
+    ] {
         let f = PixelFormat::from_name(format).unwrap();
         let cam = CameraSettings {
             white_level: Some(((1u32 << f.bits) - 1) as f32),

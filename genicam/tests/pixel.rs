@@ -56,8 +56,14 @@ fn reference(f: PixelFormat, data: &[u8], i: usize) -> u16 {
         Packing::GvPacked => {
             let lo = if f.bits == 12 { 4 } else { 2 };
             let t = 3 * (i / 2);
-            let (high, low_at) = if i % 2 == 0 { (t, 0) } else { (t + 2, 4) };
-            let low = (0..lo).map(|b| u16::from(bit(8 * (t + 1) + low_at + b)) << b).sum::<u16>();
+            let (high, low_at) = if i.is_multiple_of(2) {
+                (t, 0)
+            } else {
+                (t + 2, 4)
+            };
+            let low = (0..lo)
+                .map(|b| u16::from(bit(8 * (t + 1) + low_at + b)) << b)
+                .sum::<u16>();
             (u16::from(data[high]) << lo) | low
         }
     }
@@ -81,7 +87,11 @@ fn every_format_round_trips_and_matches_the_bit_by_bit_reference() {
         let want: Vec<f32> = codes.iter().map(|&c| f32::from(c)).collect();
         assert_eq!(got, want, "{f}: round trip");
         for i in 0..w * h {
-            assert_eq!(reference(f, &data, i), codes[i], "{f}: sample {i} by the reference");
+            assert_eq!(
+                reference(f, &data, i),
+                codes[i],
+                "{f}: sample {i} by the reference"
+            );
         }
         assert_eq!(PixelFormat::from_code(f.code), Some(f), "{f}: code");
         assert_eq!(f.cfa.is_some(), f.name.starts_with("Bayer"), "{f}: mosaic");
@@ -93,6 +103,9 @@ fn a_short_buffer_is_an_error_naming_the_sizes() {
     let mut raw = RawFrame::default();
     let f = PixelFormat::from_name("Mono12Packed").unwrap();
     let e = f.unpack(&[0; 8], 4, 2, &mut raw).unwrap_err().to_string();
-    assert!(e.contains("8 bytes") && e.contains("4x2") && e.contains("12"), "{e}");
+    assert!(
+        e.contains("8 bytes") && e.contains("4x2") && e.contains("12"),
+        "{e}"
+    );
     assert!(PixelFormat::from_name("YUV422_8").is_none());
 }

@@ -23,7 +23,10 @@ use relume_pipeline::recording::{Recording, ReplayForm};
 use std::path::PathBuf;
 
 #[derive(Parser)]
-#[command(version, about = "A fake GigE Vision camera serving a relume recording's frames")]
+#[command(
+    version,
+    about = "A fake GigE Vision camera serving a relume recording's frames"
+)]
 struct Args {
     /// The recording (`relume capture --out DIR`).
     recording: PathBuf,
@@ -79,7 +82,10 @@ fn main() -> Result<()> {
             )
         })?;
     let rec = Recording::open(&args.recording)?;
-    let (w, h) = (rec.manifest().width as usize, rec.manifest().height as usize);
+    let (w, h) = (
+        rec.manifest().width as usize,
+        rec.manifest().height as usize,
+    );
     let pool = BufferPool::new(4);
     let mut linear: Vec<Vec<f32>> = Vec::with_capacity(rec.len());
     for k in 0..rec.len() {
@@ -115,8 +121,9 @@ fn main() -> Result<()> {
     if let Some(dir) = &args.write_sequence {
         std::fs::create_dir_all(dir)?;
         for (k, f) in frames.iter().enumerate() {
-            let img = image::ImageBuffer::<image::Luma<u16>, _>::from_raw(w as u32, h as u32, f.clone())
-                .context("frame size")?;
+            let img =
+                image::ImageBuffer::<image::Luma<u16>, _>::from_raw(w as u32, h as u32, f.clone())
+                    .context("frame size")?;
             img.save(dir.join(format!("cam.{k:06}.png")))?;
         }
     }

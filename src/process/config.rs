@@ -440,9 +440,14 @@ where
     impl<'de> serde::de::Visitor<'de> for Features {
         type Value = Vec<(String, FeatureValue)>;
         fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
-            f.write_str("a table of GenICam feature names and values (boolean, integer, float or string)")
+            f.write_str(
+                "a table of GenICam feature names and values (boolean, integer, float or string)",
+            )
         }
-        fn visit_map<A: serde::de::MapAccess<'de>>(self, mut map: A) -> Result<Self::Value, A::Error> {
+        fn visit_map<A: serde::de::MapAccess<'de>>(
+            self,
+            mut map: A,
+        ) -> Result<Self::Value, A::Error> {
             let mut out = Vec::new();
             while let Some((k, v)) = map.next_entry::<String, toml::Value>()? {
                 let value = match v {
@@ -1115,6 +1120,53 @@ impl RunFile {
                 )
             }
         };
+        self.check_source_keys(path, kind)?;
+        if self.camera.is_some()
+            && !matches!(kind, "source.sequence" | "source.video" | "source.genicam")
+        {
+            return bad(
+                "camera",
+                format!("(with {kind})"),
+                "only with source.sequence, source.video or source.genicam",
+            );
+        }
+        match kind {
+            "source.recording" => {
+                if let Some(r) = s.repeat.filter(|r| !(1..=1_000_000).contains(r)) {
+                    return bad("source.repeat", r.to_string(), "1..=1000000 passes");
+                }
+                if let Some(&(i, t)) = s
+                    .faults
+                    .iter()
+                    .flat_map(|f| &f.stall)
+                    .find(|(_, t)| *t > 60_000)
+                {
+                    return bad(
+                        "source.faults.stall",
+                        format!("[{i}, {t}]"),
+                        "[index, ms] with ms <= 60000",
+                    );
+                }
+            }
+            "source.device" => self.validate_device(path)?,
+            "source.genicam" => {
+                if let Some(b) = s.buffers.filter(|b| !(2..=256).contains(b)) {
+                    return bad("source.buffers", b.to_string(), "2..=256 stream buffers");
+                }
+                if let Some(t) = s.timeout_s.filter(|t| !(t.is_finite() && *t > 0.0)) {
+                    return bad("source.timeout_s", t.to_string(), "seconds > 0");
+                }
+                self.validate_capture(path, kind)?;
+            }
+            _ => self.validate_capture(path, kind)?,
+        }
+        self.validate_schedule(path)
+    }
+
+    /// Every `[source]` key set belongs to the source's kind.
+    fn check_source_keys(&self, path: &Path, kind: &str) -> Result<(), RunFileError> {
+        let s = &self.source;
+        let bad = |key, value, allowed: &str| value_err(path, key, value, allowed);
         // Keys and the kinds of source they belong to.
         let keys: [(&'static str, bool, &[&str]); 18] = [
             ("source.realtime", s.realtime, &["source.recording"]),
@@ -1190,49 +1242,7 @@ impl RunFile {
             };
             return bad(k, format!("(with {kind})"), &format!("{allowed}{why}"));
         }
-        if self.camera.is_some()
-            && !matches!(
-                kind,
-                "source.sequence" | "source.video" | "source.genicam"
-            )
-        {
-            return bad(
-                "camera",
-                format!("(with {kind})"),
-                "only with source.sequence, source.video or source.genicam",
-            );
-        }
-        match kind {
-            "source.recording" => {
-                if let Some(r) = s.repeat.filter(|r| !(1..=1_000_000).contains(r)) {
-                    return bad("source.repeat", r.to_string(), "1..=1000000 passes");
-                }
-                if let Some(&(i, t)) = s
-                    .faults
-                    .iter()
-                    .flat_map(|f| &f.stall)
-                    .find(|(_, t)| *t > 60_000)
-                {
-                    return bad(
-                        "source.faults.stall",
-                        format!("[{i}, {t}]"),
-                        "[index, ms] with ms <= 60000",
-                    );
-                }
-            }
-            "source.device" => self.validate_device(path)?,
-            "source.genicam" => {
-                if let Some(b) = s.buffers.filter(|b| !(2..=256).contains(b)) {
-                    return bad("source.buffers", b.to_string(), "2..=256 stream buffers");
-                }
-                if let Some(t) = s.timeout_s.filter(|t| !(t.is_finite() && *t > 0.0)) {
-                    return bad("source.timeout_s", t.to_string(), "seconds > 0");
-                }
-                self.validate_capture(path, kind)?;
-            }
-            _ => self.validate_capture(path, kind)?,
-        }
-        self.validate_schedule(path)
+        Ok(())
     }
 
     fn validate_device(&self, path: &Path) -> Result<(), RunFileError> {

@@ -15,11 +15,17 @@ const ALLOWED: &[(&str, &[&str])] = &[
     ("relume-sim", &["relume-core", "relume-pipeline"]),
     // Studio captures become the runtime's frames through the camera model.
     ("relume-ingest", &["relume-color", "relume-pipeline"]),
+    // A machine-vision camera's frames go through the same camera model as file captures.
+    (
+        "relume-genicam",
+        &["relume-color", "relume-ingest", "relume-pipeline"],
+    ),
     (
         "relume",
         &[
             "relume-color",
             "relume-core",
+            "relume-genicam",
             "relume-ingest",
             "relume-pipeline",
             "relume-sim",

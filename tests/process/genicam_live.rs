@@ -67,7 +67,10 @@ fn serve(dir: &Path, format: &str, lost_ratio: f64, seq: &Path) -> Camera {
     let cam = Camera(child);
     let t = Instant::now();
     while !ready.exists() {
-        assert!(t.elapsed() < Duration::from_secs(30), "the fake camera did not start");
+        assert!(
+            t.elapsed() < Duration::from_secs(30),
+            "the fake camera did not start"
+        );
         std::thread::sleep(Duration::from_millis(50));
     }
     cam
@@ -75,7 +78,12 @@ fn serve(dir: &Path, format: &str, lost_ratio: f64, seq: &Path) -> Camera {
 
 /// Runs `relume process` on `source` (lines of `[source]`, then any tables) into `out`; returns
 /// stderr and the written frames (file name, samples) in step order.
-fn process(dir: &Path, name: &str, source: &str, camera: &str) -> (String, Vec<(String, Vec<f32>)>) {
+fn process(
+    dir: &Path,
+    name: &str,
+    source: &str,
+    camera: &str,
+) -> (String, Vec<(String, Vec<f32>)>) {
     process_with(dir, name, source, camera, "")
 }
 
@@ -161,7 +169,11 @@ fn live_equals_offline(format: &str, bayer: &str) {
         frames,
         "every camera frame arrives:\n{live_log}"
     );
-    assert_eq!(number_before(&live_log, "frames:", "dropped"), 0, "{live_log}");
+    assert_eq!(
+        number_before(&live_log, "frames:", "dropped"),
+        0,
+        "{live_log}"
+    );
     assert!(
         live_log.contains("camera: incomplete 0, timed out 0, failed 0, underruns 0, id gaps 0"),
         "the capture line counts no loss of any kind:\n{live_log}"
@@ -175,7 +187,12 @@ fn live_equals_offline(format: &str, bayer: &str) {
     for ((name, a), (off, b)) in live.iter().zip(&offline) {
         assert_eq!(name, off, "the same steps");
         let wrong = a.iter().zip(b).filter(|(x, y)| x != y).count();
-        assert_eq!(wrong, 0, "{format}: {name}: {wrong} of {} samples differ", a.len());
+        assert_eq!(
+            wrong,
+            0,
+            "{format}: {name}: {wrong} of {} samples differ",
+            a.len()
+        );
     }
 }
 
@@ -185,7 +202,13 @@ fn camera_counts(log: &str) -> Vec<(String, u64)> {
         .lines()
         .find(|l| l.starts_with("capture:"))
         .unwrap_or_else(|| panic!("no capture line in:\n{log}"));
-    let part = line.split("camera: ").nth(1).unwrap().split(';').next().unwrap();
+    let part = line
+        .split("camera: ")
+        .nth(1)
+        .unwrap()
+        .split(';')
+        .next()
+        .unwrap();
     part.split(", ")
         .map(|kv| {
             let (k, v) = kv.rsplit_once(' ').unwrap();

@@ -11,6 +11,10 @@ mod detail_form_y4m420;
 mod end_to_end;
 /// Stable replay of the fuzz targets (EXR, HDR, manifest, run file): never a panic.
 mod fuzz_replay;
+/// A GenICam camera over real GigE Vision (Aravis's fake camera) relights as the same frames
+/// offline; packet loss is counted and the lock re-acquires.
+#[cfg(feature = "genicam")]
+mod genicam_live;
 /// `[fit] method = "joint"` relights closer to the truth than the paper's fit.
 mod joint_fit_runs;
 /// Time spans from a manifest are data, not trusted: no unbounded keys, grids or panics.
@@ -21,9 +25,5 @@ mod motion_compensation;
 mod repeated_replay;
 /// Every wrong choice or out-of-range value names the file, key, value and what is allowed.
 mod run_file_errors;
-/// A GenICam camera over real GigE Vision (Aravis's fake camera) relights as the same frames
-/// offline; packet loss is counted and the lock re-acquires.
-#[cfg(feature = "genicam")]
-mod genicam_live;
 /// Studio captures FFmpeg re-encoded (sequences, videos, raw Bayer) relight as the recording.
 mod studio_captures;

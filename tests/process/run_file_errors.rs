@@ -114,6 +114,84 @@ fn source_keys_of_the_other_kind_are_refused() {
 }
 
 #[test]
+fn genicam_keys_are_checked_before_the_camera_is_opened() {
+    let cam = "[source]\ngenicam = \"127.0.0.1\"\nfps = 1000.0\ntracking_period = 21\n";
+    let rest = "[basis]\nstage = \"ls253\"\nconditions = \"9+11\"\n[demux]\nphase = \"tracking\"\n";
+    let parse = |text: String| RunFile::parse(&text, Path::new("gige.toml")).map(|_| ());
+    // Features set in document order, each with the value's type.
+    let text = format!("{cam}[source.features]\nTriggerMode = \"On\"\nExposureTime = 800.0\nWidth = 1920\nReverseX = false\n{rest}");
+    let run = RunFile::parse(&text, Path::new("gige.toml")).unwrap();
+    let names: Vec<&str> = run
+        .source
+        .features
+        .iter()
+        .map(|(k, _)| k.as_str())
+        .collect();
+    assert_eq!(names, ["TriggerMode", "ExposureTime", "Width", "ReverseX"]);
+    assert_eq!(
+        run.source.features[2].1,
+        relume_genicam::FeatureValue::Int(1920)
+    );
+    // A feature value that is not a scalar names the feature.
+    let e = parse(format!("{cam}[source.features]\nWidth = [1920]\n{rest}")).unwrap_err();
+    assert!(e.to_string().contains("Width"), "{e}");
+    // Features, resend and the buffer count belong to a GenICam camera, in range.
+    let e = parse(format!("{cam}buffers = 1\n{rest}"))
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("source.buffers") && e.contains("2..=256"), "{e}");
+    let e = parse(BASE.replace("[source]\n", "[source]\npacket_resend = false\n"))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("source.packet_resend") && e.contains("genicam"),
+        "{e}"
+    );
+    // A camera delivers no labels, and cannot be smoothed over the whole sequence.
+    let e = parse(format!(
+        "{cam}[basis]\nstage = \"ls253\"\nconditions = \"9+11\"\n"
+    ))
+    .unwrap_err()
+    .to_string();
+    assert!(e.contains("demux.phase"), "{e}");
+    let e = parse(format!(
+        "{cam}{rest}[fit]\nmethod = \"paper\"\ntemporal = \"smoother\"\n"
+    ))
+    .unwrap_err()
+    .to_string();
+    assert!(e.contains("fit.temporal") && e.contains("camera"), "{e}");
+    // With a device as well: one source only.
+    let e = parse(format!("{cam}device = \"/dev/video0\"\n{rest}"))
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("genicam"), "{e}");
+}
+
+/// Without the `genicam` feature, a GenICam run file parses and the run says how to get it.
+#[cfg(not(feature = "genicam"))]
+#[test]
+fn a_genicam_source_without_the_feature_says_how_to_build_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let rf = dir.path().join("gige.toml");
+    std::fs::write(
+        &rf,
+        "[source]\ngenicam = \"127.0.0.1\"\nfps = 1000.0\ntracking_period = 21\n[basis]\nstage = \"ls253\"\nconditions = \"9+11\"\n[demux]\nphase = \"tracking\"\n[output]\nsink = \"exr:out\"\n",
+    )
+    .unwrap();
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_relume"))
+        .arg("process")
+        .arg(&rf)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success());
+    assert!(
+        err.contains("--features genicam") && err.contains("libaravis-dev"),
+        "{err}"
+    );
+}
+
+#[test]
 fn the_shipped_run_files_parse() {
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/runs");
     let mut n = 0;
