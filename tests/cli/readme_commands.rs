@@ -13,7 +13,7 @@ use std::process::Command;
 const BIN: &str = env!("CARGO_BIN_EXE_relume");
 
 /// Tools a ```sh needs=… block may name.
-const KNOWN_NEEDS: &[&str] = &["ffplay", "ffmpeg", "v4l2", "slurm", "browser", "long"];
+const KNOWN_NEEDS: &[&str] = &["ffplay", "ffmpeg", "v4l2", "aravis", "slurm", "browser", "long"];
 
 /// The cargo commands the README may give.
 const CARGO_COMMANDS: &[&str] = &[
@@ -21,6 +21,7 @@ const CARGO_COMMANDS: &[&str] = &[
     "cargo test --workspace --release",
     "cargo build --release",
     "cargo build --release --features v4l2",
+    "cargo build --release --features genicam",
     "cargo install --path .",
 ];
 

@@ -84,6 +84,13 @@ fn every_run_file_writes_frames_after_the_readme_captures() {
             // at 64×64 with block demux, which the emulated CPU can relight.
             continue;
         }
+        if text.contains("genicam = ") {
+            // A GenICam run (genicam-live.toml) needs a camera: `process::run_file_errors` checks
+            // it parses, and `process::genicam_live` (CI, `needs aravis`) runs run files of the
+            // same form (a `genicam` source with `[source.features]`, tracking lock) against
+            // `relume-fake-gige` over real GigE Vision.
+            continue;
+        }
         let to_stdout = text.contains("sink = \"y4m:-\"");
         let mut c = Command::new(env!("CARGO_BIN_EXE_relume"));
         c.arg("process").arg(f).current_dir(repo());
