@@ -536,6 +536,13 @@ impl ControlState {
                 .clone()
                 .or_else(|| self.controls.metrics.summary()),
             live: self.controls.metrics.latest(),
+            capture: self
+                .controls
+                .capture
+                .read()
+                .unwrap_or_else(|e| e.into_inner())
+                .as_ref()
+                .map(|h| CaptureStatus::of(&h.lock().unwrap_or_else(|e| e.into_inner()))),
             finished: summary.is_some(),
             output_frames: summary.as_ref().map(|s| s.output_frames),
             dropped_frames: summary.as_ref().map(|s| s.dropped_frames),
@@ -578,8 +585,44 @@ pub struct Status {
     pub metrics: Option<MetricsSummary>,
     /// The last second of the running pipeline (`null` in the first second).
     pub live: Option<relume_pipeline::metrics::LiveSnapshot>,
+    /// A studio capture's or a camera's counts so far (`null` for a recording or V4L2).
+    pub capture: Option<CaptureStatus>,
     pub finished: bool,
     pub output_frames: Option<u64>,
     pub dropped_frames: Option<u64>,
     pub skipped_steps: Option<u64>,
+}
+
+/// A capture source's counts in the status: frames decoded and lost, by kind.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct CaptureStatus {
+    /// What the source reads (`GenICam Mono12Packed, 12 bits, 1920x1080`, `PNG, 16-bit, RGB…`).
+    pub format: String,
+    /// Frames decoded and converted.
+    pub decoded: u64,
+    /// Frames lost before decoding: missing files, or a camera's losses of every kind.
+    pub lost: u64,
+    /// Frames with saturated pixels.
+    pub saturated_frames: u64,
+    /// A camera's losses by kind (incomplete, timed out, failed, underruns, id gaps) and its
+    /// missing and resent packets.
+    pub dropped: Vec<(String, u64)>,
+}
+
+impl CaptureStatus {
+    fn of(s: &relume_ingest::IngestStats) -> Self {
+        let camera_lost: u64 = s
+            .dropped
+            .iter()
+            .filter(|(k, _)| !k.contains("packets"))
+            .map(|(_, v)| v)
+            .sum();
+        Self {
+            format: s.format.clone(),
+            decoded: s.decoded,
+            lost: s.missing + s.failed.len() as u64 + camera_lost,
+            saturated_frames: s.saturated_frames,
+            dropped: s.dropped.clone(),
+        }
+    }
 }

@@ -140,6 +140,9 @@ impl RunPlan {
         };
         let (run, cb) = (&w.run, &w.cb);
         let edits = super::edit_track(run, path, ov, cb)?;
+        if let (Some(c), Some(h)) = (&ov.controls, &w.ingest) {
+            *c.capture.write().unwrap_or_else(|e| e.into_inner()) = Some(h.clone());
+        }
         let processor = Arc::new(RelumeProcessor {
             track,
             conditions: cb.set.conditions.len(),

@@ -30,6 +30,9 @@ pub struct LiveControls {
     pub on_frame: std::sync::RwLock<Option<FrameHook>>,
     /// The running pipeline's metrics (whole run and the last second), for status reports.
     pub metrics: relume_pipeline::metrics::MetricsHandle,
+    /// What a studio capture or a GenICam camera met so far (decoded frames, losses by kind,
+    /// saturation), set by the run when its source keeps such statistics.
+    pub capture: std::sync::RwLock<Option<relume_ingest::StatsHandle>>,
 }
 
 /// A per-frame callback: step number and the relit image.

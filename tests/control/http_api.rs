@@ -469,3 +469,58 @@ fn run_with_control_serves_a_real_run() {
         "the server stops with the run"
     );
 }
+
+/// A capture source's counts reach the status: the run hands its statistics to the live
+/// controls, and the status reports frames decoded and lost, with a camera's losses by kind.
+#[test]
+fn the_status_reports_a_capture_sources_decoded_and_lost_frames() {
+    // A 16-bit PNG take of one schedule period too many, frame 3 missing.
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let (w, h, period) = (8u32, 8u32, 21u64);
+    for k in 0..3 * period {
+        if k == 3 {
+            continue;
+        }
+        let level: u16 = match k % period {
+            0 | 1 => 60000,
+            2..=9 => 30000,
+            _ => 3000,
+        };
+        let img = image::ImageBuffer::<image::Rgb<u16>, _>::from_pixel(w, h, image::Rgb([level; 3]));
+        img.save(d.join(format!("cam.{k:04}.png"))).unwrap();
+    }
+    let rf = d.join("run.toml");
+    std::fs::write(
+        &rf,
+        format!(
+            "[source]\nsequence = {:?}\nfps = 240.0\ntracking_period = 21\n[basis]\nstage = \"ls253\"\nconditions = \"9+11\"\n[demux]\nphase = \"tracking\"\n[fit]\nmethod = \"paper\"\n[output]\nsink = \"exr:{}\"\n",
+            d.join("cam.%04d.png"),
+            d.join("out").display()
+        ),
+    )
+    .unwrap();
+    let controls = Arc::new(LiveControls::default());
+    let ov = Overrides {
+        controls: Some(controls.clone()),
+        ..Overrides::default()
+    };
+    let run = RunFile::load(&rf).unwrap();
+    build_and_run(run, &rf, &ov, relume_pipeline::run::StopFlag::new()).unwrap();
+    let st = relume::control::state::ControlState::new(controls.clone(), &[], true, Vec::new());
+    let status = serde_json::to_value(st.status()).unwrap();
+    let cap = &status["capture"];
+    assert_eq!(cap["decoded"], 3 * period - 1, "{status}");
+    assert_eq!(cap["lost"], 1, "the missing frame: {status}");
+    assert!(cap["format"].as_str().unwrap().contains("PNG"), "{status}");
+    // A camera's losses by kind are summed into `lost` and listed.
+    let handle = controls.capture.read().unwrap().clone().unwrap();
+    handle.lock().unwrap().dropped = vec![
+        ("incomplete".into(), 4),
+        ("underruns".into(), 2),
+        ("missing packets".into(), 11),
+    ];
+    let status = serde_json::to_value(st.status()).unwrap();
+    assert_eq!(status["capture"]["lost"], 1 + 4 + 2, "{status}");
+    assert_eq!(status["capture"]["dropped"][2][1], 11, "{status}");
+}
