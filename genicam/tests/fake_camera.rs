@@ -132,3 +132,99 @@ fn mono_formats_arrive_exactly_with_monotone_timestamps() {
         eprintln!("{format}: {got} frames, {drops}");
     }
 }
+
+/// `arv-fake-gv-camera-0.8` (Aravis's own tool, its own test pattern) killed when dropped.
+struct Tool(std::process::Child);
+
+impl Drop for Tool {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+#[test]
+#[ignore = "needs aravis-tools (arv-fake-gv-camera-0.8) and root for a network namespace"]
+fn aravis_fake_camera_tool_formats_sizes_and_frame_timing() {
+    if !in_private_network("aravis_fake_camera_tool_formats_sizes_and_frame_timing") {
+        return;
+    }
+    let _tool = Tool(
+        Command::new("arv-fake-gv-camera-0.8")
+            .args(["-i", "127.0.0.1", "-s", "GV02"])
+            .spawn()
+            .expect("arv-fake-gv-camera-0.8 (Debian aravis-tools)"),
+    );
+    let fps = 50.0;
+    for format in ["Mono8", "Mono16", "BayerRG8"] {
+        let f = PixelFormat::from_name(format).unwrap();
+        let settings = GenicamSettings {
+            features: vec![
+                ("PixelFormat".into(), FeatureValue::Str(format.into())),
+                ("Width".into(), FeatureValue::Int(320)),
+                ("Height".into(), FeatureValue::Int(240)),
+                ("AcquisitionFrameRate".into(), FeatureValue::Float(fps)),
+            ],
+            frames: Some(25),
+            timeout: Duration::from_secs(3),
+            ..GenicamSettings::new("127.0.0.1")
+        };
+        // The tool may take a moment to answer on the new interface.
+        let t = std::time::Instant::now();
+        let mut src = loop {
+            match GenicamSource::open(settings.clone(), schedule(), CameraSettings::default(), BufferPool::new(8)) {
+                Ok(s) => break s,
+                Err(e) if t.elapsed() < Duration::from_secs(10) => {
+                    eprintln!("{format}: {e}; again");
+                    std::thread::sleep(Duration::from_millis(200));
+                }
+                Err(e) => panic!("{format}: {e}"),
+            }
+        };
+        assert_eq!(src.format(), f, "the camera reports the format set");
+        let info = src.info();
+        assert_eq!((info.width, info.height), (320, 240), "{format}: the size set");
+        let mut times = Vec::new();
+        let mut indices = Vec::new();
+        while let Some((meta, frame)) = src.next_frame().unwrap() {
+            assert_eq!(frame.data().len(), 3 * 320 * 240);
+            let codes = &src.last_codes().code;
+            assert!(codes.iter().any(|&c| c > 0.0), "{format}: the tool's pattern arrives");
+            times.push(meta.timestamp);
+            indices.push(meta.index);
+        }
+        assert!(times.len() >= 20, "{format}: {} frames", times.len());
+        assert!(times.windows(2).all(|w| w[1] > w[0]), "{format}: timestamps rise");
+        assert!(indices.windows(2).all(|w| w[1] > w[0]), "{format}: indices rise");
+        // The camera's clock stamps frames one period apart: the median interval per index step
+        // is the period, within a 10% budget for the fake camera's software timer.
+        let mut dt: Vec<f64> = times
+            .windows(2)
+            .zip(indices.windows(2))
+            .map(|(t, i)| (t[1] - t[0]) / (i[1] - i[0]) as f64)
+            .collect();
+        dt.sort_by(f64::total_cmp);
+        let median = dt[dt.len() / 2];
+        assert!(
+            (median * fps - 1.0).abs() < 0.1,
+            "{format}: median frame interval {median} s at {fps} fps"
+        );
+        let drops = src.drops().lock().unwrap().clone();
+        assert_eq!(drops.frames_lost(), 0, "{format}: {drops}");
+    }
+    // A feature the camera lacks, or a value it refuses, is an error naming it.
+    for (name, value) in [
+        ("NoSuchFeature", FeatureValue::Int(1)),
+        ("PixelFormat", FeatureValue::Str("YUV422Packed_Nope".into())),
+    ] {
+        let settings = GenicamSettings {
+            features: vec![(name.into(), value)],
+            ..GenicamSettings::new("127.0.0.1")
+        };
+        let e = GenicamSource::open(settings, schedule(), CameraSettings::default(), BufferPool::new(4))
+            .err()
+            .unwrap_or_else(|| panic!("{name} must be refused"))
+            .to_string();
+        assert!(e.contains(name), "{e}");
+    }
+}
