@@ -31,7 +31,7 @@ impl std::fmt::Display for FeatureValue {
 /// A camera and how to run it.
 #[derive(Clone, Debug, PartialEq)]
 pub struct GenicamSettings {
-    /// Aravis's camera id (`arv-tool-0.8` lists them), or the camera's IP address.
+    /// Aravis's camera id (`relume probe --cameras` lists them), or the camera's IP address.
     pub camera: String,
     /// The pixel format to set; `None` keeps the camera's.
     pub pixel_format: Option<PixelFormat>,

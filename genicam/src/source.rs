@@ -60,13 +60,60 @@ fn cam_err(camera: &str, what: &str, e: impl std::fmt::Display) -> GenicamError 
     }
 }
 
-/// Sets one feature by name, by the value's type (an integer is also tried as a float).
+/// Sets one feature by name, by the value's type (an integer is also tried as a float), after
+/// checking it against what the camera offers: an enumeration's entries, a number's range.
 fn set_feature(
     device: &aravis::Device,
     camera: &str,
     name: &str,
     value: &FeatureValue,
 ) -> Result<(), GenicamError> {
+    let refuse = |message: String| GenicamError::Feature {
+        camera: camera.to_string(),
+        feature: name.to_string(),
+        message,
+    };
+    if !device.is_feature_available(name).unwrap_or(false) {
+        return Err(refuse(format!(
+            "the camera has no such feature, or it is not available now (`{name} = {value}`)"
+        )));
+    }
+    match value {
+        FeatureValue::Str(v) => {
+            if let Ok(entries) = device.dup_available_enumeration_feature_values_as_strings(name) {
+                let entries: Vec<String> = entries.iter().map(ToString::to_string).collect();
+                if !entries.is_empty() && !entries.iter().any(|e| e == v) {
+                    return Err(refuse(format!(
+                        "\"{v}\" is not offered; the camera offers {}",
+                        entries.join(", ")
+                    )));
+                }
+            }
+        }
+        FeatureValue::Int(v) => {
+            let range = device
+                .integer_feature_bounds(name)
+                .map(|(a, b)| (a as f64, b as f64))
+                .or_else(|_| device.float_feature_bounds(name));
+            if let Ok((lo, hi)) = range {
+                if !((lo..=hi).contains(&(*v as f64))) {
+                    return Err(refuse(format!(
+                        "{v} is outside the camera's range {lo} ..= {hi}"
+                    )));
+                }
+            }
+        }
+        FeatureValue::Float(v) => {
+            if let Ok((lo, hi)) = device.float_feature_bounds(name) {
+                if !((lo..=hi).contains(v)) {
+                    return Err(refuse(format!(
+                        "{v} is outside the camera's range {lo} ..= {hi}"
+                    )));
+                }
+            }
+        }
+        FeatureValue::Bool(_) => {}
+    }
     let r = match value {
         FeatureValue::Bool(v) => device.set_boolean_feature_value(name, *v),
         FeatureValue::Int(v) => device
@@ -75,11 +122,40 @@ fn set_feature(
         FeatureValue::Float(v) => device.set_float_feature_value(name, *v),
         FeatureValue::Str(v) => device.set_string_feature_value(name, v),
     };
-    r.map_err(|e| GenicamError::Feature {
-        camera: camera.to_string(),
-        feature: name.to_string(),
-        message: format!("cannot set it to {value}: {e}"),
-    })
+    r.map_err(|e| refuse(format!("cannot set it to {value}: {e}")))
+}
+
+/// A camera Aravis sees (`relume probe --cameras`).
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct CameraInfo {
+    /// The id to give `[source] genicam`.
+    pub id: String,
+    /// Vendor and model.
+    pub vendor: String,
+    /// Model name.
+    pub model: String,
+    /// `GigEVision`, `USB3Vision`, …
+    pub protocol: String,
+    /// The camera's address (an IP address for GigE Vision).
+    pub address: String,
+}
+
+/// The cameras Aravis finds on every interface (GigE Vision discovery broadcasts; USB3 Vision
+/// enumerates the bus).
+#[must_use]
+pub fn list_cameras() -> Vec<CameraInfo> {
+    // SAFETY: Aravis's device list is read under its own lock; relume calls this before it
+    // opens any camera.
+    let list = unsafe { aravis::get_device_list() };
+    list.into_iter()
+        .map(|d| CameraInfo {
+            id: d.id.to_string_lossy().into_owned(),
+            vendor: d.vendor.to_string_lossy().into_owned(),
+            model: d.model.to_string_lossy().into_owned(),
+            protocol: d.protocol.to_string_lossy().into_owned(),
+            address: d.address.to_string_lossy().into_owned(),
+        })
+        .collect()
 }
 
 impl GenicamSource {
@@ -99,7 +175,13 @@ impl GenicamSource {
         pool: BufferPool<half::f16>,
     ) -> Result<Self, GenicamError> {
         let id = settings.camera.clone();
-        let camera = aravis::Camera::new(Some(&id)).map_err(|e| cam_err(&id, "cannot open", e))?;
+        let camera = aravis::Camera::new(Some(&id)).map_err(|e| {
+            cam_err(
+                &id,
+                "cannot open",
+                format!("{e} (`relume probe --cameras` lists the cameras Aravis sees)"),
+            )
+        })?;
         if let Some(f) = settings.pixel_format {
             camera
                 .set_pixel_format(aravis::PixelFormat::from_raw(f.code))
@@ -343,12 +425,27 @@ impl Source for GenicamSource {
             }
             let timeout = self.settings.timeout.as_micros() as u64;
             let Some(buffer) = self.stream.timeout_pop_buffer(timeout) else {
+                self.book_stream();
+                // A camera that still answers has stopped sending (the performance is over);
+                // one that does not is gone (unplugged, powered off): the run fails.
+                let answers = self
+                    .camera
+                    .device()
+                    .is_some_and(|d| d.integer_feature_value("Width").is_ok());
+                if !answers {
+                    return Err(SourceError::Device {
+                        device: format!("genicam:{}", self.settings.camera),
+                        message: format!(
+                            "the camera stopped answering after {} frames (unplugged, powered off, or its network link is down)",
+                            self.delivered
+                        ),
+                    });
+                }
                 tracing::info!(
                     "camera `{}`: no frame for {:?}, end of stream",
                     self.settings.camera,
                     self.settings.timeout
                 );
-                self.book_stream();
                 return Ok(None);
             };
             let id = buffer.frame_id();
@@ -364,6 +461,12 @@ impl Source for GenicamSource {
                     self.unseen += skipped.saturating_sub(self.failed_since);
                 }
                 self.failed_since = 0;
+                if self.settings.frames.is_some_and(|n| self.position >= n) {
+                    // Past the last frame asked for (the frames before it were lost).
+                    self.stream.push_buffer(buffer);
+                    self.book_stream();
+                    return Ok(None);
+                }
             } else if self.first.is_some() {
                 self.failed_since += 1;
             }

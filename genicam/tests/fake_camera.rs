@@ -172,7 +172,12 @@ fn aravis_fake_camera_tool_formats_sizes_and_frame_timing() {
         // The tool may take a moment to answer on the new interface.
         let t = std::time::Instant::now();
         let mut src = loop {
-            match GenicamSource::open(settings.clone(), schedule(), CameraSettings::default(), BufferPool::new(8)) {
+            match GenicamSource::open(
+                settings.clone(),
+                schedule(),
+                CameraSettings::default(),
+                BufferPool::new(8),
+            ) {
                 Ok(s) => break s,
                 Err(e) if t.elapsed() < Duration::from_secs(10) => {
                     eprintln!("{format}: {e}; again");
@@ -183,19 +188,32 @@ fn aravis_fake_camera_tool_formats_sizes_and_frame_timing() {
         };
         assert_eq!(src.format(), f, "the camera reports the format set");
         let info = src.info();
-        assert_eq!((info.width, info.height), (320, 240), "{format}: the size set");
+        assert_eq!(
+            (info.width, info.height),
+            (320, 240),
+            "{format}: the size set"
+        );
         let mut times = Vec::new();
         let mut indices = Vec::new();
         while let Some((meta, frame)) = src.next_frame().unwrap() {
             assert_eq!(frame.data().len(), 3 * 320 * 240);
             let codes = &src.last_codes().code;
-            assert!(codes.iter().any(|&c| c > 0.0), "{format}: the tool's pattern arrives");
+            assert!(
+                codes.iter().any(|&c| c > 0.0),
+                "{format}: the tool's pattern arrives"
+            );
             times.push(meta.timestamp);
             indices.push(meta.index);
         }
         assert!(times.len() >= 20, "{format}: {} frames", times.len());
-        assert!(times.windows(2).all(|w| w[1] > w[0]), "{format}: timestamps rise");
-        assert!(indices.windows(2).all(|w| w[1] > w[0]), "{format}: indices rise");
+        assert!(
+            times.windows(2).all(|w| w[1] > w[0]),
+            "{format}: timestamps rise"
+        );
+        assert!(
+            indices.windows(2).all(|w| w[1] > w[0]),
+            "{format}: indices rise"
+        );
         // The camera's clock stamps frames one period apart: the median interval per index step
         // is the period, within a 10% budget for the fake camera's software timer.
         let mut dt: Vec<f64> = times
@@ -221,10 +239,15 @@ fn aravis_fake_camera_tool_formats_sizes_and_frame_timing() {
             features: vec![(name.into(), value)],
             ..GenicamSettings::new("127.0.0.1")
         };
-        let e = GenicamSource::open(settings, schedule(), CameraSettings::default(), BufferPool::new(4))
-            .err()
-            .unwrap_or_else(|| panic!("{name} must be refused"))
-            .to_string();
+        let e = GenicamSource::open(
+            settings,
+            schedule(),
+            CameraSettings::default(),
+            BufferPool::new(4),
+        )
+        .err()
+        .unwrap_or_else(|| panic!("{name} must be refused"))
+        .to_string();
         assert!(e.contains(name), "{e}");
     }
 }

@@ -12,7 +12,12 @@ use std::path::{Path, PathBuf};
 pub struct ProbeArgs {
     /// A run file (`.toml`), or a source: a recording directory, an image-sequence pattern
     /// (`take/cam.%04d.png`, `take/cam.####.exr`, a glob) or a video file.
-    pub target: PathBuf,
+    #[arg(required_unless_present = "cameras")]
+    pub target: Option<PathBuf>,
+    /// List the GenICam cameras Aravis sees (GigE Vision discovery on every interface, USB3
+    /// Vision on the bus): the id for `[source] genicam`, vendor, model, protocol, address.
+    #[arg(long, conflicts_with = "target")]
+    pub cameras: bool,
     /// Write the report as JSON on stdout.
     #[arg(long)]
     pub json: bool,
@@ -46,14 +51,21 @@ pub struct ProbeArgs {
 /// # Errors
 /// A run file or program that does not load, a source that cannot be opened.
 pub fn cmd_probe(a: &ProbeArgs) -> Result<()> {
-    let is_run = a.target.extension().is_some_and(|e| e == "toml");
+    if a.cameras {
+        return list_cameras(a.json);
+    }
+    let target = a
+        .target
+        .as_ref()
+        .expect("clap requires it without --cameras");
+    let is_run = target.extension().is_some_and(|e| e == "toml");
     let (run, path) = if is_run {
-        (RunFile::load(&a.target)?, a.target.clone())
+        (RunFile::load(target)?, target.clone())
     } else {
         let text = bare_run_file(a)?;
         let here = std::env::current_dir()?.join("probe.toml");
         let run = RunFile::parse(&text, &here)
-            .with_context(|| format!("probing {} with:\n{text}", a.target.display()))?;
+            .with_context(|| format!("probing {} with:\n{text}", target.display()))?;
         (run, here)
     };
     let report = crate::process::probe::probe(run, &path)?;
@@ -84,7 +96,11 @@ fn bare_run_file(a: &ProbeArgs) -> Result<String> {
         period = p.json.tracking_period;
         fps = fps.or(Some(p.json.fps));
     }
-    let t = a.target.display().to_string();
+    let t = a
+        .target
+        .as_ref()
+        .map(|p| p.display().to_string())
+        .unwrap_or_default();
     let q = |s: &str| format!("{s:?}");
     let mut src = String::new();
     let recording = Path::new(&t).join("manifest.json").exists();
@@ -118,4 +134,36 @@ fn bare_run_file(a: &ProbeArgs) -> Result<String> {
         q(&stage),
         q(&conditions)
     ))
+}
+
+/// `relume probe --cameras`: one line per camera (or JSON).
+#[cfg(feature = "genicam")]
+fn list_cameras(json: bool) -> Result<()> {
+    let cams = relume_genicam::source::list_cameras();
+    if json {
+        let v: Vec<serde_json::Value> = cams
+            .iter()
+            .map(|c| {
+                serde_json::json!({"id": c.id, "vendor": c.vendor, "model": c.model,
+                    "protocol": c.protocol, "address": c.address})
+            })
+            .collect();
+        println!("{}", serde_json::to_string_pretty(&v)?);
+        return Ok(());
+    }
+    if cams.is_empty() {
+        println!("no GenICam camera found (GigE Vision: is the camera on a network this machine reaches, in the same subnet? USB3 Vision: is it plugged in, and readable by this user?)");
+    }
+    for c in &cams {
+        println!(
+            "{}\t{} {}\t{}\t{}",
+            c.id, c.vendor, c.model, c.protocol, c.address
+        );
+    }
+    Ok(())
+}
+
+#[cfg(not(feature = "genicam"))]
+fn list_cameras(_json: bool) -> Result<()> {
+    anyhow::bail!("--cameras: this relume was built without GenICam; rebuild with `cargo build --release --features genicam` (needs Debian's libaravis-dev)")
 }

@@ -327,7 +327,7 @@ pub struct SourceCfg {
     /// A V4L2 capture device, e.g. `/dev/video0`.
     pub device: Option<String>,
     /// A GenICam camera (GigE Vision, USB3 Vision) through Aravis: its Aravis id
-    /// (`arv-tool-0.8` lists them) or IP address. Needs relume built with `--features genicam`.
+    /// (`relume probe --cameras` lists them) or IP address. Needs relume built with `--features genicam`.
     pub genicam: Option<String>,
     /// GenICam: features set on the camera by their GenICam names, in the order written
     /// (`PixelFormat = "Mono12Packed"`, `Width = 1920`, `ExposureTime = 800.0`,

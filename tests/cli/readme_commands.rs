@@ -13,7 +13,9 @@ use std::process::Command;
 const BIN: &str = env!("CARGO_BIN_EXE_relume");
 
 /// Tools a ```sh needs=… block may name.
-const KNOWN_NEEDS: &[&str] = &["ffplay", "ffmpeg", "v4l2", "aravis", "slurm", "browser", "long"];
+const KNOWN_NEEDS: &[&str] = &[
+    "ffplay", "ffmpeg", "v4l2", "aravis", "slurm", "browser", "long",
+];
 
 /// The cargo commands the README may give.
 const CARGO_COMMANDS: &[&str] = &[

@@ -487,7 +487,8 @@ fn the_status_reports_a_capture_sources_decoded_and_lost_frames() {
             2..=9 => 30000,
             _ => 3000,
         };
-        let img = image::ImageBuffer::<image::Rgb<u16>, _>::from_pixel(w, h, image::Rgb([level; 3]));
+        let img =
+            image::ImageBuffer::<image::Rgb<u16>, _>::from_pixel(w, h, image::Rgb([level; 3]));
         img.save(d.join(format!("cam.{k:04}.png"))).unwrap();
     }
     let rf = d.join("run.toml");

@@ -300,3 +300,133 @@ fn bayer_rg16_over_gige_relights_as_the_same_frames_offline_needs_aravis() {
         live_equals_offline("BayerRG16", "bayer = \"rggb\"");
     }
 }
+
+#[test]
+#[ignore = "needs aravis (libaravis-dev, --features genicam) and root for a network namespace"]
+fn a_camera_unplugged_mid_run_ends_it_non_zero_with_a_summary_needs_aravis() {
+    if !in_private_network(
+        "a_camera_unplugged_mid_run_ends_it_non_zero_with_a_summary_needs_aravis",
+    ) {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let cam = serve(d, "Mono16", 0.0, &d.join("seq"));
+    let out = d.join("out");
+    let rf = d.join("live.toml");
+    let source = live_source("Mono16", 1_000_000, "").replace("timeout_s = 3.0", "timeout_s = 2.0");
+    std::fs::write(
+        &rf,
+        format!(
+            "[source]\n{source}\n[camera]\nscale = {SCALE:?}\n[basis]\nstage = \"{STAGE}\"\nconditions = \"{SET}\"\n[demux]\nphase = \"tracking\"\n[output]\nsink = \"exr:{}\"\n",
+            out.display()
+        ),
+    )
+    .unwrap();
+    let child = Command::new(env!("CARGO_BIN_EXE_relume"))
+        .arg("process")
+        .arg(&rf)
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let written = || std::fs::read_dir(&out).map_or(0, |r| r.count());
+    let t = Instant::now();
+    while written() < 4 {
+        assert!(t.elapsed() < Duration::from_secs(30), "no steps written");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    drop(cam); // the camera is unplugged
+    let o = child.wait_with_output().unwrap();
+    let log = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success(), "a lost camera fails the run:\n{log}");
+    assert!(log.contains("stopped answering"), "{log}");
+    // The error's summary: `steps: S time steps, W written, K skipped (stopped early)`.
+    let steps = log
+        .lines()
+        .find(|l| l.starts_with("steps:") && l.contains("written"))
+        .unwrap_or_else(|| panic!("a summary of what was written:\n{log}"));
+    let w: Vec<&str> = steps.split_whitespace().collect();
+    let at = w.iter().position(|&x| x.starts_with("written")).unwrap();
+    let n: usize = w[at - 1].parse().unwrap();
+    assert_eq!(n, written(), "the summary counts the files written:\n{log}");
+}
+
+#[test]
+#[ignore = "needs aravis (libaravis-dev, --features genicam) and root for a network namespace"]
+fn bad_camera_settings_stop_before_the_first_frame_naming_the_feature_needs_aravis() {
+    if !in_private_network(
+        "bad_camera_settings_stop_before_the_first_frame_naming_the_feature_needs_aravis",
+    ) {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let _cam = serve(d, "Mono16", 0.0, &d.join("seq"));
+    // `relume probe --cameras` finds the camera by GigE Vision discovery on this loopback.
+    let o = Command::new(env!("CARGO_BIN_EXE_relume"))
+        .args(["probe", "--cameras"])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let listed = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        listed.contains("GigEVision") && listed.contains("127.0.0.1"),
+        "probe --cameras lists the fake camera:\n{listed}"
+    );
+    let cases: [(&str, &str, &[&str]); 4] = [
+        (
+            "genicam = \"NoSuchCamera-4711\"\nfps = 240.0\ntracking_period = 21\n",
+            "",
+            &["NoSuchCamera-4711", "probe --cameras"],
+        ),
+        (
+            "genicam = \"127.0.0.1\"\nfps = 240.0\ntracking_period = 21\n",
+            "[source.features]\nPixelFormat = \"YUV422_8\"\n",
+            &["PixelFormat", "offers", "Mono16"],
+        ),
+        (
+            "genicam = \"127.0.0.1\"\nfps = 240.0\ntracking_period = 21\n",
+            "[source.features]\nExposureTimeAbs = 1.0e12\n",
+            &["ExposureTimeAbs", "outside the camera's range"],
+        ),
+        (
+            "genicam = \"127.0.0.1\"\nfps = 240.0\ntracking_period = 21\n",
+            "[source.features]\nAcquisitionFrameRate = 1.0e9\n",
+            &["AcquisitionFrameRate", "outside the camera's range"],
+        ),
+    ];
+    for (source, features, want) in cases {
+        // A limit, should a case be wrongly accepted: the test then fails instead of hanging.
+        let source = format!("{source}frames = 50\ntimeout_s = 2.0\n");
+        let rf = d.join("bad.toml");
+        std::fs::write(
+            &rf,
+            format!(
+                "[source]\n{source}{features}[basis]\nstage = \"{STAGE}\"\nconditions = \"{SET}\"\n[demux]\nphase = \"tracking\"\n[output]\nsink = \"exr:{}\"\n",
+                d.join("never").display()
+            ),
+        )
+        .unwrap();
+        let o = Command::new(env!("CARGO_BIN_EXE_relume"))
+            .arg("process")
+            .arg(&rf)
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success(), "{features}: refused:\n{err}");
+        let line = err
+            .lines()
+            .find(|l| l.starts_with("Error"))
+            .unwrap_or_else(|| panic!("an error line:\n{err}"));
+        for w in want {
+            assert!(
+                line.contains(w),
+                "{features}: `{w}` in the error line: {line}"
+            );
+        }
+        assert!(
+            !d.join("never").exists(),
+            "nothing written before the error"
+        );
+    }
+}
