@@ -122,7 +122,10 @@ fn main() {
                 .collect()
         })
         .collect();
-    let _cam = FakeGige::start(
+    // The loopback has no link limit; the camera declares 100 Gbit/s so that relume's link check
+    // (payload × rate against `GevLinkSpeed`) passes (a real gigabit link carries 1080p Mono12 in
+    // 16-bit words at no more than 30 fps).
+    let _cam = FakeGige::start_on_link(
         "127.0.0.1",
         "GV01",
         FakeFrames {
@@ -131,6 +134,7 @@ fn main() {
             frames,
         },
         0.0,
+        100_000,
     )
     .unwrap();
     let stage = relume::stage::load_stage("ls253").unwrap();

@@ -92,8 +92,9 @@ unsafe extern "C" fn fill(
     unsafe { std::ptr::copy_nonoverlapping(bytes.as_ptr(), dst, n) };
 }
 
-/// The fake camera's GenICam description with every relume pixel format in its enumeration.
-fn description(serial: &str) -> Result<String, GenicamError> {
+/// The fake camera's GenICam description with every relume pixel format in its enumeration, and
+/// a GigE Vision link speed (`GevLinkSpeed`, Mbit/s), which the stock description lacks.
+fn description(serial: &str, link_mbps: u32) -> Result<String, GenicamError> {
     let probe = aravis::FakeCamera::new(serial);
     let (xml, _) = probe.genicam_xml();
     let xml = xml.to_string();
@@ -112,12 +113,24 @@ fn description(serial: &str) -> Result<String, GenicamError> {
             )
         })
         .collect();
-    Ok(format!("{}{entries}{}", &xml[..at], &xml[at..]))
+    let xml = format!("{}{entries}{}", &xml[..at], &xml[at..]);
+    let end = xml
+        .rfind("</RegisterDescription>")
+        .ok_or_else(|| GenicamError::Camera {
+            camera: serial.into(),
+            message: "the fake camera's description has no end".into(),
+        })?;
+    Ok(format!(
+        "{}<Integer Name=\"GevLinkSpeed\" NameSpace=\"Standard\"><Value>{link_mbps}</Value></Integer>\n{}",
+        &xml[..end],
+        &xml[end..]
+    ))
 }
 
 impl FakeGige {
     /// Starts a fake camera listening on `interface` (an address such as `127.0.0.1`) with
-    /// serial number `serial`, losing `lost_ratio` of its stream packets (0 for none).
+    /// serial number `serial`, losing `lost_ratio` of its stream packets (0 for none), on a
+    /// declared gigabit link.
     ///
     /// # Errors
     /// The description cannot be written, or the camera cannot start on the interface.
@@ -127,6 +140,20 @@ impl FakeGige {
         frames: FakeFrames,
         lost_ratio: f64,
     ) -> Result<Self, GenicamError> {
+        Self::start_on_link(interface, serial, frames, lost_ratio, 1000)
+    }
+
+    /// [`FakeGige::start`] declaring a link of `link_mbps` Mbit/s (`GevLinkSpeed`).
+    ///
+    /// # Errors
+    /// As [`FakeGige::start`].
+    pub fn start_on_link(
+        interface: &str,
+        serial: &str,
+        frames: FakeFrames,
+        lost_ratio: f64,
+        link_mbps: u32,
+    ) -> Result<Self, GenicamError> {
         let err = |message: String| GenicamError::Camera {
             camera: format!("fake {serial} on {interface}"),
             message,
@@ -135,7 +162,7 @@ impl FakeGige {
             "relume-fake-gige-{}-{serial}.xml",
             std::process::id()
         ));
-        std::fs::write(&xml, description(serial)?)
+        std::fs::write(&xml, description(serial, link_mbps)?)
             .map_err(|e| err(format!("{}: {e}", xml.display())))?;
         let camera = aravis::GvFakeCamera::new_full(
             Some(interface),

@@ -125,6 +125,44 @@ fn set_feature(
     r.map_err(|e| refuse(format!("cannot set it to {value}: {e}")))
 }
 
+/// The frame rate must fit the link: `payload × AcquisitionFrameRate` against the link speed the
+/// camera declares (GigE Vision `GevLinkSpeed`, Mbit/s; USB3 Vision `DeviceLinkSpeed`, bytes/s).
+/// A camera that declares neither is not checked.
+fn check_link(
+    camera: &aravis::Camera,
+    device: &aravis::Device,
+    id: &str,
+    payload: u32,
+) -> Result<(), GenicamError> {
+    let Ok(fps) = camera.frame_rate() else {
+        return Ok(());
+    };
+    let available = |n: &str| device.is_feature_available(n).unwrap_or(false);
+    let (name, link_bits) = if available("GevLinkSpeed") {
+        let v = device.integer_feature_value("GevLinkSpeed").unwrap_or(0);
+        ("GevLinkSpeed", v as f64 * 1e6)
+    } else if available("DeviceLinkSpeed") {
+        let v = device.integer_feature_value("DeviceLinkSpeed").unwrap_or(0);
+        ("DeviceLinkSpeed", v as f64 * 8.0)
+    } else {
+        return Ok(());
+    };
+    let need = f64::from(payload) * 8.0 * fps;
+    if link_bits > 0.0 && need > link_bits {
+        return Err(GenicamError::Feature {
+            camera: id.to_string(),
+            feature: "AcquisitionFrameRate".into(),
+            message: format!(
+                "{fps} fps of {payload}-byte frames need {:.1} Mbit/s, more than the link's {:.1} Mbit/s ({name}); at most {:.1} fps at this size and pixel format",
+                need / 1e6,
+                link_bits / 1e6,
+                link_bits / (f64::from(payload) * 8.0)
+            ),
+        });
+    }
+    Ok(())
+}
+
 /// A camera Aravis sees (`relume probe --cameras`).
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct CameraInfo {
@@ -235,6 +273,7 @@ impl GenicamSource {
                 .map_err(|e| cam_err(&id, "AcquisitionFrameRate (set [source] fps)", e))?,
         };
         let payload = camera.payload().map_err(|e| cam_err(&id, "payload", e))?;
+        check_link(&camera, &device, &id, payload)?;
         let stream = camera
             .create_stream()
             .map_err(|e| cam_err(&id, "stream", e))?;

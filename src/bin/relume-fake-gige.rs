@@ -48,6 +48,9 @@ struct Args {
     /// Also write the frames' codes as 16-bit PNGs here.
     #[arg(long)]
     write_sequence: Option<PathBuf>,
+    /// The link speed the camera declares (`GevLinkSpeed`, Mbit/s).
+    #[arg(long, default_value_t = 1000)]
+    link_mbps: u32,
     /// Create this file once the camera is up (a test waits for it).
     #[arg(long)]
     ready: Option<PathBuf>,
@@ -127,7 +130,7 @@ fn main() -> Result<()> {
             img.save(dir.join(format!("cam.{k:06}.png")))?;
         }
     }
-    let cam = FakeGige::start(
+    let cam = FakeGige::start_on_link(
         &args.interface,
         &args.serial,
         FakeFrames {
@@ -136,6 +139,7 @@ fn main() -> Result<()> {
             frames,
         },
         args.lost_ratio,
+        args.link_mbps,
     )?;
     println!(
         "white = {white}\nserving {} frames of {w}x{h} as {format} on {}, serial {}",

@@ -53,11 +53,17 @@ impl Drop for Camera {
 
 /// Starts `relume-fake-gige` serving the take as `format`, writing the same codes to `seq`.
 fn serve(dir: &Path, format: &str, lost_ratio: f64, seq: &Path) -> Camera {
+    serve_on(dir, format, lost_ratio, seq, 1000)
+}
+
+/// [`serve`] on a declared link of `link_mbps` Mbit/s.
+fn serve_on(dir: &Path, format: &str, lost_ratio: f64, seq: &Path, link_mbps: u32) -> Camera {
     let ready = dir.join(format!("{format}.ready"));
     let child = Command::new(env!("CARGO_BIN_EXE_relume-fake-gige"))
         .arg(&take().rec)
         .args(["--format", format, "--white", &SCALE.to_string()])
         .args(["--lost-ratio", &lost_ratio.to_string()])
+        .args(["--link-mbps", &link_mbps.to_string()])
         .arg("--write-sequence")
         .arg(seq)
         .arg("--ready")
@@ -361,7 +367,8 @@ fn bad_camera_settings_stop_before_the_first_frame_naming_the_feature_needs_arav
     }
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
-    let _cam = serve(d, "Mono16", 0.0, &d.join("seq"));
+    // A declared 1 Mbit/s link: 32×32 Mono16 (2 KiB) frames at 100 fps need 1.6 Mbit/s.
+    let _cam = serve_on(d, "Mono16", 0.0, &d.join("seq"), 1);
     // `relume probe --cameras` finds the camera by GigE Vision discovery on this loopback.
     let o = Command::new(env!("CARGO_BIN_EXE_relume"))
         .args(["probe", "--cameras"])
@@ -373,7 +380,7 @@ fn bad_camera_settings_stop_before_the_first_frame_naming_the_feature_needs_arav
         listed.contains("GigEVision") && listed.contains("127.0.0.1"),
         "probe --cameras lists the fake camera:\n{listed}"
     );
-    let cases: [(&str, &str, &[&str]); 4] = [
+    let cases: [(&str, &str, &[&str]); 5] = [
         (
             "genicam = \"NoSuchCamera-4711\"\nfps = 240.0\ntracking_period = 21\n",
             "",
@@ -393,6 +400,15 @@ fn bad_camera_settings_stop_before_the_first_frame_naming_the_feature_needs_arav
             "genicam = \"127.0.0.1\"\nfps = 240.0\ntracking_period = 21\n",
             "[source.features]\nAcquisitionFrameRate = 1.0e9\n",
             &["AcquisitionFrameRate", "outside the camera's range"],
+        ),
+        (
+            "genicam = \"127.0.0.1\"\nfps = 240.0\ntracking_period = 21\n",
+            "[source.features]\nPixelFormat = \"Mono16\"\nAcquisitionFrameRate = 100.0\n",
+            &[
+                "AcquisitionFrameRate",
+                "more than the link's 1.0 Mbit/s",
+                "GevLinkSpeed",
+            ],
         ),
     ];
     for (source, features, want) in cases {
