@@ -182,8 +182,9 @@ pub struct CameraInfo {
 /// enumerates the bus).
 #[must_use]
 pub fn list_cameras() -> Vec<CameraInfo> {
-    // SAFETY: Aravis's device list is read under its own lock; relume calls this before it
-    // opens any camera.
+    // SAFETY: Aravis's device list is global and unlocked; relume calls this once, from the
+    // command line's thread (`relume probe --cameras`), before any camera is opened, so no other
+    // thread touches it.
     let list = unsafe { aravis::get_device_list() };
     list.into_iter()
         .map(|d| CameraInfo {
