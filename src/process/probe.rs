@@ -93,7 +93,10 @@ pub fn probe(run: RunFile, path: &Path) -> Result<ProbeReport> {
         (_, Some(s), ..) => format!("sequence {s}"),
         (_, _, Some(v), _) => format!("video {}", v.display()),
         (.., Some(d)) => format!("device {d}"),
-        _ => "the run file's source".into(),
+        _ => match &src.genicam {
+            Some(g) => format!("GenICam camera {g}"),
+            None => "the run file's source".into(),
+        },
     };
     let (w, mut source) = wire(run, path, &Overrides::default(), None)?;
     let cfg = w.demux.clone();
