@@ -14,7 +14,6 @@ use relume_genicam::fake::{FakeFrames, FakeGige};
 use relume_pipeline::frame::Label;
 use relume_pipeline::recording::{write_synthetic, RecordingMeta};
 use std::path::Path;
-use std::process::Command;
 
 const W: usize = 1920;
 const H: usize = 1080;
@@ -100,16 +99,12 @@ fn record(dir: &Path, names: &[String], fps: f64) -> std::path::PathBuf {
 }
 
 fn main() {
-    if std::env::var_os("RELUME_NETNS").is_none() {
+    if !relume_genicam::netns::inside() {
         // GigE Vision discovery broadcasts on every interface: keep it on a private loopback.
-        let exe = std::env::current_exe().unwrap();
-        let script = format!("ip link set lo up && exec '{}'", exe.display());
-        let ok = Command::new("unshare")
-            .args(["--net", "--", "sh", "-c", &script])
-            .env("RELUME_NETNS", "1")
-            .status()
-            .is_ok_and(|s| s.success());
-        if !ok {
+        let out = relume_genicam::netns::rerun(&[]);
+        print!("{}", String::from_utf8_lossy(&out.stdout));
+        if !out.status.success() {
+            eprint!("{}", String::from_utf8_lossy(&out.stderr));
             println!("genicam_live: n/a (needs root for `unshare --net`, and Aravis)");
         }
         return;

@@ -8,10 +8,13 @@
 //! - `source` (feature `aravis`): [`GenicamSource`], a camera read through Aravis, with the
 //!   camera's timestamps and frame ids, every incomplete buffer, lost packet and underrun counted;
 //! - `fake` (feature `aravis`): a GigE Vision camera on a local interface, built on Aravis's
-//!   fake camera, that serves given frames over the real protocol (for tests and benches).
+//!   fake camera, that serves given frames over the real protocol (for tests and benches);
+//! - [`netns`]: a test or bench run again in a private network namespace, so that a fake
+//!   camera's discovery never leaves the machine.
 //!
 //! Without the `aravis` feature the crate builds with cargo alone, and its pixel code is tested.
 
+pub mod netns;
 pub mod pixel;
 pub mod settings;
 

@@ -423,13 +423,7 @@ impl GenicamSource {
         let (_, t0) = self.first.expect("set before the first frame");
         let index = self.position;
         let timestamp = buffer.timestamp().saturating_sub(t0) as f64 * 1e-9;
-        let mut s = self.stats.lock().unwrap_or_else(|e| e.into_inner());
-        s.decoded += 1;
-        if saturated > 0 {
-            s.saturated_frames += 1;
-            s.saturated_pixels += saturated as u64;
-            s.saturation.push((index, saturated as u64));
-        }
+        relume_ingest::source::book(&self.stats, index, saturated);
         Ok((
             FrameMeta {
                 index,

@@ -6,37 +6,13 @@
 #![cfg(feature = "aravis")]
 
 use relume_genicam::fake::{FakeFrames, FakeGige};
+use relume_genicam::netns::in_private_network;
 use relume_genicam::{FeatureValue, GenicamSettings, GenicamSource, PixelFormat};
 use relume_ingest::{CameraSettings, CaptureSchedule};
 use relume_pipeline::image::BufferPool;
 use relume_pipeline::source::Source;
 use std::process::Command;
 use std::time::Duration;
-
-/// Runs `name` again in a fresh network namespace; true when already inside one.
-fn in_private_network(name: &str) -> bool {
-    if std::env::var_os("RELUME_NETNS").is_some() {
-        return true;
-    }
-    let exe = std::env::current_exe().unwrap();
-    let script = format!(
-        "ip link set lo up && exec '{}' --exact {name} --ignored --nocapture --test-threads 1",
-        exe.display()
-    );
-    let out = Command::new("unshare")
-        .args(["--net", "--", "sh", "-c", &script])
-        .env("RELUME_NETNS", "1")
-        .output()
-        .expect("unshare (util-linux) runs");
-    let text = format!(
-        "{}{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    assert!(out.status.success(), "in the namespace:\n{text}");
-    assert!(text.contains("1 passed"), "the inner test ran:\n{text}");
-    false
-}
 
 /// Frame `k`: a gradient that moves with `k`, full 16-bit range.
 fn frames(w: u32, h: u32, n: usize) -> FakeFrames {

@@ -126,8 +126,8 @@ fn convert_frame(
 }
 
 /// Books a converted frame and its saturation (in index order, which
-/// [`IngestStats::saturated_at`] relies on).
-fn book(stats: &StatsHandle, index: u64, saturated: usize) {
+/// [`IngestStats::saturated_at`] relies on). Every capture source calls it, a camera's too.
+pub fn book(stats: &StatsHandle, index: u64, saturated: usize) {
     let mut s = stats.lock().unwrap_or_else(|e| e.into_inner());
     s.decoded += 1;
     if saturated > 0 {

@@ -16,29 +16,9 @@ use std::path::Path;
 use std::process::{Child, Command};
 use std::time::{Duration, Instant};
 
-/// Runs test `name` again in a private network namespace; true when already inside one.
+/// [`relume_genicam::netns::in_private_network`] for a test of this module.
 fn in_private_network(name: &str) -> bool {
-    if std::env::var_os("RELUME_NETNS").is_some() {
-        return true;
-    }
-    let exe = std::env::current_exe().unwrap();
-    let script = format!(
-        "ip link set lo up && exec '{}' --exact genicam_live::{name} --ignored --nocapture",
-        exe.display()
-    );
-    let out = Command::new("unshare")
-        .args(["--net", "--", "sh", "-c", &script])
-        .env("RELUME_NETNS", "1")
-        .output()
-        .expect("unshare (util-linux) runs");
-    let text = format!(
-        "{}{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    assert!(out.status.success(), "in the namespace:\n{text}");
-    assert!(text.contains("1 passed"), "the inner test ran:\n{text}");
-    false
+    relume_genicam::netns::in_private_network(&format!("genicam_live::{name}"))
 }
 
 /// The fake camera, killed when dropped.
